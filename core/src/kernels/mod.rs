@@ -1,0 +1,6 @@
+//! Plain slice kernels: slices in, slices out, no tape, no allocation.
+//!
+//! Every op of the tape has its forward (and backward) arithmetic here, so it
+//! can be used, tested and audited without the autodiff machinery.
+
+pub mod gemm;

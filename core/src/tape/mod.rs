@@ -1,0 +1,1 @@
+//! The tape-based reverse-mode autodiff engine. (Built by issue 2.)

@@ -1,0 +1,1 @@
+//! (placeholder of the workspace skeleton; filled by its issue)

@@ -1,0 +1,6 @@
+//! One module per `ovo` subcommand. Each `run(args)` gets the arguments
+//! starting with the subcommand's own name (as clap's `try_parse_from` wants).
+
+pub mod bench;
+pub mod eval;
+pub mod pose;

@@ -1,0 +1,1 @@
+//! ovo-tools: shared code of the tool binaries.
