@@ -5,7 +5,7 @@ Regenerate (from the repository root):
 
     /work/venv/bin/python tools/reference/ops_reference.py
     # or: ... ops_reference.py --out fixtures/golden/ops   (the default)
-    # --no-check skips the self-check (not recommended)
+    # --only OP [OP ...] runs a subset (debugging)
 
 Writes one file per op, fixtures/golden/ops/<op>.json, in the format of
 OPSPEC.md: inputs drawn as float32 from a seeded torch.Generator (one seed per
@@ -19,7 +19,7 @@ Before writing anything, every case is checked by
     differentiable input (float64, h = 1e-6), against autograd; and
   * for grid_sample, corr_volume and corr_lookup, an independent naive
     forward evaluation (explicit loops over pixels / bilinear weights) at a
-    few output elements, so that a wrong coordinate convention or channel
+    few output elements, and for adam a hand-written Adam loop, so that a wrong coordinate convention or channel
     order cannot slip in unnoticed even though its gradients are consistent.
 The script exits non-zero (and writes nothing) if any check fails.
 
