@@ -682,3 +682,281 @@ fn check_params(p: &FilterParams) -> Result<(), FilterError> {
         Err(FilterError::BadParams)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 6;
+    const H: usize = 4;
+
+    fn config() -> FilterConfig {
+        FilterConfig { width: W, height: H, params: FilterParams::default() }
+    }
+
+    fn meas(x: f32, tau2: f32) -> Measurement {
+        Measurement::new(x, tau2).expect("valid measurement")
+    }
+
+    fn ready(memory: &mut [f32]) -> DepthFilter<'_> {
+        let mut filter = DepthFilter::new(&config(), memory).expect("filter");
+        filter.init_from_prior(&[2.0; W * H], &[0.1; W * H]).expect("prior");
+        filter
+    }
+
+    #[test]
+    fn memory_len_is_seven_planes_and_short_memory_is_refused() {
+        let cfg = config();
+        assert_eq!(DepthFilter::memory_len(&cfg), Ok(7 * W * H));
+        let mut short = [0.0f32; 7 * W * H - 1];
+        assert_eq!(
+            DepthFilter::new(&cfg, &mut short).err(),
+            Some(FilterError::MemoryTooSmall { needed: 7 * W * H, got: 7 * W * H - 1 })
+        );
+        let empty = FilterConfig { width: 0, ..cfg };
+        assert_eq!(DepthFilter::memory_len(&empty), Err(FilterError::BadSize));
+        let huge = FilterConfig { width: usize::MAX, height: 2, ..cfg };
+        assert_eq!(DepthFilter::memory_len(&huge), Err(FilterError::BadSize));
+        let mut memory = [0.0f32; 7 * W * H];
+        for bad in [
+            FilterParams { eta_outlier: 1.0, ..FilterParams::default() },
+            FilterParams { prior_a: 0.0, ..FilterParams::default() },
+            FilterParams { convergence_ratio: f32::NAN, ..FilterParams::default() },
+        ] {
+            let cfg = FilterConfig { params: bad, ..config() };
+            assert_eq!(DepthFilter::new(&cfg, &mut memory).err(), Some(FilterError::BadParams));
+        }
+    }
+
+    #[test]
+    fn nothing_works_before_a_prior_is_set() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let mut filter = DepthFilter::new(&config(), &mut memory).expect("filter");
+        assert_eq!(filter.inv_depth().err(), Some(FilterError::NotInitialised));
+        assert_eq!(filter.update_pixel(0, 0, meas(0.5, 1e-4)), Err(FilterError::NotInitialised));
+        assert_eq!(filter.update_from_points(&[]), Err(FilterError::NotInitialised));
+        assert_eq!(filter.status(0), None);
+    }
+
+    #[test]
+    fn prior_follows_method_step_10() {
+        let p = FilterParams::default();
+        let s = Seed::from_prior(2.0, 0.1, &p).expect("seed");
+        assert_eq!((s.a, s.b), (10.0, 10.0));
+        assert_eq!(s.mu, 0.5);
+        // sigma2 = Sigma^2, squared in f64 and rounded once.
+        assert_eq!(s.sigma2, ((0.1f32 as f64) * (0.1f32 as f64)) as f32);
+        assert!((s.z_range - 0.2).abs() < 1e-7);
+        // mu - sigma <= 0: z_min is clamped to 1e-6, so the range is mu + sigma - 1e-6.
+        let c = Seed::from_prior(1.0, 1.5, &p).expect("seed");
+        assert!(((c.z_range as f64) - (2.5 - 1e-6)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_prior_pixel_is_named_and_changes_nothing() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let mut filter = ready(&mut memory);
+        let before = filter.seed(5);
+        for (bad_depth, bad_sigma) in [(f32::NAN, 0.1), (0.0, 0.1), (-1.0, 0.1), (2.0, 0.0), (2.0, f32::INFINITY), (2.0, 1e-30)] {
+            let mut depth = [3.0f32; W * H];
+            let mut sigma = [0.2f32; W * H];
+            depth[7] = bad_depth;
+            sigma[7] = bad_sigma;
+            assert_eq!(filter.init_from_prior(&depth, &sigma), Err(FilterError::BadPrior { index: 7 }));
+            assert_eq!(filter.seed(5), before);
+        }
+        assert_eq!(
+            filter.init_from_prior(&[1.0; 3], &[0.1; W * H]),
+            Err(FilterError::LengthMismatch { expected: W * H, got: 3 })
+        );
+    }
+
+    #[test]
+    fn invalid_measurements_are_refused() {
+        assert!(Measurement::new(f32::NAN, 1e-4).is_none());
+        assert!(Measurement::new(0.0, 1e-4).is_none());
+        assert!(Measurement::new(0.5, 0.0).is_none());
+        assert!(Measurement::new(0.5, f32::INFINITY).is_none());
+        assert!(Measurement::new(0.5, 1e-40).is_none());
+        let angle = px_error_angle(200.0);
+        let ray = [0.1, 0.0, 1.0];
+        let t = [0.3, 0.0, 0.0];
+        assert!(Measurement::from_triangulation(ray, 2.0, t, angle).is_ok());
+        assert_eq!(Measurement::from_triangulation(ray, -2.0, t, angle), Err(MeasurementError::BehindCamera));
+        assert_eq!(Measurement::from_triangulation([0.0, 0.0, -1.0], 2.0, t, angle), Err(MeasurementError::BehindCamera));
+        assert_eq!(Measurement::from_triangulation(ray, 2.0, [0.0; 3], angle), Err(MeasurementError::NoBaseline));
+        assert_eq!(Measurement::from_triangulation(ray, f32::NAN, t, angle), Err(MeasurementError::NonFinite));
+        // Moving straight along the ray: no parallax, the triangle never closes.
+        assert_eq!(
+            Measurement::from_triangulation([0.0, 0.0, 1.0], 2.0, [0.0, 0.0, 0.5], angle),
+            Err(MeasurementError::Degenerate)
+        );
+        // A point much farther than baseline / px_error_angle: also open.
+        assert_eq!(Measurement::from_triangulation(ray, 1e6, [0.01, 0.0, 0.0], angle), Err(MeasurementError::Degenerate));
+    }
+
+    #[test]
+    fn tau_is_one_pixel_of_disparity_for_a_fronto_parallel_stereo_pair() {
+        // Centre pixel, sideways baseline B, depth d, focal f: disparity f B / d,
+        // so one pixel moves the inverse depth by about 1 / (f B).
+        let (f, baseline, d) = (200.0f32, 0.5f32, 4.0f32);
+        let m = Measurement::from_triangulation([0.0, 0.0, 1.0], d, [baseline, 0.0, 0.0], px_error_angle(f))
+            .expect("measurement");
+        // SVO's symmetric depth error (0.5 (1/(d - tau) - 1/(d + tau))) and its
+        // fixed angle per pixel make this ~6% larger here; more than 10% off
+        // would mean a wrong angle or a wrong range/z-depth conversion.
+        let expected_sd = 1.0 / (f as f64 * baseline as f64);
+        let sd = (m.tau2() as f64).sqrt();
+        assert!((sd / expected_sd - 1.0).abs() < 0.1, "sd {sd} vs {expected_sd}");
+        assert_eq!(m.inv_depth(), 0.25);
+    }
+
+    #[test]
+    fn an_inlier_pulls_mu_and_shrinks_sigma() {
+        let p = FilterParams::default();
+        let mut s = Seed::from_prior(2.0, 0.1, &p).expect("seed");
+        let before = s;
+        s.update(meas(0.52, 1e-4), &p).expect("update");
+        assert!(s.mu > before.mu && s.mu < 0.52);
+        assert!(s.sigma2 < before.sigma2);
+        // Straight from the prior the Gaussian's peak 0.4 / sigma is below the
+        // uniform density 1 / z_range = 0.5 / sigma, so even a perfect inlier
+        // lowers the inlier ratio; once sigma is small against z_range an
+        // inlier raises it.
+        assert!(s.a / (s.a + s.b) < 0.5);
+        let mut confident = Seed { a: 10.0, b: 10.0, mu: 0.5, sigma2: 1e-4, z_range: 0.2 };
+        confident.update(meas(0.505, 1e-4), &p).expect("update");
+        assert!(confident.a > 10.0 && confident.a / (confident.a + confident.b) > 0.5);
+    }
+
+    #[test]
+    fn a_far_outlier_only_raises_b() {
+        let p = FilterParams::default();
+        let mut s = Seed::from_prior(2.0, 0.01, &p).expect("seed");
+        let before = s;
+        s.update(meas(0.6, 1e-6), &p).expect("update");
+        // N(x | mu, .) underflows: the update is the Beta posterior of an outlier.
+        assert_eq!((s.mu, s.sigma2, s.a), (before.mu, before.sigma2, before.a));
+        assert!((s.b - (before.b + 1.0)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_degenerate_update_is_refused_and_the_seed_never_becomes_nan() {
+        let p = FilterParams::default();
+        // sigma2 far below mu^2 * 1e-16: the f64 update cancels to sigma2 = 0.
+        // (A range this narrow keeps the seed from counting as converged.)
+        let mut s = Seed { a: 10.0, b: 10.0, mu: 1.0, sigma2: 1e-30, z_range: 1e-20 };
+        assert_eq!(s.status(&p), SeedStatus::Updating);
+        let before = s;
+        assert_eq!(s.update(meas(2.0, 1e-4), &p), Err(UpdateRejected::Numerical));
+        assert_eq!(s, before);
+        // Extreme but valid measurements keep every field finite.
+        let mut s = Seed::from_prior(2.0, 0.1, &p).expect("seed");
+        for m in [meas(f32::MAX, f32::MAX), meas(f32::MIN_POSITIVE, f32::MIN_POSITIVE), meas(1e30, 1e-30)] {
+            let _ = s.update(m, &p);
+            for v in [s.a, s.b, s.mu, s.sigma2, s.z_range] {
+                assert!(v.is_finite() && v > 0.0, "{s:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn settled_seeds_take_no_more_updates() {
+        let p = FilterParams::default();
+        let mut converged = Seed { a: 20.0, b: 5.0, mu: 0.5, sigma2: 1e-8, z_range: 0.2 };
+        assert_eq!(converged.status(&p), SeedStatus::Converged);
+        let before = converged;
+        assert_eq!(converged.update(meas(0.5, 1e-6), &p), Err(UpdateRejected::Settled));
+        assert_eq!(converged, before);
+        let mut diverged = Seed { a: 1.0, b: 10.0, mu: 0.5, sigma2: 1e-2, z_range: 0.2 };
+        assert_eq!(diverged.status(&p), SeedStatus::Diverged);
+        assert_eq!(diverged.update(meas(0.5, 1e-6), &p), Err(UpdateRejected::Settled));
+        // Low inlier ratio wins over a small sigma: an outlier pixel is not "converged".
+        let both = Seed { a: 1.0, b: 10.0, mu: 0.5, sigma2: 1e-8, z_range: 0.2 };
+        assert_eq!(both.status(&p), SeedStatus::Diverged);
+    }
+
+    fn measured_pixels(filter: &DepthFilter<'_>, prior: &[Option<Seed>]) -> [bool; W * H] {
+        let mut changed = [false; W * H];
+        for (i, c) in changed.iter_mut().enumerate() {
+            *c = filter.seed(i) != prior[i];
+        }
+        changed
+    }
+
+    #[test]
+    fn a_point_updates_its_3x3_patch_clipped_at_the_border() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let mut filter = ready(&mut memory);
+        let prior: [Option<Seed>; W * H] = core::array::from_fn(|i| filter.seed(i));
+        let m = meas(0.52, 1e-4);
+        let points = [
+            PatchPoint { col: 0, row: 0, measurement: m },
+            PatchPoint { col: 4, row: 2, measurement: m },
+            PatchPoint { col: W, row: 0, measurement: m },
+            PatchPoint { col: 0, row: usize::MAX, measurement: m },
+        ];
+        let stats = filter.update_from_points(&points).expect("update");
+        assert_eq!(stats, UpdateStats { points_outside: 2, measured: 4 + 9, updated: 4 + 9, settled: 0, numerical: 0 });
+        let changed = measured_pixels(&filter, &prior);
+        for row in 0..H {
+            for col in 0..W {
+                let near_corner = row <= 1 && col <= 1;
+                let near_point = (1..=3).contains(&row) && (3..=5).contains(&col);
+                assert_eq!(changed[row * W + col], near_corner || near_point, "pixel ({col}, {row})");
+            }
+        }
+        // Every patch pixel got the same measurement, hence the same seed.
+        assert_eq!(filter.seed(0), filter.seed(W + 1));
+    }
+
+    #[test]
+    fn overlapping_patches_give_each_pixel_one_measurement_own_point_first() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let mut filter = ready(&mut memory);
+        let (near, far) = (meas(0.55, 1e-4), meas(0.45, 1e-4));
+        // Two neighbouring points; the second is listed first, so shared
+        // neighbours take its measurement, but each centre keeps its own.
+        let points = [
+            PatchPoint { col: 3, row: 1, measurement: far },
+            PatchPoint { col: 2, row: 1, measurement: near },
+            PatchPoint { col: 2, row: 1, measurement: far },
+        ];
+        let stats = filter.update_from_points(&points).expect("update");
+        assert_eq!(stats.measured, 12);
+        assert_eq!(stats.updated, 12);
+        let p = FilterParams::default();
+        let once = |m: Measurement| {
+            let mut s = Seed::from_prior(2.0, 0.1, &p).expect("seed");
+            s.update(m, &p).expect("update");
+            Some(s)
+        };
+        assert_eq!(filter.seed(W + 2), once(near), "own centre, first duplicate wins");
+        assert_eq!(filter.seed(W + 3), once(far), "own centre");
+        assert_eq!(filter.seed(2), once(far), "shared neighbour: first point in order");
+        assert_eq!(filter.seed(1), once(near), "only the (2, 1) patch covers it");
+    }
+
+    #[test]
+    fn outputs_are_per_pixel_slices_and_masks() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let mut filter = ready(&mut memory);
+        assert_eq!(filter.inv_depth().map(|s| s.len()), Ok(W * H));
+        assert!(filter.inv_depth().expect("mu").iter().all(|&v| v == 0.5));
+        let prior_var = ((0.1f32 as f64) * (0.1f32 as f64)) as f32;
+        assert!(filter.variance().expect("var").iter().all(|&v| v == prior_var));
+        let mut mask = [true; W * H];
+        filter.write_convergence_mask(&mut mask).expect("mask");
+        assert!(mask.iter().all(|c| !c));
+        let mut status = [SeedStatus::Converged; W * H];
+        filter.write_status(&mut status).expect("status");
+        assert!(status.iter().all(|s| *s == SeedStatus::Updating));
+        assert_eq!(
+            filter.write_convergence_mask(&mut [false; 2]),
+            Err(FilterError::LengthMismatch { expected: W * H, got: 2 })
+        );
+        assert_eq!(filter.update_pixel(W, 0, meas(0.5, 1e-4)), Err(FilterError::OutOfImage { col: W, row: 0 }));
+        assert_eq!(filter.update_pixel(1, 1, meas(0.52, 1e-4)), Ok(Ok(())));
+        assert_ne!(filter.inv_depth().expect("mu")[W + 1], 0.5);
+    }
+}
