@@ -22,6 +22,15 @@
 //! sets `sigma2 = z_range^2 / 36` from a scene-wide range; here the network's
 //! per-pixel uncertainty replaces that.
 //!
+//! A consequence of this initialisation worth knowing: `z_range = 2 sigma`
+//! (unless clamped), so at first the uniform outlier density `1 / z_range =
+//! 0.5 / sigma` exceeds the Gaussian's peak `0.4 / sigma`, and even a perfect
+//! measurement lowers the expected inlier ratio `a / (a + b)`; only once
+//! `sigma` has shrunk against `z_range` do inliers raise it. (SVO's
+//! `sigma = z_range / 6` does not have this.) Outliers drawn from the prior
+//! range are therefore hard to tell from inliers early on: a seed fed only
+//! such outliers is flagged after a few hundred of them, not dozens.
+//!
 //! # Measurements (SVO `computeTau`)
 //!
 //! The measurement variance comes from a one-pixel error on the keyframe ray:
@@ -44,10 +53,14 @@
 //! `sigma2 / mu^2 ~ 1e-4..1e-6`, so f32 keeps 1-3 digits), and
 //! `a' = (e - f) / (f - e/f)` divides by a variance of the inlier ratio that
 //! shrinks like `1/(a+b)`. `tools/reference/svo_filter.py --f32-study`
-//! measures this: an f32 evaluation of the same sequences drifts from the f64
-//! one by far more than 1e-6 relative (numbers in its output and in the
-//! filter fixture's notes). In f64 the same cancellation leaves ~1e-11
-//! relative, so the f32 result is the correctly rounded SVO value in practice.
+//! measures it on the golden sequences: one update in f32 arithmetic from the
+//! same stored state is off by up to 3e-3 relative on `sigma2` and 2e-5 on
+//! `a` and `b` (mu: 2e-7); over a sequence the drift reaches 3.6e-3
+//! (`sigma2`), 1.2e-4 (`a`, `b`) and 1.5e-5 (`mu`). In f64 the same
+//! cancellation costs at most ~1e-10 relative, below f32's rounding, and the
+//! golden replay is bit-identical to the reference on x86_64 and aarch64.
+//! The price is software f64 on targets whose FPU is single precision only,
+//! such as Cortex-M4F; on a desktop core an update costs ~55 ns.
 //! No multiply-add is fused anywhere here: every `a * b + c` is two roundings,
 //! exactly as the CPython reference evaluates it; transcendentals are `libm`'s
 //! f64 functions (`exp`, `sqrt`, `acos`, `sin`, `atan`).
@@ -208,7 +221,7 @@ impl Measurement {
         if !finite || !px_error_angle.is_finite() {
             return Err(MeasurementError::NonFinite);
         }
-        if !(depth > 0.0) || !(ray[2] > 0.0) {
+        if depth <= 0.0 || ray[2] <= 0.0 {
             return Err(MeasurementError::BehindCamera);
         }
         let t = [t_ref_cur[0] as f64, t_ref_cur[1] as f64, t_ref_cur[2] as f64];
@@ -260,7 +273,7 @@ pub fn compute_tau(t: [f64; 3], f: [f64; 3], range: f64, px_error_angle: f64) ->
     let beta = libm::acos(dot(a, minus_t) / (t_norm * a_norm));
     let beta_plus = beta + px_error_angle;
     let gamma_plus = PI - alpha - beta_plus;
-    if !(gamma_plus > 0.0) {
+    if gamma_plus.is_nan() || gamma_plus <= 0.0 {
         return f64::NAN;
     }
     let z_plus = t_norm * libm::sin(beta_plus) / libm::sin(gamma_plus);
