@@ -19,7 +19,11 @@ fn points(rng: &mut Pcg32, pixels: impl Iterator<Item = (usize, usize)>) -> Vec<
             let ray = [(col as f32 - 128.0) / FOCAL, (row as f32 - 96.0) / FOCAL, 1.0];
             // Inverse depths around the prior (1/3) with 30% spread.
             let x = 1.0 / 3.0 * (1.0 + 0.3 * (rng.next_f32() - 0.5));
-            Measurement::from_triangulation(ray, 1.0 / x, t, angle).ok().map(|measurement| PatchPoint { col, row, measurement })
+            Measurement::from_triangulation(ray, 1.0 / x, t, angle).ok().map(|measurement| PatchPoint {
+                col,
+                row,
+                measurement,
+            })
         })
         .collect()
 }

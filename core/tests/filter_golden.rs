@@ -5,7 +5,8 @@
 //! Regenerate the fixture with `/work/venv/bin/python tools/reference/svo_filter.py`.
 
 use ovo_core::refine::filter::{
-    compute_tau, px_error_angle, FilterParams, Measurement, MeasurementError, Seed, SeedStatus, UpdateRejected,
+    compute_tau, px_error_angle, DepthFilter, FilterConfig, FilterParams, Measurement, MeasurementError, Seed,
+    SeedStatus, UpdateRejected,
 };
 use serde_json::Value;
 
@@ -34,7 +35,13 @@ fn vec3(v: &Value) -> [f32; 3] {
 }
 
 fn state(v: &Value) -> Seed {
-    Seed { a: f32_hex(&v["a"]), b: f32_hex(&v["b"]), mu: f32_hex(&v["mu"]), sigma2: f32_hex(&v["sigma2"]), z_range: f32_hex(&v["z_range"]) }
+    Seed {
+        a: f32_hex(&v["a"]),
+        b: f32_hex(&v["b"]),
+        mu: f32_hex(&v["mu"]),
+        sigma2: f32_hex(&v["sigma2"]),
+        z_range: f32_hex(&v["z_range"]),
+    }
 }
 
 /// Tracks the worst relative error and how many values were bit-identical.
@@ -120,6 +127,10 @@ fn filter_replays_svo_reference_sequences_to_1e6() {
         let mut seed = Seed::from_prior(f32_hex(&seq["prior_depth"]), f32_hex(&seq["prior_sigma"]), &params)
             .unwrap_or_else(|| panic!("{name}: prior refused"));
         agree.seed(&format!("{name} initial"), &seed, &state(&seq["initial_state"]));
+        let config = FilterConfig { width: 1, height: 1, params };
+        let mut memory = vec![0.0f32; DepthFilter::memory_len(&config).expect("len")];
+        let mut image = DepthFilter::new(&config, &mut memory).expect("filter");
+        image.init_from_prior(&[f32_hex(&seq["prior_depth"])], &[f32_hex(&seq["prior_sigma"])]).expect("prior");
 
         for (i, step) in seq["steps"].as_array().expect("steps").iter().enumerate() {
             let at = format!("{name} step {i}");
@@ -157,6 +168,13 @@ fn filter_replays_svo_reference_sequences_to_1e6() {
                 assert_eq!(got, outcome, "{at}");
             }
             agree.seed(&at, &seed, &state(&step["state"]));
+            if outcome != "no_measurement" {
+                let m = Measurement::new(f32_hex(&step["inv_depth"]), f32_hex(&step["tau2"])).expect("measurement");
+                // The same step through the keyframe filter's storage.
+                let got = image.update_pixel(0, 0, m).expect("in image");
+                assert_eq!(got.is_ok(), outcome == "updated", "{at} (filter)");
+            }
+            assert_eq!(image.seed(0), Some(seed), "{at}: the 1x1 filter and the seed disagree");
             let status = status_name(seed.status(&params));
             assert_eq!(status, step["status"].as_str().expect("status"), "{at}");
             *statuses.entry(status.to_string()).or_default() += 1;

@@ -245,6 +245,16 @@ impl Measurement {
         Measurement::new(inv_depth, tau2).ok_or(MeasurementError::Degenerate)
     }
 
+    /// [`Self::from_triangulation`] for a triangulated point `x_ref` given in
+    /// keyframe camera coordinates (its own ray, its z as depth).
+    pub fn from_point(
+        x_ref: [f32; 3],
+        t_ref_cur: [f32; 3],
+        px_error_angle: f64,
+    ) -> Result<Measurement, MeasurementError> {
+        Measurement::from_triangulation(x_ref, x_ref[2], t_ref_cur, px_error_angle)
+    }
+
     pub fn inv_depth(&self) -> f32 {
         self.inv_depth
     }
@@ -256,6 +266,7 @@ impl Measurement {
 
 /// SVO's angular size of one pixel error: `2 atan(1 / (2 f))` for a focal
 /// length of `focal_px` pixels (chord of one pixel seen from the centre).
+/// SVO passes `|fx|` for a pinhole camera; so should callers.
 pub fn px_error_angle(focal_px: f32) -> f64 {
     2.0 * libm::atan(1.0 / (2.0 * focal_px as f64))
 }
@@ -770,7 +781,9 @@ mod tests {
         let mut memory = [0.0f32; 7 * W * H];
         let mut filter = ready(&mut memory);
         let before = filter.seed(5);
-        for (bad_depth, bad_sigma) in [(f32::NAN, 0.1), (0.0, 0.1), (-1.0, 0.1), (2.0, 0.0), (2.0, f32::INFINITY), (2.0, 1e-30)] {
+        for (bad_depth, bad_sigma) in
+            [(f32::NAN, 0.1), (0.0, 0.1), (-1.0, 0.1), (2.0, 0.0), (2.0, f32::INFINITY), (2.0, 1e-30)]
+        {
             let mut depth = [3.0f32; W * H];
             let mut sigma = [0.2f32; W * H];
             depth[7] = bad_depth;
@@ -796,7 +809,10 @@ mod tests {
         let t = [0.3, 0.0, 0.0];
         assert!(Measurement::from_triangulation(ray, 2.0, t, angle).is_ok());
         assert_eq!(Measurement::from_triangulation(ray, -2.0, t, angle), Err(MeasurementError::BehindCamera));
-        assert_eq!(Measurement::from_triangulation([0.0, 0.0, -1.0], 2.0, t, angle), Err(MeasurementError::BehindCamera));
+        assert_eq!(
+            Measurement::from_triangulation([0.0, 0.0, -1.0], 2.0, t, angle),
+            Err(MeasurementError::BehindCamera)
+        );
         assert_eq!(Measurement::from_triangulation(ray, 2.0, [0.0; 3], angle), Err(MeasurementError::NoBaseline));
         assert_eq!(Measurement::from_triangulation(ray, f32::NAN, t, angle), Err(MeasurementError::NonFinite));
         // Moving straight along the ray: no parallax, the triangle never closes.
@@ -805,7 +821,10 @@ mod tests {
             Err(MeasurementError::Degenerate)
         );
         // A point much farther than baseline / px_error_angle: also open.
-        assert_eq!(Measurement::from_triangulation(ray, 1e6, [0.01, 0.0, 0.0], angle), Err(MeasurementError::Degenerate));
+        assert_eq!(
+            Measurement::from_triangulation(ray, 1e6, [0.01, 0.0, 0.0], angle),
+            Err(MeasurementError::Degenerate)
+        );
     }
 
     #[test]
@@ -822,6 +841,17 @@ mod tests {
         let sd = (m.tau2() as f64).sqrt();
         assert!((sd / expected_sd - 1.0).abs() < 0.1, "sd {sd} vs {expected_sd}");
         assert_eq!(m.inv_depth(), 0.25);
+    }
+
+    #[test]
+    fn a_point_in_keyframe_coordinates_is_its_own_ray_and_depth() {
+        let angle = px_error_angle(200.0);
+        let t = [0.3, 0.05, 0.0];
+        let x = [0.4, -0.2, 2.0];
+        let from_ray = Measurement::from_triangulation([0.2, -0.1, 1.0], 2.0, t, angle);
+        assert_eq!(Measurement::from_point(x, t, angle), from_ray);
+        assert_eq!(from_ray.map(|m| m.inv_depth()), Ok(0.5));
+        assert_eq!(Measurement::from_point([0.1, 0.0, -2.0], t, angle), Err(MeasurementError::BehindCamera));
     }
 
     #[test]
