@@ -4,3 +4,5 @@
 //! can be used, tested and audited without the autodiff machinery.
 
 pub mod gemm;
+pub mod im2col;
+pub mod conv;

@@ -1,0 +1,371 @@
+//! 2-D convolution (dilation 1) as im2col + GEMM, forward and backward.
+//!
+//! Layouts are PyTorch's, row-major: `x[n, cin, h, w]`, `w[cout, cin, kh, kw]`,
+//! `b[cout]`, `y[n, cout, ho, wo]`. The batch loop is outermost: each image is
+//! expanded into the caller's column buffer (length [`conv2d_scratch_len`]) and
+//! multiplied, so scratch does not grow with `n`.
+//!
+//! Arithmetic (fixed, so results are the same bits everywhere):
+//! - forward: `y[co, p]` starts from `b[co]` (or 0) and accumulates
+//!   `w[co, k] * cols[k, p]` over `k` ascending in the GEMM (one `fmaf` each);
+//! - `dw += dy x cols^T` per image, images in order (GEMM accumulate);
+//! - `db[co] += dy[n, co, p]` sequentially over `n`, then `p`;
+//! - `dx += col2im(w^T x dy)` per image.
+//!
+//! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
+//! itself is the column matrix, and need no scratch.
+
+use super::gemm::{gemm, GemmError, MatRef};
+use super::im2col::{col2im, im2col, ConvGeom, Im2colError};
+
+/// A batched convolution: `n` images of geometry `geom` into `cout` channels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dParams {
+    /// Batch size.
+    pub n: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Per-image geometry (input channels, size, kernel, stride, padding).
+    pub geom: ConvGeom,
+}
+
+/// Why a convolution call was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvError {
+    /// The geometry is invalid (see [`Im2colError`]).
+    Geometry(Im2colError),
+    /// `n` or `cout` is zero, or a size product overflows.
+    ZeroSize,
+    /// `x`, `w`, `b`, `y` or a gradient slice does not have the implied length.
+    LengthMismatch,
+    /// The column scratch is shorter than [`conv2d_scratch_len`].
+    ScratchTooSmall,
+    /// The GEMM refused (its packing buffer is too small).
+    Gemm(GemmError),
+}
+
+impl From<Im2colError> for ConvError {
+    fn from(e: Im2colError) -> Self {
+        ConvError::Geometry(e)
+    }
+}
+
+impl From<GemmError> for ConvError {
+    fn from(e: GemmError) -> Self {
+        ConvError::Gemm(e)
+    }
+}
+
+impl Conv2dParams {
+    /// Checks the parameters; the length helpers below assume it passed.
+    pub fn check(&self) -> Result<(), ConvError> {
+        self.geom.check()?;
+        if self.n == 0 || self.cout == 0 {
+            return Err(ConvError::ZeroSize);
+        }
+        let x = self.n.checked_mul(self.geom.input_len());
+        let y = self.n.checked_mul(self.cout).and_then(|v| v.checked_mul(self.geom.col_cols()));
+        let w = self.cout.checked_mul(self.geom.col_rows());
+        match (x, y, w) {
+            (Some(_), Some(_), Some(_)) => Ok(()),
+            _ => Err(ConvError::ZeroSize),
+        }
+    }
+    /// f32 elements of `x`: `n * cin * h * w`.
+    pub fn x_len(&self) -> usize {
+        self.n * self.geom.input_len()
+    }
+    /// f32 elements of `w`: `cout * cin * kh * kw`.
+    pub fn w_len(&self) -> usize {
+        self.cout * self.geom.col_rows()
+    }
+    /// f32 elements of `y`: `n * cout * out_h * out_w`.
+    pub fn y_len(&self) -> usize {
+        self.n * self.cout * self.geom.col_cols()
+    }
+}
+
+/// f32 elements of column scratch that [`conv2d_forward`] and [`conv2d_backward`]
+/// need: one image's column matrix, or 0 for a pointwise convolution.
+pub fn conv2d_scratch_len(p: &Conv2dParams) -> usize {
+    if p.geom.is_pointwise() {
+        0
+    } else {
+        p.geom.cols_len()
+    }
+}
+
+fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32]) -> Result<(), ConvError> {
+    p.check()?;
+    if x.len() != p.x_len() || w.len() != p.w_len() {
+        return Err(ConvError::LengthMismatch);
+    }
+    if scratch.len() < conv2d_scratch_len(p) {
+        return Err(ConvError::ScratchTooSmall);
+    }
+    Ok(())
+}
+
+/// `y = conv(x, w) [+ b]`, overwriting `y`.
+///
+/// Requires `x.len() == n*cin*h*w`, `w.len() == cout*cin*kh*kw`, `b` (if any)
+/// of length `cout`, `y.len() == n*cout*ho*wo`, `scratch.len() >=
+/// conv2d_scratch_len`, and `pack.len() >= gemm::PACK_LEN`. On error nothing
+/// meaningful is written.
+pub fn conv2d_forward(
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    y: &mut [f32],
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    check_lengths(p, x, w, scratch)?;
+    if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
+        return Err(ConvError::LengthMismatch);
+    }
+    let g = &p.geom;
+    let (k, hw) = (g.col_rows(), g.col_cols());
+    let wm = MatRef::row_major(w, p.cout, k);
+    for (xn, yn) in x.chunks_exact(g.input_len()).zip(y.chunks_exact_mut(p.cout * hw)) {
+        let cols: &[f32] = if g.is_pointwise() {
+            xn
+        } else {
+            let c = &mut scratch[..g.cols_len()];
+            im2col(g, xn, c)?;
+            c
+        };
+        match b {
+            Some(b) => {
+                for (row, &bias) in yn.chunks_exact_mut(hw).zip(b) {
+                    row.fill(bias);
+                }
+            }
+            None => yn.fill(0.0),
+        }
+        gemm(wm, MatRef::row_major(cols, k, hw), yn, hw, true, pack)?;
+    }
+    Ok(())
+}
+
+/// Adds the gradients of `L` to `dx`, `dw`, `db` given `dy = dL/dy` (each is
+/// optional: pass `None` for what is not needed; each present one is
+/// *accumulated into*, so zero it first for a plain gradient).
+///
+/// Requires the lengths of [`conv2d_forward`], with `dy` of `y`'s length, `dx`
+/// of `x`'s, `dw` of `w`'s and `db` of `cout`. The column scratch is reused:
+/// first for `x`'s columns (for `dw`), then for `w^T dy` (for `dx`).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_backward(
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    mut dx: Option<&mut [f32]>,
+    mut dw: Option<&mut [f32]>,
+    db: Option<&mut [f32]>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    check_lengths(p, x, w, scratch)?;
+    if dy.len() != p.y_len()
+        || dx.as_ref().is_some_and(|d| d.len() != p.x_len())
+        || dw.as_ref().is_some_and(|d| d.len() != p.w_len())
+        || db.as_ref().is_some_and(|d| d.len() != p.cout)
+    {
+        return Err(ConvError::LengthMismatch);
+    }
+    let g = &p.geom;
+    let (k, hw, il) = (g.col_rows(), g.col_cols(), g.input_len());
+    if let Some(db) = db {
+        for (co, acc) in db.iter_mut().enumerate() {
+            let mut s = *acc;
+            for img in dy.chunks_exact(p.cout * hw) {
+                for &v in &img[co * hw..(co + 1) * hw] {
+                    s += v;
+                }
+            }
+            *acc = s;
+        }
+    }
+    let wt = MatRef::row_major(w, p.cout, k).t();
+    for (i, dyn_) in dy.chunks_exact(p.cout * hw).enumerate() {
+        let xn = &x[i * il..(i + 1) * il];
+        let dym = MatRef::row_major(dyn_, p.cout, hw);
+        if let Some(dw) = dw.as_deref_mut() {
+            let cols: &[f32] = if g.is_pointwise() {
+                xn
+            } else {
+                let c = &mut scratch[..g.cols_len()];
+                im2col(g, xn, c)?;
+                c
+            };
+            gemm(dym, MatRef::row_major(cols, k, hw).t(), dw, k, true, pack)?;
+        }
+        if let Some(dx) = dx.as_deref_mut() {
+            let dxn = &mut dx[i * il..(i + 1) * il];
+            if g.is_pointwise() {
+                gemm(wt, dym, dxn, hw, true, pack)?;
+            } else {
+                let c = &mut scratch[..g.cols_len()];
+                gemm(wt, dym, c, hw, false, pack)?;
+                col2im(g, c, dxn)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::super::gemm::PACK_LEN;
+    use super::super::im2col::testutil::*;
+    use super::super::im2col::Padding;
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// Direct convolution in f64 over an explicitly padded input (independent of im2col).
+    fn naive(p: &Conv2dParams, x: &[f64], w: &[f64], b: Option<&[f64]>) -> Vec<f64> {
+        let g = &p.geom;
+        let (ho, wo) = (g.out_h(), g.out_w());
+        let pad = g.pad as i64;
+        let at = |n: usize, c: usize, y: i64, xx: i64| -> f64 {
+            let (h, w) = (g.h as i64, g.w as i64);
+            let (mut sy, mut sx) = (y - pad, xx - pad);
+            if g.padding == Padding::Reflect {
+                if sy < 0 {
+                    sy = -sy;
+                }
+                if sy >= h {
+                    sy = 2 * h - 2 - sy;
+                }
+                if sx < 0 {
+                    sx = -sx;
+                }
+                if sx >= w {
+                    sx = 2 * w - 2 - sx;
+                }
+            } else if sy < 0 || sy >= h || sx < 0 || sx >= w {
+                return 0.0;
+            }
+            x[((n * g.cin + c) * g.h + sy as usize) * g.w + sx as usize]
+        };
+        let mut y = vec![0.0; p.y_len()];
+        for n in 0..p.n {
+            for co in 0..p.cout {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut s = b.map_or(0.0, |b| b[co]);
+                        for c in 0..g.cin {
+                            for ki in 0..g.kh {
+                                for kj in 0..g.kw {
+                                    let wv = w[((co * g.cin + c) * g.kh + ki) * g.kw + kj];
+                                    s += wv * at(n, c, (oy * g.stride + ki) as i64, (ox * g.stride + kj) as i64);
+                                }
+                            }
+                        }
+                        y[((n * p.cout + co) * ho + oy) * wo + ox] = s;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn params(n: usize, cin: usize, cout: usize, h: usize, w: usize, k: usize, stride: usize, pad: usize, padding: Padding) -> Conv2dParams {
+        Conv2dParams { n, cout, geom: ConvGeom { cin, h, w, kh: k, kw: k, stride, pad, padding } }
+    }
+
+    fn cases() -> Vec<(Conv2dParams, bool)> {
+        vec![
+            (params(2, 2, 3, 5, 7, 3, 1, 1, Padding::Zeros), true),
+            (params(1, 2, 3, 7, 9, 3, 2, 1, Padding::Zeros), true),
+            (params(1, 2, 2, 9, 11, 7, 2, 3, Padding::Zeros), true),
+            (params(2, 3, 2, 5, 7, 1, 1, 0, Padding::Zeros), true),
+            (params(1, 2, 3, 5, 7, 3, 1, 1, Padding::Reflect), true),
+            (params(1, 2, 2, 7, 9, 3, 2, 1, Padding::Reflect), false),
+            (params(1, 1, 2, 7, 9, 5, 1, 2, Padding::Zeros), false),
+            (params(1, 1, 2, 9, 11, 7, 2, 3, Padding::Reflect), true),
+        ]
+    }
+
+    #[test]
+    fn forward_matches_direct_convolution() {
+        for (i, (p, bias)) in cases().into_iter().enumerate() {
+            let x = random(p.x_len(), 100 + i as u64, -1.0, 1.0);
+            let w = random(p.w_len(), 200 + i as u64, -0.5, 0.5);
+            let b = random(p.cout, 300 + i as u64, -0.5, 0.5);
+            let mut y = vec![f32::NAN; p.y_len()];
+            let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
+            let mut pack = vec![0.0; PACK_LEN];
+            conv2d_forward(&p, &x, &w, bias.then_some(&b[..]), &mut y, &mut scratch, &mut pack).unwrap();
+            let wb = wide(&b);
+            let want = naive(&p, &wide(&x), &wide(&w), bias.then_some(&wb[..]));
+            assert_close(&std::format!("case {i} {p:?}"), &y, &want, 1e-5, 1e-5);
+        }
+    }
+
+    #[test]
+    fn backward_matches_f64_central_differences() {
+        for (i, (p, bias)) in cases().into_iter().enumerate() {
+            let x = random(p.x_len(), 400 + i as u64, -1.0, 1.0);
+            let w = random(p.w_len(), 500 + i as u64, -0.5, 0.5);
+            let b = random(p.cout, 600 + i as u64, -0.5, 0.5);
+            let g = random(p.y_len(), 700 + i as u64, -1.0, 1.0);
+            let (xd, wd, bd, gd) = (wide(&x), wide(&w), wide(&b), wide(&g));
+            // Gradients start from a nonzero value to check that they accumulate.
+            let mut dx = vec![0.25; p.x_len()];
+            let mut dw = vec![0.25; p.w_len()];
+            let mut db = vec![0.25; p.cout];
+            let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
+            let mut pack = vec![0.0; PACK_LEN];
+            conv2d_backward(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw), bias.then_some(&mut db[..]), &mut scratch, &mut pack).unwrap();
+            let bo = bias.then_some(&bd[..]);
+            let shift = |v: Vec<f64>| v.into_iter().map(|d| d + 0.25).collect::<Vec<_>>();
+            let fx = central_diff(&xd, 1e-3, |xv| dot(&naive(&p, xv, &wd, bo), &gd));
+            assert_close(&std::format!("dx case {i}"), &dx, &shift(fx), 1e-4, 1e-4);
+            let fw = central_diff(&wd, 1e-3, |wv| dot(&naive(&p, &xd, wv, bo), &gd));
+            assert_close(&std::format!("dw case {i}"), &dw, &shift(fw), 1e-4, 1e-4);
+            if bias {
+                let fb = central_diff(&bd, 1e-3, |bv| dot(&naive(&p, &xd, &wd, Some(bv)), &gd));
+                assert_close(&std::format!("db case {i}"), &db, &shift(fb), 1e-4, 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn backward_computes_only_what_is_asked() {
+        let (p, _) = cases()[1];
+        let x = random(p.x_len(), 1, -1.0, 1.0);
+        let w = random(p.w_len(), 2, -1.0, 1.0);
+        let g = random(p.y_len(), 3, -1.0, 1.0);
+        let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
+        let mut pack = vec![0.0; PACK_LEN];
+        let mut dw_only = vec![0.0; p.w_len()];
+        conv2d_backward(&p, &x, &w, &g, None, Some(&mut dw_only), None, &mut scratch, &mut pack).unwrap();
+        let mut dw_all = vec![0.0; p.w_len()];
+        let mut dx = vec![0.0; p.x_len()];
+        conv2d_backward(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw_all), None, &mut scratch, &mut pack).unwrap();
+        assert_eq!(dw_only, dw_all);
+    }
+
+    #[test]
+    fn bad_lengths_and_scratch_are_errors() {
+        let (p, _) = cases()[0];
+        let x = vec![0.0; p.x_len()];
+        let w = vec![0.0; p.w_len()];
+        let mut y = vec![0.0; p.y_len()];
+        let mut small = vec![0.0; conv2d_scratch_len(&p) - 1];
+        let mut ok = vec![0.0; conv2d_scratch_len(&p)];
+        let mut pack = vec![0.0; PACK_LEN];
+        assert_eq!(conv2d_forward(&p, &x, &w, None, &mut y, &mut small, &mut pack), Err(ConvError::ScratchTooSmall));
+        assert_eq!(conv2d_forward(&p, &x[1..], &w, None, &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
+        assert_eq!(conv2d_forward(&p, &x, &w, Some(&[0.0]), &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
+        let bad = Conv2dParams { n: 0, ..p };
+        assert_eq!(conv2d_forward(&bad, &[], &w, None, &mut [], &mut ok, &mut pack), Err(ConvError::ZeroSize));
+    }
+}
