@@ -6,3 +6,5 @@
 pub mod gemm;
 pub mod im2col;
 pub mod conv;
+pub mod pool;
+pub mod resize;
