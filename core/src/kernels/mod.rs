@@ -8,3 +8,4 @@ pub mod im2col;
 pub mod conv;
 pub mod pool;
 pub mod resize;
+pub mod norm;
