@@ -9,3 +9,4 @@ pub mod conv;
 pub mod pool;
 pub mod resize;
 pub mod norm;
+pub mod sample;
