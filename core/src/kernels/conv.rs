@@ -57,7 +57,7 @@ impl From<GemmError> for ConvError {
 }
 
 impl Conv2dParams {
-    /// Checks the parameters; the length helpers below assume it passed.
+    /// Checks the parameters; the length helpers below saturate, and are exact once this passed.
     pub fn check(&self) -> Result<(), ConvError> {
         self.geom.check()?;
         if self.n == 0 || self.cout == 0 {
@@ -73,15 +73,15 @@ impl Conv2dParams {
     }
     /// f32 elements of `x`: `n * cin * h * w`.
     pub fn x_len(&self) -> usize {
-        self.n * self.geom.input_len()
+        self.n.saturating_mul(self.geom.input_len())
     }
     /// f32 elements of `w`: `cout * cin * kh * kw`.
     pub fn w_len(&self) -> usize {
-        self.cout * self.geom.col_rows()
+        self.cout.saturating_mul(self.geom.col_rows())
     }
     /// f32 elements of `y`: `n * cout * out_h * out_w`.
     pub fn y_len(&self) -> usize {
-        self.n * self.cout * self.geom.col_cols()
+        self.n.saturating_mul(self.cout).saturating_mul(self.geom.col_cols())
     }
 }
 

@@ -62,7 +62,8 @@ pub enum Im2colError {
 }
 
 impl ConvGeom {
-    /// Checks the geometry; every other method assumes it passed.
+    /// Checks the geometry. The size helpers below saturate instead of
+    /// overflowing, and are exact once this passed.
     pub fn check(&self) -> Result<(), Im2colError> {
         if self.cin == 0 || self.h == 0 || self.w == 0 || self.kh == 0 || self.kw == 0 || self.stride == 0 {
             return Err(Im2colError::ZeroSize);
@@ -85,27 +86,27 @@ impl ConvGeom {
     }
     /// Output height `(h + 2 pad - kh) / stride + 1` (floor).
     pub fn out_h(&self) -> usize {
-        (self.h + 2 * self.pad).saturating_sub(self.kh) / self.stride.max(1) + 1
+        self.pad.saturating_mul(2).saturating_add(self.h).saturating_sub(self.kh) / self.stride.max(1) + 1
     }
     /// Output width `(w + 2 pad - kw) / stride + 1` (floor).
     pub fn out_w(&self) -> usize {
-        (self.w + 2 * self.pad).saturating_sub(self.kw) / self.stride.max(1) + 1
+        self.pad.saturating_mul(2).saturating_add(self.w).saturating_sub(self.kw) / self.stride.max(1) + 1
     }
     /// Rows of the column matrix: `cin * kh * kw` (the GEMM's k).
     pub fn col_rows(&self) -> usize {
-        self.cin * self.kh * self.kw
+        self.cin.saturating_mul(self.kh).saturating_mul(self.kw)
     }
     /// Columns of the column matrix: `out_h * out_w` (the GEMM's n).
     pub fn col_cols(&self) -> usize {
-        self.out_h() * self.out_w()
+        self.out_h().saturating_mul(self.out_w())
     }
     /// f32 elements of the column matrix.
     pub fn cols_len(&self) -> usize {
-        self.col_rows() * self.col_cols()
+        self.col_rows().saturating_mul(self.col_cols())
     }
     /// f32 elements of one input image `cin * h * w`.
     pub fn input_len(&self) -> usize {
-        self.cin * self.h * self.w
+        self.cin.saturating_mul(self.h).saturating_mul(self.w)
     }
     /// True when the column matrix equals the input (1x1 kernel, stride 1, no padding),
     /// so callers may skip im2col and use the input directly.

@@ -10,3 +10,4 @@ pub mod pool;
 pub mod resize;
 pub mod norm;
 pub mod sample;
+pub mod corr;
