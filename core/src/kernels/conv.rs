@@ -218,6 +218,8 @@ pub fn conv2d_backward(
 }
 
 #[cfg(test)]
+// The packing buffer is a Vec on purpose: PACK_LEN may grow past what fits on a stack.
+#[allow(clippy::useless_vec)]
 mod tests {
     extern crate std;
     use super::super::gemm::PACK_LEN;

@@ -330,7 +330,7 @@ mod tests {
         let frac = random(2 * p.n * q, seed + 1, 0.1, 0.9);
         (0..2 * p.n * q)
             .map(|i| {
-                let size = if (i / q) % 2 == 0 { p.w } else { p.h } as f32;
+                let size = [p.w, p.h][(i / q) % 2] as f32;
                 libm::floorf(int[i] * (size + 3.0)) - 2.0 + frac[i]
             })
             .collect()
