@@ -15,6 +15,9 @@
 //!   `l * (2r+1)^2 + a * (2r+1) + b` holds offset `dx = a - r`, `dy = b - r`:
 //!   RAFT stacks `meshgrid(dy, dx)` as `(x, y)` offsets, so the FIRST window
 //!   index runs over x (x-offset major).
+//!   All samples of a window share the centre's bilinear weights (computed
+//!   once from `x / 2^l`), which equals sampling at `x / 2^l + dx` up to the
+//!   f32 rounding of that sum, and is several times faster.
 //!
 //! A level that is 1 pixel high or wide: RAFT normalises by `W - 1 = 0` there
 //! and gets NaN. Here sampling is done in pixel coordinates, so such a level
@@ -26,7 +29,6 @@
 
 use super::gemm::{gemm, GemmError, MatRef};
 use super::pool::{avg_pool2_backward, avg_pool2_forward, Planes};
-use super::sample::{SamplePadding, Taps};
 
 /// Why a correlation call was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -314,27 +316,128 @@ fn level_scale(l: usize) -> f32 {
     libm::ldexpf(1.0, -(l.min(126) as i32))
 }
 
+/// Centres farther than this from the origin read only zero padding.
+const FAR: f32 = (1u32 << 30) as f32;
+
+/// The `(2r+1)^2` bilinear window around one centre in one `h x w` plane.
+///
+/// All samples of a window share the centre's weights: sample `(a, b)` reads
+/// the 2x2 taps at column `floor(cx) + a - r (+1)` and row `floor(cy) + b - r
+/// (+1)` with weights `wx = ((x0 + 1) - cx, cx - x0)` and likewise `wy`. This
+/// is RAFT's sampling at `cx + dx` (integer `dx`), except that the
+/// fractional part is not re-rounded per sample.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    /// Column of tap 0 of sample `a = 0`: `floor(cx) - r`.
+    x0: i64,
+    /// Row of tap 0 of sample `b = 0`: `floor(cy) - r`.
+    y0: i64,
+    wx: [f32; 2],
+    wy: [f32; 2],
+    /// Centre is NaN: every sample is NaN.
+    nan: bool,
+    /// Centre is infinite or beyond [`FAR`]: every sample reads zero padding.
+    far: bool,
+    h: i64,
+    w: i64,
+}
+
+impl Window {
+    fn new(h: usize, w: usize, cx: f32, cy: f32, radius: usize) -> Window {
+        let (fx, fy) = (libm::floorf(cx), libm::floorf(cy));
+        let nan = cx.is_nan() || cy.is_nan();
+        let far = !nan && !(fx.abs() < FAR && fy.abs() < FAR);
+        let (x0, y0) = if nan || far { (0, 0) } else { (fx as i64 - radius as i64, fy as i64 - radius as i64) };
+        Window { x0, y0, wx: [(fx + 1.0) - cx, cx - fx], wy: [(fy + 1.0) - cy, cy - fy], nan, far, h: h as i64, w: w as i64 }
+    }
+
+    /// Flat index of tap `(i, j)` (row, column offset 0/1) of sample `(a, b)`, if inside the plane.
+    fn at(&self, a: usize, b: usize, i: usize, j: usize) -> Option<usize> {
+        let c = self.x0 + (a + j) as i64;
+        let r = self.y0 + (b + i) as i64;
+        if (0..self.w).contains(&c) && (0..self.h).contains(&r) {
+            Some((r * self.w + c) as usize)
+        } else {
+            None
+        }
+    }
+
+    /// The bilinear value of sample `(a, b)`; taps in the order nw, ne, sw, se.
+    fn sample(&self, plane: &[f32], a: usize, b: usize) -> f32 {
+        if self.nan {
+            return f32::NAN;
+        }
+        if self.far {
+            return 0.0;
+        }
+        let mut acc = 0.0;
+        for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            if let Some(v) = self.at(a, b, i, j).and_then(|t| plane.get(t)) {
+                acc += *v * (self.wx[j] * self.wy[i]);
+            }
+        }
+        acc
+    }
+
+    /// Scatters `g` of sample `(a, b)` into `dplane` and returns its
+    /// `(d/dcx, d/dcy) * g` (the formulas of [`super::sample`]).
+    fn backward(&self, plane: &[f32], dplane: Option<&mut [f32]>, a: usize, b: usize, g: f32) -> (f32, f32) {
+        if self.nan {
+            return (f32::NAN, f32::NAN);
+        }
+        if self.far {
+            return (0.0, 0.0);
+        }
+        if let Some(d) = dplane {
+            for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                if let Some(v) = self.at(a, b, i, j).and_then(|t| d.get_mut(t)) {
+                    *v += (self.wx[j] * self.wy[i]) * g;
+                }
+            }
+        }
+        let v = |i: usize, j: usize| self.at(a, b, i, j).and_then(|t| plane.get(t).copied());
+        let (mut gx, mut gy) = (0.0, 0.0);
+        if let Some(v00) = v(0, 0) {
+            gx -= v00 * self.wy[0] * g;
+            gy -= v00 * self.wx[0] * g;
+        }
+        if let Some(v01) = v(0, 1) {
+            gx += v01 * self.wy[0] * g;
+            gy -= v01 * self.wx[1] * g;
+        }
+        if let Some(v10) = v(1, 0) {
+            gx -= v10 * self.wy[1] * g;
+            gy += v10 * self.wx[0] * g;
+        }
+        if let Some(v11) = v(1, 1) {
+            gx += v11 * self.wy[1] * g;
+            gy += v11 * self.wx[1] * g;
+        }
+        (gx, gy)
+    }
+}
+
 /// Samples the windows: `out[l*(2r+1)^2 + a*(2r+1) + b, p]` = plane `p` of level
 /// `l` at `(x_p / 2^l + a - r, y_p / 2^l + b - r)`, zero padding, for
 /// `coords[2, planes]` (row 0 = x, row 1 = y) and `out[channels, planes]`.
+/// A NaN coordinate gives NaN samples.
 pub fn corr_lookup_forward(lk: &CorrLookup, pyr: &[f32], coords: &[f32], out: &mut [f32]) -> Result<(), CorrError> {
     let (cl, ol) = lk.lengths()?;
     let py = &lk.pyramid;
     if pyr.len() != py.len() || coords.len() != cl || out.len() != ol {
         return Err(CorrError::LengthMismatch);
     }
-    let (n, k, r) = (py.planes, lk.side(), lk.radius as f32);
+    let (n, k) = (py.planes, lk.side());
     let (xs, ys) = coords.split_at(n);
     for l in 0..py.levels {
         let (h, w) = py.level_size(l);
         let level = &pyr[py.level_offset(l)..py.level_offset(l) + py.level_len(l)];
         let scale = level_scale(l);
         for (p, (plane, (&x, &y))) in level.chunks_exact(h * w).zip(xs.iter().zip(ys)).enumerate() {
-            let (cx, cy) = (x * scale, y * scale);
+            let win = Window::new(h, w, x * scale, y * scale, lk.radius);
             for a in 0..k {
                 for b in 0..k {
-                    let t = Taps::new(h, w, cx + (a as f32 - r), cy + (b as f32 - r), SamplePadding::Zeros);
-                    out[((l * k + a) * k + b) * n + p] = t.sample(plane);
+                    out[((l * k + a) * k + b) * n + p] = win.sample(plane, a, b);
                 }
             }
         }
@@ -364,28 +467,23 @@ pub fn corr_lookup_backward(
     {
         return Err(CorrError::LengthMismatch);
     }
-    let (n, k, r) = (py.planes, lk.side(), lk.radius as f32);
+    let (n, k) = (py.planes, lk.side());
     for l in 0..py.levels {
         let (h, w) = py.level_size(l);
-        let (off, len) = (py.level_offset(l), py.level_len(l));
+        let off = py.level_offset(l);
         let scale = level_scale(l);
         for p in 0..n {
-            let plane = &pyr[off + p * h * w..off + (p + 1) * h * w];
-            let (cx, cy) = (coords[p] * scale, coords[n + p] * scale);
+            let span = off + p * h * w..off + (p + 1) * h * w;
+            let plane = &pyr[span.clone()];
+            let win = Window::new(h, w, coords[p] * scale, coords[n + p] * scale, lk.radius);
             let (mut gx, mut gy) = (0.0, 0.0);
             for a in 0..k {
                 for b in 0..k {
                     let g = dout[((l * k + a) * k + b) * n + p];
-                    let t = Taps::new(h, w, cx + (a as f32 - r), cy + (b as f32 - r), SamplePadding::Zeros);
-                    if let Some(d) = dpyr.as_deref_mut() {
-                        t.scatter(&mut d[off..off + len][p * h * w..(p + 1) * h * w], g);
-                    }
-                    if dcoords.is_some() {
-                        let (ux, uy) = t.coord_grad(plane, g);
-                        let (ux, uy) = t.finish_coord_grad(ux, uy);
-                        gx += ux;
-                        gy += uy;
-                    }
+                    let dplane = dpyr.as_deref_mut().map(|d| &mut d[span.clone()]);
+                    let (ux, uy) = win.backward(plane, dplane, a, b, g);
+                    gx += ux;
+                    gy += uy;
                 }
             }
             if let Some(d) = dcoords.as_deref_mut() {

@@ -233,8 +233,14 @@ pub fn col2im(g: &ConvGeom, cols: &[f32], dx: &mut [f32]) -> Result<(), Im2colEr
                     }
                     if hi > lo {
                         let first = lo * g.stride + kj - g.pad;
-                        for (d, v) in line[first..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
-                            *d += *v;
+                        if g.stride == 1 {
+                            for (d, v) in line[first..first + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                                *d += *v;
+                            }
+                        } else {
+                            for (d, v) in line[first..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
+                                *d += *v;
+                            }
                         }
                     }
                     for (ox, v) in src.iter().enumerate().skip(hi) {

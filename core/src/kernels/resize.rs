@@ -69,7 +69,8 @@ impl AxisMap {
             }
         };
         let last = self.input - 1;
-        let i0 = (libm::floorf(s) as usize).min(last);
+        // `s >= 0` here, so truncation is floor (and a cast saturates, never panics).
+        let i0 = (s as usize).min(last);
         let l1 = (s - i0 as f32).clamp(0.0, 1.0);
         Tap { i0, i1: if i0 < last { i0 + 1 } else { i0 }, l0: 1.0 - l1, l1 }
     }

@@ -33,20 +33,22 @@ pub enum SamplePadding {
     Zeros,
 }
 
-/// The four taps of one bilinear lookup in a `h x w` plane.
+/// The four taps of one bilinear lookup in a `h x w` plane, resolved once per
+/// coordinate and reused for every channel.
 #[derive(Clone, Copy, Debug)]
 pub struct Taps {
-    /// Column of tap 0/1, `None` when outside the plane.
-    ix: [Option<usize>; 2],
-    /// Row of tap 0/1, `None` when outside the plane.
-    iy: [Option<usize>; 2],
-    wx: [f32; 2],
-    wy: [f32; 2],
+    /// Flat plane index of the nw, ne, sw, se taps, `None` when outside the plane.
+    idx: [Option<usize>; 4],
+    /// Their weights `wx * wy`.
+    wgt: [f32; 4],
+    /// Per tap, the factor of `v * g` in `d out / d x`: `-wy0, wy0, -wy1, wy1`.
+    dx: [f32; 4],
+    /// Per tap, the factor of `v * g` in `d out / d y`: `-wx0, -wx1, wx0, wx1`.
+    dy: [f32; 4],
     /// d(clipped x)/dx and d(clipped y)/dy (0 or 1).
     clip_gx: f32,
     clip_gy: f32,
     nan: bool,
-    w: usize,
 }
 
 fn clip(v: f32, n: usize, padding: SamplePadding) -> (f32, f32) {
@@ -81,22 +83,21 @@ impl Taps {
         let (cy, clip_gy) = clip(y, h.max(1), padding);
         let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
         let (x1, y1) = (x0 + 1.0, y0 + 1.0);
+        let (ix, iy) = ([index(x0, w), index(x1, w)], [index(y0, h), index(y1, h)]);
+        let (wx, wy) = ([x1 - cx, cx - x0], [y1 - cy, cy - y0]);
+        let flat = |r: Option<usize>, c: Option<usize>| match (r, c) {
+            (Some(r), Some(c)) => Some(r * w + c),
+            _ => None,
+        };
         Taps {
-            ix: [index(x0, w), index(x1, w)],
-            iy: [index(y0, h), index(y1, h)],
-            wx: [x1 - cx, cx - x0],
-            wy: [y1 - cy, cy - y0],
+            idx: [flat(iy[0], ix[0]), flat(iy[0], ix[1]), flat(iy[1], ix[0]), flat(iy[1], ix[1])],
+            wgt: [wx[0] * wy[0], wx[1] * wy[0], wx[0] * wy[1], wx[1] * wy[1]],
+            dx: [-wy[0], wy[0], -wy[1], wy[1]],
+            dy: [-wx[0], -wx[1], wx[0], wx[1]],
             clip_gx,
             clip_gy,
             nan,
-            w,
         }
-    }
-
-    /// Flat plane index and weight of tap `(a, b)` (`a` = row 0/1, `b` = column 0/1).
-    fn tap(&self, a: usize, b: usize) -> Option<(usize, f32)> {
-        let (Some(r), Some(c)) = (self.iy[a], self.ix[b]) else { return None };
-        Some((r * self.w + c, self.wx[b] * self.wy[a]))
     }
 
     /// The bilinear value in `plane` (row-major `h x w`; a short plane reads 0 past its end).
@@ -105,53 +106,37 @@ impl Taps {
             return f32::NAN;
         }
         let mut acc = 0.0;
-        for (a, b) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-            if let Some((i, wgt)) = self.tap(a, b) {
-                acc += plane.get(i).copied().unwrap_or(0.0) * wgt;
+        for (i, wgt) in self.idx.iter().zip(self.wgt) {
+            if let Some(v) = i.and_then(|i| plane.get(i)) {
+                acc += *v * wgt;
             }
         }
         acc
     }
 
-    /// Adds `g * weight` to the taps of `dplane` (nothing for a NaN coordinate).
+    /// Adds `weight * g` to the taps of `dplane` (nothing for a NaN coordinate).
     pub fn scatter(&self, dplane: &mut [f32], g: f32) {
         if self.nan {
             return;
         }
-        for (a, b) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-            if let Some((i, wgt)) = self.tap(a, b) {
-                if let Some(d) = dplane.get_mut(i) {
-                    *d += wgt * g;
-                }
+        for (i, wgt) in self.idx.iter().zip(self.wgt) {
+            if let Some(d) = i.and_then(|i| dplane.get_mut(i)) {
+                *d += wgt * g;
             }
         }
     }
 
     /// `(d out / d x, d out / d y) * g` for one plane, before the clip gradient
     /// (sum these over channels, then call [`Taps::finish_coord_grad`]).
+    /// Only taps inside the plane contribute (as PyTorch's bounds checks), so an
+    /// infinite coordinate under zero padding gets 0, not `0 * inf`.
     pub fn coord_grad(&self, plane: &[f32], g: f32) -> (f32, f32) {
-        let v = |a: usize, b: usize| match (self.iy[a], self.ix[b]) {
-            (Some(r), Some(c)) => plane.get(r * self.w + c).copied(),
-            _ => None,
-        };
-        // Only taps inside the plane contribute (as PyTorch's bounds checks), so an
-        // infinite coordinate under zero padding gets 0, not 0 * inf.
         let (mut gx, mut gy) = (0.0, 0.0);
-        if let Some(v00) = v(0, 0) {
-            gx -= v00 * self.wy[0] * g;
-            gy -= v00 * self.wx[0] * g;
-        }
-        if let Some(v01) = v(0, 1) {
-            gx += v01 * self.wy[0] * g;
-            gy -= v01 * self.wx[1] * g;
-        }
-        if let Some(v10) = v(1, 0) {
-            gx -= v10 * self.wy[1] * g;
-            gy += v10 * self.wx[0] * g;
-        }
-        if let Some(v11) = v(1, 1) {
-            gx += v11 * self.wy[1] * g;
-            gy += v11 * self.wx[1] * g;
+        for t in 0..4 {
+            if let Some(v) = self.idx[t].and_then(|i| plane.get(i)) {
+                gx += *v * self.dx[t] * g;
+                gy += *v * self.dy[t] * g;
+            }
         }
         (gx, gy)
     }
