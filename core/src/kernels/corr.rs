@@ -26,6 +26,12 @@
 //! padding as everywhere else), and gradients follow the same formulas.
 //!
 //! Backward functions accumulate into their gradient slices.
+//!
+//! Use (RAFT's `CorrBlock(f1, f2, L, r)(coords)`): [`corr_block_forward`] into a
+//! pyramid buffer of [`CorrPyramid::len`], then [`corr_lookup_forward`]. Backward:
+//! [`corr_lookup_backward`] into a zeroed `dpyr` (and `dcoords`), then
+//! [`corr_block_backward`] on that `dpyr` into `df1`, `df2` (scratch of
+//! [`corr_volume_scratch_len`]).
 
 use super::gemm::{gemm, GemmError, MatRef};
 use super::pool::{avg_pool2_backward, avg_pool2_forward, Planes};
@@ -346,7 +352,7 @@ impl Window {
     fn new(h: usize, w: usize, cx: f32, cy: f32, radius: usize) -> Window {
         let (fx, fy) = (libm::floorf(cx), libm::floorf(cy));
         let nan = cx.is_nan() || cy.is_nan();
-        let far = !nan && !(fx.abs() < FAR && fy.abs() < FAR);
+        let far = !nan && (fx.abs() >= FAR || fy.abs() >= FAR);
         let (x0, y0) = if nan || far { (0, 0) } else { (fx as i64 - radius as i64, fy as i64 - radius as i64) };
         Window { x0, y0, wx: [(fx + 1.0) - cx, cx - fx], wy: [(fy + 1.0) - cy, cy - fy], nan, far, h: h as i64, w: w as i64 }
     }
@@ -666,6 +672,27 @@ mod tests {
             corr_lookup_forward(&lk, &[1.0], &[x, 0.0], &mut out).unwrap();
             assert_eq!(out[0], want, "x = {x}");
         }
+    }
+
+    #[test]
+    fn far_and_nan_centres() {
+        let py = CorrPyramid { planes: 1, h: 3, w: 3, levels: 1 };
+        let lk = CorrLookup { pyramid: py, radius: 1 };
+        let plane = [1.0f32; 9];
+        let mut out = [0.0f32; 9];
+        for far in [f32::INFINITY, -1e30, 3e9] {
+            corr_lookup_forward(&lk, &plane, &[far, 1.0], &mut out).unwrap();
+            assert_eq!(out, [0.0; 9], "centre x = {far}");
+            let (mut dp, mut dc) = ([0.0f32; 9], [0.0f32; 2]);
+            corr_lookup_backward(&lk, &plane, &[far, 1.0], &[1.0; 9], Some(&mut dp), Some(&mut dc)).unwrap();
+            assert_eq!((dp, dc), ([0.0; 9], [0.0; 2]));
+        }
+        corr_lookup_forward(&lk, &plane, &[1.0, f32::NAN], &mut out).unwrap();
+        assert!(out.iter().all(|v| v.is_nan()));
+        let (mut dp, mut dc) = ([0.0f32; 9], [0.0f32; 2]);
+        corr_lookup_backward(&lk, &plane, &[1.0, f32::NAN], &[1.0; 9], Some(&mut dp), Some(&mut dc)).unwrap();
+        assert_eq!(dp, [0.0; 9]);
+        assert!(dc.iter().all(|v| v.is_nan()));
     }
 
     #[test]
