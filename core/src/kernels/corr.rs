@@ -25,7 +25,8 @@
 //! `x` reads it with weight `1 - |x|` for `|x| < 1` and 0 beyond (the same zero
 //! padding as everywhere else), and gradients follow the same formulas.
 //!
-//! Backward functions accumulate into their gradient slices.
+//! Backward functions accumulate into their gradient slices. Outside the GEMM,
+//! multiply-adds are plain `a * b + c` (two roundings, no `fmaf`).
 //!
 //! Use (RAFT's `CorrBlock(f1, f2, L, r)(coords)`): [`corr_block_forward`] into a
 //! pyramid buffer of [`CorrPyramid::len`], then [`corr_lookup_forward`]. Backward:

@@ -14,7 +14,8 @@
 //! [`col2im`] is the exact adjoint of [`im2col`]: it *adds* every column entry
 //! into the input position it was read from (reflected positions included,
 //! zero-padding positions dropped), in a fixed order: rows `(c, ki, kj)`
-//! ascending, then `oy`, then `ox` ascending.
+//! ascending, then `oy`, then `ox` ascending. (Pure copies and additions: no
+//! rounding choices beyond the order.)
 
 /// How samples outside the input are produced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

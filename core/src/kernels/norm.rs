@@ -11,6 +11,8 @@
 //!
 //! Backward (`y` is `x_hat`):
 //! `dx += inv_std * ((dy - mean(dy)) - y * mean(dy * y))`.
+//! Products and sums are plain `a * b + c` (two roundings, no `fmaf`); the
+//! square root is `libm::sqrtf`.
 
 use super::pool::Planes;
 
