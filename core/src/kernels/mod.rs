@@ -4,3 +4,10 @@
 //! can be used, tested and audited without the autodiff machinery.
 
 pub mod gemm;
+pub mod im2col;
+pub mod conv;
+pub mod pool;
+pub mod resize;
+pub mod norm;
+pub mod sample;
+pub mod corr;
