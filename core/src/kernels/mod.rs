@@ -3,4 +3,18 @@
 //! Every op of the tape has its forward (and backward) arithmetic here, so it
 //! can be used, tested and audited without the autodiff machinery.
 
+pub mod elementwise;
 pub mod gemm;
+pub mod linalg;
+pub mod reduce;
+
+/// Why a slice kernel refused to run (it then wrote nothing meaningful).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelError {
+    /// Slice lengths do not agree with the shape they were called with.
+    LengthMismatch,
+    /// A matrix to factorise is singular (or not finite).
+    Singular,
+    /// A size is outside what the kernel supports (e.g. a solve above 6x6).
+    TooLarge,
+}

@@ -1,0 +1,320 @@
+//! Elementwise kernels: binary ops with optional per-channel broadcast, and
+//! unary functions, each with the gradient contributions they pass back.
+//!
+//! Backward functions *accumulate* (`grad += ...`) because a tensor used
+//! more than once receives one contribution per use.
+
+use super::KernelError;
+
+/// The four binary arithmetic ops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinaryKind {
+    Add,
+    Sub,
+    Mul,
+    Div,
+}
+
+/// How `b` lines up with `a`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Broadcast {
+    /// `b` has the same length as `a`.
+    None,
+    /// `a` is `[outer, channels, inner]` flattened and `b` has `channels`
+    /// values: `b[c]` applies to every element of channel `c`
+    /// (PyTorch's `b.view(1, C, 1, 1)` for NCHW with `inner = H * W`).
+    Channel { channels: usize, inner: usize },
+}
+
+fn check_binary(a: &[f32], b: &[f32], bc: Broadcast, out_len: usize) -> Result<(), KernelError> {
+    let ok = match bc {
+        Broadcast::None => b.len() == a.len(),
+        Broadcast::Channel { channels, inner } => {
+            channels > 0 && inner > 0 && b.len() == channels && a.len() % (channels * inner) == 0
+        }
+    };
+    if ok && out_len == a.len() {
+        Ok(())
+    } else {
+        Err(KernelError::LengthMismatch)
+    }
+}
+
+#[inline]
+fn apply(kind: BinaryKind, x: f32, y: f32) -> f32 {
+    match kind {
+        BinaryKind::Add => x + y,
+        BinaryKind::Sub => x - y,
+        BinaryKind::Mul => x * y,
+        BinaryKind::Div => x / y,
+    }
+}
+
+/// Calls `f(a_chunk, b_value_or_chunk_index)` over matching pieces: with no
+/// broadcast one piece of everything; with channel broadcast one piece per
+/// `(outer, channel)` plane.
+fn planes(len: usize, bc: Broadcast) -> (usize, usize) {
+    match bc {
+        Broadcast::None => (len.max(1), 1),
+        Broadcast::Channel { channels, inner } => (inner, channels),
+    }
+}
+
+/// `out = a (op) b`.
+pub fn binary(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, out: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, out.len())?;
+    match bc {
+        Broadcast::None => {
+            for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+                *o = apply(kind, x, y);
+            }
+        }
+        Broadcast::Channel { channels, .. } => {
+            let (inner, _) = planes(a.len(), bc);
+            for (p, (oc, ac)) in out.chunks_mut(inner).zip(a.chunks(inner)).enumerate() {
+                let y = b.get(p % channels).copied().ok_or(KernelError::LengthMismatch)?;
+                for (o, &x) in oc.iter_mut().zip(ac) {
+                    *o = apply(kind, x, y);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[inline]
+fn d_da(kind: BinaryKind, g: f32, y: f32) -> f32 {
+    match kind {
+        BinaryKind::Add | BinaryKind::Sub => g,
+        BinaryKind::Mul => g * y,
+        BinaryKind::Div => g / y,
+    }
+}
+
+#[inline]
+fn d_db(kind: BinaryKind, g: f32, x: f32, y: f32) -> f32 {
+    match kind {
+        BinaryKind::Add => g,
+        BinaryKind::Sub => -g,
+        BinaryKind::Mul => g * x,
+        BinaryKind::Div => -g * x / (y * y),
+    }
+}
+
+/// `ga += dL/da` given `g = dL/dout`.
+pub fn binary_grad_a(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, g: &[f32], ga: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, g.len())?;
+    if ga.len() != a.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    match bc {
+        Broadcast::None => {
+            for ((d, &gi), &y) in ga.iter_mut().zip(g).zip(b) {
+                *d += d_da(kind, gi, y);
+            }
+        }
+        Broadcast::Channel { channels, inner } => {
+            for (p, (dc, gc)) in ga.chunks_mut(inner).zip(g.chunks(inner)).enumerate() {
+                let y = b.get(p % channels).copied().ok_or(KernelError::LengthMismatch)?;
+                for (d, &gi) in dc.iter_mut().zip(gc) {
+                    *d += d_da(kind, gi, y);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `gb += dL/db` given `g = dL/dout`; with channel broadcast each `gb[c]`
+/// receives the sum over its planes, plane by plane in memory order.
+pub fn binary_grad_b(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, g: &[f32], gb: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, g.len())?;
+    if gb.len() != b.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    match bc {
+        Broadcast::None => {
+            for (((d, &gi), &x), &y) in gb.iter_mut().zip(g).zip(a).zip(b) {
+                *d += d_db(kind, gi, x, y);
+            }
+        }
+        Broadcast::Channel { channels, inner } => {
+            for (p, (gc, ac)) in g.chunks(inner).zip(a.chunks(inner)).enumerate() {
+                let c = p % channels;
+                let y = b.get(c).copied().ok_or(KernelError::LengthMismatch)?;
+                let mut s = 0.0f32;
+                for (&gi, &x) in gc.iter().zip(ac) {
+                    s += d_db(kind, gi, x, y);
+                }
+                if let Some(d) = gb.get_mut(c) {
+                    *d += s;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The unary functions (scalar ops carry their constant).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UnaryKind {
+    Relu,
+    /// ELU with alpha = 1.
+    Elu,
+    Sigmoid,
+    Tanh,
+    /// Softplus with beta = 1 and threshold 20 (PyTorch's defaults: above
+    /// 20 the input passes through unchanged).
+    Softplus,
+    Exp,
+    Log,
+    Abs,
+    Sqrt,
+    Square,
+    AddScalar(f32),
+    MulScalar(f32),
+}
+
+/// The logistic function, in the form that never overflows `expf`.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0 / (1.0 + libm::expf(-x))
+    } else {
+        let e = libm::expf(x);
+        e / (1.0 + e)
+    }
+}
+
+#[inline]
+fn unary_one(kind: UnaryKind, x: f32) -> f32 {
+    match kind {
+        UnaryKind::Relu => {
+            if x > 0.0 {
+                x
+            } else {
+                0.0
+            }
+        }
+        UnaryKind::Elu => {
+            if x > 0.0 {
+                x
+            } else {
+                libm::expm1f(x)
+            }
+        }
+        UnaryKind::Sigmoid => sigmoid(x),
+        UnaryKind::Tanh => libm::tanhf(x),
+        UnaryKind::Softplus => {
+            if x > 20.0 {
+                x
+            } else {
+                libm::log1pf(libm::expf(x))
+            }
+        }
+        UnaryKind::Exp => libm::expf(x),
+        UnaryKind::Log => libm::logf(x),
+        UnaryKind::Abs => libm::fabsf(x),
+        UnaryKind::Sqrt => libm::sqrtf(x),
+        UnaryKind::Square => x * x,
+        UnaryKind::AddScalar(s) => x + s,
+        UnaryKind::MulScalar(s) => x * s,
+    }
+}
+
+/// `dout/dx` times `g`, from the input `x` and the output `y = f(x)`.
+#[inline]
+fn unary_d(kind: UnaryKind, x: f32, y: f32, g: f32) -> f32 {
+    match kind {
+        UnaryKind::Relu => {
+            if x > 0.0 {
+                g
+            } else {
+                0.0
+            }
+        }
+        UnaryKind::Elu => {
+            if x > 0.0 {
+                g
+            } else {
+                g * (y + 1.0)
+            }
+        }
+        UnaryKind::Sigmoid => g * y * (1.0 - y),
+        UnaryKind::Tanh => g * (1.0 - y * y),
+        UnaryKind::Softplus => {
+            if x > 20.0 {
+                g
+            } else {
+                g * sigmoid(x)
+            }
+        }
+        UnaryKind::Exp => g * y,
+        UnaryKind::Log => g / x,
+        UnaryKind::Abs => {
+            if x > 0.0 {
+                g
+            } else if x < 0.0 {
+                -g
+            } else {
+                0.0
+            }
+        }
+        UnaryKind::Sqrt => g * 0.5 / y,
+        UnaryKind::Square => g * 2.0 * x,
+        UnaryKind::AddScalar(_) => g,
+        UnaryKind::MulScalar(s) => g * s,
+    }
+}
+
+/// `out = f(x)`.
+pub fn unary(kind: UnaryKind, x: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
+    if x.len() != out.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = unary_one(kind, v);
+    }
+    Ok(())
+}
+
+/// `gx += f'(x) * g`, with `y = f(x)` the forward output.
+pub fn unary_grad(kind: UnaryKind, x: &[f32], y: &[f32], g: &[f32], gx: &mut [f32]) -> Result<(), KernelError> {
+    if x.len() != y.len() || x.len() != g.len() || x.len() != gx.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    for (((d, &xv), &yv), &gv) in gx.iter_mut().zip(x).zip(y).zip(g) {
+        *d += unary_d(kind, xv, yv, gv);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn channel_broadcast_adds_the_channel_value_to_each_plane() {
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let b = [10.0, 20.0];
+        let mut out = [0.0; 8];
+        binary(BinaryKind::Add, &a, &b, Broadcast::Channel { channels: 2, inner: 2 }, &mut out).unwrap();
+        assert_eq!(out, [11.0, 12.0, 23.0, 24.0, 15.0, 16.0, 27.0, 28.0]);
+        let mut gb = [0.0; 2];
+        binary_grad_b(BinaryKind::Add, &a, &b, Broadcast::Channel { channels: 2, inner: 2 }, &[1.0; 8], &mut gb).unwrap();
+        assert_eq!(gb, [4.0, 4.0]);
+    }
+
+    #[test]
+    fn mismatched_lengths_are_an_error_not_a_panic() {
+        let mut out = [0.0; 3];
+        assert_eq!(binary(BinaryKind::Mul, &[1.0; 3], &[1.0; 2], Broadcast::None, &mut out), Err(KernelError::LengthMismatch));
+        assert_eq!(unary(UnaryKind::Exp, &[1.0; 2], &mut out), Err(KernelError::LengthMismatch));
+    }
+
+    #[test]
+    fn sigmoid_is_finite_for_large_magnitudes() {
+        assert_eq!(sigmoid(-200.0), 0.0);
+        assert_eq!(sigmoid(200.0), 1.0);
+    }
+}

@@ -1,0 +1,207 @@
+//! What the tape records: shapes, tensor ids, the closed set of ops and the
+//! nodes that hold them.
+
+use super::arena::Span;
+use super::TapeError;
+use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
+
+/// Up to rank 4, row-major; images are NCHW.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    dims: [usize; 4],
+    rank: u8,
+}
+
+impl Shape {
+    pub const MAX_RANK: usize = 4;
+
+    /// Fails with `RankTooHigh` above rank 4.
+    pub fn new(dims: &[usize]) -> Result<Shape, TapeError> {
+        if dims.len() > Self::MAX_RANK {
+            return Err(TapeError::RankTooHigh);
+        }
+        let mut d = [1usize; 4];
+        d[..dims.len()].copy_from_slice(dims);
+        Ok(Shape { dims: d, rank: dims.len() as u8 })
+    }
+    pub fn scalar() -> Shape {
+        Shape { dims: [1; 4], rank: 0 }
+    }
+    pub fn vector(n: usize) -> Shape {
+        Shape { dims: [n, 1, 1, 1], rank: 1 }
+    }
+    pub fn matrix(rows: usize, cols: usize) -> Shape {
+        Shape { dims: [rows, cols, 1, 1], rank: 2 }
+    }
+    pub fn nchw(n: usize, c: usize, h: usize, w: usize) -> Shape {
+        Shape { dims: [n, c, h, w], rank: 4 }
+    }
+    pub fn dims(&self) -> &[usize] {
+        &self.dims[..self.rank as usize]
+    }
+    pub fn rank(&self) -> usize {
+        self.rank as usize
+    }
+    /// Product of the dims, saturating (an absurd shape then fails the
+    /// memory check instead of wrapping).
+    pub fn numel(&self) -> usize {
+        self.dims().iter().fold(1usize, |a, &d| a.saturating_mul(d))
+    }
+    /// `[n, c, h, w]` of a rank-4 shape.
+    pub fn as_nchw(&self) -> Result<[usize; 4], TapeError> {
+        if self.rank == 4 {
+            Ok(self.dims)
+        } else {
+            Err(TapeError::ShapeMismatch)
+        }
+    }
+    /// `[rows, cols]` of a rank-2 shape.
+    pub fn as_matrix(&self) -> Result<[usize; 2], TapeError> {
+        if self.rank == 2 {
+            Ok([self.dims[0], self.dims[1]])
+        } else {
+            Err(TapeError::ShapeMismatch)
+        }
+    }
+}
+
+/// A handle to a tensor on a tape: small and `Copy`. Ids of activations
+/// carry the step they were made in, so using one after `reset` is an
+/// error (`StaleId`) instead of silently reading another tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct TensorId {
+    pub(crate) index: u32,
+    pub(crate) generation: u32,
+}
+
+impl TensorId {
+    /// Position on the tape (creation order).
+    pub fn index(&self) -> usize {
+        self.index as usize
+    }
+}
+
+/// What a node is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// Persistent, survives `reset`; its gradient lives beside it.
+    Param { trainable: bool },
+    /// Data handed in for this step (input or constant).
+    Input,
+    /// Computed by an op this step.
+    Activation,
+}
+
+/// Padding of the bilinear sampler outside the image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SamplePadding {
+    Border,
+    Zeros,
+}
+
+/// Padding of a convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PaddingMode {
+    Zeros,
+    Reflect,
+}
+
+/// Most inputs of one concat.
+pub const MAX_CONCAT: usize = 4;
+
+/// The closed set of ops. Each variant names its inputs; everything else
+/// backward needs is either recomputed from the inputs and the output or
+/// kept in the node's `saved` span.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Op {
+    Leaf,
+    Binary { kind: BinaryKind, a: TensorId, b: TensorId, bc: Broadcast },
+    Unary { kind: UnaryKind, x: TensorId },
+    Concat { inputs: [TensorId; MAX_CONCAT], count: u8 },
+    SliceChannels { x: TensorId, start: usize, len: usize },
+    Sum { x: TensorId },
+    Mean { x: TensorId },
+    WeightedSum { x: TensorId, w: TensorId },
+    MatMul { a: TensorId, b: TensorId },
+    Solve { a: TensorId, b: TensorId },
+}
+
+/// The inputs of an op, in order.
+#[derive(Clone, Copy, Debug)]
+pub struct Inputs {
+    ids: [Option<TensorId>; MAX_CONCAT],
+}
+
+impl Inputs {
+    fn of(list: &[TensorId]) -> Inputs {
+        let mut ids = [None; MAX_CONCAT];
+        for (slot, &id) in ids.iter_mut().zip(list) {
+            *slot = Some(id);
+        }
+        Inputs { ids }
+    }
+    pub fn iter(&self) -> impl Iterator<Item = TensorId> + '_ {
+        self.ids.iter().flatten().copied()
+    }
+}
+
+impl Op {
+    /// OPSPEC name of the op (used by the audit records).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Op::Leaf => "leaf",
+            Op::Binary { kind, .. } => match kind {
+                BinaryKind::Add => "add",
+                BinaryKind::Sub => "sub",
+                BinaryKind::Mul => "mul",
+                BinaryKind::Div => "div",
+            },
+            Op::Unary { kind, .. } => match kind {
+                UnaryKind::Relu => "relu",
+                UnaryKind::Elu => "elu",
+                UnaryKind::Sigmoid => "sigmoid",
+                UnaryKind::Tanh => "tanh",
+                UnaryKind::Softplus => "softplus",
+                UnaryKind::Exp => "exp",
+                UnaryKind::Log => "log",
+                UnaryKind::Abs => "abs",
+                UnaryKind::Sqrt => "sqrt",
+                UnaryKind::Square => "square",
+                UnaryKind::AddScalar(_) => "add_scalar",
+                UnaryKind::MulScalar(_) => "mul_scalar",
+            },
+            Op::Concat { .. } => "concat",
+            Op::SliceChannels { .. } => "slice_channels",
+            Op::Sum { .. } => "sum",
+            Op::Mean { .. } => "mean",
+            Op::WeightedSum { .. } => "weighted_sum",
+            Op::MatMul { .. } => "matmul",
+            Op::Solve { .. } => "solve",
+        }
+    }
+
+    pub fn inputs(&self) -> Inputs {
+        match *self {
+            Op::Leaf => Inputs::of(&[]),
+            Op::Binary { a, b, .. } | Op::MatMul { a, b } | Op::Solve { a, b } => Inputs::of(&[a, b]),
+            Op::WeightedSum { x, w } => Inputs::of(&[x, w]),
+            Op::Unary { x, .. } | Op::SliceChannels { x, .. } | Op::Sum { x } | Op::Mean { x } => Inputs::of(&[x]),
+            Op::Concat { inputs, count } => Inputs::of(inputs.get(..count as usize).unwrap_or(&[])),
+        }
+    }
+}
+
+/// One entry of the tape.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Node {
+    pub op: Op,
+    pub shape: Shape,
+    pub role: Role,
+    pub value: Span,
+    /// What the forward kept for backward (empty under `no_grad`).
+    pub saved: Span,
+    /// Allocated by `backward` (params: at creation, in the persistent region).
+    pub grad: Option<Span>,
+    pub requires_grad: bool,
+    pub generation: u32,
+}

@@ -1,0 +1,32 @@
+//! The tape wrappers of the ops, one family per file: shape checks and
+//! recording on the way forward, gradient contributions on the way back.
+//! The arithmetic itself is in `crate::kernels`.
+
+pub mod elementwise;
+pub mod linalg;
+pub mod reduce;
+pub mod shape;
+
+use super::arena::Span;
+use super::node::{Op, Shape};
+use super::{Tape, TapeError};
+
+/// What backward knows of the node being differentiated.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Out {
+    pub value: Span,
+    pub grad: Span,
+    pub saved: Span,
+    pub shape: Shape,
+}
+
+/// Passes `out`'s gradient back to the inputs of `op`.
+pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
+    match op {
+        Op::Leaf => Ok(()),
+        Op::Binary { .. } | Op::Unary { .. } => elementwise::backward(tape, op, out),
+        Op::Concat { .. } | Op::SliceChannels { .. } => shape::backward(tape, op, out),
+        Op::Sum { .. } | Op::Mean { .. } | Op::WeightedSum { .. } => reduce::backward(tape, op, out),
+        Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
+    }
+}

@@ -1,0 +1,84 @@
+//! Unit tests of the tape machinery (the ops themselves are checked against
+//! PyTorch in tests/tests/ops_reference.rs).
+
+use super::*;
+
+const CFG: TapeConfig = TapeConfig { persistent_len: 64, scratch_len: 256 };
+
+#[test]
+fn memory_too_small_is_an_error_at_new() {
+    let mut mem = [0.0f32; 10];
+    assert!(matches!(Tape::<8>::new(&CFG, &mut mem), Err(TapeError::MemoryTooSmall { needed: 320, got: 10 })));
+}
+
+#[test]
+fn gradient_accumulates_over_every_use_of_a_tensor() {
+    // L = sum(x * x + x) -> dL/dx = 2x + 1
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let x = tape.input_with_grad(Shape::vector(3), &[1.0, -2.0, 0.5]).unwrap();
+    let sq = tape.mul(x, x).unwrap();
+    let s = tape.add(sq, x).unwrap();
+    let l = tape.sum(s).unwrap();
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(x).unwrap(), &[3.0, -3.0, 2.0]);
+}
+
+#[test]
+fn parameters_survive_reset_and_stale_ids_are_refused() {
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let p = tape.param(Shape::vector(2)).unwrap();
+    tape.value_mut(p).unwrap().copy_from_slice(&[2.0, 3.0]);
+    let x = tape.input(Shape::vector(2), &[1.0, 1.0]).unwrap();
+    let y = tape.weighted_sum(p, x).unwrap();
+    tape.backward(y).unwrap();
+    assert_eq!(tape.grad(p).unwrap(), &[1.0, 1.0]);
+    tape.reset();
+    assert_eq!(tape.value(x), Err(TapeError::StaleId));
+    assert_eq!(tape.value(p).unwrap(), &[2.0, 3.0]);
+    assert_eq!(tape.param(Shape::vector(1)).map(|_| ()), Ok(()));
+    let _ = tape.input(Shape::vector(1), &[0.0]).unwrap();
+    assert_eq!(tape.param(Shape::vector(1)), Err(TapeError::ParamAfterActivations));
+}
+
+#[test]
+fn running_out_of_nodes_or_scratch_is_an_error_value() {
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<3>::new(&CFG, &mut mem).unwrap();
+    let x = tape.input(Shape::vector(4), &[1.0; 4]).unwrap();
+    let y = tape.exp(x).unwrap();
+    let _ = tape.exp(y).unwrap();
+    assert_eq!(tape.exp(y), Err(TapeError::NodesFull));
+    tape.reset();
+    let big = [0.0f32; 200];
+    let _ = tape.input(Shape::vector(200), &big).unwrap();
+    assert_eq!(tape.input(Shape::vector(200), &big), Err(TapeError::ScratchFull));
+}
+
+#[test]
+fn no_grad_mode_records_no_gradient_path() {
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let p = tape.param(Shape::vector(2)).unwrap();
+    tape.set_grad_enabled(false);
+    let y = tape.sum(p).unwrap();
+    assert_eq!(tape.requires_grad(y), Ok(false));
+    assert_eq!(tape.backward(y), Err(TapeError::NoGradient));
+}
+
+#[test]
+fn audit_sink_sees_every_forward_op_and_every_gradient() {
+    let mut chain = crate::audit::HashChain::default();
+    {
+        let mut mem = [0.0f32; 320];
+        let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+        tape.set_audit(Some(&mut chain));
+        let x = tape.input_with_grad(Shape::vector(2), &[1.0, 2.0]).unwrap();
+        let y = tape.tanh(x).unwrap();
+        let l = tape.sum(y).unwrap();
+        tape.backward(l).unwrap();
+    }
+    // 3 forward records (input, tanh, sum) and 3 gradients.
+    assert_eq!(chain.records, 6);
+}
