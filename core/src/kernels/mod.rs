@@ -3,10 +3,15 @@
 //! Every op of the tape has its forward (and backward) arithmetic here, so it
 //! can be used, tested and audited without the autodiff machinery.
 
+pub mod conv;
 pub mod elementwise;
 pub mod gemm;
+pub mod im2col;
 pub mod linalg;
+pub mod norm;
+pub mod pool;
 pub mod reduce;
+pub mod resize;
 
 /// Why a slice kernel refused to run (it then wrote nothing meaningful).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
