@@ -15,5 +15,6 @@
 pub mod audit;
 pub mod geometry;
 pub mod kernels;
+pub mod learn;
 pub mod rng;
 pub mod tape;

@@ -35,10 +35,14 @@ mod node;
 pub mod ops;
 
 pub use arena::Span;
-pub use node::{Op, PaddingMode, Role, SamplePadding, Shape, TensorId, MAX_CONCAT};
+pub use node::{Op, Role, Shape, TensorId, MAX_CONCAT};
 
 use crate::audit::{hash_f32, AuditSink, Phase, Record};
+use crate::kernels::conv::ConvError;
 use crate::kernels::gemm::GemmError;
+use crate::kernels::norm::NormError;
+use crate::kernels::pool::PoolError;
+use crate::kernels::resize::ResizeError;
 use crate::kernels::KernelError;
 use arena::{carve, prefix, Reader};
 use node::Node;
@@ -77,6 +81,14 @@ pub enum TapeError {
     Kernel(KernelError),
     /// The GEMM refused its arguments.
     Gemm(GemmError),
+    /// The convolution kernel refused its arguments.
+    Conv(ConvError),
+    /// The instance-norm kernel refused its arguments.
+    Norm(NormError),
+    /// The pooling / upsampling kernel refused its arguments.
+    Pool(PoolError),
+    /// The bilinear resize kernel refused its arguments.
+    Resize(ResizeError),
     /// A span escaped its region: a bug in the tape, reported rather than
     /// turned into a panic.
     Internal,
@@ -85,6 +97,30 @@ pub enum TapeError {
 impl From<KernelError> for TapeError {
     fn from(e: KernelError) -> Self {
         TapeError::Kernel(e)
+    }
+}
+
+impl From<ConvError> for TapeError {
+    fn from(e: ConvError) -> Self {
+        TapeError::Conv(e)
+    }
+}
+
+impl From<NormError> for TapeError {
+    fn from(e: NormError) -> Self {
+        TapeError::Norm(e)
+    }
+}
+
+impl From<PoolError> for TapeError {
+    fn from(e: PoolError) -> Self {
+        TapeError::Pool(e)
+    }
+}
+
+impl From<ResizeError> for TapeError {
+    fn from(e: ResizeError) -> Self {
+        TapeError::Resize(e)
     }
 }
 

@@ -3,6 +3,7 @@
 
 use super::arena::Span;
 use super::TapeError;
+use crate::kernels::conv::Conv2dParams;
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
 
 /// Up to rank 4, row-major; images are NCHW.
@@ -92,20 +93,6 @@ pub enum Role {
     Activation,
 }
 
-/// Padding of the bilinear sampler outside the image.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SamplePadding {
-    Border,
-    Zeros,
-}
-
-/// Padding of a convolution.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PaddingMode {
-    Zeros,
-    Reflect,
-}
-
 /// Most inputs of one concat.
 pub const MAX_CONCAT: usize = 4;
 
@@ -124,6 +111,11 @@ pub enum Op {
     WeightedSum { x: TensorId, w: TensorId },
     MatMul { a: TensorId, b: TensorId },
     Solve { a: TensorId, b: TensorId },
+    Conv2d { x: TensorId, w: TensorId, b: Option<TensorId>, p: Conv2dParams },
+    InstanceNorm { x: TensorId, eps: f32 },
+    AvgPool2 { x: TensorId },
+    UpsampleNearest2 { x: TensorId },
+    ResizeBilinear { x: TensorId, out_h: usize, out_w: usize, align_corners: bool },
 }
 
 /// The inputs of an op, in order.
@@ -177,6 +169,11 @@ impl Op {
             Op::WeightedSum { .. } => "weighted_sum",
             Op::MatMul { .. } => "matmul",
             Op::Solve { .. } => "solve",
+            Op::Conv2d { .. } => "conv2d",
+            Op::InstanceNorm { .. } => "instance_norm",
+            Op::AvgPool2 { .. } => "avg_pool2",
+            Op::UpsampleNearest2 { .. } => "upsample_nearest2",
+            Op::ResizeBilinear { .. } => "resize_bilinear",
         }
     }
 
@@ -185,7 +182,16 @@ impl Op {
             Op::Leaf => Inputs::of(&[]),
             Op::Binary { a, b, .. } | Op::MatMul { a, b } | Op::Solve { a, b } => Inputs::of(&[a, b]),
             Op::WeightedSum { x, w } => Inputs::of(&[x, w]),
-            Op::Unary { x, .. } | Op::SliceChannels { x, .. } | Op::Sum { x } | Op::Mean { x } => Inputs::of(&[x]),
+            Op::Unary { x, .. }
+            | Op::SliceChannels { x, .. }
+            | Op::Sum { x }
+            | Op::Mean { x }
+            | Op::InstanceNorm { x, .. }
+            | Op::AvgPool2 { x }
+            | Op::UpsampleNearest2 { x }
+            | Op::ResizeBilinear { x, .. } => Inputs::of(&[x]),
+            Op::Conv2d { x, w, b: Some(b), .. } => Inputs::of(&[x, w, b]),
+            Op::Conv2d { x, w, b: None, .. } => Inputs::of(&[x, w]),
             Op::Concat { inputs, count } => Inputs::of(inputs.get(..count as usize).unwrap_or(&[])),
         }
     }

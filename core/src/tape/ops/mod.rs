@@ -2,8 +2,11 @@
 //! recording on the way forward, gradient contributions on the way back.
 //! The arithmetic itself is in `crate::kernels`.
 
+pub mod conv;
 pub mod elementwise;
 pub mod linalg;
+pub mod norm;
+pub mod pool;
 pub mod reduce;
 pub mod shape;
 
@@ -28,5 +31,8 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::Concat { .. } | Op::SliceChannels { .. } => shape::backward(tape, op, out),
         Op::Sum { .. } | Op::Mean { .. } | Op::WeightedSum { .. } => reduce::backward(tape, op, out),
         Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
+        Op::Conv2d { .. } => conv::backward(tape, op, out),
+        Op::InstanceNorm { .. } => norm::backward(tape, op, out),
+        Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
     }
 }

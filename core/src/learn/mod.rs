@@ -1,0 +1,3 @@
+//! Learning: optimisers (and, later, the losses of online adaptation).
+
+pub mod adam;

@@ -1,0 +1,86 @@
+//! 2-D convolution (stride, zero or reflect padding, optional bias) over
+//! NCHW tensors, through the im2col + GEMM kernels.
+//!
+//! Nothing is saved for backward: the column matrix is recomputed into
+//! temporary workspace, which keeps the scratch a step needs close to the
+//! activations alone.
+
+use super::Out;
+use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::gemm::PACK_LEN;
+use crate::kernels::im2col::{ConvGeom, Padding};
+use crate::tape::node::{Op, Shape};
+use crate::tape::{Tape, TapeError, TensorId};
+
+/// Options of [`Tape::conv2d`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvOptions {
+    pub stride: usize,
+    pub pad: usize,
+    pub padding: Padding,
+}
+
+impl<'a, const N: usize> Tape<'a, N> {
+    /// `conv2d(x [n, cin, h, w], w [cout, cin, kh, kw], b [cout]?)`.
+    pub fn conv2d(&mut self, x: TensorId, w: TensorId, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        let (nx, nw) = (*self.node(x)?, *self.node(w)?);
+        let [n, cin, h, wd] = nx.shape.as_nchw()?;
+        let [cout, wcin, kh, kw] = nw.shape.as_nchw()?;
+        if wcin != cin {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let sb = match b {
+            Some(b) => {
+                let nb = *self.node(b)?;
+                if nb.shape.dims() != [cout] {
+                    return Err(TapeError::ShapeMismatch);
+                }
+                Some(nb.value)
+            }
+            None => None,
+        };
+        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
+        let p = Conv2dParams { n, cout, geom };
+        p.check()?;
+        let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
+        let work = conv2d_scratch_len(&p) + PACK_LEN;
+        let (sx, sw) = (nx.value, nw.value);
+        let mut inputs = [x, w, x];
+        let count = if let Some(b) = b {
+            inputs[2] = b;
+            3
+        } else {
+            2
+        };
+        self.push_activation(Op::Conv2d { x, w, b, p }, shape, inputs.get(..count).unwrap_or(&[]), 0, work, |r, out, _, work| {
+            let (cols, pack) = work.split_at_mut(conv2d_scratch_len(&p));
+            let bias = match sb {
+                Some(s) => Some(r.get(s)?),
+                None => None,
+            };
+            Ok(conv2d_forward(&p, r.get(sx)?, r.get(sw)?, bias, out, cols, pack)?)
+        })
+    }
+}
+
+pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
+    let Op::Conv2d { x, w, b, p } = op else { return Err(TapeError::Internal) };
+    let g = out.grad;
+    let (vx, vw) = (tape.spans(x)?.0, tape.spans(w)?.0);
+    let cols = conv2d_scratch_len(&p);
+    let work = cols + PACK_LEN;
+    if let Some(b) = b {
+        tape.accumulate(b, work, |r, db, work| {
+            let (c, pack) = work.split_at_mut(cols);
+            Ok(conv2d_backward(&p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, None, Some(db), c, pack)?)
+        })?;
+    }
+    tape.accumulate(w, work, |r, dw, work| {
+        let (c, pack) = work.split_at_mut(cols);
+        Ok(conv2d_backward(&p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, Some(dw), None, c, pack)?)
+    })?;
+    tape.accumulate(x, work, |r, dx, work| {
+        let (c, pack) = work.split_at_mut(cols);
+        Ok(conv2d_backward(&p, r.get(vx)?, r.get(vw)?, r.get(g)?, Some(dx), None, None, c, pack)?)
+    })
+}
