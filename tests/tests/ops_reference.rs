@@ -12,6 +12,7 @@
 //! A missing fixture file for an op of the list fails the test.
 
 use ovo_core::kernels::im2col::Padding;
+use ovo_core::kernels::sample::SamplePadding;
 use ovo_core::learn::adam::{Adam, AdamConfig};
 use ovo_core::tape::ops::conv::ConvOptions;
 use ovo_core::tape::{Shape, Tape, TapeConfig, TensorId};
@@ -123,6 +124,14 @@ fn build(tape: &mut Tape<'_, MAX_NODES>, op: &str, p: &Value, ids: &[TensorId]) 
         }
         "concat" => tape.concat(ids).map_err(e),
         "slice_channels" => tape.slice_channels(x, param_usize(p, "start")?, param_usize(p, "len")?).map_err(e),
+        "grid_sample" => {
+            let padding = match p["padding"].as_str() {
+                Some("border") => SamplePadding::Border,
+                Some("zeros") => SamplePadding::Zeros,
+                other => return Err(format!("padding {other:?}")),
+            };
+            tape.grid_sample(x, two()?, padding).map_err(e)
+        }
         "sum" => tape.sum(x).map_err(e),
         "mean" => tape.mean(x).map_err(e),
         "weighted_sum" => tape.weighted_sum(x, two()?).map_err(e),

@@ -12,6 +12,7 @@ pub mod norm;
 pub mod pool;
 pub mod reduce;
 pub mod resize;
+pub mod sample;
 
 /// Why a slice kernel refused to run (it then wrote nothing meaningful).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -43,6 +43,7 @@ use crate::kernels::gemm::GemmError;
 use crate::kernels::norm::NormError;
 use crate::kernels::pool::PoolError;
 use crate::kernels::resize::ResizeError;
+use crate::kernels::sample::SampleError;
 use crate::kernels::KernelError;
 use arena::{carve, prefix, Reader};
 use node::Node;
@@ -89,6 +90,8 @@ pub enum TapeError {
     Pool(PoolError),
     /// The bilinear resize kernel refused its arguments.
     Resize(ResizeError),
+    /// The bilinear sampler refused its arguments.
+    Sample(SampleError),
     /// A span escaped its region: a bug in the tape, reported rather than
     /// turned into a panic.
     Internal,
@@ -121,6 +124,12 @@ impl From<PoolError> for TapeError {
 impl From<ResizeError> for TapeError {
     fn from(e: ResizeError) -> Self {
         TapeError::Resize(e)
+    }
+}
+
+impl From<SampleError> for TapeError {
+    fn from(e: SampleError) -> Self {
+        TapeError::Sample(e)
     }
 }
 

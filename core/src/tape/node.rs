@@ -5,6 +5,7 @@ use super::arena::Span;
 use super::TapeError;
 use crate::kernels::conv::Conv2dParams;
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
+use crate::kernels::sample::GridSampleParams;
 
 /// Up to rank 4, row-major; images are NCHW.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -116,6 +117,7 @@ pub enum Op {
     AvgPool2 { x: TensorId },
     UpsampleNearest2 { x: TensorId },
     ResizeBilinear { x: TensorId, out_h: usize, out_w: usize, align_corners: bool },
+    GridSample { x: TensorId, coords: TensorId, p: GridSampleParams },
 }
 
 /// The inputs of an op, in order.
@@ -174,6 +176,7 @@ impl Op {
             Op::AvgPool2 { .. } => "avg_pool2",
             Op::UpsampleNearest2 { .. } => "upsample_nearest2",
             Op::ResizeBilinear { .. } => "resize_bilinear",
+            Op::GridSample { .. } => "grid_sample",
         }
     }
 
@@ -182,6 +185,7 @@ impl Op {
             Op::Leaf => Inputs::of(&[]),
             Op::Binary { a, b, .. } | Op::MatMul { a, b } | Op::Solve { a, b } => Inputs::of(&[a, b]),
             Op::WeightedSum { x, w } => Inputs::of(&[x, w]),
+            Op::GridSample { x, coords, .. } => Inputs::of(&[x, coords]),
             Op::Unary { x, .. }
             | Op::SliceChannels { x, .. }
             | Op::Sum { x }

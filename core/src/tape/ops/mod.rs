@@ -8,6 +8,7 @@ pub mod linalg;
 pub mod norm;
 pub mod pool;
 pub mod reduce;
+pub mod sample;
 pub mod shape;
 
 use super::arena::Span;
@@ -32,6 +33,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::Sum { .. } | Op::Mean { .. } | Op::WeightedSum { .. } => reduce::backward(tape, op, out),
         Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
         Op::Conv2d { .. } => conv::backward(tape, op, out),
+        Op::GridSample { .. } => sample::backward(tape, op, out),
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
         Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
     }
