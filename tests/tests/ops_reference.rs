@@ -132,6 +132,13 @@ fn build(tape: &mut Tape<'_, MAX_NODES>, op: &str, p: &Value, ids: &[TensorId]) 
             };
             tape.grid_sample(x, two()?, padding).map_err(e)
         }
+        "corr_volume" => tape.corr_volume(x, two()?).map_err(e),
+        "corr_lookup" => {
+            // RAFT's CorrBlock(f1, f2, num_levels, radius)(coords): pyramid once, then the lookup.
+            let coords = *ids.get(2).ok_or("coords missing")?;
+            let pyr = tape.corr_pyramid(x, two()?, param_usize(p, "levels")?).map_err(e)?;
+            tape.corr_lookup(pyr, coords, param_usize(p, "radius")?).map_err(e)
+        }
         "sum" => tape.sum(x).map_err(e),
         "mean" => tape.mean(x).map_err(e),
         "weighted_sum" => tape.weighted_sum(x, two()?).map_err(e),

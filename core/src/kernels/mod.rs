@@ -4,6 +4,7 @@
 //! can be used, tested and audited without the autodiff machinery.
 
 pub mod conv;
+pub mod corr;
 pub mod elementwise;
 pub mod gemm;
 pub mod im2col;

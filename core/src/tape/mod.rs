@@ -39,6 +39,7 @@ pub use node::{Op, Role, Shape, TensorId, MAX_CONCAT};
 
 use crate::audit::{hash_f32, AuditSink, Phase, Record};
 use crate::kernels::conv::ConvError;
+use crate::kernels::corr::CorrError;
 use crate::kernels::gemm::GemmError;
 use crate::kernels::norm::NormError;
 use crate::kernels::pool::PoolError;
@@ -92,6 +93,8 @@ pub enum TapeError {
     Resize(ResizeError),
     /// The bilinear sampler refused its arguments.
     Sample(SampleError),
+    /// The correlation kernels refused their arguments.
+    Corr(CorrError),
     /// A span escaped its region: a bug in the tape, reported rather than
     /// turned into a panic.
     Internal,
@@ -130,6 +133,12 @@ impl From<ResizeError> for TapeError {
 impl From<SampleError> for TapeError {
     fn from(e: SampleError) -> Self {
         TapeError::Sample(e)
+    }
+}
+
+impl From<CorrError> for TapeError {
+    fn from(e: CorrError) -> Self {
+        TapeError::Corr(e)
     }
 }
 

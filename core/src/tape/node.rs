@@ -4,6 +4,7 @@
 use super::arena::Span;
 use super::TapeError;
 use crate::kernels::conv::Conv2dParams;
+use crate::kernels::corr::{CorrLookup, CorrShape};
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
 use crate::kernels::sample::GridSampleParams;
 
@@ -118,6 +119,9 @@ pub enum Op {
     UpsampleNearest2 { x: TensorId },
     ResizeBilinear { x: TensorId, out_h: usize, out_w: usize, align_corners: bool },
     GridSample { x: TensorId, coords: TensorId, p: GridSampleParams },
+    CorrVolume { f1: TensorId, f2: TensorId, s: CorrShape },
+    CorrPyramid { f1: TensorId, f2: TensorId, s: CorrShape, levels: usize },
+    CorrLookup { pyramid: TensorId, coords: TensorId, lk: CorrLookup },
 }
 
 /// The inputs of an op, in order.
@@ -177,6 +181,9 @@ impl Op {
             Op::UpsampleNearest2 { .. } => "upsample_nearest2",
             Op::ResizeBilinear { .. } => "resize_bilinear",
             Op::GridSample { .. } => "grid_sample",
+            Op::CorrVolume { .. } => "corr_volume",
+            Op::CorrPyramid { .. } => "corr_pyramid",
+            Op::CorrLookup { .. } => "corr_lookup",
         }
     }
 
@@ -186,6 +193,8 @@ impl Op {
             Op::Binary { a, b, .. } | Op::MatMul { a, b } | Op::Solve { a, b } => Inputs::of(&[a, b]),
             Op::WeightedSum { x, w } => Inputs::of(&[x, w]),
             Op::GridSample { x, coords, .. } => Inputs::of(&[x, coords]),
+            Op::CorrVolume { f1, f2, .. } | Op::CorrPyramid { f1, f2, .. } => Inputs::of(&[f1, f2]),
+            Op::CorrLookup { pyramid, coords, .. } => Inputs::of(&[pyramid, coords]),
             Op::Unary { x, .. }
             | Op::SliceChannels { x, .. }
             | Op::Sum { x }

@@ -3,6 +3,7 @@
 //! The arithmetic itself is in `crate::kernels`.
 
 pub mod conv;
+pub mod corr;
 pub mod elementwise;
 pub mod linalg;
 pub mod norm;
@@ -34,6 +35,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
         Op::Conv2d { .. } => conv::backward(tape, op, out),
         Op::GridSample { .. } => sample::backward(tape, op, out),
+        Op::CorrVolume { .. } | Op::CorrPyramid { .. } | Op::CorrLookup { .. } => corr::backward(tape, op, out),
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
         Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
     }
