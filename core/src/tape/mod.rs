@@ -30,6 +30,7 @@
 //! (inference) ops save nothing and nothing gets a gradient.
 
 pub mod arena;
+pub mod check_net;
 mod backward;
 mod node;
 pub mod ops;
@@ -195,7 +196,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             nodes: heapless::Vec::new(),
             params: 0,
             grad_enabled: true,
-            step: 1,
+            step: 0,
             audit: None,
         })
     }
@@ -205,10 +206,12 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     pub fn reset(&mut self) {
         self.nodes.truncate(self.params);
         self.scratch_top = self.persistent_len;
+        // Generation 0 marks parameters, so activations never use it.
         self.step = self.step.wrapping_add(1).max(1);
     }
 
-    /// The step counter reported to the audit sink (starts at 1).
+    /// The step counter reported to the audit sink: 0 before the first
+    /// `reset`, then 1, 2, ...
     pub fn step(&self) -> u32 {
         self.step
     }
