@@ -30,7 +30,7 @@ fn check_binary(a: &[f32], b: &[f32], bc: Broadcast, out_len: usize) -> Result<(
     let ok = match bc {
         Broadcast::None => b.len() == a.len(),
         Broadcast::Channel { channels, inner } => {
-            channels > 0 && inner > 0 && b.len() == channels && a.len() % (channels * inner) == 0
+            channels > 0 && inner > 0 && b.len() == channels && a.len().is_multiple_of(channels * inner)
         }
     };
     if ok && out_len == a.len() {
@@ -50,16 +50,6 @@ fn apply(kind: BinaryKind, x: f32, y: f32) -> f32 {
     }
 }
 
-/// Calls `f(a_chunk, b_value_or_chunk_index)` over matching pieces: with no
-/// broadcast one piece of everything; with channel broadcast one piece per
-/// `(outer, channel)` plane.
-fn planes(len: usize, bc: Broadcast) -> (usize, usize) {
-    match bc {
-        Broadcast::None => (len.max(1), 1),
-        Broadcast::Channel { channels, inner } => (inner, channels),
-    }
-}
-
 /// `out = a (op) b`.
 pub fn binary(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, out: &mut [f32]) -> Result<(), KernelError> {
     check_binary(a, b, bc, out.len())?;
@@ -69,8 +59,7 @@ pub fn binary(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, out: &mut [
                 *o = apply(kind, x, y);
             }
         }
-        Broadcast::Channel { channels, .. } => {
-            let (inner, _) = planes(a.len(), bc);
+        Broadcast::Channel { channels, inner } => {
             for (p, (oc, ac)) in out.chunks_mut(inner).zip(a.chunks(inner)).enumerate() {
                 let y = b.get(p % channels).copied().ok_or(KernelError::LengthMismatch)?;
                 for (o, &x) in oc.iter_mut().zip(ac) {

@@ -73,6 +73,7 @@ impl Lu {
     }
 
     /// Solves for one right-hand side held in the first `n` entries of `rhs`.
+    #[allow(clippy::needless_range_loop)] // triangular loops read clearer with indices
     pub fn solve_column(&self, rhs: &[f32; MAX_SOLVE]) -> [f32; MAX_SOLVE] {
         let n = self.n;
         let mut y = [0.0f32; MAX_SOLVE];

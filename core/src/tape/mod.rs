@@ -241,6 +241,12 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         self.high_water
     }
 
+    /// Scratch f32 held right now by this step's tensors, saved values and
+    /// gradients (workspace excluded: it is released after each kernel).
+    pub fn scratch_used(&self) -> usize {
+        self.scratch_top - self.persistent_len
+    }
+
     /// Persistent f32 used by the parameters so far.
     pub fn persistent_used(&self) -> usize {
         self.persistent_top

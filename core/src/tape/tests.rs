@@ -82,3 +82,59 @@ fn audit_sink_sees_every_forward_op_and_every_gradient() {
     // 3 forward records (input, tanh, sum) and 3 gradients.
     assert_eq!(chain.records, 6);
 }
+
+#[test]
+fn no_grad_mode_keeps_no_saved_values() {
+    // instance_norm keeps 2 statistics per plane for backward, but only
+    // when a gradient will flow.
+    let mut mem = [0.0f32; 320];
+    let data = [1.0, 2.0, 4.0, 8.0, 3.0, 5.0, 7.0, 11.0];
+    for (grad, kept) in [(true, 8 + 8 + 4), (false, 8 + 8)] {
+        let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+        tape.set_grad_enabled(grad);
+        let x = tape.input_with_grad(Shape::nchw(1, 2, 2, 2), &data).unwrap();
+        let _ = tape.instance_norm(x, 1e-5).unwrap();
+        assert_eq!(tape.scratch_used(), kept, "grad mode {grad}");
+    }
+}
+
+#[test]
+fn frozen_parameters_get_no_gradient_and_adam_leaves_them() {
+    use crate::learn::adam::{Adam, AdamConfig};
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let a = tape.param(Shape::vector(2)).unwrap();
+    let b = tape.param(Shape::vector(2)).unwrap();
+    tape.value_mut(a).unwrap().copy_from_slice(&[1.0, 1.0]);
+    tape.value_mut(b).unwrap().copy_from_slice(&[2.0, 2.0]);
+    tape.set_trainable(b, false).unwrap();
+    let ab = tape.mul(a, b).unwrap();
+    let l = tape.sum(ab).unwrap();
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(a).unwrap(), &[2.0, 2.0]);
+    assert_eq!(tape.grad(b), Err(TapeError::NoGradient));
+    let cfg = AdamConfig::with_lr(0.1, 4);
+    let mut moments = [0.0f32; 8];
+    let mut adam = Adam::new(&cfg, &mut moments).unwrap();
+    adam.step(&mut tape).unwrap();
+    assert_eq!(tape.value(b).unwrap(), &[2.0, 2.0]);
+    // First Adam step moves by lr against the gradient's sign (m / sqrt(v) = 1).
+    let moved = tape.value(a).unwrap();
+    assert!((moved[0] - 0.9).abs() < 1e-6, "{moved:?}");
+    assert_eq!(tape.value_mut(ab).map(|_| ()), Err(TapeError::NotALeaf), "activations are read-only");
+}
+
+#[test]
+fn a_second_backward_in_the_same_step_gives_the_same_gradients() {
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let x = tape.input_with_grad(Shape::vector(3), &[0.5, -1.0, 2.0]).unwrap();
+    let y = tape.sigmoid(x).unwrap();
+    let l = tape.weighted_sum(y, x).unwrap();
+    tape.backward(l).unwrap();
+    let first: [f32; 3] = tape.grad(x).unwrap().try_into().unwrap();
+    let used = tape.scratch_used();
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(x).unwrap(), &first);
+    assert_eq!(tape.scratch_used(), used, "gradient buffers are reused");
+}
