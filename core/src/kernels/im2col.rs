@@ -14,7 +14,8 @@
 //! [`col2im`] is the exact adjoint of [`im2col`]: it *adds* every column entry
 //! into the input position it was read from (reflected positions included,
 //! zero-padding positions dropped), in a fixed order: rows `(c, ki, kj)`
-//! ascending, then `oy`, then `ox` ascending.
+//! ascending, then `oy`, then `ox` ascending. (Pure copies and additions: no
+//! rounding choices beyond the order.)
 
 /// How samples outside the input are produced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -233,8 +234,14 @@ pub fn col2im(g: &ConvGeom, cols: &[f32], dx: &mut [f32]) -> Result<(), Im2colEr
                     }
                     if hi > lo {
                         let first = lo * g.stride + kj - g.pad;
-                        for (d, v) in line[first..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
-                            *d += *v;
+                        if g.stride == 1 {
+                            for (d, v) in line[first..first + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                                *d += *v;
+                            }
+                        } else {
+                            for (d, v) in line[first..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
+                                *d += *v;
+                            }
                         }
                     }
                     for (ox, v) in src.iter().enumerate().skip(hi) {
