@@ -15,6 +15,7 @@
 
 use super::ops::conv::ConvOptions;
 use super::{Shape, Tape, TapeConfig, TapeError, TensorId};
+use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::Padding;
 use crate::kernels::sample::SamplePadding;
 use crate::rng::Pcg32;
@@ -68,9 +69,11 @@ pub const PARAM_LEN: usize = conv_params(0)
 /// Nodes of one training step, parameters included, with room to spare.
 pub const MAX_NODES: usize = 256;
 
-/// Scratch one step needs (forward, backward and kernel workspace), with a
-/// margin over the measured high-water mark (166 766 f32 when written).
-pub const SCRATCH_LEN: usize = 192 * 1024;
+/// Scratch one step needs (forward, backward and kernel workspace): a
+/// margin over the measured high-water mark of the tensors and im2col
+/// columns (166 766 f32 when written), plus the GEMM's packing buffer,
+/// which sits transiently on top during each product.
+pub const SCRATCH_LEN: usize = 192 * 1024 + PACK_LEN;
 
 #[derive(Clone, Copy, Debug)]
 struct Conv {
