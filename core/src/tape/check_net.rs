@@ -10,8 +10,9 @@
 //! correlation windows and update the coordinates, bilinear and nearest
 //! upsampling of the flow, warping of the second image by bilinear
 //! sampling, and a loss mixing a Charbonnier photometric term, a
-//! smoothness term through average pooling, and an uncertainty term
-//! (elu, softplus, log).
+//! smoothness term through average pooling, an uncertainty term (elu,
+//! softplus, log), and a small damped linear system built from the pooled
+//! hidden state (reshape, matmul, a 6x6 solve, exp).
 
 use super::ops::conv::ConvOptions;
 use super::{Shape, Tape, TapeConfig, TapeError, TensorId};
@@ -71,7 +72,7 @@ pub const MAX_NODES: usize = 256;
 
 /// Scratch one step needs (forward, backward and kernel workspace): a
 /// margin over the measured high-water mark of the tensors and im2col
-/// columns (166 766 f32 when written), plus the GEMM's packing buffer,
+/// columns (168 372 f32 when written), plus the GEMM's packing buffer,
 /// which sits transiently on top during each product.
 pub const SCRATCH_LEN: usize = 192 * 1024 + PACK_LEN;
 
@@ -236,9 +237,41 @@ impl CheckNet {
         let u = tape.add_scalar(u, 0.1)?;
         let u = tape.log(u)?;
         let unc = tape.mean(u)?;
+        let solve = Self::damped_solve(tape, h)?;
         let smooth = tape.mul_scalar(smooth, 0.1)?;
         let unc = tape.mul_scalar(unc, 0.01)?;
+        let solve = tape.mul_scalar(solve, 0.01)?;
         let l = tape.add(photo, smooth)?;
-        tape.add(l, unc)
+        let l = tape.add(l, unc)?;
+        tape.add(l, solve)
+    }
+
+    /// `mean(exp(-x^2))` for `x = (P Q + 4 I)^{-1} P r`, with `P [6, 20]`,
+    /// `Q [20, 6]` and `r [20, 1]` reshaped from channels of the pooled
+    /// hidden state `[1, 8, 4, 5]` (a stand-in for a Gauss-Newton step).
+    fn damped_solve<const N: usize>(tape: &mut Tape<'_, N>, h: TensorId) -> Result<TensorId, TapeError> {
+        const K: usize = (FH / 2) * (FW / 2);
+        let pooled = tape.avg_pool2(h)?;
+        let p = tape.slice_channels(pooled, 0, 6)?;
+        let p = tape.reshape(p, Shape::matrix(6, K))?;
+        let q = tape.slice_channels(pooled, 2, 6)?;
+        let q = tape.reshape(q, Shape::matrix(K, 6))?;
+        let r = tape.slice_channels(pooled, 7, 1)?;
+        let r = tape.reshape(r, Shape::matrix(K, 1))?;
+        let mut eye = [0.0f32; 36];
+        for i in 0..6 {
+            if let Some(e) = eye.get_mut(i * 7) {
+                *e = 4.0;
+            }
+        }
+        let damping = tape.input(Shape::matrix(6, 6), &eye)?;
+        let g = tape.matmul(p, q)?;
+        let g = tape.add(g, damping)?;
+        let rhs = tape.matmul(p, r)?;
+        let x = tape.solve(g, rhs)?;
+        let x = tape.square(x)?;
+        let x = tape.mul_scalar(x, -1.0)?;
+        let x = tape.exp(x)?;
+        tape.mean(x)
     }
 }

@@ -108,6 +108,7 @@ pub enum Op {
     Unary { kind: UnaryKind, x: TensorId },
     Concat { inputs: [TensorId; MAX_CONCAT], count: u8 },
     SliceChannels { x: TensorId, start: usize, len: usize },
+    Reshape { x: TensorId },
     Sum { x: TensorId },
     Mean { x: TensorId },
     WeightedSum { x: TensorId, w: TensorId },
@@ -170,6 +171,7 @@ impl Op {
             },
             Op::Concat { .. } => "concat",
             Op::SliceChannels { .. } => "slice_channels",
+            Op::Reshape { .. } => "reshape",
             Op::Sum { .. } => "sum",
             Op::Mean { .. } => "mean",
             Op::WeightedSum { .. } => "weighted_sum",
@@ -197,6 +199,7 @@ impl Op {
             Op::CorrLookup { pyramid, coords, .. } => Inputs::of(&[pyramid, coords]),
             Op::Unary { x, .. }
             | Op::SliceChannels { x, .. }
+            | Op::Reshape { x }
             | Op::Sum { x }
             | Op::Mean { x }
             | Op::InstanceNorm { x, .. }

@@ -138,3 +138,17 @@ fn a_second_backward_in_the_same_step_gives_the_same_gradients() {
     assert_eq!(tape.grad(x).unwrap(), &first);
     assert_eq!(tape.scratch_used(), used, "gradient buffers are reused");
 }
+
+#[test]
+fn reshape_keeps_the_elements_and_passes_gradients_back() {
+    let mut mem = [0.0f32; 320];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    let x = tape.input_with_grad(Shape::nchw(1, 2, 1, 3), &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+    let m = tape.reshape(x, Shape::matrix(3, 2)).unwrap();
+    assert_eq!(tape.value(m).unwrap(), tape.value(x).unwrap());
+    assert_eq!(tape.reshape(x, Shape::matrix(4, 2)), Err(TapeError::ShapeMismatch));
+    let w = tape.input(Shape::matrix(3, 2), &[1.0, -1.0, 2.0, -2.0, 3.0, -3.0]).unwrap();
+    let l = tape.weighted_sum(m, w).unwrap();
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(x).unwrap(), &[1.0, -1.0, 2.0, -2.0, 3.0, -3.0]);
+}

@@ -30,7 +30,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     match op {
         Op::Leaf => Ok(()),
         Op::Binary { .. } | Op::Unary { .. } => elementwise::backward(tape, op, out),
-        Op::Concat { .. } | Op::SliceChannels { .. } => shape::backward(tape, op, out),
+        Op::Concat { .. } | Op::SliceChannels { .. } | Op::Reshape { .. } => shape::backward(tape, op, out),
         Op::Sum { .. } | Op::Mean { .. } | Op::WeightedSum { .. } => reduce::backward(tape, op, out),
         Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
         Op::Conv2d { .. } => conv::backward(tape, op, out),

@@ -1,4 +1,6 @@
-//! Channel concat and channel slice (dim 1 of a rank >= 2 tensor).
+//! Channel concat and channel slice (dim 1 of a rank >= 2 tensor), and
+//! reshape (same elements, new shape; a copy, so every node keeps owning
+//! its own buffer).
 
 use super::Out;
 use crate::tape::node::{Op, Shape, MAX_CONCAT};
@@ -77,6 +79,21 @@ impl<'a, const N: usize> Tape<'a, N> {
     }
 }
 
+impl<'a, const N: usize> Tape<'a, N> {
+    /// The same elements in row-major order under a new shape.
+    pub fn reshape(&mut self, x: TensorId, shape: Shape) -> Result<TensorId, TapeError> {
+        let n = *self.node(x)?;
+        if n.shape.numel() != shape.numel() {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let sx = n.value;
+        self.push_activation(Op::Reshape { x }, shape, &[x], 0, 0, |r, out, _, _| {
+            out.copy_from_slice(r.get(sx)?);
+            Ok(())
+        })
+    }
+}
+
 fn add_into(dst: &mut [f32], src: &[f32]) -> Result<(), TapeError> {
     if dst.len() != src.len() {
         return Err(TapeError::Internal);
@@ -89,6 +106,9 @@ fn add_into(dst: &mut [f32], src: &[f32]) -> Result<(), TapeError> {
 
 pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
     let g = out.grad;
+    if let Op::Reshape { x } = op {
+        return tape.accumulate(x, 0, |r, gx, _| add_into(gx, r.get(g)?));
+    }
     let (outer, total, inner) = split(out.shape)?;
     match op {
         Op::Concat { inputs, count } => {
