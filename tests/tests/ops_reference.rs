@@ -9,7 +9,8 @@
 //! Tolerance: an element passes when `|got - want| <= atol + rtol * |want|`
 //! (per-op `atol`/`rtol` in [`tolerance`]; `want` is the float64 value).
 //! A failure names the op, case, tensor, worst element and both values.
-//! A missing fixture file for an op of the list fails the test.
+//! A missing fixture file for an op of the list fails the test. Each case
+//! is also run in no_grad mode, which must give bit-identical outputs.
 
 use ovo_core::kernels::im2col::Padding;
 use ovo_core::kernels::sample::SamplePadding;
@@ -28,12 +29,13 @@ const OPS: &[&str] = &[
 
 /// `(atol, rtol)` per op. f32 arithmetic against float64: the bound is a
 /// few ulps per accumulated term for the long sums (conv, norms, corr) and
-/// a few ulps otherwise; the solve's rtol covers its condition number.
+/// a few ulps otherwise (measured worst errors are 0.13 of these bounds or
+/// less: see the table the test prints with --nocapture).
 fn tolerance(op: &str) -> (f64, f64) {
     match op {
         "conv2d" | "matmul" | "corr_volume" | "corr_lookup" | "weighted_sum" | "sum" | "mean" => (1e-5, 1e-4),
         "instance_norm" => (1e-5, 1e-4),
-        "solve" => (1e-5, 1e-3),
+        "solve" => (1e-5, 1e-4),
         "grid_sample" | "resize_bilinear" => (1e-5, 1e-4),
         "adam" => (1e-6, 1e-5),
         _ => (1e-6, 1e-5),
@@ -205,6 +207,17 @@ fn run_case(op: &str, c: &Value, mem: &mut [f32], out: &mut Outcome) -> Result<(
         ids.push(id.map_err(|e| format!("input {}: {e:?}", t.name))?);
     }
     let y = build(&mut tape, op, &c["params"], &ids)?;
+    // Inference (no_grad, nothing saved) must compute the very same bits.
+    {
+        let forward_bits: Vec<u32> = tape.value(y).map_err(|e| format!("{e:?}"))?.iter().map(|v| v.to_bits()).collect();
+        tape.set_grad_enabled(false);
+        let y2 = build(&mut tape, op, &c["params"], &ids)?;
+        let again: Vec<u32> = tape.value(y2).map_err(|e| format!("{e:?}"))?.iter().map(|v| v.to_bits()).collect();
+        tape.set_grad_enabled(true);
+        if again != forward_bits {
+            out.failures.push(format!("{op}/{name}: no_grad forward differs from the recorded forward"));
+        }
+    }
     let shape = tape.shape(y).map_err(|e| format!("{e:?}"))?;
     if shape.dims() != want_out.shape.as_slice() {
         return Err(format!("output shape {:?}, expected {:?}", shape.dims(), want_out.shape));
