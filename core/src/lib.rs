@@ -15,6 +15,7 @@
 pub mod audit;
 pub mod geometry;
 pub mod kernels;
+pub mod learn;
 pub mod refine;
 pub mod rng;
 pub mod tape;

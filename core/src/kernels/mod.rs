@@ -3,11 +3,25 @@
 //! Every op of the tape has its forward (and backward) arithmetic here, so it
 //! can be used, tested and audited without the autodiff machinery.
 
+pub mod conv;
+pub mod corr;
+pub mod elementwise;
 pub mod gemm;
 pub mod im2col;
-pub mod conv;
-pub mod pool;
-pub mod resize;
+pub mod linalg;
 pub mod norm;
+pub mod pool;
+pub mod reduce;
+pub mod resize;
 pub mod sample;
-pub mod corr;
+
+/// Why a slice kernel refused to run (it then wrote nothing meaningful).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelError {
+    /// Slice lengths do not agree with the shape they were called with.
+    LengthMismatch,
+    /// A matrix to factorise is singular (or not finite).
+    Singular,
+    /// A size is outside what the kernel supports (e.g. a solve above 6x6).
+    TooLarge,
+}
