@@ -56,8 +56,11 @@ pub fn kitti_metric(gt: &[Pose], est: &[Pose]) -> Result<KittiMetric> {
     if gt.len() < 2 {
         bail!("KITTI metric needs at least 2 poses");
     }
-    let g0 = gt[0].inverse();
-    let e0 = est[0].inverse();
+    // The devkit inverts with numpy.linalg.inv; KITTI's 7-digit rotations
+    // are not orthonormal enough for a transpose to give the same r_err.
+    let singular = || anyhow::anyhow!("KITTI metric: singular pose matrix");
+    let g0 = gt[0].inverse_general().ok_or_else(singular)?;
+    let e0 = est[0].inverse_general().ok_or_else(singular)?;
     let gt: Vec<Pose> = gt.iter().map(|p| g0.compose(p)).collect();
     let mut est: Vec<Pose> = est.iter().map(|p| e0.compose(p)).collect();
     let (mut xy, mut xx) = (0.0, 0.0);
@@ -88,9 +91,9 @@ pub fn kitti_metric(gt: &[Pose], est: &[Pose]) -> Result<KittiMetric> {
     for first in (0..gt.len()).step_by(STEP_FRAMES) {
         for &len in &lengths {
             let Some(last) = (first..gt.len()).find(|&i| cum[i] > cum[first] + len) else { continue };
-            let dg = gt[first].relative(&gt[last]);
-            let de = est[first].relative(&est[last]);
-            let err = de.inverse().compose(&dg);
+            let dg = gt[first].relative_general(&gt[last]).ok_or_else(singular)?;
+            let de = est[first].relative_general(&est[last]).ok_or_else(singular)?;
+            let err = de.inverse_general().ok_or_else(singular)?.compose(&dg);
             r_sum += rotation_angle_acos(&err.r) / len;
             t_sum += err.translation_norm() / len;
             segments += 1;

@@ -6,6 +6,7 @@
 pub mod ate;
 pub mod depth;
 pub mod kitti_metric;
+pub mod report;
 pub mod rpe;
 pub mod se3;
 pub mod stats;

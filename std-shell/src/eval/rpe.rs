@@ -100,9 +100,11 @@ pub fn rpe_seconds(gt: &Trajectory, est: &Trajectory, delta_s: f64) -> Result<Rp
         // TUM's ominus(a, b) = a^-1 b, so its error44 is
         // (est_1^-1 est_0)^-1 (gt_1^-1 gt_0) = A B^-1 with A, B the
         // estimated and true motions from 0 to 1.
-        let a = est.poses[i].relative(&est.poses[j]);
-        let b = gt.poses[g0].relative(&gt.poses[g1]);
-        let e = a.compose(&b.inverse());
+        // numpy.linalg.inv, as the script (matters for non-orthonormal input).
+        let singular = || anyhow::anyhow!("RPE per second: singular pose matrix");
+        let a = est.poses[i].relative_general(&est.poses[j]).ok_or_else(singular)?;
+        let b = gt.poses[g0].relative_general(&gt.poses[g1]).ok_or_else(singular)?;
+        let e = a.compose(&b.inverse_general().ok_or_else(singular)?);
         te.push(e.translation_norm());
         re.push(rotation_angle_acos(&e.r).to_degrees());
     }

@@ -55,6 +55,31 @@ impl Pose {
         Pose { r: rt, t: [-t[0], -t[1], -t[2]] }
     }
 
+    /// The exact inverse of the affine map, for matrices that are not
+    /// quite orthonormal (KITTI's 7-digit poses): what `numpy.linalg.inv`
+    /// computes, as the KITTI devkit and TUM's scripts use. `None` if
+    /// singular.
+    pub fn inverse_general(&self) -> Option<Pose> {
+        let m = &self.r;
+        let d = det(m);
+        if !(d.is_finite() && d.abs() > 1e-300) {
+            return None;
+        }
+        let c = |a: usize, b: usize, e: usize, f: usize| m[a][b] * m[e][f] - m[a][f] * m[e][b];
+        let inv = [
+            [c(1, 1, 2, 2) / d, -c(0, 1, 2, 2) / d, c(0, 1, 1, 2) / d],
+            [-c(1, 0, 2, 2) / d, c(0, 0, 2, 2) / d, -c(0, 0, 1, 2) / d],
+            [c(1, 0, 2, 1) / d, -c(0, 0, 2, 1) / d, c(0, 0, 1, 1) / d],
+        ];
+        let t = mat_vec(&inv, &self.t);
+        Some(Pose { r: inv, t: [-t[0], -t[1], -t[2]] })
+    }
+
+    /// `self^-1 * other` with the exact inverse (see `inverse_general`).
+    pub fn relative_general(&self, other: &Pose) -> Option<Pose> {
+        Some(self.inverse_general()?.compose(other))
+    }
+
     /// `self^-1 * other`: the motion from `self` to `other`.
     pub fn relative(&self, other: &Pose) -> Pose {
         self.inverse().compose(other)
@@ -268,6 +293,14 @@ mod tests {
         assert!(max_abs_diff(&a, &r) < 1e-13);
         assert!(s[0] >= s[1] && s[1] >= s[2]);
         assert!(max_abs_diff(&mat_mul(&transpose(&u), &u), &IDENTITY3) < 1e-13);
+    }
+
+    #[test]
+    fn general_inverse_inverts_a_non_orthonormal_matrix() {
+        let p = Pose { r: [[1.0, 0.2, 0.0], [0.0, 0.9, 0.1], [0.3, 0.0, 1.1]], t: [1.0, -2.0, 0.5] };
+        let q = p.compose(&p.inverse_general().unwrap());
+        assert!(max_abs_diff(&q.r, &IDENTITY3) < 1e-14);
+        assert!(norm(&q.t) < 1e-14);
     }
 
     #[test]
