@@ -8,6 +8,7 @@
 //! pose count matches) so that errors surface early with file and line;
 //! reading a frame checks that its size matches the sequence's.
 
+pub mod consistency;
 pub mod kitti;
 pub mod sevenscenes;
 pub mod tum;
@@ -146,13 +147,13 @@ pub fn read_depth_png(path: &Path, per_metre: f32, invalid: Option<u16>, expect:
 /// Opens a dataset folder by its layout: `calib.txt` + `image_0|image_2`
 /// (KITTI), `rgb.txt` (TUM), `frame-000000.pose.txt` (7-Scenes).
 pub fn open(dir: &Path) -> Result<Box<dyn Sequence>> {
-    if dir.join("calib.txt").is_file() {
+    if dir.join("calib.txt").is_file() && (dir.join("image_0").is_dir() || dir.join("image_2").is_dir()) {
         Ok(Box::new(kitti::Kitti::open(dir, &kitti::KittiOptions::default())?))
     } else if dir.join("rgb.txt").is_file() {
         Ok(Box::new(tum::Tum::open(dir)?))
     } else if dir.join("frame-000000.pose.txt").is_file() {
         Ok(Box::new(sevenscenes::SevenScenes::open(dir)?))
     } else {
-        bail!("{}: not a KITTI (calib.txt), TUM (rgb.txt) or 7-Scenes (frame-000000.pose.txt) folder", dir.display())
+        bail!("{}: not a KITTI (calib.txt with image_0/ or image_2/), TUM (rgb.txt) or 7-Scenes (frame-000000.pose.txt) folder", dir.display())
     }
 }
