@@ -13,6 +13,12 @@ and, with this script's own ports of the definitions:
     every 10 frames; proportionally shorter segments, k * length / 10 for
     k = 1..8, when the ground truth is shorter than 100 m).
 
+It also writes depth-metric references (fixtures/golden/eval/depth/): real
+ground-truth depth (TUM fr1, 7-Scenes; subsampled 4x to keep fixtures small)
+with seeded perturbed predictions, scored with a port of Monodepth2's
+evaluation (valid range, Garg/Eigen crop, per-image median scaling, clamp,
+compute_errors), averaged over images.
+
 Usage: OVO_DATA=../shared/data python tools/reference/evo_check.py [--data DIR] [--out fixtures/golden/eval]
 Writes the trajectory files and expected.json; ovo's tests compare to 1e-6
 relative.
@@ -234,6 +240,95 @@ def apply_alignment(poses, align, rts):
     return out
 
 
+# ------------------------------------------------------------ depth
+
+def crop_window(crop, h, w):
+    if crop == "garg":
+        return int(0.40810811 * h), int(0.99189189 * h), int(0.03594771 * w), int(0.96405229 * w)
+    if crop == "eigen":
+        return int(45.0 / 480.0 * h), int(471.0 / 480.0 * h), int(41.0 / 640.0 * w), int(601.0 / 640.0 * w)
+    return 0, h, 0, w
+
+
+def depth_metrics(gt, pred, min_d, max_d, crop, median_scaling):
+    """Monodepth2 evaluate_depth + compute_errors, per image, float64."""
+    h, w = gt.shape
+    mask = (gt > min_d) & (gt < max_d)
+    r0, r1, c0, c1 = crop_window(crop, h, w)
+    cm = np.zeros_like(mask)
+    cm[r0:r1, c0:c1] = True
+    mask &= cm
+    g = gt[mask].astype(np.float64)
+    p = pred[mask].astype(np.float64)
+    scale = np.median(g) / np.median(p) if median_scaling else 1.0
+    p = np.clip(p * scale, min_d, max_d)
+    thresh = np.maximum(g / p, p / g)
+    return {
+        "abs_rel": np.mean(np.abs(g - p) / g), "sq_rel": np.mean((g - p) ** 2 / g),
+        "rmse": np.sqrt(np.mean((g - p) ** 2)), "rmse_log": np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)),
+        "log10": np.mean(np.abs(np.log10(g) - np.log10(p))),
+        "a1": np.mean(thresh < 1.25), "a2": np.mean(thresh < 1.25 ** 2), "a3": np.mean(thresh < 1.25 ** 3),
+    }
+
+
+def read_png16(path):
+    import cv2
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.dtype == np.uint16, path
+    return img
+
+
+def write_png16(path, img):
+    import cv2
+    assert cv2.imwrite(path, img.astype(np.uint16)), path
+
+
+def depth_cases(data, out, rng):
+    tum = os.path.join(data, "tum/rgbd_dataset_freiburg1_xyz_pair/depth")
+    seven = os.path.join(data, "7scenes/redkitchen/seq-000-199")
+    sources = {
+        # name: (list of (name, depth in metres), per-metre of the written gt, format, crop, max, pred kind)
+        "tum": ([(os.path.basename(f)[:-4], read_png16(f)[::4, ::4] / 5000.0)
+                 for f in sorted(glob.glob(os.path.join(tum, "*.png")))], 5000.0, "tum", "none", 10.0, "npy"),
+        "kitti": ([("%06d" % i, read_png16(os.path.join(seven, "frame-%06d.depth.png" % i))[::4, ::4])
+                   for i in (0, 60, 120)], 256.0, "kitti", "garg", 80.0, "png"),
+        "nyu": ([("%06d" % i, read_png16(os.path.join(seven, "frame-%06d.depth.png" % i))[::4, ::4])
+                 for i in (30, 90)], 1000.0, "nyu", "eigen", 10.0, "npy"),
+    }
+    results = []
+    for name, (frames, per_metre, fmt, crop, max_d, kind) in sources.items():
+        gt_dir = os.path.join(out, "depth", name, "gt")
+        pred_dir = os.path.join(out, "depth", name, "pred")
+        os.makedirs(gt_dir, exist_ok=True)
+        os.makedirs(pred_dir, exist_ok=True)
+        per_image = {True: [], False: []}
+        for stem, d in frames:
+            if name != "tum":
+                # 7-Scenes millimetres, 65535 invalid -> metres.
+                d = np.where(d == 65535, 0, d).astype(np.float64) / 1000.0
+            raw = np.round(d * per_metre).astype(np.uint16)
+            write_png16(os.path.join(gt_dir, stem + ".png"), raw)
+            gt = (raw.astype(np.float32) / np.float32(per_metre))
+            base = np.where(gt > 0, gt, np.float32(np.median(gt[gt > 0])))
+            pred = (base * 0.37 * np.exp(rng.normal(0.0, 0.15, gt.shape))).astype(np.float32)
+            if kind == "npy":
+                np.save(os.path.join(pred_dir, stem + ".npy"), pred)
+            else:
+                praw = np.clip(np.round(pred * per_metre), 1, 65535).astype(np.uint16)
+                write_png16(os.path.join(pred_dir, stem + ".png"), praw)
+                pred = praw.astype(np.float32) / np.float32(per_metre)
+            for ms in (True, False):
+                per_image[ms].append(depth_metrics(gt, pred, 1e-3, max_d, crop, ms))
+        case = {"name": name, "format": fmt, "crop": crop, "min_depth": 1e-3, "max_depth": max_d,
+                "images": len(frames)}
+        for ms, key in ((True, "median_scaling"), (False, "no_scaling")):
+            case[key] = {k: float(np.mean([m[k] for m in per_image[ms]])) for k in per_image[ms][0]}
+        results.append(case)
+        print("depth", name, {k: round(v, 5) for k, v in case["median_scaling"].items()})
+    with open(os.path.join(out, "depth", "expected.json"), "w") as f:
+        json.dump({"generator": "tools/reference/evo_check.py", "cases": results}, f, indent=1)
+
+
 def main():
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser()
@@ -303,6 +398,7 @@ def main():
     with open(os.path.join(args.out, "expected.json"), "w") as f:
         json.dump({"generator": "tools/reference/evo_check.py", "evo_association_max_diff_s": ASSOC_MAX_DIFF,
                    "cases": cases}, f, indent=1)
+    depth_cases(args.data, args.out, np.random.default_rng(1234))
     for c in cases:
         print(c["name"], {a: round(v["ate_rmse"], 6) for a, v in c["align"].items()},
               "t_err %.4f%% r_err %.4f deg/100m (%d segments%s)" % (

@@ -2,15 +2,15 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::{Parser, ValueEnum};
 use serde_json::json;
 
-use crate::eval::depth::{evaluate_image, mean_metrics, Crop, DepthEvalOptions, ImageDepthResult};
+use crate::eval::depth::{Crop, DepthEvalOptions};
+use crate::eval::depth_dir::{evaluate_dirs, DepthFormat};
 use crate::eval::report::{evaluate, EvalOptions, EvalReport};
 use crate::eval::trajectory::{read_kitti, read_times, read_tum, write_kitti, write_tum, Trajectory};
 use crate::eval::umeyama::Alignment;
-use crate::imageio::{self, Image};
 use crate::plot::plot_top_view;
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -181,7 +181,7 @@ pub fn run_eval(args: &[String]) -> Result<()> {
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
-enum DepthFormat {
+enum DepthFormatArg {
     /// uint16 PNG, metres * 256, Garg crop, 80 m cap
     Kitti,
     /// uint16 PNG, metres * 5000, no crop, 10 m cap
@@ -219,7 +219,7 @@ struct DepthArgs {
     pred: PathBuf,
     /// Dataset conventions (scale, invalid value, crop, depth cap)
     #[arg(long, value_enum, default_value = "kitti")]
-    format: DepthFormat,
+    format: DepthFormatArg,
     /// Override the crop of the format
     #[arg(long, value_enum)]
     crop: Option<CropArg>,
@@ -240,90 +240,50 @@ struct DepthArgs {
     json: bool,
 }
 
-fn load_pred(dir: &Path, gt_file: &Path, per_metre: f32) -> Result<Image<f32>> {
-    let stem = gt_file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let npy = dir.join(format!("{stem}.npy"));
-    let png = dir.join(format!("{stem}.png"));
-    if npy.is_file() {
-        let (h, w, data) = imageio::read_npy_f32(&npy)?;
-        Ok(Image { width: w, height: h, channels: 1, data })
-    } else if png.is_file() {
-        let raw = imageio::read_u16(&png)?;
-        Ok(Image { width: raw.width, height: raw.height, channels: 1, data: raw.data.iter().map(|&v| v as f32 / per_metre).collect() })
-    } else {
-        bail!("no prediction for {}: expected {} or {}", gt_file.display(), npy.display(), png.display())
-    }
-}
-
 pub fn run_eval_depth(args: &[String]) -> Result<()> {
     let a = DepthArgs::try_parse_from(args)?;
-    let (per_metre, invalid, crop, max_depth) = match a.format {
-        DepthFormat::Kitti => (256.0f32, None, Crop::Garg, 80.0),
-        DepthFormat::Tum => (5000.0, None, Crop::None, 10.0),
-        DepthFormat::SevenScenes => (1000.0, Some(65535u16), Crop::None, 10.0),
-        DepthFormat::Nyu => (1000.0, None, Crop::Eigen, 10.0),
+    let format = match a.format {
+        DepthFormatArg::Kitti => DepthFormat::Kitti,
+        DepthFormatArg::Tum => DepthFormat::Tum,
+        DepthFormatArg::SevenScenes => DepthFormat::SevenScenes,
+        DepthFormatArg::Nyu => DepthFormat::Nyu,
     };
     let crop = match a.crop {
         Some(CropArg::None) => Crop::None,
         Some(CropArg::Garg) => Crop::Garg,
         Some(CropArg::Eigen) => Crop::Eigen,
-        None => crop,
+        None => format.default_crop(),
     };
     let opts = DepthEvalOptions {
         min_depth: a.min_depth,
-        max_depth: a.max_depth.unwrap_or(max_depth),
+        max_depth: a.max_depth.unwrap_or(format.default_max_depth()),
         crop,
         median_scaling: !a.no_median_scaling,
     };
     if !(opts.min_depth > 0.0 && opts.max_depth > opts.min_depth) {
         bail!("need 0 < --min-depth < --max-depth");
     }
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&a.gt)
-        .with_context(|| format!("cannot list {}", a.gt.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let name = p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            name.ends_with(".png") && (!matches!(a.format, DepthFormat::SevenScenes) || name.ends_with(".depth.png"))
-        })
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        bail!("{}: no ground-truth depth PNGs", a.gt.display());
-    }
-    let mut results: Vec<ImageDepthResult> = Vec::new();
-    for f in &files {
-        let raw = imageio::read_u16(f)?;
-        let gt: Vec<f32> = raw.data.iter().map(|&v| if v == 0 || Some(v) == invalid { 0.0 } else { v as f32 / per_metre }).collect();
-        let mut pred = load_pred(&a.pred, f, a.pred_scale.unwrap_or(per_metre))?;
-        if (pred.width, pred.height) != (raw.width, raw.height) {
-            pred = imageio::resize_bilinear(&pred, raw.width, raw.height);
-        }
-        let r = evaluate_image(&gt, &pred.data, raw.height, raw.width, &opts).with_context(|| format!("{}", f.display()))?;
-        results.push(r);
-    }
-    let m = mean_metrics(&results);
-    let mut scales: Vec<f64> = results.iter().map(|r| r.scale).collect();
-    scales.sort_by(f64::total_cmp);
+    let r = evaluate_dirs(&a.gt, &a.pred, format, a.pred_scale, &opts)?;
     let crop_name = match crop {
         Crop::None => "none",
         Crop::Garg => "garg",
         Crop::Eigen => "eigen",
     };
+    let m = &r.metrics;
     if a.json {
         let v = json!({
-            "images": results.len(), "metrics": m, "crop": crop_name, "min_depth": opts.min_depth,
-            "max_depth": opts.max_depth, "median_scaling": opts.median_scaling,
-            "median_scale": scales[scales.len() / 2],
+            "images": r.images, "metrics": m, "crop": crop_name, "min_depth": opts.min_depth,
+            "max_depth": opts.max_depth, "median_scaling": opts.median_scaling, "median_scale": r.median_scale,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
             "{} images, crop {}, depth ({}, {}) m, {}",
-            results.len(),
+            r.images,
             crop_name,
             opts.min_depth,
             opts.max_depth,
-            if opts.median_scaling { format!("median scaling (median ratio {:.4})", scales[scales.len() / 2]) } else { "no scaling".into() }
+            if opts.median_scaling { format!("median scaling (median ratio {:.4})", r.median_scale) } else { "no scaling".into() }
         );
         println!("{:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3");
         println!(

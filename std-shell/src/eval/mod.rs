@@ -5,6 +5,7 @@
 
 pub mod ate;
 pub mod depth;
+pub mod depth_dir;
 pub mod kitti_metric;
 pub mod report;
 pub mod rpe;
