@@ -39,21 +39,36 @@ fn decode(path: &Path) -> Result<DynamicImage> {
         .with_context(|| format!("cannot open image {}", path.display()))?
         .with_guessed_format()
         .with_context(|| format!("cannot read image {}", path.display()))?;
-    reader.decode().with_context(|| format!("cannot decode image {} (truncated or corrupt?)", path.display()))
+    reader.decode().with_context(|| {
+        format!(
+            "cannot decode image {} (truncated or corrupt?)",
+            path.display()
+        )
+    })
 }
 
 /// Reads any 8- or 16-bit image as RGB, 8 bits per channel.
 pub fn read_rgb8(path: &Path) -> Result<Image<u8>> {
     let img = decode(path)?.into_rgb8();
     let (w, h) = img.dimensions();
-    Ok(Image { width: w as usize, height: h as usize, channels: 3, data: img.into_raw() })
+    Ok(Image {
+        width: w as usize,
+        height: h as usize,
+        channels: 3,
+        data: img.into_raw(),
+    })
 }
 
 /// Reads any image as 8-bit luminance (ITU-R 601 weights, as `image` does).
 pub fn read_gray8(path: &Path) -> Result<Image<u8>> {
     let img = decode(path)?.into_luma8();
     let (w, h) = img.dimensions();
-    Ok(Image { width: w as usize, height: h as usize, channels: 1, data: img.into_raw() })
+    Ok(Image {
+        width: w as usize,
+        height: h as usize,
+        channels: 1,
+        data: img.into_raw(),
+    })
 }
 
 /// Reads a single-channel 16-bit PNG (depth maps). Anything else is an
@@ -62,9 +77,18 @@ pub fn read_u16(path: &Path) -> Result<Image<u16>> {
     match decode(path)? {
         DynamicImage::ImageLuma16(img) => {
             let (w, h) = img.dimensions();
-            Ok(Image { width: w as usize, height: h as usize, channels: 1, data: img.into_raw() })
+            Ok(Image {
+                width: w as usize,
+                height: h as usize,
+                channels: 1,
+                data: img.into_raw(),
+            })
         }
-        other => bail!("{}: expected a 16-bit single-channel PNG, found {:?}", path.display(), other.color()),
+        other => bail!(
+            "{}: expected a 16-bit single-channel PNG, found {:?}",
+            path.display(),
+            other.color()
+        ),
     }
 }
 
@@ -73,12 +97,22 @@ pub fn read_u16(path: &Path) -> Result<Image<u16>> {
 pub fn read_flow_png(path: &Path) -> Result<FlowField> {
     let img = match decode(path)? {
         DynamicImage::ImageRgb16(img) => img,
-        other => bail!("{}: expected a 16-bit RGB KITTI flow PNG, found {:?}", path.display(), other.color()),
+        other => bail!(
+            "{}: expected a 16-bit RGB KITTI flow PNG, found {:?}",
+            path.display(),
+            other.color()
+        ),
     };
     let (w, h) = img.dimensions();
     let n = (w * h) as usize;
     let raw = img.into_raw();
-    let mut f = FlowField { width: w as usize, height: h as usize, u: vec![0.0; n], v: vec![0.0; n], valid: vec![false; n] };
+    let mut f = FlowField {
+        width: w as usize,
+        height: h as usize,
+        u: vec![0.0; n],
+        v: vec![0.0; n],
+        valid: vec![false; n],
+    };
     for i in 0..n {
         f.u[i] = (raw[3 * i] as f32 - 32768.0) / 64.0;
         f.v[i] = (raw[3 * i + 1] as f32 - 32768.0) / 64.0;
@@ -94,9 +128,11 @@ pub fn write_flow_png(path: &Path, f: &FlowField) -> Result<()> {
         let enc = |x: f32| (x * 64.0 + 32768.0).round().clamp(0.0, 65535.0) as u16;
         raw.extend_from_slice(&[enc(f.u[i]), enc(f.v[i]), f.valid[i] as u16]);
     }
-    let img: ImageBuffer<Rgb<u16>, Vec<u16>> = ImageBuffer::from_raw(f.width as u32, f.height as u32, raw)
-        .context("flow field size does not match its data")?;
-    img.save(path).with_context(|| format!("cannot write {}", path.display()))
+    let img: ImageBuffer<Rgb<u16>, Vec<u16>> =
+        ImageBuffer::from_raw(f.width as u32, f.height as u32, raw)
+            .context("flow field size does not match its data")?;
+    img.save(path)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Writes a 16-bit gray PNG.
@@ -104,7 +140,8 @@ pub fn write_u16(path: &Path, img: &Image<u16>) -> Result<()> {
     let buf: ImageBuffer<Luma<u16>, Vec<u16>> =
         ImageBuffer::from_raw(img.width as u32, img.height as u32, img.data.clone())
             .context("image size does not match its data")?;
-    buf.save(path).with_context(|| format!("cannot write {}", path.display()))
+    buf.save(path)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Writes an 8-bit RGB PNG.
@@ -115,12 +152,18 @@ pub fn write_rgb8(path: &Path, img: &Image<u8>) -> Result<()> {
     let buf: ImageBuffer<Rgb<u8>, Vec<u8>> =
         ImageBuffer::from_raw(img.width as u32, img.height as u32, img.data.clone())
             .context("image size does not match its data")?;
-    buf.save(path).with_context(|| format!("cannot write {}", path.display()))
+    buf.save(path)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// 8-bit to f32 in [0, 1].
 pub fn to_f32(img: &Image<u8>) -> Image<f32> {
-    Image { width: img.width, height: img.height, channels: img.channels, data: img.data.iter().map(|&v| v as f32 / 255.0).collect() }
+    Image {
+        width: img.width,
+        height: img.height,
+        channels: img.channels,
+        data: img.data.iter().map(|&v| v as f32 / 255.0).collect(),
+    }
 }
 
 /// Bilinear resize with pixel centres aligned (`x_src + 0.5 = (x_dst + 0.5)
@@ -128,7 +171,18 @@ pub fn to_f32(img: &Image<u8>) -> Image<f32> {
 /// antialiasing), edges clamped. Intrinsics scale with the same map
 /// (see `datasets::Intrinsics::resized`).
 pub fn resize_bilinear(img: &Image<f32>, width: usize, height: usize) -> Image<f32> {
-    let (sw, sh) = (img.width as f32 / width as f32, img.height as f32 / height as f32);
+    if img.width == 0 || img.height == 0 || width == 0 || height == 0 {
+        return Image {
+            width,
+            height,
+            channels: img.channels,
+            data: vec![0.0; width * height * img.channels],
+        };
+    }
+    let (sw, sh) = (
+        img.width as f32 / width as f32,
+        img.height as f32 / height as f32,
+    );
     let ch = img.channels;
     let mut out = vec![0.0f32; width * height * ch];
     for y in 0..height {
@@ -148,7 +202,12 @@ pub fn resize_bilinear(img: &Image<f32>, width: usize, height: usize) -> Image<f
             }
         }
     }
-    Image { width, height, channels: ch, data: out }
+    Image {
+        width,
+        height,
+        channels: ch,
+        data: out,
+    }
 }
 
 /// Reads a `.npy` file holding a 2-D little-endian float32 array
@@ -161,7 +220,10 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
     }
     let (hlen, start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
         v => bail!("{}: unsupported .npy version {}", path.display(), v),
     };
     let header = bytes
@@ -169,7 +231,11 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
         .map(|h| String::from_utf8_lossy(h).into_owned())
         .with_context(|| format!("{}: truncated .npy header", path.display()))?;
     if !header.contains("'descr': '<f4'") || header.contains("'fortran_order': True") {
-        bail!("{}: expected a C-order little-endian float32 array, header {}", path.display(), header.trim());
+        bail!(
+            "{}: expected a C-order little-endian float32 array, header {}",
+            path.display(),
+            header.trim()
+        );
     }
     let shape_str = header
         .split("'shape': (")
@@ -186,12 +252,25 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
     let (h, w) = match dims.as_slice() {
         [h, w] => (*h, *w),
         [1, h, w] | [h, w, 1] => (*h, *w),
-        _ => bail!("{}: expected a 2-D array, shape ({})", path.display(), shape_str),
+        _ => bail!(
+            "{}: expected a 2-D array, shape ({})",
+            path.display(),
+            shape_str
+        ),
     };
     let data = &bytes[start + hlen..];
     if data.len() != h * w * 4 {
-        bail!("{}: {} data bytes for shape {}x{} (truncated?)", path.display(), data.len(), h, w);
+        bail!(
+            "{}: {} data bytes for shape {}x{} (truncated?)",
+            path.display(),
+            data.len(),
+            h,
+            w
+        );
     }
-    let vals = data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let vals = data
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     Ok((h, w, vals))
 }

@@ -7,6 +7,9 @@
 //! spanned by the two axes along which the ground truth extends most
 //! (usually x-y for TUM's motion-capture frame).
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::Path;
 
 use anyhow::{bail, Result};
@@ -36,14 +39,26 @@ struct Canvas {
 
 impl Canvas {
     fn new(size: usize) -> Canvas {
-        Canvas { img: Image { width: size, height: size, channels: 3, data: vec![255; size * size * 3] }, dash_phase: 0 }
+        Canvas {
+            img: Image {
+                width: size,
+                height: size,
+                channels: 3,
+                data: vec![255; size * size * 3],
+            },
+            dash_phase: 0,
+        }
     }
 
     fn dot(&mut self, x: i64, y: i64, radius: i64, c: [u8; 3]) {
         for dy in -radius..=radius {
             for dx in -radius..=radius {
                 let (px, py) = (x + dx, y + dy);
-                if px >= 0 && py >= 0 && (px as usize) < self.img.width && (py as usize) < self.img.height {
+                if px >= 0
+                    && py >= 0
+                    && (px as usize) < self.img.width
+                    && (py as usize) < self.img.height
+                {
                     let i = (py as usize * self.img.width + px as usize) * 3;
                     self.img.data[i..i + 3].copy_from_slice(&c);
                 }
@@ -72,13 +87,23 @@ impl Canvas {
 fn nice_step(extent: f64) -> f64 {
     let raw = extent / 8.0;
     let p = 10f64.powf(raw.log10().floor());
-    [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * p).find(|&s| s >= raw).unwrap_or(10.0 * p)
+    [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * p)
+        .find(|&s| s >= raw)
+        .unwrap_or(10.0 * p)
 }
 
 /// Draws `gt` and `est` (already aligned) to a `size` x `size` PNG, on the
 /// world `plane` (horizontal, vertical axis indices) or, with `None`, the
 /// plane of the ground truth's two largest extents.
-pub fn plot_top_view(path: &Path, gt: &[Pose], est: &[Pose], size: usize, plane: Option<(usize, usize)>) -> Result<PlotInfo> {
+pub fn plot_top_view(
+    path: &Path,
+    gt: &[Pose],
+    est: &[Pose],
+    size: usize,
+    plane: Option<(usize, usize)>,
+) -> Result<PlotInfo> {
     if gt.is_empty() {
         bail!("nothing to plot");
     }
@@ -94,7 +119,9 @@ pub fn plot_top_view(path: &Path, gt: &[Pose], est: &[Pose], size: usize, plane:
         }
     }
     let ext = [0, 1, 2].map(|k| hi[k] - lo[k]);
-    let drop = (0..3).min_by(|&a, &b| ext[a].total_cmp(&ext[b]).then(a.cmp(&b))).unwrap_or(1);
+    let drop = (0..3)
+        .min_by(|&a, &b| ext[a].total_cmp(&ext[b]).then(a.cmp(&b)))
+        .unwrap_or(1);
     let (ax, ay) = match (plane, drop) {
         (Some((h, v)), _) if h < 3 && v < 3 && h != v => (h, v),
         (Some(p), _) => bail!("plot plane {p:?} is not two different axes of x, y, z"),
@@ -144,9 +171,24 @@ pub fn plot_top_view(path: &Path, gt: &[Pose], est: &[Pose], size: usize, plane:
     }
     let s = to_px(&gt[0]);
     for d in [-5.0, 5.0] {
-        c.line((s.0 - 5.0, s.1 + d), (s.0 + 5.0, s.1 + d), 0, GT_COLOR, None);
-        c.line((s.0 + d, s.1 - 5.0), (s.0 + d, s.1 + 5.0), 0, GT_COLOR, None);
+        c.line(
+            (s.0 - 5.0, s.1 + d),
+            (s.0 + 5.0, s.1 + d),
+            0,
+            GT_COLOR,
+            None,
+        );
+        c.line(
+            (s.0 + d, s.1 - 5.0),
+            (s.0 + d, s.1 + 5.0),
+            0,
+            GT_COLOR,
+            None,
+        );
     }
     write_rgb8(path, &c.img)?;
-    Ok(PlotInfo { axes: (ax, ay), grid_m: grid })
+    Ok(PlotInfo {
+        axes: (ax, ay),
+        grid_m: grid,
+    })
 }

@@ -48,7 +48,12 @@ fn eval_writes_a_plot_and_the_aligned_estimate() {
     let gt = read_kitti(&f.join("kitti06_gt.txt")).unwrap();
     let al = read_kitti(&aligned).unwrap();
     assert_eq!(al.len(), gt.len());
-    let worst = gt.poses.iter().zip(&al.poses).map(|(g, a)| ovo::eval::trajectory::dist(&g.t, &a.t)).fold(0.0, f64::max);
+    let worst = gt
+        .poses
+        .iter()
+        .zip(&al.poses)
+        .map(|(g, a)| ovo::eval::trajectory::dist(&g.t, &a.t))
+        .fold(0.0, f64::max);
     assert!(worst < 1.0, "aligned estimate is {worst} m off at worst");
     std::fs::remove_dir_all(&out).ok();
 }
@@ -83,16 +88,39 @@ fn eval_reports_bad_input_clearly() {
     let out = scratch("eval-bad");
     let bad = out.join("bad.txt");
     std::fs::write(&bad, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 nan\n").unwrap();
-    let e = run_eval(&args(&["eval", "--gt", f.join("kitti06_gt.txt").to_str().unwrap(), "--est", bad.to_str().unwrap(), "--format", "kitti"]))
-        .err()
-        .unwrap();
+    let e = run_eval(&args(&[
+        "eval",
+        "--gt",
+        f.join("kitti06_gt.txt").to_str().unwrap(),
+        "--est",
+        bad.to_str().unwrap(),
+        "--format",
+        "kitti",
+    ]))
+    .err()
+    .unwrap();
     assert!(format!("{e:#}").contains("bad.txt:2"), "{e:#}");
     std::fs::write(&bad, "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
-    let e = run_eval(&args(&["eval", "--gt", f.join("kitti06_gt.txt").to_str().unwrap(), "--est", bad.to_str().unwrap(), "--format", "kitti"]))
-        .err()
-        .unwrap();
-    assert!(format!("{e:#}").contains("51 poses, the estimate 1"), "{e:#}");
-    let e = run_eval(&args(&["eval", "--gt", "x", "--est", "y", "--format", "euroc"])).err().unwrap();
+    let e = run_eval(&args(&[
+        "eval",
+        "--gt",
+        f.join("kitti06_gt.txt").to_str().unwrap(),
+        "--est",
+        bad.to_str().unwrap(),
+        "--format",
+        "kitti",
+    ]))
+    .err()
+    .unwrap();
+    assert!(
+        format!("{e:#}").contains("51 poses, the estimate 1"),
+        "{e:#}"
+    );
+    let e = run_eval(&args(&[
+        "eval", "--gt", "x", "--est", "y", "--format", "euroc",
+    ]))
+    .err()
+    .unwrap();
     assert!(format!("{e}").contains("euroc"), "{e}");
     std::fs::remove_dir_all(&out).ok();
 }
@@ -100,10 +128,29 @@ fn eval_reports_bad_input_clearly() {
 #[test]
 fn eval_depth_runs_on_the_reference_folders() {
     let d = ovo_tests::fixtures().join("golden/eval/depth/kitti");
-    run_eval_depth(&args(&["eval-depth", "--gt", d.join("gt").to_str().unwrap(), "--pred", d.join("pred").to_str().unwrap(), "--format", "kitti", "--json"]))
-        .unwrap();
-    let e = run_eval_depth(&args(&["eval-depth", "--gt", d.join("gt").to_str().unwrap(), "--pred", d.join("pred").to_str().unwrap(), "--min-depth", "5", "--max-depth", "2"]))
-        .err()
-        .unwrap();
+    run_eval_depth(&args(&[
+        "eval-depth",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--pred",
+        d.join("pred").to_str().unwrap(),
+        "--format",
+        "kitti",
+        "--json",
+    ]))
+    .unwrap();
+    let e = run_eval_depth(&args(&[
+        "eval-depth",
+        "--gt",
+        d.join("gt").to_str().unwrap(),
+        "--pred",
+        d.join("pred").to_str().unwrap(),
+        "--min-depth",
+        "5",
+        "--max-depth",
+        "2",
+    ]))
+    .err()
+    .unwrap();
     assert!(format!("{e:#}").contains("--min-depth"), "{e:#}");
 }

@@ -9,7 +9,9 @@ use serde_json::json;
 use crate::eval::depth::{Crop, DepthEvalOptions};
 use crate::eval::depth_dir::{evaluate_dirs, DepthFormat};
 use crate::eval::report::{evaluate, EvalOptions, EvalReport};
-use crate::eval::trajectory::{read_kitti, read_times, read_tum, write_kitti, write_tum, Trajectory};
+use crate::eval::trajectory::{
+    read_kitti, read_times, read_tum, write_kitti, write_tum, Trajectory,
+};
 use crate::eval::umeyama::Alignment;
 use crate::plot::plot_top_view;
 
@@ -77,7 +79,12 @@ fn read_traj(path: &Path, format: TrajFormat, times: &Option<Vec<f64>>) -> Resul
     };
     if let (TrajFormat::Kitti, Some(ts)) = (format, times) {
         if ts.len() != t.len() {
-            bail!("{}: {} poses but {} timestamps in --times", path.display(), t.len(), ts.len());
+            bail!(
+                "{}: {} poses but {} timestamps in --times",
+                path.display(),
+                t.len(),
+                ts.len()
+            );
         }
         t.stamps = Some(ts.clone());
     }
@@ -86,13 +93,23 @@ fn read_traj(path: &Path, format: TrajFormat, times: &Option<Vec<f64>>) -> Resul
 
 /// "s" for one second, else "0.5s" etc.
 fn per(delta: f64) -> String {
-    if delta == 1.0 { "s".to_string() } else { format!("{delta}s") }
+    if delta == 1.0 {
+        "s".to_string()
+    } else {
+        format!("{delta}s")
+    }
 }
 
 fn print_report(r: &EvalReport, delta: f64) {
-    println!("poses compared: {} (alignment {}, scale {:.6})", r.poses, r.align, r.scale);
+    println!(
+        "poses compared: {} (alignment {}, scale {:.6})",
+        r.poses, r.align, r.scale
+    );
     let a = &r.ate;
-    println!("ATE        rmse {:.6} m  mean {:.6}  median {:.6}  max {:.6}", a.rmse, a.mean, a.median, a.max);
+    println!(
+        "ATE        rmse {:.6} m  mean {:.6}  median {:.6}  max {:.6}",
+        a.rmse, a.mean, a.median, a.max
+    );
     println!(
         "RPE/frame  trans rmse {:.6} m  rot rmse {:.6} deg  ({} pairs)",
         r.rpe_frame.trans.rmse, r.rpe_frame.rot_deg.rmse, r.rpe_frame.trans.count
@@ -139,10 +156,26 @@ pub fn run_eval(args: &[String]) -> Result<()> {
     let times = a.times.as_deref().map(read_times).transpose()?;
     let gt = read_traj(&a.gt, a.format, &times)?;
     let est = read_traj(&a.est, a.format, &times)?;
-    let opts = EvalOptions { align, max_diff: a.max_diff, rpe_delta_s: a.rpe_delta };
+    let opts = EvalOptions {
+        align,
+        max_diff: a.max_diff,
+        rpe_delta_s: a.rpe_delta,
+    };
     let r = evaluate(&gt, &est, &opts)?;
     let plot = match &a.plot {
-        Some(p) => Some((p, plot_top_view(p, &r.gt_poses, &r.est_aligned, a.plot_size, match a.format { TrajFormat::Kitti => Some((0, 2)), TrajFormat::Tum => None })?)),
+        Some(p) => Some((
+            p,
+            plot_top_view(
+                p,
+                &r.gt_poses,
+                &r.est_aligned,
+                a.plot_size,
+                match a.format {
+                    TrajFormat::Kitti => Some((0, 2)),
+                    TrajFormat::Tum => None,
+                },
+            )?,
+        )),
         None => None,
     };
     if let Some(out) = &a.write_aligned {
@@ -152,7 +185,10 @@ pub fn run_eval(args: &[String]) -> Result<()> {
         } else {
             None
         };
-        let t = Trajectory { stamps, poses: r.est_aligned.clone() };
+        let t = Trajectory {
+            stamps,
+            poses: r.est_aligned.clone(),
+        };
         match a.format {
             TrajFormat::Kitti => write_kitti(out, &t)?,
             TrajFormat::Tum => write_tum(out, &t)?,
@@ -161,7 +197,8 @@ pub fn run_eval(args: &[String]) -> Result<()> {
     if a.json {
         let mut v = serde_json::to_value(&r)?;
         if let Some((p, info)) = plot {
-            v["plot"] = json!({"file": p, "axes": [info.axes.0, info.axes.1], "grid_m": info.grid_m});
+            v["plot"] =
+                json!({"file": p, "axes": [info.axes.0, info.axes.1], "grid_m": info.grid_m});
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
@@ -283,9 +320,16 @@ pub fn run_eval_depth(args: &[String]) -> Result<()> {
             crop_name,
             opts.min_depth,
             opts.max_depth,
-            if opts.median_scaling { format!("median scaling (median ratio {:.4})", r.median_scale) } else { "no scaling".into() }
+            if opts.median_scaling {
+                format!("median scaling (median ratio {:.4})", r.median_scale)
+            } else {
+                "no scaling".into()
+            }
         );
-        println!("{:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3");
+        println!(
+            "{:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3"
+        );
         println!(
             "{:9.4} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4} {:9.4}",
             m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.log10, m.a1, m.a2, m.a3

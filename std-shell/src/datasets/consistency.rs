@@ -3,6 +3,9 @@
 //! better than no warp. These catch wrong pose conventions (inverted,
 //! transposed, wrong intrinsics) that counting frames cannot.
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use anyhow::{bail, Result};
 
 use super::{DepthMap, Intrinsics};
@@ -19,6 +22,9 @@ pub struct WarpError {
 }
 
 fn bilinear(img: &Image<f32>, x: f64, y: f64) -> Option<f32> {
+    if img.width == 0 || img.height == 0 {
+        return None;
+    }
     if !(x >= 0.0 && y >= 0.0 && x <= (img.width - 1) as f64 && y <= (img.height - 1) as f64) {
         return None;
     }
@@ -34,7 +40,11 @@ fn finish(warped: f64, identity: f64, pixels: usize) -> Result<WarpError> {
     if pixels == 0 {
         bail!("no pixel warps inside the second image");
     }
-    Ok(WarpError { warped: warped / pixels as f64, identity: identity / pixels as f64, pixels })
+    Ok(WarpError {
+        warped: warped / pixels as f64,
+        identity: identity / pixels as f64,
+        pixels,
+    })
 }
 
 /// Warps gray image `a` into `b` with depth of `a` (back-projected with
@@ -49,7 +59,11 @@ pub fn depth_pose_warp_error(
     k_image: &Intrinsics,
     t_b_a: &Pose,
 ) -> Result<WarpError> {
-    if a.channels != 1 || b.channels != 1 || (a.width, a.height) != (depth_a.width, depth_a.height) || (b.width, b.height) != (a.width, a.height) {
+    if a.channels != 1
+        || b.channels != 1
+        || (a.width, a.height) != (depth_a.width, depth_a.height)
+        || (b.width, b.height) != (a.width, a.height)
+    {
         bail!("warp check needs gray images of the depth's size");
     }
     let (mut we, mut ie, mut n) = (0.0, 0.0, 0usize);
@@ -61,7 +75,11 @@ pub fn depth_pose_warp_error(
             }
             // Depth pixel -> 3D in camera a, and the matching pixel of the
             // image of camera a (identical when both intrinsics agree).
-            let p = [(u as f64 - k_depth.cx) / k_depth.fx * d, (v as f64 - k_depth.cy) / k_depth.fy * d, d];
+            let p = [
+                (u as f64 - k_depth.cx) / k_depth.fx * d,
+                (v as f64 - k_depth.cy) / k_depth.fy * d,
+                d,
+            ];
             let ua = k_image.fx * p[0] / p[2] + k_image.cx;
             let va = k_image.fy * p[1] / p[2] + k_image.cy;
             let q = t_b_a.apply(&p);
@@ -70,7 +88,11 @@ pub fn depth_pose_warp_error(
             }
             let ub = k_image.fx * q[0] / q[2] + k_image.cx;
             let vb = k_image.fy * q[1] / q[2] + k_image.cy;
-            let (Some(ia), Some(ib), Some(ib0)) = (bilinear(a, ua, va), bilinear(b, ub, vb), bilinear(b, ua, va)) else {
+            let (Some(ia), Some(ib), Some(ib0)) = (
+                bilinear(a, ua, va),
+                bilinear(b, ub, vb),
+                bilinear(b, ua, va),
+            ) else {
                 continue;
             };
             we += (ia - ib).abs() as f64;
@@ -84,7 +106,11 @@ pub fn depth_pose_warp_error(
 /// Warps gray image `a` into `b` with the flow from `a` to `b` (valid
 /// pixels only).
 pub fn flow_warp_error(a: &Image<f32>, b: &Image<f32>, flow: &FlowField) -> Result<WarpError> {
-    if a.channels != 1 || b.channels != 1 || (a.width, a.height) != (flow.width, flow.height) || (b.width, b.height) != (a.width, a.height) {
+    if a.channels != 1
+        || b.channels != 1
+        || (a.width, a.height) != (flow.width, flow.height)
+        || (b.width, b.height) != (a.width, a.height)
+    {
         bail!("flow check needs gray images of the flow's size");
     }
     let (mut we, mut ie, mut n) = (0.0, 0.0, 0usize);
@@ -94,7 +120,10 @@ pub fn flow_warp_error(a: &Image<f32>, b: &Image<f32>, flow: &FlowField) -> Resu
             if !flow.valid[i] {
                 continue;
             }
-            let Some(ib) = bilinear(b, u as f64 + flow.u[i] as f64, v as f64 + flow.v[i] as f64) else { continue };
+            let Some(ib) = bilinear(b, u as f64 + flow.u[i] as f64, v as f64 + flow.v[i] as f64)
+            else {
+                continue;
+            };
             let ia = a.at(u, v, 0);
             we += (ia - ib).abs() as f64;
             ie += (ia - b.at(u, v, 0)).abs() as f64;

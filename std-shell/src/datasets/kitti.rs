@@ -8,6 +8,9 @@
 //! Official KITTI poses belong to the left gray camera (cam 0); with
 //! `image_2` they are off by cam 2's ~6 cm baseline (not corrected here).
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -53,10 +56,15 @@ pub fn read_calib(path: &Path) -> Result<[Option<[f64; 12]>; 4]> {
             _ => continue,
         };
         let v = parse_numbers(rest, path, n)?;
-        let arr: [f64; 12] = v
-            .as_slice()
-            .try_into()
-            .map_err(|_| anyhow::anyhow!("{}:{}: {} needs 12 numbers, found {}", path.display(), n, key.trim(), v.len()))?;
+        let arr: [f64; 12] = v.as_slice().try_into().map_err(|_| {
+            anyhow::anyhow!(
+                "{}:{}: {} needs 12 numbers, found {}",
+                path.display(),
+                n,
+                key.trim(),
+                v.len()
+            )
+        })?;
         out[cam] = Some(arr);
     }
     Ok(out)
@@ -73,21 +81,50 @@ impl Kitti {
         };
         let calib_path = dir.join("calib.txt");
         let calib = read_calib(&calib_path)?;
-        let p = calib[camera as usize]
-            .with_context(|| format!("{}: no P{} line for image_{}", calib_path.display(), camera, camera))?;
-        let k = Intrinsics { fx: p[0], fy: p[5], cx: p[2], cy: p[6] };
+        let p = calib[camera as usize].with_context(|| {
+            format!(
+                "{}: no P{} line for image_{}",
+                calib_path.display(),
+                camera,
+                camera
+            )
+        })?;
+        let k = Intrinsics {
+            fx: p[0],
+            fy: p[5],
+            cx: p[2],
+            cy: p[6],
+        };
         if !(k.fx > 0.0 && k.fy > 0.0) {
-            bail!("{}: P{} has non-positive focal lengths", calib_path.display(), camera);
+            bail!(
+                "{}: P{} has non-positive focal lengths",
+                calib_path.display(),
+                camera
+            );
         }
         let times = read_times(&dir.join("times.txt"))?;
         if times.is_empty() {
             bail!("{}: no frames", dir.join("times.txt").display());
         }
-        let mut seq = Kitti { dir: dir.to_path_buf(), camera, size: (0, 0), k, times, poses: None, has_depth: false, has_flow: false };
+        let mut seq = Kitti {
+            dir: dir.to_path_buf(),
+            camera,
+            size: (0, 0),
+            k,
+            times,
+            poses: None,
+            has_depth: false,
+            has_flow: false,
+        };
         for i in 0..seq.times.len() {
             let p = seq.image_path(i)?;
             if !p.is_file() {
-                bail!("{}: missing image for frame {} of {} listed in times.txt", p.display(), i, seq.times.len());
+                bail!(
+                    "{}: missing image for frame {} of {} listed in times.txt",
+                    p.display(),
+                    i,
+                    seq.times.len()
+                );
             }
         }
         let first = imageio::read_gray8(&seq.image_path(0)?)?;
@@ -95,16 +132,30 @@ impl Kitti {
         let pose_file = match &opts.poses {
             Some(p) => Some(p.clone()),
             None => {
-                let name = dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-                [dir.join("poses.txt"), dir.join("..").join("..").join("poses").join(format!("{name}.txt"))]
-                    .into_iter()
-                    .find(|p| p.is_file())
+                let name = dir
+                    .file_name()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                [
+                    dir.join("poses.txt"),
+                    dir.join("..")
+                        .join("..")
+                        .join("poses")
+                        .join(format!("{name}.txt")),
+                ]
+                .into_iter()
+                .find(|p| p.is_file())
             }
         };
         if let Some(pf) = pose_file {
             let traj = read_kitti(&pf)?;
             if traj.len() != seq.times.len() {
-                bail!("{}: {} poses for {} frames in times.txt", pf.display(), traj.len(), seq.times.len());
+                bail!(
+                    "{}: {} poses for {} frames in times.txt",
+                    pf.display(),
+                    traj.len(),
+                    seq.times.len()
+                );
             }
             seq.poses = Some(traj.poses);
         }
@@ -144,7 +195,10 @@ impl Sequence for Kitti {
     }
     fn image_path(&self, i: usize) -> Result<PathBuf> {
         check_index(i, self.len(), &self.name())?;
-        Ok(self.dir.join(format!("image_{}", self.camera)).join(format!("{i:06}.png")))
+        Ok(self
+            .dir
+            .join(format!("image_{}", self.camera))
+            .join(format!("{i:06}.png")))
     }
     fn gt_pose(&self, i: usize) -> Result<Option<Pose>> {
         check_index(i, self.len(), &self.name())?;
@@ -155,7 +209,10 @@ impl Sequence for Kitti {
         if !self.has_depth {
             return Ok(None);
         }
-        let p = self.dir.join(format!("depth_{}", self.camera)).join(format!("{i:06}.png"));
+        let p = self
+            .dir
+            .join(format!("depth_{}", self.camera))
+            .join(format!("{i:06}.png"));
         Ok(Some(read_depth_png(&p, 256.0, None, self.size)?))
     }
     fn gt_flow(&self, i: usize) -> Result<Option<FlowField>> {
@@ -163,10 +220,20 @@ impl Sequence for Kitti {
         if !self.has_flow || i + 1 >= self.len() {
             return Ok(None);
         }
-        let p = self.dir.join(format!("flow_{}", self.camera)).join(format!("{i:06}.png"));
+        let p = self
+            .dir
+            .join(format!("flow_{}", self.camera))
+            .join(format!("{i:06}.png"));
         let f = imageio::read_flow_png(&p)?;
         if (f.width, f.height) != self.size {
-            bail!("{}: flow is {}x{}, the images are {}x{}", p.display(), f.width, f.height, self.size.0, self.size.1);
+            bail!(
+                "{}: flow is {}x{}, the images are {}x{}",
+                p.display(),
+                f.width,
+                f.height,
+                self.size.0,
+                self.size.1
+            );
         }
         Ok(Some(f))
     }

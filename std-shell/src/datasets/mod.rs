@@ -37,7 +37,12 @@ impl Intrinsics {
     pub fn resized(&self, from: (usize, usize), to: (usize, usize)) -> Intrinsics {
         let sx = to.0 as f64 / from.0 as f64;
         let sy = to.1 as f64 / from.1 as f64;
-        Intrinsics { fx: self.fx * sx, fy: self.fy * sy, cx: (self.cx + 0.5) * sx - 0.5, cy: (self.cy + 0.5) * sy - 0.5 }
+        Intrinsics {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+        }
     }
 }
 
@@ -98,7 +103,14 @@ pub trait Sequence {
         };
         let native = self.native_size();
         if (raw.width, raw.height) != native {
-            bail!("{}: image is {}x{}, the sequence's images are {}x{}", path.display(), raw.width, raw.height, native.0, native.1);
+            bail!(
+                "{}: image is {}x{}, the sequence's images are {}x{}",
+                path.display(),
+                raw.width,
+                raw.height,
+                native.0,
+                native.1
+            );
         }
         let img = imageio::to_f32(&raw);
         let k = self.intrinsics();
@@ -107,17 +119,28 @@ pub trait Sequence {
                 if s.0 == 0 || s.1 == 0 {
                     bail!("cannot resize to {}x{}", s.0, s.1);
                 }
-                (imageio::resize_bilinear(&img, s.0, s.1), k.resized(native, s))
+                (
+                    imageio::resize_bilinear(&img, s.0, s.1),
+                    k.resized(native, s),
+                )
             }
             _ => (img, k),
         };
-        Ok(Frame { image, intrinsics, timestamp: self.timestamp(i)? })
+        Ok(Frame {
+            image,
+            intrinsics,
+            timestamp: self.timestamp(i)?,
+        })
     }
 
     /// All ground-truth poses, or an error naming the first missing one.
     fn gt_trajectory(&self) -> Result<Vec<Pose>> {
         (0..self.len())
-            .map(|i| self.gt_pose(i)?.ok_or_else(|| anyhow::anyhow!("{}: no ground-truth pose for frame {}", self.name(), i)))
+            .map(|i| {
+                self.gt_pose(i)?.ok_or_else(|| {
+                    anyhow::anyhow!("{}: no ground-truth pose for frame {}", self.name(), i)
+                })
+            })
             .collect()
     }
 }
@@ -131,24 +154,52 @@ pub(crate) fn check_index(i: usize, len: usize, name: &str) -> Result<()> {
 
 /// Reads a 16-bit depth PNG and converts it with `per_metre` (KITTI 256,
 /// TUM 5000, 7-Scenes 1000); `invalid` raw values (besides 0) become 0.
-pub fn read_depth_png(path: &Path, per_metre: f32, invalid: Option<u16>, expect: (usize, usize)) -> Result<DepthMap> {
+pub fn read_depth_png(
+    path: &Path,
+    per_metre: f32,
+    invalid: Option<u16>,
+    expect: (usize, usize),
+) -> Result<DepthMap> {
     let raw = imageio::read_u16(path)?;
     if (raw.width, raw.height) != expect {
-        bail!("{}: depth is {}x{}, the images are {}x{}", path.display(), raw.width, raw.height, expect.0, expect.1);
+        bail!(
+            "{}: depth is {}x{}, the images are {}x{}",
+            path.display(),
+            raw.width,
+            raw.height,
+            expect.0,
+            expect.1
+        );
     }
     let data = raw
         .data
         .iter()
-        .map(|&v| if v == 0 || Some(v) == invalid { 0.0 } else { v as f32 / per_metre })
+        .map(|&v| {
+            if v == 0 || Some(v) == invalid {
+                0.0
+            } else {
+                v as f32 / per_metre
+            }
+        })
         .collect();
-    Ok(Image { width: raw.width, height: raw.height, channels: 1, data })
+    Ok(Image {
+        width: raw.width,
+        height: raw.height,
+        channels: 1,
+        data,
+    })
 }
 
 /// Opens a dataset folder by its layout: `calib.txt` + `image_0|image_2`
 /// (KITTI), `rgb.txt` (TUM), `frame-000000.pose.txt` (7-Scenes).
 pub fn open(dir: &Path) -> Result<Box<dyn Sequence>> {
-    if dir.join("calib.txt").is_file() && (dir.join("image_0").is_dir() || dir.join("image_2").is_dir()) {
-        Ok(Box::new(kitti::Kitti::open(dir, &kitti::KittiOptions::default())?))
+    if dir.join("calib.txt").is_file()
+        && (dir.join("image_0").is_dir() || dir.join("image_2").is_dir())
+    {
+        Ok(Box::new(kitti::Kitti::open(
+            dir,
+            &kitti::KittiOptions::default(),
+        )?))
     } else if dir.join("rgb.txt").is_file() {
         Ok(Box::new(tum::Tum::open(dir)?))
     } else if dir.join("frame-000000.pose.txt").is_file() {

@@ -41,16 +41,30 @@ pub fn read_pose_4x4(path: &Path) -> Result<Pose> {
     for (n, line) in data_lines(&text) {
         let v = parse_numbers(line, path, n)?;
         if v.len() != 4 {
-            bail!("{}:{}: expected 4 numbers per row, found {}", path.display(), n, v.len());
+            bail!(
+                "{}:{}: expected 4 numbers per row, found {}",
+                path.display(),
+                n,
+                v.len()
+            );
         }
         rows.push(v);
     }
     if rows.len() != 4 {
         bail!("{}: expected 4 rows, found {}", path.display(), rows.len());
     }
-    let m = [[rows[0][0], rows[0][1], rows[0][2]], [rows[1][0], rows[1][1], rows[1][2]], [rows[2][0], rows[2][1], rows[2][2]]];
-    let Some(r) = project_to_so3(&m) else { bail!("{}: degenerate rotation", path.display()) };
-    Ok(Pose { r, t: [rows[0][3], rows[1][3], rows[2][3]] })
+    let m = [
+        [rows[0][0], rows[0][1], rows[0][2]],
+        [rows[1][0], rows[1][1], rows[1][2]],
+        [rows[2][0], rows[2][1], rows[2][2]],
+    ];
+    let Some(r) = project_to_so3(&m) else {
+        bail!("{}: degenerate rotation", path.display())
+    };
+    Ok(Pose {
+        r,
+        t: [rows[0][3], rows[1][3], rows[2][3]],
+    })
 }
 
 impl SevenScenes {
@@ -70,7 +84,11 @@ impl SevenScenes {
             } else if jpg.is_file() {
                 jpg
             } else {
-                bail!("{}: missing colour image for frame {} (.color.png or .color.jpg)", dir.display(), i);
+                bail!(
+                    "{}: missing colour image for frame {} (.color.png or .color.jpg)",
+                    dir.display(),
+                    i
+                );
             };
             poses.push(read_pose_4x4(&pose)?);
             color.push(img);
@@ -79,13 +97,23 @@ impl SevenScenes {
             bail!("{}: no frame-000000.pose.txt", dir.display());
         }
         let first = imageio::read_gray8(&color[0])?;
-        Ok(SevenScenes { dir: dir.to_path_buf(), color, poses, size: (first.width, first.height) })
+        Ok(SevenScenes {
+            dir: dir.to_path_buf(),
+            color,
+            poses,
+            size: (first.width, first.height),
+        })
     }
 
     /// Intrinsics of the depth camera (the one the poses belong to).
     pub fn depth_intrinsics(&self) -> Intrinsics {
         let (w, h) = self.size;
-        Intrinsics { fx: DEPTH_FOCAL, fy: DEPTH_FOCAL, cx: w as f64 / 2.0, cy: h as f64 / 2.0 }
+        Intrinsics {
+            fx: DEPTH_FOCAL,
+            fy: DEPTH_FOCAL,
+            cx: w as f64 / 2.0,
+            cy: h as f64 / 2.0,
+        }
     }
 }
 
@@ -101,7 +129,12 @@ impl Sequence for SevenScenes {
     }
     fn intrinsics(&self) -> Intrinsics {
         let (w, h) = self.size;
-        Intrinsics { fx: COLOR_FOCAL, fy: COLOR_FOCAL, cx: w as f64 / 2.0, cy: h as f64 / 2.0 }
+        Intrinsics {
+            fx: COLOR_FOCAL,
+            fy: COLOR_FOCAL,
+            cx: w as f64 / 2.0,
+            cy: h as f64 / 2.0,
+        }
     }
     fn notes(&self) -> Vec<String> {
         vec![format!(

@@ -11,6 +11,9 @@
 //! the folder. fr1 and fr2 images are NOT undistorted (see `notes`).
 //! ovo-synth adds `flow/<timestamp>.png` (KITTI flow PNG, frame i to i+1).
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -70,7 +73,12 @@ pub fn associate(a: &[f64], b: &[f64], max_diff: f64) -> Vec<Option<usize>> {
             }
         }
     }
-    cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.total_cmp(&y.1)).then(x.2.total_cmp(&y.2)).then(x.3.cmp(&y.3)));
+    cands.sort_by(|x, y| {
+        x.0.total_cmp(&y.0)
+            .then(x.1.total_cmp(&y.1))
+            .then(x.2.total_cmp(&y.2))
+            .then(x.3.cmp(&y.3))
+    });
     let mut out = vec![None; a.len()];
     let mut used_b = vec![false; b.len()];
     for (_, _, _, i, j) in cands {
@@ -87,23 +95,71 @@ fn intrinsics_for(dir: &Path) -> Result<(Intrinsics, Vec<String>)> {
     if file.is_file() {
         let text = read_text(&file)?;
         let mut lines = data_lines(&text);
-        let (n, line) = lines.next().with_context(|| format!("{}: empty", file.display()))?;
+        let (n, line) = lines
+            .next()
+            .with_context(|| format!("{}: empty", file.display()))?;
         let v = parse_numbers(line, &file, n)?;
         if v.len() != 4 || !(v[0] > 0.0 && v[1] > 0.0) {
-            bail!("{}:{}: expected `fx fy cx cy` with positive focal lengths", file.display(), n);
+            bail!(
+                "{}:{}: expected `fx fy cx cy` with positive focal lengths",
+                file.display(),
+                n
+            );
         }
-        return Ok((Intrinsics { fx: v[0], fy: v[1], cx: v[2], cy: v[3] }, Vec::new()));
+        return Ok((
+            Intrinsics {
+                fx: v[0],
+                fy: v[1],
+                cx: v[2],
+                cy: v[3],
+            },
+            Vec::new(),
+        ));
     }
     let name = dir.to_string_lossy();
-    let distorted = |k: Intrinsics, d: &str| (k, vec![format!("TUM images are not undistorted; published distortion {d} is ignored")]);
+    let distorted = |k: Intrinsics, d: &str| {
+        (
+            k,
+            vec![format!(
+                "TUM images are not undistorted; published distortion {d} is ignored"
+            )],
+        )
+    };
     if name.contains("freiburg1") {
-        Ok(distorted(Intrinsics { fx: 517.3, fy: 516.5, cx: 318.6, cy: 255.3 }, "(0.2624, -0.9531, -0.0054, 0.0026, 1.1633)"))
+        Ok(distorted(
+            Intrinsics {
+                fx: 517.3,
+                fy: 516.5,
+                cx: 318.6,
+                cy: 255.3,
+            },
+            "(0.2624, -0.9531, -0.0054, 0.0026, 1.1633)",
+        ))
     } else if name.contains("freiburg2") {
-        Ok(distorted(Intrinsics { fx: 520.9, fy: 521.0, cx: 325.1, cy: 249.7 }, "(0.2312, -0.7849, -0.0033, -0.0001, 0.9172)"))
+        Ok(distorted(
+            Intrinsics {
+                fx: 520.9,
+                fy: 521.0,
+                cx: 325.1,
+                cy: 249.7,
+            },
+            "(0.2312, -0.7849, -0.0033, -0.0001, 0.9172)",
+        ))
     } else if name.contains("freiburg3") {
-        Ok((Intrinsics { fx: 535.4, fy: 539.2, cx: 320.1, cy: 247.6 }, Vec::new()))
+        Ok((
+            Intrinsics {
+                fx: 535.4,
+                fy: 539.2,
+                cx: 320.1,
+                cy: 247.6,
+            },
+            Vec::new(),
+        ))
     } else {
-        bail!("{}: no intrinsics.txt and the folder name does not say freiburg1/2/3", dir.display())
+        bail!(
+            "{}: no intrinsics.txt and the folder name does not say freiburg1/2/3",
+            dir.display()
+        )
     }
 }
 
@@ -115,7 +171,11 @@ impl Tum {
         }
         for w in rgb_list.windows(2) {
             if w[1].0 <= w[0].0 {
-                bail!("{}: timestamps do not increase at {}", dir.join("rgb.txt").display(), w[1].0);
+                bail!(
+                    "{}: timestamps do not increase at {}",
+                    dir.join("rgb.txt").display(),
+                    w[1].0
+                );
             }
         }
         let stamps: Vec<f64> = rgb_list.iter().map(|r| r.0).collect();
@@ -128,20 +188,35 @@ impl Tum {
         let depth = if dir.join("depth.txt").is_file() {
             let list = read_file_list(&dir.join("depth.txt"))?;
             let ds: Vec<f64> = list.iter().map(|d| d.0).collect();
-            associate(&stamps, &ds, MAX_DIFF).into_iter().map(|m| m.map(|j| dir.join(&list[j].1))).collect()
+            associate(&stamps, &ds, MAX_DIFF)
+                .into_iter()
+                .map(|m| m.map(|j| dir.join(&list[j].1)))
+                .collect()
         } else {
             vec![None; stamps.len()]
         };
         let poses = if dir.join("groundtruth.txt").is_file() {
             let gt = read_tum(&dir.join("groundtruth.txt"))?;
             let gs = gt.stamps.clone().unwrap_or_default();
-            associate(&stamps, &gs, MAX_DIFF).into_iter().map(|m| m.map(|j| gt.poses[j])).collect()
+            associate(&stamps, &gs, MAX_DIFF)
+                .into_iter()
+                .map(|m| m.map(|j| gt.poses[j]))
+                .collect()
         } else {
             vec![None; stamps.len()]
         };
         let first = imageio::read_gray8(&rgb[0])?;
         let (k, notes) = intrinsics_for(dir)?;
-        Ok(Tum { dir: dir.to_path_buf(), stamps, rgb, depth, poses, size: (first.width, first.height), k, notes })
+        Ok(Tum {
+            dir: dir.to_path_buf(),
+            stamps,
+            rgb,
+            depth,
+            poses,
+            size: (first.width, first.height),
+            k,
+            notes,
+        })
     }
 }
 
@@ -185,14 +260,24 @@ impl Sequence for Tum {
         if i + 1 >= self.len() {
             return Ok(None);
         }
-        let stem = self.rgb[i].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = self.rgb[i]
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let p = self.dir.join("flow").join(format!("{stem}.png"));
         if !p.is_file() {
             return Ok(None);
         }
         let f = imageio::read_flow_png(&p)?;
         if (f.width, f.height) != self.size {
-            bail!("{}: flow is {}x{}, the images are {}x{}", p.display(), f.width, f.height, self.size.0, self.size.1);
+            bail!(
+                "{}: flow is {}x{}, the images are {}x{}",
+                p.display(),
+                f.width,
+                f.height,
+                self.size.0,
+                self.size.1
+            );
         }
         Ok(Some(f))
     }

@@ -10,9 +10,17 @@ use super::trajectory::dist;
 /// Per-pose position errors between associated, already aligned poses.
 pub fn ate_errors(gt: &[Pose], est_aligned: &[Pose]) -> Result<Vec<f64>> {
     if gt.len() != est_aligned.len() {
-        bail!("ATE: {} ground-truth poses against {} estimated", gt.len(), est_aligned.len());
+        bail!(
+            "ATE: {} ground-truth poses against {} estimated",
+            gt.len(),
+            est_aligned.len()
+        );
     }
-    Ok(gt.iter().zip(est_aligned).map(|(g, e)| dist(&g.t, &e.t)).collect())
+    Ok(gt
+        .iter()
+        .zip(est_aligned)
+        .map(|(g, e)| dist(&g.t, &e.t))
+        .collect())
 }
 
 pub fn ate(gt: &[Pose], est_aligned: &[Pose]) -> Result<Stats> {

@@ -5,6 +5,9 @@
 //! rmse, rmse_log, log10 and delta < 1.25^n; the dataset score is the mean
 //! of the per-image metrics.
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use anyhow::{bail, Result};
 use serde::Serialize;
 
@@ -69,7 +72,11 @@ pub fn crop_window(crop: Crop, height: usize, width: usize) -> (usize, usize, us
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 /// Metrics for one image (row-major, metres; gt 0 or non-finite = invalid).
@@ -83,7 +90,13 @@ pub fn evaluate_image(
     opts: &DepthEvalOptions,
 ) -> Result<ImageDepthResult> {
     if gt.len() != height * width || pred.len() != gt.len() {
-        bail!("depth sizes differ: gt {} values, prediction {}, image {}x{}", gt.len(), pred.len(), width, height);
+        bail!(
+            "depth sizes differ: gt {} values, prediction {}, image {}x{}",
+            gt.len(),
+            pred.len(),
+            width,
+            height
+        );
     }
     let (r0, r1, c0, c1) = crop_window(opts.crop, height, width);
     let mut g = Vec::new();
@@ -95,7 +108,12 @@ pub fn evaluate_image(
             if gv.is_finite() && gv > opts.min_depth && gv < opts.max_depth {
                 let pv = pred[i] as f64;
                 if !(pv.is_finite() && pv > 0.0) {
-                    bail!("prediction {} at pixel ({}, {}) is not a positive depth", pv, c, r);
+                    bail!(
+                        "prediction {} at pixel ({}, {}) is not a positive depth",
+                        pv,
+                        c,
+                        r
+                    );
                 }
                 g.push(gv);
                 p.push(pv);
@@ -103,9 +121,17 @@ pub fn evaluate_image(
         }
     }
     if g.is_empty() {
-        bail!("no valid ground-truth depth in ({}, {}) m inside the crop", opts.min_depth, opts.max_depth);
+        bail!(
+            "no valid ground-truth depth in ({}, {}) m inside the crop",
+            opts.min_depth,
+            opts.max_depth
+        );
     }
-    let scale = if opts.median_scaling { median(&mut g.clone()) / median(&mut p.clone()) } else { 1.0 };
+    let scale = if opts.median_scaling {
+        median(&mut g.clone()) / median(&mut p.clone())
+    } else {
+        1.0
+    };
     let n = g.len() as f64;
     let mut m = DepthMetrics::default();
     let (mut se, mut sel) = (0.0, 0.0);
@@ -131,7 +157,11 @@ pub fn evaluate_image(
     m.log10 /= n;
     m.rmse = (se / n).sqrt();
     m.rmse_log = (sel / n).sqrt();
-    Ok(ImageDepthResult { metrics: m, scale, pixels: g.len() })
+    Ok(ImageDepthResult {
+        metrics: m,
+        scale,
+        pixels: g.len(),
+    })
 }
 
 /// Mean of per-image metrics.

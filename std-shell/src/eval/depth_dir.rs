@@ -36,7 +36,11 @@ impl DepthFormat {
         }
     }
     pub fn invalid(self) -> Option<u16> {
-        if self == DepthFormat::SevenScenes { Some(65535) } else { None }
+        if self == DepthFormat::SevenScenes {
+            Some(65535)
+        } else {
+            None
+        }
     }
     pub fn default_crop(self) -> Crop {
         match self {
@@ -46,7 +50,11 @@ impl DepthFormat {
         }
     }
     pub fn default_max_depth(self) -> f64 {
-        if self == DepthFormat::Kitti { 80.0 } else { 10.0 }
+        if self == DepthFormat::Kitti {
+            80.0
+        } else {
+            10.0
+        }
     }
 }
 
@@ -60,17 +68,35 @@ pub struct DepthReport {
 }
 
 fn load_pred(dir: &Path, gt_file: &Path, per_metre: f32) -> Result<Image<f32>> {
-    let stem = gt_file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = gt_file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let npy = dir.join(format!("{stem}.npy"));
     let png = dir.join(format!("{stem}.png"));
     if npy.is_file() {
         let (h, w, data) = imageio::read_npy_f32(&npy)?;
-        Ok(Image { width: w, height: h, channels: 1, data })
+        Ok(Image {
+            width: w,
+            height: h,
+            channels: 1,
+            data,
+        })
     } else if png.is_file() {
         let raw = imageio::read_u16(&png)?;
-        Ok(Image { width: raw.width, height: raw.height, channels: 1, data: raw.data.iter().map(|&v| v as f32 / per_metre).collect() })
+        Ok(Image {
+            width: raw.width,
+            height: raw.height,
+            channels: 1,
+            data: raw.data.iter().map(|&v| v as f32 / per_metre).collect(),
+        })
     } else {
-        bail!("no prediction for {}: expected {} or {}", gt_file.display(), npy.display(), png.display())
+        bail!(
+            "no prediction for {}: expected {} or {}",
+            gt_file.display(),
+            npy.display(),
+            png.display()
+        )
     }
 }
 
@@ -86,8 +112,12 @@ pub fn evaluate_dirs(
         .with_context(|| format!("cannot list {}", gt_dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
-            let name = p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            name.ends_with(".png") && (format != DepthFormat::SevenScenes || name.ends_with(".depth.png"))
+            let name = p
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            name.ends_with(".png")
+                && (format != DepthFormat::SevenScenes || name.ends_with(".depth.png"))
         })
         .collect();
     files.sort();
@@ -98,15 +128,32 @@ pub fn evaluate_dirs(
     let mut results = Vec::new();
     for f in &files {
         let raw = imageio::read_u16(f)?;
-        let gt: Vec<f32> =
-            raw.data.iter().map(|&v| if v == 0 || Some(v) == format.invalid() { 0.0 } else { v as f32 / per_metre }).collect();
+        let gt: Vec<f32> = raw
+            .data
+            .iter()
+            .map(|&v| {
+                if v == 0 || Some(v) == format.invalid() {
+                    0.0
+                } else {
+                    v as f32 / per_metre
+                }
+            })
+            .collect();
         let mut pred = load_pred(pred_dir, f, pred_per_metre.unwrap_or(per_metre))?;
         if (pred.width, pred.height) != (raw.width, raw.height) {
             pred = imageio::resize_bilinear(&pred, raw.width, raw.height);
         }
-        results.push(evaluate_image(&gt, &pred.data, raw.height, raw.width, opts).with_context(|| format!("{}", f.display()))?);
+        results.push(
+            evaluate_image(&gt, &pred.data, raw.height, raw.width, opts)
+                .with_context(|| format!("{}", f.display()))?,
+        );
     }
     let mut scales: Vec<f64> = results.iter().map(|r| r.scale).collect();
     scales.sort_by(f64::total_cmp);
-    Ok(DepthReport { images: results.len(), metrics: mean_metrics(&results), median_scale: scales[scales.len() / 2], files })
+    Ok(DepthReport {
+        images: results.len(),
+        metrics: mean_metrics(&results),
+        median_scale: scales[scales.len() / 2],
+        files,
+    })
 }

@@ -12,6 +12,9 @@
 //! i.e. 10 %..80 % of the path, the same fractions that 100..800 m are of a
 //! 1 km drive; the result says so (`shortened`).
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use anyhow::{bail, Result};
 use serde::Serialize;
 
@@ -51,7 +54,11 @@ pub fn segment_lengths(path_len: f64) -> (Vec<f64>, bool) {
 /// Computes the metric. `gt` and `est` are associated frame by frame.
 pub fn kitti_metric(gt: &[Pose], est: &[Pose]) -> Result<KittiMetric> {
     if gt.len() != est.len() {
-        bail!("KITTI metric: {} ground-truth poses against {} estimated", gt.len(), est.len());
+        bail!(
+            "KITTI metric: {} ground-truth poses against {} estimated",
+            gt.len(),
+            est.len()
+        );
     }
     if gt.len() < 2 {
         bail!("KITTI metric needs at least 2 poses");
@@ -90,9 +97,13 @@ pub fn kitti_metric(gt: &[Pose], est: &[Pose]) -> Result<KittiMetric> {
     let (mut t_sum, mut r_sum, mut segments) = (0.0, 0.0, 0usize);
     for first in (0..gt.len()).step_by(STEP_FRAMES) {
         for &len in &lengths {
-            let Some(last) = (first..gt.len()).find(|&i| cum[i] > cum[first] + len) else { continue };
+            let Some(last) = (first..gt.len()).find(|&i| cum[i] > cum[first] + len) else {
+                continue;
+            };
             let dg = gt[first].relative_general(&gt[last]).ok_or_else(singular)?;
-            let de = est[first].relative_general(&est[last]).ok_or_else(singular)?;
+            let de = est[first]
+                .relative_general(&est[last])
+                .ok_or_else(singular)?;
             let err = de.inverse_general().ok_or_else(singular)?.compose(&dg);
             r_sum += rotation_angle_acos(&err.r) / len;
             t_sum += err.translation_norm() / len;

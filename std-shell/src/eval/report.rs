@@ -24,7 +24,11 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { align: Alignment::Sim3, max_diff: 0.01, rpe_delta_s: 1.0 }
+        EvalOptions {
+            align: Alignment::Sim3,
+            max_diff: 0.01,
+            rpe_delta_s: 1.0,
+        }
     }
 }
 
@@ -71,7 +75,10 @@ pub fn evaluate(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result
             .poses
             .iter()
             .map(|p| {
-                let scaled = Pose { r: p.r, t: p.t.map(|v| v * sim.s) };
+                let scaled = Pose {
+                    r: p.r,
+                    t: p.t.map(|v| v * sim.s),
+                };
                 Pose { r: sim.r, t: sim.t }.compose(&scaled)
             })
             .collect();
@@ -80,7 +87,10 @@ pub fn evaluate(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result
             Err(err) => (None, Some(format!("{err:#}"))),
         }
     } else {
-        (None, Some("no timestamps (give --times for KITTI files)".into()))
+        (
+            None,
+            Some("no timestamps (give --times for KITTI files)".into()),
+        )
     };
     let (kitti, kitti_note) = match kitti_metric(&g.poses, &e.poses) {
         Ok(k) => (Some(k), None),

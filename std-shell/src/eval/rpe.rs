@@ -29,10 +29,18 @@ pub struct Rpe {
 /// frames (evo's default `all_pairs = false`).
 pub fn rpe_frames(gt: &[Pose], est: &[Pose], delta: usize) -> Result<Rpe> {
     if gt.len() != est.len() {
-        bail!("RPE: {} ground-truth poses against {} estimated", gt.len(), est.len());
+        bail!(
+            "RPE: {} ground-truth poses against {} estimated",
+            gt.len(),
+            est.len()
+        );
     }
     if delta == 0 || gt.len() <= delta {
-        bail!("RPE: {} poses are too few for a delta of {} frames", gt.len(), delta);
+        bail!(
+            "RPE: {} poses are too few for a delta of {} frames",
+            gt.len(),
+            delta
+        );
     }
     let mut te = Vec::new();
     let mut re = Vec::new();
@@ -44,7 +52,10 @@ pub fn rpe_frames(gt: &[Pose], est: &[Pose], delta: usize) -> Result<Rpe> {
         re.push(rotation_angle(&e.r).to_degrees());
         i += delta;
     }
-    Ok(Rpe { trans: Stats::of(&te), rot_deg: Stats::of(&re) })
+    Ok(Rpe {
+        trans: Stats::of(&te),
+        rot_deg: Stats::of(&re),
+    })
 }
 
 /// TUM's `find_closest_index` (a binary search that keeps the best seen;
@@ -83,7 +94,11 @@ pub fn rpe_seconds(gt: &Trajectory, est: &Trajectory, delta_s: f64) -> Result<Rp
     let mut intervals: Vec<f64> = sg.windows(2).map(|w| w[1] - w[0]).collect();
     intervals.sort_by(f64::total_cmp);
     let m = intervals.len();
-    let gt_interval = if m % 2 == 1 { intervals[m / 2] } else { 0.5 * (intervals[m / 2 - 1] + intervals[m / 2]) };
+    let gt_interval = if m % 2 == 1 {
+        intervals[m / 2]
+    } else {
+        0.5 * (intervals[m / 2 - 1] + intervals[m / 2])
+    };
     let max_dt = 2.0 * gt_interval;
     let mut te = Vec::new();
     let mut re = Vec::new();
@@ -102,8 +117,12 @@ pub fn rpe_seconds(gt: &Trajectory, est: &Trajectory, delta_s: f64) -> Result<Rp
         // estimated and true motions from 0 to 1.
         // numpy.linalg.inv, as the script (matters for non-orthonormal input).
         let singular = || anyhow::anyhow!("RPE per second: singular pose matrix");
-        let a = est.poses[i].relative_general(&est.poses[j]).ok_or_else(singular)?;
-        let b = gt.poses[g0].relative_general(&gt.poses[g1]).ok_or_else(singular)?;
+        let a = est.poses[i]
+            .relative_general(&est.poses[j])
+            .ok_or_else(singular)?;
+        let b = gt.poses[g0]
+            .relative_general(&gt.poses[g1])
+            .ok_or_else(singular)?;
         let e = a.compose(&b.inverse_general().ok_or_else(singular)?);
         te.push(e.translation_norm());
         re.push(rotation_angle_acos(&e.r).to_degrees());
@@ -111,5 +130,8 @@ pub fn rpe_seconds(gt: &Trajectory, est: &Trajectory, delta_s: f64) -> Result<Rp
     if te.len() < 2 {
         bail!("RPE per second: fewer than 2 pose pairs {delta_s} s apart (sequence too short or stamps do not match)");
     }
-    Ok(Rpe { trans: Stats::of(&te), rot_deg: Stats::of(&re) })
+    Ok(Rpe {
+        trans: Stats::of(&te),
+        rot_deg: Stats::of(&re),
+    })
 }

@@ -4,6 +4,9 @@
 //! here; evaluation must agree with evo/numpy to 1e-6 relative, which needs
 //! f64 throughout. Nothing here panics: degenerate inputs give `None`.
 
+// `!(x > 0.0)` is deliberate throughout: NaN must fail these checks.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 /// 3x3 matrix, row-major.
 pub type Mat3 = [[f64; 3]; 3];
 /// 3-vector.
@@ -21,7 +24,10 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose = Pose { r: IDENTITY3, t: [0.0; 3] };
+    pub const IDENTITY: Pose = Pose {
+        r: IDENTITY3,
+        t: [0.0; 3],
+    };
 
     /// From the 12 numbers of a KITTI line (row-major 3x4).
     pub fn from_3x4(v: &[f64; 12]) -> Pose {
@@ -44,7 +50,10 @@ impl Pose {
     pub fn compose(&self, other: &Pose) -> Pose {
         let r = mat_mul(&self.r, &other.r);
         let rt = mat_vec(&self.r, &other.t);
-        Pose { r, t: [rt[0] + self.t[0], rt[1] + self.t[1], rt[2] + self.t[2]] }
+        Pose {
+            r,
+            t: [rt[0] + self.t[0], rt[1] + self.t[1], rt[2] + self.t[2]],
+        }
     }
 
     /// Inverse assuming `r` is a rotation (transpose), as evo's
@@ -52,7 +61,10 @@ impl Pose {
     pub fn inverse(&self) -> Pose {
         let rt = transpose(&self.r);
         let t = mat_vec(&rt, &self.t);
-        Pose { r: rt, t: [-t[0], -t[1], -t[2]] }
+        Pose {
+            r: rt,
+            t: [-t[0], -t[1], -t[2]],
+        }
     }
 
     /// The exact inverse of the affine map, for matrices that are not
@@ -72,7 +84,10 @@ impl Pose {
             [c(1, 0, 2, 1) / d, -c(0, 0, 2, 1) / d, c(0, 0, 1, 1) / d],
         ];
         let t = mat_vec(&inv, &self.t);
-        Some(Pose { r: inv, t: [-t[0], -t[1], -t[2]] })
+        Some(Pose {
+            r: inv,
+            t: [-t[0], -t[1], -t[2]],
+        })
     }
 
     /// `self^-1 * other` with the exact inverse (see `inverse_general`).
@@ -93,7 +108,11 @@ impl Pose {
 
     /// Whether every entry is finite.
     pub fn is_finite(&self) -> bool {
-        self.r.iter().flatten().chain(self.t.iter()).all(|v| v.is_finite())
+        self.r
+            .iter()
+            .flatten()
+            .chain(self.t.iter())
+            .all(|v| v.is_finite())
     }
 
     /// From a TUM quaternion (qx qy qz qw, normalised here as evo does) and
@@ -105,9 +124,21 @@ impl Pose {
         }
         let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
         let r = [
-            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            [
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            [
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
         ];
         Some(Pose { r, t })
     }
@@ -119,20 +150,45 @@ impl Pose {
         let tr = m[0][0] + m[1][1] + m[2][2];
         let q = if tr > 0.0 {
             let s = (tr + 1.0).sqrt() * 2.0;
-            [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
+            [
+                (m[2][1] - m[1][2]) / s,
+                (m[0][2] - m[2][0]) / s,
+                (m[1][0] - m[0][1]) / s,
+                0.25 * s,
+            ]
         } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
             let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-            [0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
+            [
+                0.25 * s,
+                (m[0][1] + m[1][0]) / s,
+                (m[0][2] + m[2][0]) / s,
+                (m[2][1] - m[1][2]) / s,
+            ]
         } else if m[1][1] > m[2][2] {
             let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-            [(m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
+            [
+                (m[0][1] + m[1][0]) / s,
+                0.25 * s,
+                (m[1][2] + m[2][1]) / s,
+                (m[0][2] - m[2][0]) / s,
+            ]
         } else {
             let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-            [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s]
+            [
+                (m[0][2] + m[2][0]) / s,
+                (m[1][2] + m[2][1]) / s,
+                0.25 * s,
+                (m[1][0] - m[0][1]) / s,
+            ]
         };
         let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
         let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
-        [sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n]
+        [
+            sign * q[0] / n,
+            sign * q[1] / n,
+            sign * q[2] / n,
+            sign * q[3] / n,
+        ]
     }
 
     /// Length of the translation.
@@ -176,11 +232,16 @@ pub fn mat_vec(a: &Mat3, v: &Vec3) -> Vec3 {
 }
 
 pub fn transpose(a: &Mat3) -> Mat3 {
-    [[a[0][0], a[1][0], a[2][0]], [a[0][1], a[1][1], a[2][1]], [a[0][2], a[1][2], a[2][2]]]
+    [
+        [a[0][0], a[1][0], a[2][0]],
+        [a[0][1], a[1][1], a[2][1]],
+        [a[0][2], a[1][2], a[2][2]],
+    ]
 }
 
 pub fn det(a: &Mat3) -> f64 {
-    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
         + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
 }
 
@@ -189,7 +250,11 @@ pub fn norm(v: &Vec3) -> f64 {
 }
 
 fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 /// Singular value decomposition `a = u diag(s) v^T` with `s` descending,
@@ -211,7 +276,10 @@ pub fn svd3(a: &Mat3) -> Option<(Mat3, Vec3, Mat3)> {
                 beta += row[q] * row[q];
                 gamma += row[p] * row[q];
             }
-            if gamma == 0.0 || gamma.abs() <= 1e-300 || gamma.abs() <= f64::EPSILON * (alpha * beta).sqrt() {
+            if gamma == 0.0
+                || gamma.abs() <= 1e-300
+                || gamma.abs() <= f64::EPSILON * (alpha * beta).sqrt()
+            {
                 continue;
             }
             rotated = true;
@@ -277,7 +345,11 @@ mod tests {
     use super::*;
 
     fn max_abs_diff(a: &Mat3, b: &Mat3) -> f64 {
-        a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+        a.iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
     }
 
     #[test]
@@ -297,7 +369,10 @@ mod tests {
 
     #[test]
     fn general_inverse_inverts_a_non_orthonormal_matrix() {
-        let p = Pose { r: [[1.0, 0.2, 0.0], [0.0, 0.9, 0.1], [0.3, 0.0, 1.1]], t: [1.0, -2.0, 0.5] };
+        let p = Pose {
+            r: [[1.0, 0.2, 0.0], [0.0, 0.9, 0.1], [0.3, 0.0, 1.1]],
+            t: [1.0, -2.0, 0.5],
+        };
         let q = p.compose(&p.inverse_general().unwrap());
         assert!(max_abs_diff(&q.r, &IDENTITY3) < 1e-14);
         assert!(norm(&q.t) < 1e-14);

@@ -27,7 +27,19 @@ impl Stats {
         let std = (errors.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() / nf).sqrt();
         let mut sorted = errors.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let median = if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
-        Stats { rmse, mean, median, std, min: sorted[0], max: sorted[n - 1], count: n }
+        let median = if n % 2 == 1 {
+            sorted[n / 2]
+        } else {
+            0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+        };
+        Stats {
+            rmse,
+            mean,
+            median,
+            std,
+            min: sorted[0],
+            max: sorted[n - 1],
+            count: n,
+        }
     }
 }

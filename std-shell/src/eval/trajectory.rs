@@ -45,9 +45,9 @@ pub fn parse_numbers(line: &str, file: &Path, line_no: usize) -> Result<Vec<f64>
     line.split(|c: char| c.is_whitespace() || c == ',')
         .filter(|s| !s.is_empty())
         .map(|s| {
-            let v: f64 = s
-                .parse()
-                .with_context(|| format!("{}:{}: `{}` is not a number", file.display(), line_no, s))?;
+            let v: f64 = s.parse().with_context(|| {
+                format!("{}:{}: `{}` is not a number", file.display(), line_no, s)
+            })?;
             if !v.is_finite() {
                 bail!("{}:{}: non-finite value `{}`", file.display(), line_no, s);
             }
@@ -77,14 +77,22 @@ pub fn read_kitti(path: &Path) -> Result<Trajectory> {
     for (n, line) in data_lines(&text) {
         let v = parse_numbers(line, path, n)?;
         let arr: [f64; 12] = v.as_slice().try_into().map_err(|_| {
-            anyhow::anyhow!("{}:{}: expected 12 numbers (KITTI 3x4 pose), found {}", path.display(), n, v.len())
+            anyhow::anyhow!(
+                "{}:{}: expected 12 numbers (KITTI 3x4 pose), found {}",
+                path.display(),
+                n,
+                v.len()
+            )
         })?;
         poses.push(Pose::from_3x4(&arr));
     }
     if poses.is_empty() {
         bail!("{}: no poses", path.display());
     }
-    Ok(Trajectory { stamps: None, poses })
+    Ok(Trajectory {
+        stamps: None,
+        poses,
+    })
 }
 
 /// Reads a TUM trajectory file. Stamps must increase strictly.
@@ -95,13 +103,24 @@ pub fn read_tum(path: &Path) -> Result<Trajectory> {
     for (n, line) in data_lines(&text) {
         let v = parse_numbers(line, path, n)?;
         if v.len() != 8 {
-            bail!("{}:{}: expected 8 numbers (timestamp tx ty tz qx qy qz qw), found {}", path.display(), n, v.len());
+            bail!(
+                "{}:{}: expected 8 numbers (timestamp tx ty tz qx qy qz qw), found {}",
+                path.display(),
+                n,
+                v.len()
+            );
         }
         let pose = Pose::from_tum([v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]])
             .with_context(|| format!("{}:{}: zero quaternion", path.display(), n))?;
         if let Some(&last) = stamps.last() {
             if v[0] <= last {
-                bail!("{}:{}: timestamp {} does not increase (previous {})", path.display(), n, v[0], last);
+                bail!(
+                    "{}:{}: timestamp {} does not increase (previous {})",
+                    path.display(),
+                    n,
+                    v[0],
+                    last
+                );
             }
         }
         stamps.push(v[0]);
@@ -110,7 +129,10 @@ pub fn read_tum(path: &Path) -> Result<Trajectory> {
     if poses.is_empty() {
         bail!("{}: no poses", path.display());
     }
-    Ok(Trajectory { stamps: Some(stamps), poses })
+    Ok(Trajectory {
+        stamps: Some(stamps),
+        poses,
+    })
 }
 
 /// Reads a KITTI `times.txt` (one number per line).
@@ -120,7 +142,12 @@ pub fn read_times(path: &Path) -> Result<Vec<f64>> {
     for (n, line) in data_lines(&text) {
         let v = parse_numbers(line, path, n)?;
         if v.len() != 1 {
-            bail!("{}:{}: expected one timestamp, found {} numbers", path.display(), n, v.len());
+            bail!(
+                "{}:{}: expected one timestamp, found {} numbers",
+                path.display(),
+                n,
+                v.len()
+            );
         }
         out.push(v[0]);
     }
@@ -140,7 +167,9 @@ pub fn write_kitti(path: &Path, traj: &Trajectory) -> Result<()> {
 
 /// Writes the TUM format; needs stamps.
 pub fn write_tum(path: &Path, traj: &Trajectory) -> Result<()> {
-    let Some(stamps) = &traj.stamps else { bail!("TUM format needs timestamps") };
+    let Some(stamps) = &traj.stamps else {
+        bail!("TUM format needs timestamps")
+    };
     if stamps.len() != traj.poses.len() {
         bail!("{} stamps for {} poses", stamps.len(), traj.poses.len());
     }
@@ -159,7 +188,9 @@ pub fn write_tum(path: &Path, traj: &Trajectory) -> Result<()> {
 /// the nearest stamp of `b` if within `max_diff` (ties go to the earlier).
 pub fn matching_time_indices(a: &[f64], b: &[f64], max_diff: f64) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
-    let (Some(&first), Some(&last)) = (b.first(), b.last()) else { return out };
+    let (Some(&first), Some(&last)) = (b.first(), b.last()) else {
+        return out;
+    };
     for (i, &s) in a.iter().enumerate() {
         if s < first - max_diff || s > last + max_diff {
             continue;
@@ -182,15 +213,24 @@ pub fn matching_time_indices(a: &[f64], b: &[f64], max_diff: f64) -> Vec<(usize,
 /// evo's `associate_trajectories` (nearest time): starting from the shorter
 /// trajectory, keeps the pairs within `max_diff`. Returns (gt, est) with
 /// equal lengths and the gt stamps.
-pub fn associate(gt: &Trajectory, est: &Trajectory, max_diff: f64) -> Result<(Trajectory, Trajectory)> {
+pub fn associate(
+    gt: &Trajectory,
+    est: &Trajectory,
+    max_diff: f64,
+) -> Result<(Trajectory, Trajectory)> {
     let (Some(sg), Some(se)) = (&gt.stamps, &est.stamps) else {
         bail!("association needs timestamps on both trajectories")
     };
     let est_longer = est.len() > gt.len();
     let pairs = if est_longer {
-        matching_time_indices(sg, se, max_diff).into_iter().collect::<Vec<_>>()
+        matching_time_indices(sg, se, max_diff)
+            .into_iter()
+            .collect::<Vec<_>>()
     } else {
-        matching_time_indices(se, sg, max_diff).into_iter().map(|(e, g)| (g, e)).collect()
+        matching_time_indices(se, sg, max_diff)
+            .into_iter()
+            .map(|(e, g)| (g, e))
+            .collect()
     };
     if pairs.is_empty() {
         bail!("no matching timestamps between ground truth and estimate within {max_diff} s");

@@ -78,9 +78,17 @@ pub fn umeyama(x: &[Vec3], y: &[Vec3], with_scale: bool) -> Result<Similarity> {
     }
     let sign = if det(&u) * det(&v) < 0.0 { -1.0 } else { 1.0 };
     let vt = super::se3::transpose(&v);
-    let us = [[u[0][0], u[0][1], sign * u[0][2]], [u[1][0], u[1][1], sign * u[1][2]], [u[2][0], u[2][1], sign * u[2][2]]];
+    let us = [
+        [u[0][0], u[0][1], sign * u[0][2]],
+        [u[1][0], u[1][1], sign * u[1][2]],
+        [u[2][0], u[2][1], sign * u[2][2]],
+    ];
     let r = mat_mul(&us, &vt);
-    let s = if with_scale { (d[0] + d[1] + sign * d[2]) / sigma_x } else { 1.0 };
+    let s = if with_scale {
+        (d[0] + d[1] + sign * d[2]) / sigma_x
+    } else {
+        1.0
+    };
     let rm = mat_vec(&r, &mx);
     let t = [my[0] - s * rm[0], my[1] - s * rm[1], my[2] - s * rm[2]];
     Ok(Similarity { r, t, s })
@@ -90,7 +98,11 @@ pub fn umeyama(x: &[Vec3], y: &[Vec3], with_scale: bool) -> Result<Similarity> {
 /// `PosePath3D.align` does: translations scaled first, then the rigid part
 /// applied on the left. Returns the aligned poses and the similarity.
 pub fn align(gt: &[Pose], est: &[Pose], mode: Alignment) -> Result<(Vec<Pose>, Similarity)> {
-    let identity = Similarity { r: super::se3::IDENTITY3, t: [0.0; 3], s: 1.0 };
+    let identity = Similarity {
+        r: super::se3::IDENTITY3,
+        t: [0.0; 3],
+        s: 1.0,
+    };
     if mode == Alignment::None {
         return Ok((est.to_vec(), identity));
     }
@@ -100,7 +112,10 @@ pub fn align(gt: &[Pose], est: &[Pose], mode: Alignment) -> Result<(Vec<Pose>, S
     let out = est
         .iter()
         .map(|p| {
-            let scaled = Pose { r: p.r, t: p.t.map(|v| v * sim.s) };
+            let scaled = Pose {
+                r: p.r,
+                t: p.t.map(|v| v * sim.s),
+            };
             match mode {
                 Alignment::Scale => scaled,
                 _ => Pose { r: sim.r, t: sim.t }.compose(&scaled),
@@ -108,7 +123,10 @@ pub fn align(gt: &[Pose], est: &[Pose], mode: Alignment) -> Result<(Vec<Pose>, S
         })
         .collect();
     let used = match mode {
-        Alignment::Scale => Similarity { s: sim.s, ..identity },
+        Alignment::Scale => Similarity {
+            s: sim.s,
+            ..identity
+        },
         Alignment::Se3 => Similarity { s: 1.0, ..sim },
         _ => sim,
     };
