@@ -206,3 +206,34 @@ fn sevenscenes_ground_truth_warp_explains_a_later_frame() {
         "warp {warped} vs no warp {identity}"
     );
 }
+
+#[test]
+fn sevenscenes_colour_focal_525_fits_better_than_the_depth_cameras_585() {
+    // Protects the documented choice of COLOR_FOCAL: with the depth camera's
+    // poses and depth, projecting into the colour images with 525 px
+    // explains a later frame better than with 585 px.
+    let s = seven();
+    let (i, j) = (50, 60);
+    let a = s.frame(i, ColorMode::Gray, None).unwrap().image;
+    let b = s.frame(j, ColorMode::Gray, None).unwrap().image;
+    let d = s.gt_depth(i).unwrap().unwrap();
+    let t = s
+        .gt_pose(j)
+        .unwrap()
+        .unwrap()
+        .inverse()
+        .compose(&s.gt_pose(i).unwrap().unwrap());
+    let err = |f: f64| {
+        let k = Intrinsics {
+            fx: f,
+            fy: f,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        depth_pose_warp_error(&a, &b, &d, &s.depth_intrinsics(), &k, &t)
+            .unwrap()
+            .warped
+    };
+    let (e525, e585) = (err(525.0), err(585.0));
+    assert!(e525 < 0.9 * e585, "525 px: {e525}, 585 px: {e585}");
+}

@@ -1,7 +1,8 @@
 //! KITTI odometry: `SEQ/image_0` or `SEQ/image_2` (`%06d.png`),
 //! `SEQ/calib.txt` (`P0:`..`P3:` lines, 12 numbers each; other lines such
 //! as `Tr:` are ignored), `SEQ/times.txt`, and poses in `SEQ/poses.txt`
-//! (ovo-synth) or `SEQ/../../poses/NAME.txt` (the official layout). The
+//! (ovo-synth), `SEQ/poses/NN.txt` (the only file there), or
+//! `SEQ/../../poses/NAME.txt` (the official layout). The
 //! ovo-synth layout adds `depth_2/%06d.png` (uint16, metres * 256, 0
 //! invalid) and `flow_2/%06d.png` (KITTI flow PNG, frame i to i + 1).
 //!
