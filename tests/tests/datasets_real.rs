@@ -237,3 +237,17 @@ fn sevenscenes_colour_focal_525_fits_better_than_the_depth_cameras_585() {
     let (e525, e585) = (err(525.0), err(585.0));
     assert!(e525 < 0.9 * e585, "525 px: {e525}, 585 px: {e585}");
 }
+
+#[test]
+fn tum_frames_come_as_u8_and_resized_f32_with_scaled_intrinsics() {
+    let s = tum_pair();
+    let raw = s.image_u8(1, ColorMode::Rgb).unwrap();
+    assert_eq!((raw.width, raw.height, raw.channels), (640, 480, 3));
+    let f = s.frame(1, ColorMode::Rgb, Some((256, 192))).unwrap();
+    assert_eq!((f.image.width, f.image.height), (256, 192));
+    assert!((f.intrinsics.fx - 517.3 * 0.4).abs() < 1e-9 && (f.intrinsics.cy - ((255.3 + 0.5) * 0.4 - 0.5)).abs() < 1e-9);
+    // Resizing keeps the mean brightness (no scaling bug).
+    let m_raw = raw.data.iter().map(|&v| v as f64 / 255.0).sum::<f64>() / raw.data.len() as f64;
+    let m_res = f.image.data.iter().map(|&v| v as f64).sum::<f64>() / f.image.data.len() as f64;
+    assert!((m_raw - m_res).abs() < 0.01, "{m_raw} vs {m_res}");
+}

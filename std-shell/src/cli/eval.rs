@@ -35,7 +35,7 @@ enum AlignArg {
 /// (RPE per second) and the KITTI devkit (t_err, r_err after one
 /// whole-trajectory scale) compute them.
 #[derive(Parser, Debug)]
-#[command(name = "eval")]
+#[command(name = "eval", bin_name = "ovo eval")]
 struct EvalArgs {
     /// Ground-truth trajectory file
     #[arg(long)]
@@ -142,8 +142,35 @@ fn print_report(r: &EvalReport, delta: f64) {
     }
 }
 
+/// Parses with clap; `--help` and `--version` are printed and end the
+/// command successfully, other parse errors are returned.
+fn parse<T: Parser>(args: &[String]) -> Result<Option<T>> {
+    match T::try_parse_from(args) {
+        Ok(a) => Ok(Some(a)),
+        Err(e)
+            if matches!(
+                e.kind(),
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+            ) =>
+        {
+            e.print()?;
+            Ok(None)
+        }
+        // main prefixes "error:" itself.
+        Err(e) => Err(anyhow::anyhow!(
+            "{}",
+            e.render()
+                .to_string()
+                .trim_start_matches("error: ")
+                .trim_end()
+        )),
+    }
+}
+
 pub fn run_eval(args: &[String]) -> Result<()> {
-    let a = EvalArgs::try_parse_from(args)?;
+    let Some(a) = parse::<EvalArgs>(args)? else {
+        return Ok(());
+    };
     let align = match a.align {
         AlignArg::Sim3 => Alignment::Sim3,
         AlignArg::Se3 => Alignment::Se3,
@@ -246,7 +273,7 @@ enum CropArg {
 /// in --pred. A prediction of another size is resized bilinearly to the
 /// ground truth's.
 #[derive(Parser, Debug)]
-#[command(name = "eval-depth")]
+#[command(name = "eval-depth", bin_name = "ovo eval-depth")]
 struct DepthArgs {
     /// Folder of ground-truth depth PNGs
     #[arg(long)]
@@ -278,7 +305,9 @@ struct DepthArgs {
 }
 
 pub fn run_eval_depth(args: &[String]) -> Result<()> {
-    let a = DepthArgs::try_parse_from(args)?;
+    let Some(a) = parse::<DepthArgs>(args)? else {
+        return Ok(());
+    };
     let format = match a.format {
         DepthFormatArg::Kitti => DepthFormat::Kitti,
         DepthFormatArg::Tum => DepthFormat::Tum,

@@ -96,22 +96,8 @@ pub trait Sequence {
     /// (w, h), with matching intrinsics. Fails if the file is missing,
     /// truncated, or not of the sequence's size.
     fn frame(&self, i: usize, mode: ColorMode, size: Option<(usize, usize)>) -> Result<Frame> {
-        let path = self.image_path(i)?;
-        let raw = match mode {
-            ColorMode::Rgb => imageio::read_rgb8(&path)?,
-            ColorMode::Gray => imageio::read_gray8(&path)?,
-        };
+        let raw = self.image_u8(i, mode)?;
         let native = self.native_size();
-        if (raw.width, raw.height) != native {
-            bail!(
-                "{}: image is {}x{}, the sequence's images are {}x{}",
-                path.display(),
-                raw.width,
-                raw.height,
-                native.0,
-                native.1
-            );
-        }
         let img = imageio::to_f32(&raw);
         let k = self.intrinsics();
         let (image, intrinsics) = match size {
@@ -131,6 +117,28 @@ pub trait Sequence {
             intrinsics,
             timestamp: self.timestamp(i)?,
         })
+    }
+
+    /// The 8-bit image at native size (for display or u8 pipelines), with
+    /// the same checks as `frame`.
+    fn image_u8(&self, i: usize, mode: ColorMode) -> Result<Image<u8>> {
+        let path = self.image_path(i)?;
+        let raw = match mode {
+            ColorMode::Rgb => imageio::read_rgb8(&path)?,
+            ColorMode::Gray => imageio::read_gray8(&path)?,
+        };
+        let native = self.native_size();
+        if (raw.width, raw.height) != native {
+            bail!(
+                "{}: image is {}x{}, the sequence's images are {}x{}",
+                path.display(),
+                raw.width,
+                raw.height,
+                native.0,
+                native.1
+            );
+        }
+        Ok(raw)
     }
 
     /// All ground-truth poses, or an error naming the first missing one.

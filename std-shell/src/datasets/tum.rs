@@ -282,3 +282,17 @@ impl Sequence for Tum {
         Ok(Some(f))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn associate_is_greedy_closest_first_and_one_to_one() {
+        // 1.000 and 1.012 both want 1.010; the closer (1.012) gets it, and
+        // 1.000 falls back to 0.995.
+        let a = [1.000, 1.012, 2.0];
+        let b = [0.995, 1.010, 1.5];
+        assert_eq!(associate(&a, &b, 0.02), vec![Some(0), Some(1), None]);
+    }
+}

@@ -181,3 +181,31 @@ pub fn mean_metrics(results: &[ImageDepthResult]) -> DepthMetrics {
     }
     m
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_scaling_removes_a_global_scale() {
+        let gt: Vec<f32> = (0..100).map(|i| 1.0 + i as f32 * 0.05).collect();
+        let pred: Vec<f32> = gt.iter().map(|v| v * 0.2).collect();
+        let opts = DepthEvalOptions {
+            min_depth: 1e-3,
+            max_depth: 80.0,
+            crop: Crop::None,
+            median_scaling: true,
+        };
+        let r = evaluate_image(&gt, &pred, 10, 10, &opts).unwrap();
+        assert!((r.scale - 5.0).abs() < 1e-5);
+        assert!(r.metrics.abs_rel < 1e-6 && r.metrics.a1 == 1.0);
+        let bad: Vec<f32> = gt.iter().map(|_| f32::NAN).collect();
+        assert!(evaluate_image(&gt, &bad, 10, 10, &opts).is_err());
+    }
+
+    #[test]
+    fn crops_match_their_papers_at_native_size() {
+        assert_eq!(crop_window(Crop::Garg, 375, 1242), (153, 371, 44, 1197));
+        assert_eq!(crop_window(Crop::Eigen, 480, 640), (45, 471, 41, 601));
+    }
+}

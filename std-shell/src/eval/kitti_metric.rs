@@ -124,3 +124,48 @@ pub fn kitti_metric(gt: &[Pose], est: &[Pose]) -> Result<KittiMetric> {
         scale,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_sequences_get_proportional_segments() {
+        let (l, short) = segment_lengths(60.0);
+        assert!(short);
+        assert_eq!(l.len(), 8);
+        assert!((l[0] - 6.0).abs() < 1e-12 && (l[7] - 48.0).abs() < 1e-12);
+        assert_eq!(segment_lengths(100.0), (STANDARD_LENGTHS.to_vec(), false));
+    }
+
+    #[test]
+    fn a_perfect_estimate_at_another_scale_scores_zero() {
+        let gt: Vec<Pose> = (0..60)
+            .map(|i| {
+                let yaw = i as f64 * 0.01;
+                Pose {
+                    r: [
+                        [yaw.cos(), 0.0, yaw.sin()],
+                        [0.0, 1.0, 0.0],
+                        [-yaw.sin(), 0.0, yaw.cos()],
+                    ],
+                    t: [i as f64 * 0.1, 0.0, i as f64 * 2.0],
+                }
+            })
+            .collect();
+        let est: Vec<Pose> = gt
+            .iter()
+            .map(|p| Pose {
+                r: p.r,
+                t: p.t.map(|v| v * 0.25),
+            })
+            .collect();
+        let m = kitti_metric(&gt, &est).unwrap();
+        assert!((m.scale - 4.0).abs() < 1e-12);
+        assert!(
+            m.t_err_percent < 1e-9 && m.r_err_deg_per_100m < 1e-4,
+            "{m:?}"
+        );
+        assert!(m.segments > 0 && !m.shortened);
+    }
+}

@@ -245,3 +245,40 @@ pub fn associate(
     };
     Ok((g, e))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matching_takes_the_nearest_stamp_within_max_diff() {
+        let a = [0.0, 0.1, 0.2, 0.5];
+        let b = [0.004, 0.095, 0.106, 0.3];
+        assert_eq!(matching_time_indices(&a, &b, 0.01), vec![(0, 0), (1, 1)]);
+    }
+
+    #[test]
+    fn tum_writer_round_trips() {
+        let dir = std::env::temp_dir().join(format!("ovo-traj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = Pose::from_tum([1.0, 2.0, 3.0], [0.1, 0.2, -0.3, 0.9]).unwrap();
+        let t = Trajectory {
+            stamps: Some(vec![1.5, 2.5]),
+            poses: vec![Pose::IDENTITY, p],
+        };
+        write_tum(&dir.join("t.txt"), &t).unwrap();
+        write_kitti(&dir.join("k.txt"), &t).unwrap();
+        let back = read_tum(&dir.join("t.txt")).unwrap();
+        let kb = read_kitti(&dir.join("k.txt")).unwrap();
+        for (q, r) in [(&back.poses[1], &p), (&kb.poses[1], &p)] {
+            for i in 0..3 {
+                assert!((q.t[i] - r.t[i]).abs() < 1e-15);
+                for j in 0..3 {
+                    assert!((q.r[i][j] - r.r[i][j]).abs() < 1e-15);
+                }
+            }
+        }
+        assert_eq!(back.stamps, Some(vec![1.5, 2.5]));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -132,3 +132,39 @@ pub fn align(gt: &[Pose], est: &[Pose], mode: Alignment) -> Result<(Vec<Pose>, S
     };
     Ok((out, used))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn umeyama_recovers_a_known_similarity() {
+        let r = Pose::from_tum([0.0; 3], [0.2, -0.1, 0.3, 0.9]).unwrap().r;
+        let (s, t) = (2.5, [1.0, -3.0, 0.5]);
+        let x: Vec<Vec3> = (0..20)
+            .map(|i| [i as f64 * 0.3, (i * i) as f64 * 0.01, (i as f64).sin()])
+            .collect();
+        let y: Vec<Vec3> = x
+            .iter()
+            .map(|p| {
+                let q = mat_vec(&r, p);
+                [s * q[0] + t[0], s * q[1] + t[1], s * q[2] + t[2]]
+            })
+            .collect();
+        let sim = umeyama(&x, &y, true).unwrap();
+        assert!((sim.s - s).abs() < 1e-12);
+        for i in 0..3 {
+            assert!((sim.t[i] - t[i]).abs() < 1e-11);
+            for j in 0..3 {
+                assert!((sim.r[i][j] - r[i][j]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn umeyama_rejects_a_point_trajectory() {
+        let x = vec![[1.0, 2.0, 3.0]; 10];
+        assert!(umeyama(&x, &x, true).is_err());
+        assert!(umeyama(&x[..2], &x[..2], false).is_err());
+    }
+}
