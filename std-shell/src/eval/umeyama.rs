@@ -155,8 +155,8 @@ mod tests {
         assert!((sim.s - s).abs() < 1e-12);
         for i in 0..3 {
             assert!((sim.t[i] - t[i]).abs() < 1e-11);
-            for j in 0..3 {
-                assert!((sim.r[i][j] - r[i][j]).abs() < 1e-12);
+            for (a, b) in sim.r[i].iter().zip(&r[i]) {
+                assert!((a - b).abs() < 1e-12);
             }
         }
     }
