@@ -264,10 +264,15 @@ impl Sequence for Tum {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let p = self.dir.join("flow").join(format!("{stem}.png"));
-        if !p.is_file() {
+        // Named like the colour image, or by the 6-decimal timestamp.
+        let flow_dir = self.dir.join("flow");
+        let candidates = [
+            flow_dir.join(format!("{stem}.png")),
+            flow_dir.join(format!("{:.6}.png", self.stamps[i])),
+        ];
+        let Some(p) = candidates.into_iter().find(|p| p.is_file()) else {
             return Ok(None);
-        }
+        };
         let f = imageio::read_flow_png(&p)?;
         if (f.width, f.height) != self.size {
             bail!(
