@@ -11,7 +11,7 @@
 //! Geometry computes in f64 (as OpenCV does); see `linalg`.
 
 pub mod camera;
-// pub mod correspondences;
+pub mod correspondences;
 pub mod essential;
 pub mod five_point;
 // pub mod gric;
@@ -19,7 +19,7 @@ pub mod five_point;
 pub mod linalg;
 // pub mod pnp;
 pub mod poly;
-// pub mod scale;
+pub mod scale;
 pub mod se3;
 pub mod triangulation;
 
