@@ -190,11 +190,19 @@ pub fn estimate(
         // from their median, 1.4826 * MAD): chance outliers inside the RANSAC
         // threshold would otherwise bias a noise-free or low-noise fit.
         let med = median_residual(&e, x0, x1, thr2);
-        let tight = (4.4478 * med).clamp(cfg.threshold * 1e-6, cfg.threshold);
+        // With noise comparable to the threshold, points are instead taken
+        // from a window of WIDE thresholds under a Huber loss, so the fit is
+        // not truncated to the points that already agree with the model.
+        let (window, huber) = if 4.4478 * med < 0.5 * cfg.threshold {
+            let tight = (4.4478 * med).max(cfg.threshold * 1e-6);
+            (tight, tight)
+        } else {
+            (WIDE * cfg.threshold, cfg.threshold)
+        };
         for (m, (p0, p1)) in mask.iter_mut().zip(x0.iter().zip(x1.iter())) {
-            *m = sampson_sq(&e, *p0, *p1) <= tight * tight;
+            *m = sampson_sq(&e, *p0, *p1) <= window * window;
         }
-        pose = refine(&pose, x0, x1, mask, tight);
+        pose = refine(&pose, x0, x1, mask, huber);
         e = essential_from_pose(&pose);
     }
     let mut inliers = 0;
@@ -207,6 +215,9 @@ pub fn estimate(
     }
     Ok(EssentialEstimate { e, pose, inliers, iterations: iter })
 }
+
+/// Refinement window in thresholds when the noise is not small.
+const WIDE: f64 = 3.0;
 
 /// Median Sampson distance of the points within `thr2`, by bisection on
 /// the count (no buffer needed; 50 passes reach f64 resolution of the range).

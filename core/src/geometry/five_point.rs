@@ -28,18 +28,13 @@ pub fn solve(x0: &[[f64; 2]; 5], x1: &[[f64; 2]; 5], out: &mut [Mat3; 10]) -> us
             }
         }
     }
-    let mut v = [[0.0f64; 9]; 9];
-    let mut sigma = [0.0f64; 9];
-    svd_null(&mut a, &mut v, &mut sigma);
-    if !(sigma[0] > 0.0) || sigma[4] <= 1e-10 * sigma[0] {
-        return 0;
-    }
-    // Null-space basis: columns 5..8 of V are X, Y, Z, W.
+    let Some(basis) = null_space_5x9(&a) else { return 0 };
+    // Null-space basis X, Y, Z, W: E = x X + y Y + z Z + W.
     let mut e = [[Poly3::ZERO; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
             let r = 3 * i + j;
-            e[i][j] = Poly3::linear(v[r][5], v[r][6], v[r][7], v[r][8]);
+            e[i][j] = Poly3::linear(basis[0][r], basis[1][r], basis[2][r], basis[3][r]);
         }
     }
     let mut m = [[0.0f64; 20]; 10];
@@ -136,7 +131,7 @@ pub fn solve(x0: &[[f64; 2]; 5], x1: &[[f64; 2]; 5], out: &mut [Mat3; 10]) -> us
         for i in 0..3 {
             for j in 0..3 {
                 let r = 3 * i + j;
-                em[i][j] = x * v[r][5] + y * v[r][6] + z * v[r][7] + v[r][8];
+                em[i][j] = x * basis[0][r] + y * basis[1][r] + z * basis[2][r] + basis[3][r];
             }
         }
         let n = linalg::frobenius(&em);
@@ -149,9 +144,70 @@ pub fn solve(x0: &[[f64; 2]; 5], x1: &[[f64; 2]; 5], out: &mut [Mat3; 10]) -> us
     count
 }
 
-/// SVD of the 5x9 constraint matrix (null space in V's last four columns).
-fn svd_null(a: &mut [[f64; 9]; 5], v: &mut [[f64; 9]; 9], sigma: &mut [f64; 9]) {
-    linalg::svd_jacobi(a, v, sigma);
+/// Orthonormal basis of the null space of the 5x9 constraint matrix, by
+/// Householder QR of its transpose (the last four columns of Q). `None`
+/// when the five constraints are not independent (degenerate sample).
+/// Much cheaper than an SVD, which matters: it runs once per hypothesis.
+pub fn null_space_5x9(a: &[[f64; 9]; 5]) -> Option<[[f64; 9]; 4]> {
+    // m = a^T, 9 x 5, stored by columns: col[k] = a[k].
+    let mut col = *a;
+    let mut vs = [[0.0f64; 9]; 5];
+    let mut first = 0.0f64;
+    for k in 0..5 {
+        let mut norm2 = 0.0;
+        for i in k..9 {
+            norm2 += col[k][i] * col[k][i];
+        }
+        let norm = libm::sqrt(norm2);
+        if k == 0 {
+            first = norm;
+        }
+        if !(norm > 1e-10 * first) || !norm.is_finite() {
+            return None;
+        }
+        let alpha = if col[k][k] >= 0.0 { -norm } else { norm };
+        let mut v = [0.0f64; 9];
+        for i in k..9 {
+            v[i] = col[k][i];
+        }
+        v[k] -= alpha;
+        let mut vn2 = 0.0;
+        for i in k..9 {
+            vn2 += v[i] * v[i];
+        }
+        if !(vn2 > 0.0) {
+            return None;
+        }
+        let inv = 1.0 / libm::sqrt(vn2);
+        for i in k..9 {
+            v[i] *= inv;
+        }
+        for c in col.iter_mut().skip(k) {
+            let mut d = 0.0;
+            for i in k..9 {
+                d += v[i] * c[i];
+            }
+            for i in k..9 {
+                c[i] -= 2.0 * d * v[i];
+            }
+        }
+        vs[k] = v;
+    }
+    let mut out = [[0.0f64; 9]; 4];
+    for (j, q) in out.iter_mut().enumerate() {
+        q[5 + j] = 1.0;
+        for k in (0..5).rev() {
+            let v = &vs[k];
+            let mut d = 0.0;
+            for i in k..9 {
+                d += v[i] * q[i];
+            }
+            for i in k..9 {
+                q[i] -= 2.0 * d * v[i];
+            }
+        }
+    }
+    Some(out)
 }
 
 /// Gauss-Jordan elimination with partial pivoting on the first 10 columns,

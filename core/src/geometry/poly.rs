@@ -154,7 +154,7 @@ impl Complex {
 /// Real roots of the polynomial with ascending coefficients `c` (degree at
 /// most 10), written to `roots`; returns how many were found.
 ///
-/// All complex roots by Durand-Kerner (Weierstrass) iteration from fixed
+/// All complex roots by Aberth-Ehrlich iteration from fixed
 /// starting points, then roots with a small imaginary part are kept and
 /// polished by Newton steps on the real polynomial. Deterministic; a root
 /// that is real but lost to rounding only costs RANSAC one hypothesis.
@@ -192,28 +192,43 @@ pub fn real_roots(c: &[f64], roots: &mut [f64; 10]) -> usize {
         let a = p.abs();
         *zk = Complex { re: p.re / a * r0, im: p.im / a * r0 };
     }
-    let eval = |x: Complex| {
-        let mut r = Complex { re: 1.0, im: 0.0 };
+    // p(x) and p'(x) of the monic polynomial, by Horner.
+    let eval2 = |x: Complex| {
+        let mut p = Complex { re: 1.0, im: 0.0 };
+        let mut d = Complex { re: 0.0, im: 0.0 };
         for k in (0..n).rev() {
-            r = r.mul(x);
-            r.re += monic[k];
+            d = d.mul(x);
+            d.re += p.re;
+            d.im += p.im;
+            p = p.mul(x);
+            p.re += monic[k];
         }
-        r
+        (p, d)
     };
-    for _ in 0..500 {
+    // Aberth-Ehrlich iteration (cubic convergence for simple roots).
+    for _ in 0..80 {
         let mut max_step = 0.0f64;
         for i in 0..n {
-            let mut den = Complex { re: 1.0, im: 0.0 };
+            let (p, d) = eval2(z[i]);
+            let Some(w) = p.div(d) else { continue };
+            let mut s = Complex { re: 0.0, im: 0.0 };
             for j in 0..n {
                 if i != j {
-                    den = den.mul(z[i].sub(z[j]));
+                    if let Some(inv) = (Complex { re: 1.0, im: 0.0 }).div(z[i].sub(z[j])) {
+                        s.re += inv.re;
+                        s.im += inv.im;
+                    }
                 }
             }
-            let Some(step) = eval(z[i]).div(den) else { continue };
+            let den = Complex { re: 1.0, im: 0.0 }.sub(w.mul(s));
+            let Some(step) = w.div(den) else { continue };
+            if !(step.re.is_finite() && step.im.is_finite()) {
+                continue;
+            }
             z[i] = z[i].sub(step);
             max_step = max_step.max(step.abs() / (1.0 + z[i].abs()));
         }
-        if max_step < 1e-14 {
+        if max_step < 1e-13 {
             break;
         }
     }

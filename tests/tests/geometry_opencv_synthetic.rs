@@ -1,0 +1,125 @@
+//! ovo's two-view geometry against OpenCV 5 on the same synthetic problems
+//! (fixtures/golden/geometry/opencv_synthetic.json, written by
+//! tools/reference/opencv_geometry.py). Asserts the claims: median
+//! rotation and translation-direction errors within 5 % of OpenCV's (or
+//! better) and a failure rate no higher; prints the numbers
+//! (`cargo test --release -p ovo-tests --test geometry_opencv_synthetic -- --nocapture`).
+
+use ovo_core::geometry::camera::Pinhole;
+use ovo_core::geometry::essential::{self, EssentialConfig};
+use ovo_core::geometry::linalg::Mat3;
+use ovo_core::geometry::se3::{direction_angle_deg, rotation_angle_deg};
+use serde_json::Value;
+
+/// A pose counts as failed beyond these errors (degrees).
+const FAIL_ROT_DEG: f64 = 5.0;
+const FAIL_DIR_DEG: f64 = 20.0;
+
+fn load() -> Value {
+    let path = ovo_tests::fixtures().join("golden/geometry/opencv_synthetic.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).expect("fixture is JSON")
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+}
+
+fn points(v: &Value) -> Vec<[f64; 2]> {
+    v.as_array().expect("array").iter().map(|p| {
+        let f = floats(p);
+        [f[0], f[1]]
+    }).collect()
+}
+
+fn mat(v: &[f64]) -> Mat3 {
+    [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]
+}
+
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+#[derive(Default)]
+struct Tally {
+    rot: Vec<f64>,
+    dir: Vec<f64>,
+    failures: usize,
+    count: usize,
+}
+
+impl Tally {
+    fn add(&mut self, rot: f64, dir: Option<f64>) {
+        self.count += 1;
+        let failed = !(rot <= FAIL_ROT_DEG) || dir.is_some_and(|d| !(d <= FAIL_DIR_DEG));
+        self.failures += failed as usize;
+        self.rot.push(if rot.is_finite() { rot } else { 180.0 });
+        if let Some(d) = dir {
+            self.dir.push(if d.is_finite() { d } else { 180.0 });
+        }
+    }
+}
+
+#[test]
+fn essential_matches_or_beats_opencv_on_synthetic_problems() {
+    let doc = load();
+    let problems = doc["two_view"].as_array().expect("two_view");
+    assert!(problems.len() >= 200, "fixture has {} problems", problems.len());
+    let mut ovo = Tally::default();
+    let mut cv = Tally::default();
+    let mut by_kind: std::collections::BTreeMap<String, (Tally, Tally)> = Default::default();
+    for p in problems {
+        let k = floats(&p["intrinsics"]);
+        let cam = Pinhole::new(k[0], k[1], k[2], k[3]).unwrap();
+        let x0: Vec<[f64; 2]> = points(&p["x0"]).into_iter().map(|q| cam.normalize(q)).collect();
+        let x1: Vec<[f64; 2]> = points(&p["x1"]).into_iter().map(|q| cam.normalize(q)).collect();
+        let true_r = mat(&floats(&p["true_R"]));
+        let true_t = floats(&p["true_t"]);
+        let true_t = [true_t[0], true_t[1], true_t[2]];
+        let has_t = p["kind"] != "rotation";
+        let mut cfg = EssentialConfig::with_pixel_threshold(1.0, cam.mean_focal());
+        cfg.seed = p["id"].as_u64().unwrap();
+        let mut mask = vec![false; x0.len()];
+        let (ro, dovo) = match essential::estimate(&x0, &x1, &cfg, &mut mask) {
+            Ok(est) => (rotation_angle_deg(&est.pose.r, &true_r), direction_angle_deg(&est.pose.t, &true_t)),
+            Err(_) => (f64::INFINITY, f64::INFINITY),
+        };
+        let o = &p["opencv"];
+        let (rc, dcv) = if o["ok"].as_bool().unwrap() {
+            let t = floats(&o["t"]);
+            (rotation_angle_deg(&mat(&floats(&o["R"])), &true_r), direction_angle_deg(&[t[0], t[1], t[2]], &true_t))
+        } else {
+            (f64::INFINITY, f64::INFINITY)
+        };
+        if std::env::var_os("OVO_GEOMETRY_VERBOSE").is_some() && (ro > FAIL_ROT_DEG || (has_t && dovo > FAIL_DIR_DEG) || rc > FAIL_ROT_DEG || (has_t && dcv > FAIL_DIR_DEG)) {
+            println!("problem {} {}/{} noise {} outliers {}: ovo rot {ro:.3} dir {dovo:.3}; opencv rot {rc:.3} dir {dcv:.3}", p["id"], p["camera"], p["kind"], p["noise_px"], p["outlier_ratio"]);
+        }
+        ovo.add(ro, has_t.then_some(dovo));
+        cv.add(rc, has_t.then_some(dcv));
+        let key = format!("{}/{}", p["camera"].as_str().unwrap(), p["kind"].as_str().unwrap());
+        let e = by_kind.entry(key).or_default();
+        e.0.add(ro, has_t.then_some(dovo));
+        e.1.add(rc, has_t.then_some(dcv));
+    }
+    println!("{:<22} {:>4} {:>11} {:>11} {:>11} {:>11} {:>9} {:>9}", "set (median deg)", "n", "rot ovo", "rot cv", "dir ovo", "dir cv", "fail ovo", "fail cv");
+    let row = |k: &str, a: &Tally, b: &Tally| {
+        println!(
+            "{:<22} {:>4} {:>11.5} {:>11.5} {:>11.5} {:>11.5} {:>9} {:>9}",
+            k, a.count, median(a.rot.clone()), median(b.rot.clone()), median(a.dir.clone()), median(b.dir.clone()), a.failures, b.failures
+        );
+    };
+    for (k, (a, b)) in &by_kind {
+        row(k, a, b);
+    }
+    row("all", &ovo, &cv);
+    let (mr_o, mr_c) = (median(ovo.rot.clone()), median(cv.rot.clone()));
+    let (md_o, md_c) = (median(ovo.dir.clone()), median(cv.dir.clone()));
+    assert!(mr_o <= 1.05 * mr_c, "median rotation error ovo {mr_o} vs OpenCV {mr_c}");
+    assert!(md_o <= 1.05 * md_c, "median direction error ovo {md_o} vs OpenCV {md_c}");
+    assert!(ovo.failures <= cv.failures, "failures ovo {} vs OpenCV {}", ovo.failures, cv.failures);
+}
