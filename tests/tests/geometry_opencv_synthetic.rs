@@ -7,7 +7,10 @@
 
 use ovo_core::geometry::camera::Pinhole;
 use ovo_core::geometry::essential::{self, EssentialConfig};
-use ovo_core::geometry::linalg::Mat3;
+use ovo_core::geometry::linalg::{self, Mat3};
+use ovo_core::geometry::pnp::{self, PnpConfig};
+use ovo_core::geometry::se3::Se3;
+use ovo_core::geometry::triangulation::triangulate_pair;
 use ovo_core::geometry::se3::{direction_angle_deg, rotation_angle_deg};
 use serde_json::Value;
 
@@ -122,4 +125,90 @@ fn essential_matches_or_beats_opencv_on_synthetic_problems() {
     assert!(mr_o <= 1.05 * mr_c, "median rotation error ovo {mr_o} vs OpenCV {mr_c}");
     assert!(md_o <= 1.05 * md_c, "median direction error ovo {md_o} vs OpenCV {md_c}");
     assert!(ovo.failures <= cv.failures, "failures ovo {} vs OpenCV {}", ovo.failures, cv.failures);
+}
+
+fn vec3s(v: &Value) -> Vec<[f64; 3]> {
+    v.as_array().expect("array").iter().map(|p| {
+        let f = floats(p);
+        [f[0], f[1], f[2]]
+    }).collect()
+}
+
+#[test]
+fn pnp_matches_or_beats_opencv_on_synthetic_problems() {
+    let doc = load();
+    let problems = doc["pnp"].as_array().expect("pnp");
+    assert!(problems.len() >= 90);
+    let (mut ovo_rot, mut cv_rot, mut ovo_t, mut cv_t) = (vec![], vec![], vec![], vec![]);
+    let (mut ovo_fail, mut cv_fail) = (0, 0);
+    for p in problems {
+        let k = floats(&p["intrinsics"]);
+        let cam = Pinhole::new(k[0], k[1], k[2], k[3]).unwrap();
+        let world = vec3s(&p["X"]);
+        let obs: Vec<[f64; 2]> = points(&p["x"]).into_iter().map(|q| cam.normalize(q)).collect();
+        let true_r = mat(&floats(&p["true_R"]));
+        let tt = floats(&p["true_t"]);
+        let true_t = [tt[0], tt[1], tt[2]];
+        let mut cfg = PnpConfig::with_pixel_threshold(2.0, cam.mean_focal());
+        cfg.seed = p["id"].as_u64().unwrap();
+        let mut mask = vec![false; obs.len()];
+        let (ro, to) = match pnp::estimate(&world, &obs, &cfg, &mut mask) {
+            Ok(e) => (rotation_angle_deg(&e.pose.r, &true_r), linalg::norm(&linalg::sub(&e.pose.t, &true_t))),
+            Err(e) => {
+                println!("pnp problem {}: ovo error {e}", p["id"]);
+                (180.0, f64::INFINITY)
+            }
+        };
+        let o = &p["opencv"];
+        let (rc, tc) = if o["ok"].as_bool().unwrap() {
+            let t = floats(&o["t"]);
+            (rotation_angle_deg(&mat(&floats(&o["R"])), &true_r), linalg::norm(&linalg::sub(&[t[0], t[1], t[2]], &true_t)))
+        } else {
+            (180.0, f64::INFINITY)
+        };
+        if ro > FAIL_ROT_DEG || rc > FAIL_ROT_DEG {
+            println!("pnp problem {} {} noise {} outliers {}: ovo {ro:.3} deg, OpenCV {rc:.3} deg", p["id"], p["camera"], p["noise_px"], p["outlier_ratio"]);
+        }
+        ovo_fail += (!(ro <= FAIL_ROT_DEG)) as usize;
+        cv_fail += (!(rc <= FAIL_ROT_DEG)) as usize;
+        ovo_rot.push(ro);
+        cv_rot.push(rc);
+        ovo_t.push(to);
+        cv_t.push(tc);
+    }
+    let (a, b, c, d) = (median(ovo_rot), median(cv_rot), median(ovo_t), median(cv_t));
+    println!("PnP {} problems: median rotation error ovo {a:.5} deg, OpenCV {b:.5} deg; median |t - t_true| ovo {c:.5}, OpenCV {d:.5}; failures ovo {ovo_fail}, OpenCV {cv_fail}", problems.len());
+    assert!(a <= 1.05 * b, "PnP median rotation error ovo {a} vs OpenCV {b}");
+    assert!(c <= 1.05 * d, "PnP median translation error ovo {c} vs OpenCV {d}");
+    assert!(ovo_fail <= cv_fail, "PnP failures ovo {ovo_fail} vs OpenCV {cv_fail}");
+}
+
+#[test]
+fn midpoint_triangulation_agrees_with_opencv() {
+    let doc = load();
+    for set in doc["triangulation"].as_array().expect("triangulation") {
+        let k = floats(&set["intrinsics"]);
+        let cam = Pinhole::new(k[0], k[1], k[2], k[3]).unwrap();
+        let t = floats(&set["t"]);
+        let pose = Se3 { r: mat(&floats(&set["R"])), t: [t[0], t[1], t[2]] };
+        let noise = set["noise_px"].as_f64().unwrap();
+        let (x0, x1) = (points(&set["x0"]), points(&set["x1"]));
+        let (truth, cv) = (vec3s(&set["true_X"]), vec3s(&set["opencv_X"]));
+        let (mut err_ovo, mut err_cv) = (vec![], vec![]);
+        for i in 0..x0.len() {
+            let x = triangulate_pair(cam.normalize(x0[i]), cam.normalize(x1[i]), &pose).unwrap();
+            let rel = |a: &[f64; 3]| linalg::norm(&linalg::sub(a, &truth[i])) / linalg::norm(&truth[i]);
+            if noise == 0.0 {
+                // Exact rays: both methods must give the point (to the 1e-5 px rounding).
+                assert!(linalg::norm(&linalg::sub(&x, &cv[i])) < 1e-4 * linalg::norm(&cv[i]), "point {i}: {x:?} vs {:?}", cv[i]);
+            }
+            err_ovo.push(rel(&x));
+            err_cv.push(rel(&cv[i]));
+        }
+        let (a, b) = (median(err_ovo), median(err_cv));
+        println!("triangulation noise {noise} px: median relative 3-D error mid-point {a:.6}, OpenCV DLT {b:.6}");
+        if noise > 0.0 {
+            assert!(a <= 1.25 * b, "mid-point {a} vs OpenCV {b}");
+        }
+    }
 }

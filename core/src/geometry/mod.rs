@@ -17,7 +17,7 @@ pub mod five_point;
 // pub mod gric;
 // pub mod homography;
 pub mod linalg;
-// pub mod pnp;
+pub mod pnp;
 pub mod poly;
 pub mod scale;
 pub mod se3;

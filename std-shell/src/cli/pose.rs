@@ -10,6 +10,7 @@ use anyhow::{bail, Result};
 use clap::Parser;
 use ovo_core::geometry::camera::Pinhole;
 use ovo_core::geometry::essential::{self, EssentialConfig};
+use ovo_core::geometry::pnp::{self, PnpConfig};
 use ovo_core::geometry::se3::Se3;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -107,10 +108,59 @@ pub fn run_pose2(args: &[String]) -> Result<()> {
         Some(Err(e)) => bail!("{}: {e}", a.matches.display()),
         None => bail!("no run"),
     };
-    eprintln!("iterations {}", est.iterations);
     print_pose(&est.pose, est.inliers, x0.len(), "essential", median_ms(times), a.json)
 }
 
-pub fn run_pnp(_args: &[String]) -> Result<()> {
-    bail!("not built yet")
+#[derive(Parser, Debug)]
+#[command(name = "pnp", about = "Camera pose from 3D-2D correspondences (X_cam = R X + t)")]
+struct PnpArgs {
+    /// Text file, one point per line: X Y Z x y (X in the reference camera, x y pixels).
+    #[arg(long)]
+    points: PathBuf,
+    /// fx,fy,cx,cy in pixels.
+    #[arg(long, allow_hyphen_values = true)]
+    intrinsics: String,
+    /// Reprojection inlier threshold in pixels.
+    #[arg(long, default_value_t = 2.0)]
+    threshold: f64,
+    #[arg(long, default_value_t = 0.99)]
+    confidence: f64,
+    #[arg(long, default_value_t = 1000)]
+    max_iterations: u32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_pnp(args: &[String]) -> Result<()> {
+    let a: PnpArgs = parse_args(args)?;
+    let k = geometry_io::parse_intrinsics(&a.intrinsics)?;
+    let cam = Pinhole::new(k[0], k[1], k[2], k[3]).map_err(|e| anyhow::anyhow!("--intrinsics: {e}"))?;
+    if !(a.threshold > 0.0) || !(a.confidence > 0.0 && a.confidence < 1.0) || a.repeat == 0 {
+        bail!("--threshold must be > 0, --confidence in (0, 1), --repeat >= 1");
+    }
+    let p = geometry_io::read_points(&a.points)?;
+    let obs: Vec<[f64; 2]> = p.pixels.iter().map(|q| cam.normalize(*q)).collect();
+    let mut cfg = PnpConfig::with_pixel_threshold(a.threshold, cam.mean_focal());
+    cfg.confidence = a.confidence;
+    cfg.max_iterations = a.max_iterations;
+    cfg.seed = a.seed;
+    let mut mask = vec![false; obs.len()];
+    let mut times = Vec::with_capacity(a.repeat);
+    let mut result = None;
+    for _ in 0..a.repeat {
+        let start = Instant::now();
+        let r = pnp::estimate(&p.world, &obs, &cfg, &mut mask);
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+        result = Some(r);
+    }
+    let est = match result {
+        Some(Ok(e)) => e,
+        Some(Err(e)) => bail!("{}: {e}", a.points.display()),
+        None => bail!("no run"),
+    };
+    print_pose(&est.pose, est.inliers, obs.len(), "pnp", median_ms(times), a.json)
 }
