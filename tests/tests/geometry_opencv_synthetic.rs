@@ -6,7 +6,7 @@
 //! (`cargo test --release -p ovo-tests --test geometry_opencv_synthetic -- --nocapture`).
 
 use ovo_core::geometry::camera::Pinhole;
-use ovo_core::geometry::essential::{self, EssentialConfig};
+use ovo_core::geometry::two_view::{self, TwoViewConfig, TwoViewModel};
 use ovo_core::geometry::linalg::{self, Mat3};
 use ovo_core::geometry::pnp::{self, PnpConfig};
 use ovo_core::geometry::se3::Se3;
@@ -76,6 +76,7 @@ fn essential_matches_or_beats_opencv_on_synthetic_problems() {
     let mut ovo = Tally::default();
     let mut cv = Tally::default();
     let mut by_kind: std::collections::BTreeMap<String, (Tally, Tally)> = Default::default();
+    let mut rotation_flags: std::collections::BTreeMap<String, usize> = Default::default();
     for p in problems {
         let k = floats(&p["intrinsics"]);
         let cam = Pinhole::new(k[0], k[1], k[2], k[3]).unwrap();
@@ -85,12 +86,24 @@ fn essential_matches_or_beats_opencv_on_synthetic_problems() {
         let true_t = floats(&p["true_t"]);
         let true_t = [true_t[0], true_t[1], true_t[2]];
         let has_t = p["kind"] != "rotation";
-        let mut cfg = EssentialConfig::with_pixel_threshold(1.0, cam.mean_focal());
-        cfg.seed = p["id"].as_u64().unwrap();
+        let mut cfg = TwoViewConfig::with_pixel_threshold(1.0, cam.mean_focal());
+        cfg.essential.seed = p["id"].as_u64().unwrap();
         let mut mask = vec![false; x0.len()];
-        let (ro, dovo) = match essential::estimate(&x0, &x1, &cfg, &mut mask) {
-            Ok(est) => (rotation_angle_deg(&est.pose.r, &true_r), direction_angle_deg(&est.pose.t, &true_t)),
-            Err(_) => (f64::INFINITY, f64::INFINITY),
+        let (ro, dovo) = match two_view::estimate(&x0, &x1, &cfg, &mut mask) {
+            Ok(est) => {
+                let key = format!("{}/{}", p["camera"].as_str().unwrap(), p["kind"].as_str().unwrap());
+                *rotation_flags.entry(key).or_insert(0) += (est.model == TwoViewModel::HomographyRotation) as usize;
+                // A rotation-only answer has t = 0: no direction, so it
+                // counts as a translation failure wherever one is expected.
+                let dir = if linalg::norm(&est.pose.t) > 0.0 { direction_angle_deg(&est.pose.t, &true_t) } else { 180.0 };
+                (rotation_angle_deg(&est.pose.r, &true_r), dir)
+            }
+            Err(e) => {
+                if std::env::var_os("OVO_GEOMETRY_VERBOSE").is_some() {
+                    println!("problem {}: ovo error {e}", p["id"]);
+                }
+                (f64::INFINITY, f64::INFINITY)
+            }
         };
         let o = &p["opencv"];
         let (rc, dcv) = if o["ok"].as_bool().unwrap() {
@@ -120,6 +133,7 @@ fn essential_matches_or_beats_opencv_on_synthetic_problems() {
         row(k, a, b);
     }
     row("all", &ovo, &cv);
+    println!("flagged homography-rotation by GRIC: {rotation_flags:?}");
     let (mr_o, mr_c) = (median(ovo.rot.clone()), median(cv.rot.clone()));
     let (md_o, md_c) = (median(ovo.dir.clone()), median(cv.dir.clone()));
     assert!(mr_o <= 1.05 * mr_c, "median rotation error ovo {mr_o} vs OpenCV {mr_c}");

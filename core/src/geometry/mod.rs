@@ -14,14 +14,15 @@ pub mod camera;
 pub mod correspondences;
 pub mod essential;
 pub mod five_point;
-// pub mod gric;
-// pub mod homography;
+pub mod gric;
+pub mod homography;
 pub mod linalg;
 pub mod pnp;
 pub mod poly;
 pub mod scale;
 pub mod se3;
 pub mod triangulation;
+pub mod two_view;
 
 /// Why a geometry step produced no answer. Every failure is a value.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -9,7 +9,7 @@ use crate::geometry_io;
 use anyhow::{bail, Result};
 use clap::Parser;
 use ovo_core::geometry::camera::Pinhole;
-use ovo_core::geometry::essential::{self, EssentialConfig};
+use ovo_core::geometry::two_view::{self, TwoViewConfig};
 use ovo_core::geometry::pnp::{self, PnpConfig};
 use ovo_core::geometry::se3::Se3;
 use std::path::PathBuf;
@@ -90,16 +90,16 @@ pub fn run_pose2(args: &[String]) -> Result<()> {
     let m = geometry_io::read_matches(&a.matches)?;
     let x0: Vec<[f64; 2]> = m.x0.iter().map(|p| cam.normalize(*p)).collect();
     let x1: Vec<[f64; 2]> = m.x1.iter().map(|p| cam.normalize(*p)).collect();
-    let mut cfg = EssentialConfig::with_pixel_threshold(a.threshold, cam.mean_focal());
-    cfg.confidence = a.confidence;
-    cfg.max_iterations = a.max_iterations;
-    cfg.seed = a.seed;
+    let mut cfg = TwoViewConfig::with_pixel_threshold(a.threshold, cam.mean_focal());
+    cfg.essential.confidence = a.confidence;
+    cfg.essential.max_iterations = a.max_iterations;
+    cfg.essential.seed = a.seed;
     let mut mask = vec![false; x0.len()];
     let mut times = Vec::with_capacity(a.repeat);
     let mut result = None;
     for _ in 0..a.repeat {
         let start = Instant::now();
-        let r = essential::estimate(&x0, &x1, &cfg, &mut mask);
+        let r = two_view::estimate(&x0, &x1, &cfg, &mut mask);
         times.push(start.elapsed().as_secs_f64() * 1e3);
         result = Some(r);
     }
@@ -108,7 +108,7 @@ pub fn run_pose2(args: &[String]) -> Result<()> {
         Some(Err(e)) => bail!("{}: {e}", a.matches.display()),
         None => bail!("no run"),
     };
-    print_pose(&est.pose, est.inliers, x0.len(), "essential", median_ms(times), a.json)
+    print_pose(&est.pose, est.inliers, x0.len(), est.model.name(), median_ms(times), a.json)
 }
 
 #[derive(Parser, Debug)]
