@@ -126,6 +126,12 @@ pub fn sample_distinct<const K: usize>(rng: &mut Pcg32, n: usize) -> [usize; K] 
 
 /// Inlier count and truncated Sampson cost (MSAC) of `e` over all points.
 fn score(e: &Mat3, x0: &[[f64; 2]], x1: &[[f64; 2]], thr2: f64) -> (usize, f64) {
+    score_bounded(e, x0, x1, thr2, f64::INFINITY).unwrap_or((0, f64::INFINITY))
+}
+
+/// `score`, abandoned (`None`) once the cost exceeds `bound`: a hypothesis
+/// that cannot beat the best one is not scored to the end.
+fn score_bounded(e: &Mat3, x0: &[[f64; 2]], x1: &[[f64; 2]], thr2: f64, bound: f64) -> Option<(usize, f64)> {
     let mut count = 0;
     let mut cost = 0.0;
     for (p0, p1) in x0.iter().zip(x1.iter()) {
@@ -136,8 +142,11 @@ fn score(e: &Mat3, x0: &[[f64; 2]], x1: &[[f64; 2]], thr2: f64) -> (usize, f64) 
         } else {
             cost += thr2;
         }
+        if cost > bound {
+            return None;
+        }
     }
-    (count, cost)
+    Some((count, cost))
 }
 
 /// Full pipeline: RANSAC, recoverPose, refinement; the mask marks the final
@@ -168,7 +177,7 @@ pub fn estimate(
         let s1 = idx.map(|i| x1[i]);
         let ns = five_point::solve(&s0, &s1, &mut sols);
         for e in &sols[..ns] {
-            let (count, cost) = score(e, x0, x1, thr2);
+            let Some((count, cost)) = score_bounded(e, x0, x1, thr2, best_cost) else { continue };
             if cost < best_cost {
                 best_cost = cost;
                 best_count = count;
@@ -220,11 +229,11 @@ pub fn estimate(
 const WIDE: f64 = 3.0;
 
 /// Median Sampson distance of the points within `thr2`, by bisection on
-/// the count (no buffer needed; 50 passes reach f64 resolution of the range).
+/// the count (no buffer needed; 30 halvings give it to 1e-9 of the threshold).
 fn median_residual(e: &Mat3, x0: &[[f64; 2]], x1: &[[f64; 2]], thr2: f64) -> f64 {
     let total = score(e, x0, x1, thr2).0;
     let (mut lo, mut hi) = (0.0f64, thr2);
-    for _ in 0..50 {
+    for _ in 0..30 {
         let mid = 0.5 * (lo + hi);
         let below = x0.iter().zip(x1.iter()).filter(|(a, b)| sampson_sq(e, **a, **b) <= mid).count();
         if 2 * below >= total {

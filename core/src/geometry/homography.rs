@@ -114,7 +114,9 @@ pub fn estimate(x0: &[[f64; 2]], x1: &[[f64; 2]], cfg: &HomographyConfig) -> Res
     super::check_spread(x1)?;
     let n = x0.len();
     let thr2 = cfg.threshold * cfg.threshold;
-    let score = |h: &Mat3| {
+    // MSAC cost, abandoned as soon as it exceeds `bound` (a hypothesis that
+    // cannot win is not scored to the end).
+    let score_bounded = |h: &Mat3, bound: f64| {
         let mut count = 0;
         let mut cost = 0.0;
         for (a, b) in x0.iter().zip(x1) {
@@ -125,9 +127,13 @@ pub fn estimate(x0: &[[f64; 2]], x1: &[[f64; 2]], cfg: &HomographyConfig) -> Res
             } else {
                 cost += thr2;
             }
+            if cost > bound {
+                return None;
+            }
         }
-        (count, cost)
+        Some((count, cost))
     };
+    let score = |h: &Mat3| score_bounded(h, f64::INFINITY).unwrap_or((0, f64::INFINITY));
     let mut rng = Pcg32::new(cfg.seed, 0x4040_4040);
     let mut best: Option<Mat3> = None;
     let mut best_cost = f64::INFINITY;
@@ -137,7 +143,7 @@ pub fn estimate(x0: &[[f64; 2]], x1: &[[f64; 2]], cfg: &HomographyConfig) -> Res
         iter += 1;
         let idx: [usize; 4] = sample_distinct(&mut rng, n);
         let Some(h) = from_four(&idx.map(|i| x0[i]), &idx.map(|i| x1[i])) else { continue };
-        let (count, cost) = score(&h);
+        let Some((count, cost)) = score_bounded(&h, best_cost) else { continue };
         if cost < best_cost {
             best_cost = cost;
             best = Some(h);

@@ -20,6 +20,9 @@ pub struct TwoViewConfig {
     pub gric_sigma: f64,
     /// Relative spread of H's singular values accepted as a rotation.
     pub rotation_tolerance: f64,
+    /// RANSAC cap for the homography: GRIC only needs the best H to be
+    /// roughly right, and a general scene never lets H's RANSAC stop early.
+    pub homography_max_iterations: u32,
 }
 
 impl TwoViewConfig {
@@ -28,6 +31,7 @@ impl TwoViewConfig {
             essential: EssentialConfig::with_pixel_threshold(threshold_px, mean_focal),
             gric_sigma: 0.8 / mean_focal,
             rotation_tolerance: 0.02,
+            homography_max_iterations: 200,
         }
     }
 }
@@ -65,7 +69,7 @@ pub fn estimate(x0: &[[f64; 2]], x1: &[[f64; 2]], cfg: &TwoViewConfig, mask: &mu
     let hcfg = HomographyConfig {
         threshold: cfg.essential.threshold,
         confidence: cfg.essential.confidence,
-        max_iterations: cfg.essential.max_iterations,
+        max_iterations: cfg.essential.max_iterations.min(cfg.homography_max_iterations),
         seed: cfg.essential.seed ^ 0x4848,
     };
     let est = match essential::estimate(x0, x1, &cfg.essential, mask) {
