@@ -159,3 +159,24 @@ fn pose_commands_report_bad_input_as_errors() {
     let e = run("pose2", "", &["--intrinsics", "1,2"]).unwrap_err();
     assert!(format!("{e:#}").contains("fx,fy,cx,cy"), "{e:#}");
 }
+
+#[test]
+fn same_input_gives_the_same_bits() {
+    let (world, x0, x1, _) = scene(500, 100);
+    let mut m = vec![false; 500];
+    let cfg = TwoViewConfig::with_pixel_threshold(1.0, 718.0);
+    let a = two_view::estimate(&x0, &x1, &cfg, &mut m).unwrap();
+    let b = two_view::estimate(&x0, &x1, &cfg, &mut m).unwrap();
+    let bits = |p: &Se3| p.r.iter().flatten().chain(p.t.iter()).map(|v| v.to_bits()).collect::<Vec<u64>>();
+    assert_eq!(bits(&a.pose), bits(&b.pose));
+    assert_eq!(a.inliers, b.inliers);
+    let cfgp = PnpConfig::with_pixel_threshold(2.0, 718.0);
+    let c = pnp::estimate(&world, &x1, &cfgp, &mut m).unwrap();
+    let d = pnp::estimate(&world, &x1, &cfgp, &mut m).unwrap();
+    assert_eq!(bits(&c.pose), bits(&d.pose));
+    // A different seed is a different RANSAC run (same answer to rounding here).
+    let mut cfg2 = cfg;
+    cfg2.essential.seed = 99;
+    let e = two_view::estimate(&x0, &x1, &cfg2, &mut m).unwrap();
+    assert!(ovo_core::geometry::se3::rotation_angle_deg(&e.pose.r, &a.pose.r) < 1e-3);
+}

@@ -26,6 +26,12 @@ pub struct EssentialConfig {
     /// Points farther than this (in units of the baseline) count as behind
     /// in the cheirality test, like OpenCV's `distanceThresh` of 50.
     pub max_depth: f64,
+    /// Cheirality: fewer final inliers in front of both cameras than this
+    /// fraction of the Sampson inliers is a failure. DF-VO's tracker uses
+    /// 0.1 to trigger its PnP fallback; the default 0 keeps OpenCV's
+    /// `recoverPose` behaviour (on the synthetic set 0.1 turns 4 small-
+    /// baseline problems into failures, since far points count as behind).
+    pub min_front_fraction: f64,
     pub seed: u64,
 }
 
@@ -38,6 +44,7 @@ impl EssentialConfig {
             max_iterations: 1000,
             refine_rounds: 2,
             max_depth: 50.0,
+            min_front_fraction: 0.0,
             seed: 0,
         }
     }
@@ -110,8 +117,12 @@ pub fn adaptive_iterations(confidence: f64, inliers: usize, n: usize, s: i32, ma
     }
 }
 
-/// Draws `K` distinct indices below `n` (n >= K).
-pub fn sample_distinct<const K: usize>(rng: &mut Pcg32, n: usize) -> [usize; K] {
+/// Draws `K` distinct indices below `n`; `None` when `n < K` (or `n` does
+/// not fit the generator), so a caller's mistake cannot loop forever.
+pub fn sample_distinct<const K: usize>(rng: &mut Pcg32, n: usize) -> Option<[usize; K]> {
+    if n < K || n > u32::MAX as usize {
+        return None;
+    }
     let mut s = [0usize; K];
     let mut k = 0;
     while k < K {
@@ -121,7 +132,7 @@ pub fn sample_distinct<const K: usize>(rng: &mut Pcg32, n: usize) -> [usize; K] 
             k += 1;
         }
     }
-    s
+    Some(s)
 }
 
 /// Inlier count and truncated Sampson cost (MSAC) of `e` over all points.
@@ -172,7 +183,7 @@ pub fn estimate(
     let mut sols = [[[0.0; 3]; 3]; 10];
     while iter < needed && iter < cfg.max_iterations {
         iter += 1;
-        let idx: [usize; 5] = sample_distinct(&mut rng, n);
+        let Some(idx) = sample_distinct::<5>(&mut rng, n) else { break };
         let s0 = idx.map(|i| x0[i]);
         let s1 = idx.map(|i| x1[i]);
         let ns = five_point::solve(&s0, &s1, &mut sols);
@@ -215,11 +226,14 @@ pub fn estimate(
         e = essential_from_pose(&pose);
     }
     let mut inliers = 0;
+    let mut sampson_inliers = 0;
     for (m, (p0, p1)) in mask.iter_mut().zip(x0.iter().zip(x1.iter())) {
-        *m = sampson_sq(&e, *p0, *p1) <= thr2 && in_front(*p0, *p1, &pose, cfg.max_depth);
+        let fits = sampson_sq(&e, *p0, *p1) <= thr2;
+        sampson_inliers += fits as usize;
+        *m = fits && in_front(*p0, *p1, &pose, cfg.max_depth);
         inliers += *m as usize;
     }
-    if inliers == 0 {
+    if inliers == 0 || (inliers as f64) <= cfg.min_front_fraction * sampson_inliers as f64 {
         return Err(GeometryError::Cheirality);
     }
     Ok(EssentialEstimate { e, pose, inliers, iterations: iter })

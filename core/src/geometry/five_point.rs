@@ -167,9 +167,7 @@ pub fn null_space_5x9(a: &[[f64; 9]; 5]) -> Option<[[f64; 9]; 4]> {
         }
         let alpha = if col[k][k] >= 0.0 { -norm } else { norm };
         let mut v = [0.0f64; 9];
-        for i in k..9 {
-            v[i] = col[k][i];
-        }
+        v[k..].copy_from_slice(&col[k][k..]);
         v[k] -= alpha;
         let mut vn2 = 0.0;
         for i in k..9 {

@@ -46,10 +46,10 @@ mod tests {
     #[test]
     fn perfect_fits_prefer_the_model_with_fewer_dimensions_per_point() {
         // Zero residuals: H pays n*2*ln4 + 8 ln(4n) < E's n*3*ln4 + 5 ln(4n).
-        let zeros = || core::iter::repeat(0.0).take(100);
+        let zeros = || core::iter::repeat_n(0.0, 100);
         assert!(gric(zeros(), 1.0, Model::Homography) < gric(zeros(), 1.0, Model::Essential));
         // Residuals H cannot explain make E win.
-        let big = || core::iter::repeat(100.0).take(100);
+        let big = || core::iter::repeat_n(100.0, 100);
         assert!(gric(zeros(), 1.0, Model::Essential) < gric(big(), 1.0, Model::Homography));
     }
 }

@@ -141,7 +141,7 @@ pub fn estimate(x0: &[[f64; 2]], x1: &[[f64; 2]], cfg: &HomographyConfig) -> Res
     let mut iter = 0;
     while iter < needed && iter < cfg.max_iterations {
         iter += 1;
-        let idx: [usize; 4] = sample_distinct(&mut rng, n);
+        let Some(idx) = sample_distinct::<4>(&mut rng, n) else { break };
         let Some(h) = from_four(&idx.map(|i| x0[i]), &idx.map(|i| x1[i])) else { continue };
         let Some((count, cost)) = score_bounded(&h, best_cost) else { continue };
         if cost < best_cost {

@@ -10,6 +10,10 @@
 //! `heapless` collections) and seeded: the same input gives the same bits.
 //! Geometry computes in f64 (as OpenCV does); see `linalg`.
 
+// `!(x > 0.0)` is deliberate throughout: it also rejects NaN, which
+// `x <= 0.0` would let through. Index loops mirror the formulas' subscripts.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool, clippy::needless_range_loop)]
+
 pub mod camera;
 pub mod correspondences;
 pub mod essential;

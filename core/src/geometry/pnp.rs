@@ -258,7 +258,7 @@ pub fn estimate(world: &[Vec3], obs: &[[f64; 2]], cfg: &PnpConfig, mask: &mut [b
     let mut sols = [Se3::IDENTITY; 4];
     while iter < needed && iter < cfg.max_iterations {
         iter += 1;
-        let idx: [usize; 3] = sample_distinct(&mut rng, n);
+        let Some(idx) = sample_distinct::<3>(&mut rng, n) else { break };
         let nsol = p3p(&idx.map(|i| world[i]), &idx.map(|i| obs[i]), &mut sols);
         for pose in &sols[..nsol] {
         let pose = *pose;
