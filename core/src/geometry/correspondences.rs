@@ -80,10 +80,11 @@ pub fn select<const CAP: usize>(
     out: &mut Vec<Correspondence, CAP>,
 ) -> Result<(), GeometryError> {
     out.clear();
-    if width < 2 || height < 2 || fwd.len() != 2 * width * height || bwd.len() != fwd.len() {
+    let expected = width.checked_mul(height).and_then(|n| n.checked_mul(2));
+    if width < 2 || height < 2 || expected != Some(fwd.len()) || bwd.len() != fwd.len() {
         return Err(GeometryError::LengthMismatch);
     }
-    let cells = cfg.grid * cfg.grid;
+    let cells = cfg.grid.saturating_mul(cfg.grid);
     if cfg.grid == 0 || cells > width * height {
         return Err(GeometryError::BadConfig);
     }
