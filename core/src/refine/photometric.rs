@@ -40,7 +40,8 @@
 //!
 //! A pixel is valid unless, checked in this order: its inverse depth is not
 //! finite or not `> 0`; `Z <= min_depth` (behind or too close to camera t, NaN
-//! pose included); `p'` is not finite or outside `[0, W - 1] x [0, H - 1]`;
+//! pose included); `p'` is not finite or outside `[0, W - 1] x [0, H - 1]`
+//! grown by [`EDGE_SLACK`];
 //! some value it reads or writes is not finite or `Gamma <= 0` (NaN images,
 //! NaN Gamma, overflow). Invalid pixels get residual 0, Jacobian 0, and add
 //! nothing to the loss or to any gradient: NaN inputs never reach an output.
@@ -84,6 +85,12 @@ pub struct Camera {
 /// Pose of the keyframe in frame t, row-major `[R | t]`: `X_t = R X_k + t`.
 /// Entry `(i, j)` of `R` is `pose[4 i + j]`, `t_i` is `pose[4 i + 3]`.
 pub type Pose = [f32; 12];
+
+/// How far (pixels) `p'` may lie outside `[0, W - 1] x [0, H - 1]` and still
+/// count as inside: f32 rounding carries the identity warp of an edge pixel
+/// an ulp or so outside, and that pixel should keep its residual. Border
+/// padding reads the edge there (coordinate gradient 0 across the edge).
+pub const EDGE_SLACK: f32 = 1e-3;
 
 /// Number of Jacobian entries per residual: 6 pose-increment (v, w) + 1 inverse depth.
 pub const JACOBIAN_LEN: usize = 7;
@@ -312,7 +319,8 @@ impl<'a> Pair<'a> {
         let rho = self.inp.inv_depth.get(k).copied().unwrap_or(f32::NAN);
         let warp = warp_point(&self.cam, &self.pose, u, v, rho, self.p.min_depth)?;
         let [pu, pv] = warp.uv;
-        if !(pu >= 0.0 && pu <= (w - 1) as f32 && pv >= 0.0 && pv <= (h - 1) as f32) {
+        let (umax, vmax) = ((w - 1) as f32 + EDGE_SLACK, (h - 1) as f32 + EDGE_SLACK);
+        if !(pu >= -EDGE_SLACK && pu <= umax && pv >= -EDGE_SLACK && pv <= vmax) {
             return Err(PixelStatus::OutsideImage);
         }
         let finite = warp.duv_dxi[0].iter().chain(&warp.duv_dxi[1]).chain(&warp.duv_drho).all(|d| d.is_finite());
@@ -514,4 +522,393 @@ pub fn laplacian_nll_backward(
         }
     }
     Ok(NllValue { mean: sum / terms as f32, sum, valid_pixels: valid })
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::kernels::im2col::testutil::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// `exp` of a 4x4 matrix by its power series (f64; tiny arguments only).
+    fn expm4(a: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+        let mut out = [[0.0; 4]; 4];
+        let mut term = [[0.0; 4]; 4];
+        for i in 0..4 {
+            out[i][i] = 1.0;
+            term[i][i] = 1.0;
+        }
+        for n in 1..30 {
+            let mut next = [[0.0; 4]; 4];
+            for i in 0..4 {
+                for j in 0..4 {
+                    next[i][j] = (0..4).map(|m| term[i][m] * a[m][j]).sum::<f64>() / n as f64;
+                }
+            }
+            term = next;
+            for i in 0..4 {
+                for j in 0..4 {
+                    out[i][j] += term[i][j];
+                }
+            }
+        }
+        out
+    }
+
+    /// `exp(xi^) T` in f64, `xi = (v, w)`.
+    pub(crate) fn left_increment(xi: &[f64], pose: &[f64; 12]) -> [f64; 12] {
+        let (v, w) = ((xi[0], xi[1], xi[2]), (xi[3], xi[4], xi[5]));
+        let hat = [[0.0, -w.2, w.1, v.0], [w.2, 0.0, -w.0, v.1], [-w.1, w.0, 0.0, v.2], [0.0; 4]];
+        let e = expm4(&hat);
+        let mut out = [0.0; 12];
+        for i in 0..3 {
+            for j in 0..4 {
+                let mut acc = (0..3).map(|m| e[i][m] * pose[4 * m + j]).sum::<f64>();
+                if j == 3 {
+                    acc += e[i][3];
+                }
+                out[4 * i + j] = acc;
+            }
+        }
+        out
+    }
+
+    /// Everything of one problem in f64.
+    struct Problem {
+        p: PhotometricParams,
+        cam: [f64; 4],
+        pose: [f64; 12],
+        ik: Vec<f64>,
+        it: Vec<f64>,
+        rho: Vec<f64>,
+        gamma: Vec<f64>,
+    }
+
+    /// Residuals (NaN where invalid) written independently in f64: explicit
+    /// matrices, clamped bilinear reads.
+    fn reference(pr: &Problem, xi: &[f64], rho: &[f64], it: &[f64], gamma: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let (c, h, w) = (pr.p.channels, pr.p.height, pr.p.width);
+        let hw = h * w;
+        let t = left_increment(xi, &pr.pose);
+        let [fx, fy, cx, cy] = pr.cam;
+        let mut res = vec![f64::NAN; c * hw];
+        let mut log_gamma = vec![f64::NAN; c * hw];
+        for k in 0..hw {
+            let (u, v) = ((k % w) as f64, (k / w) as f64);
+            let r = rho[k];
+            if !(r > 0.0) {
+                continue;
+            }
+            let xk = [(u - cx) / fx / r, (v - cy) / fy / r, 1.0 / r];
+            let xt: Vec<f64> = (0..3).map(|i| t[4 * i] * xk[0] + t[4 * i + 1] * xk[1] + t[4 * i + 2] * xk[2] + t[4 * i + 3]).collect();
+            if !(xt[2] > pr.p.min_depth as f64) {
+                continue;
+            }
+            let (pu, pv) = (fx * xt[0] / xt[2] + cx, fy * xt[1] / xt[2] + cy);
+            let slack = EDGE_SLACK as f64;
+            if !(pu >= -slack && pu <= (w - 1) as f64 + slack && pv >= -slack && pv <= (h - 1) as f64 + slack) {
+                continue;
+            }
+            let (pu, pv) = (pu.clamp(0.0, (w - 1) as f64), pv.clamp(0.0, (h - 1) as f64));
+            let (u0, v0) = (pu.floor(), pv.floor());
+            let (a, b) = (pu - u0, pv - v0);
+            for ch in 0..c {
+                let at = |y: f64, x: f64| it[ch * hw + (y.min((h - 1) as f64) as usize) * w + x.min((w - 1) as f64) as usize];
+                let s = (1.0 - b) * ((1.0 - a) * at(v0, u0) + a * at(v0, u0 + 1.0)) + b * ((1.0 - a) * at(v0 + 1.0, u0) + a * at(v0 + 1.0, u0 + 1.0));
+                let g = match pr.p.gamma {
+                    GammaLayout::Shared => gamma[k],
+                    GammaLayout::PerChannel => gamma[ch * hw + k],
+                };
+                res[ch * hw + k] = (s - pr.ik[ch * hw + k]) / g;
+                log_gamma[ch * hw + k] = g.ln();
+            }
+        }
+        (res, log_gamma)
+    }
+
+    fn nll(pr: &Problem, xi: &[f64], rho: &[f64], it: &[f64], gamma: &[f64]) -> f64 {
+        let (r, lg) = reference(pr, xi, rho, it, gamma);
+        let terms: Vec<f64> = r.iter().zip(&lg).filter(|(r, _)| !r.is_nan()).map(|(r, l)| r.abs() + l).collect();
+        terms.iter().sum::<f64>() / terms.len() as f64
+    }
+
+    fn narrow(x: &[f64]) -> Vec<f32> {
+        x.iter().map(|&v| v as f32).collect()
+    }
+
+    /// A random textured problem whose pose moves some pixels out of the image.
+    fn problem(c: usize, gamma: GammaLayout, seed: u64) -> Problem {
+        let (h, w) = (8, 10);
+        let p = PhotometricParams { channels: c, height: h, width: w, gamma, min_depth: 1e-3 };
+        let l = p.lengths().unwrap();
+        let base = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let pose = left_increment(&[0.12, -0.06, 0.09, 0.03, -0.05, 0.02], &base);
+        // Round the pose to f32 so that both sides start from the same numbers.
+        let pose: Vec<f64> = pose.iter().map(|&v| v as f32 as f64).collect();
+        Problem {
+            p,
+            cam: [9.0, 8.5, 4.5, 3.5],
+            pose: pose.try_into().unwrap(),
+            ik: wide(&random(l.image, seed, 0.0, 1.0)),
+            it: wide(&random(l.image, seed + 1, 0.0, 1.0)),
+            rho: wide(&random(l.pixels, seed + 2, 0.3, 0.6)),
+            gamma: wide(&random(l.gamma, seed + 3, 0.2, 1.0)),
+        }
+    }
+
+    struct F32 {
+        cam: Camera,
+        pose: Pose,
+        ik: Vec<f32>,
+        it: Vec<f32>,
+        rho: Vec<f32>,
+        gamma: Vec<f32>,
+    }
+
+    fn f32s(pr: &Problem) -> F32 {
+        F32 {
+            cam: Camera { fx: pr.cam[0] as f32, fy: pr.cam[1] as f32, cx: pr.cam[2] as f32, cy: pr.cam[3] as f32 },
+            pose: narrow(&pr.pose).try_into().unwrap(),
+            ik: narrow(&pr.ik),
+            it: narrow(&pr.it),
+            rho: narrow(&pr.rho),
+            gamma: narrow(&pr.gamma),
+        }
+    }
+
+    impl F32 {
+        fn inputs(&self) -> PhotometricInputs<'_> {
+            PhotometricInputs { image_k: &self.ik, image_t: &self.it, inv_depth: &self.rho, gamma: &self.gamma }
+        }
+    }
+
+    /// Whether `p'` of pixel `k` is at least `margin` from every integer (away
+    /// from the kinks of bilinear sampling, where differences are one-sided).
+    fn away_from_kinks(f: &F32, pr: &Problem, k: usize, margin: f32) -> bool {
+        let w = pr.p.width;
+        match warp_point(&f.cam, &f.pose, (k % w) as f32, (k / w) as f32, f.rho[k], pr.p.min_depth) {
+            Ok(wp) => wp.uv.iter().all(|&c| {
+                let fr = c - libm::floorf(c);
+                fr > margin && fr < 1.0 - margin
+            }),
+            Err(_) => true,
+        }
+    }
+
+    #[test]
+    fn residuals_and_jacobians_match_f64_central_differences() {
+        for (c, layout, seed) in [(1, GammaLayout::Shared, 10), (3, GammaLayout::Shared, 20), (2, GammaLayout::PerChannel, 30)] {
+            let pr = problem(c, layout, seed);
+            let f = f32s(&pr);
+            let l = pr.p.lengths().unwrap();
+            let mut res = vec![0.0; l.image];
+            let mut st = vec![PixelStatus::Valid; l.pixels];
+            let mut jac = vec![0.0; l.jacobian];
+            let valid = photometric_residuals(&pr.p, &f.cam, &f.pose, &f.inputs(), &mut res, &mut st, Some(&mut jac)).unwrap();
+            let (want, _) = reference(&pr, &[0.0; 6], &pr.rho, &pr.it, &pr.gamma);
+            assert!(valid >= l.pixels / 2 && valid < l.pixels, "the test pose should move some pixels out: {valid} valid");
+            let h = 1e-6;
+            let mut compared = 0;
+            for k in 0..l.pixels {
+                assert_eq!(st[k] == PixelStatus::Valid, !want[k].is_nan(), "mask of pixel {k}");
+                if st[k] != PixelStatus::Valid {
+                    for ch in 0..c {
+                        assert_eq!(res[ch * l.pixels + k], 0.0);
+                    }
+                    continue;
+                }
+                let kinkless = away_from_kinks(&f, &pr, k, 1e-3);
+                compared += kinkless as usize;
+                for ch in 0..c {
+                    let i = ch * l.pixels + k;
+                    assert_close(&std::format!("residual {i}"), &res[i..i + 1], &want[i..i + 1], 1e-5, 1e-5);
+                    if !kinkless {
+                        continue;
+                    }
+                    let mut fd = central_diff(&[0.0; 6], h, |xi| reference(&pr, xi, &pr.rho, &pr.it, &pr.gamma).0[i]);
+                    let mut rho = pr.rho.clone();
+                    fd.extend(central_diff(&[pr.rho[k]], h, |r| {
+                        rho[k] = r[0];
+                        reference(&pr, &[0.0; 6], &rho, &pr.it, &pr.gamma).0[i]
+                    }));
+                    let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    assert_close(&std::format!("jacobian of residual {i} (C={c})"), &jac[i * 7..i * 7 + 7], &fd, 1e-4 * scale + 1e-5, 1e-3);
+                }
+            }
+            assert!(compared * 10 >= valid * 8, "too few pixels away from kinks: {compared} of {valid}");
+        }
+    }
+
+    #[test]
+    fn nll_and_its_gradients_match_f64_central_differences() {
+        for (c, layout, seed) in [(1, GammaLayout::Shared, 40), (3, GammaLayout::Shared, 50), (2, GammaLayout::PerChannel, 60)] {
+            let pr = problem(c, layout, seed);
+            let f = f32s(&pr);
+            let l = pr.p.lengths().unwrap();
+            let v = laplacian_nll(&pr.p, &f.cam, &f.pose, &f.inputs()).unwrap();
+            let want = nll(&pr, &[0.0; 6], &pr.rho, &pr.it, &pr.gamma);
+            assert_close("nll", &[v.mean], &[want], 1e-6, 1e-5);
+            let (mut dit, mut dik, mut drho, mut dg, mut dxi) = (vec![0.0; l.image], vec![0.0; l.image], vec![0.0; l.pixels], vec![0.0; l.gamma], [0.0f32; 6]);
+            let d_loss = 0.7;
+            let grads = NllGradients { image_t: Some(&mut dit), image_k: Some(&mut dik), inv_depth: Some(&mut drho), gamma: Some(&mut dg), pose: Some(&mut dxi) };
+            let back = laplacian_nll_backward(&pr.p, &f.cam, &f.pose, &f.inputs(), d_loss, grads).unwrap();
+            assert_eq!(back, v, "the backward's by-product is the forward value");
+            let scaled = |g: Vec<f64>| -> Vec<f64> { g.into_iter().map(|x| x * d_loss as f64).collect() };
+            let fd_xi = scaled(central_diff(&[0.0; 6], 1e-6, |xi| nll(&pr, xi, &pr.rho, &pr.it, &pr.gamma)));
+            let s = fd_xi.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert_close("d xi", &dxi, &fd_xi, 1e-4 * s, 1e-3);
+            let fd_rho = scaled(central_diff(&pr.rho, 1e-6, |r| nll(&pr, &[0.0; 6], r, &pr.it, &pr.gamma)));
+            let s = fd_rho.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert_close("d rho", &drho, &fd_rho, 1e-4 * s, 1e-3);
+            let fd_it = scaled(central_diff(&pr.it, 1e-6, |it| nll(&pr, &[0.0; 6], &pr.rho, it, &pr.gamma)));
+            assert_close("d image_t", &dit, &fd_it, 1e-6, 1e-4);
+            let fd_g = scaled(central_diff(&pr.gamma, 1e-7, |g| nll(&pr, &[0.0; 6], &pr.rho, &pr.it, g)));
+            assert_close("d gamma", &dg, &fd_g, 1e-6, 1e-4);
+            // d/d I_k is -(d/d I_t(p')): check it against the residual definition directly.
+            let (r, _) = reference(&pr, &[0.0; 6], &pr.rho, &pr.it, &pr.gamma);
+            let terms = (v.valid_pixels * c) as f64;
+            let want_ik: Vec<f64> = (0..l.image)
+                .map(|i| {
+                    let g = match layout {
+                        GammaLayout::Shared => pr.gamma[i % l.pixels],
+                        GammaLayout::PerChannel => pr.gamma[i],
+                    };
+                    if r[i].is_nan() { 0.0 } else { -r[i].signum() / g / terms * d_loss as f64 }
+                })
+                .collect();
+            assert_close("d image_k", &dik, &want_ik, 1e-7, 1e-5);
+        }
+    }
+
+    #[test]
+    fn identity_pose_gives_zero_residual_for_any_depth() {
+        let pr = problem(3, GammaLayout::Shared, 70);
+        let mut f = f32s(&pr);
+        f.pose = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        f.it = f.ik.clone();
+        f.rho = random(80, 71, 1e-3, 50.0);
+        let l = pr.p.lengths().unwrap();
+        let (mut res, mut st) = (vec![1.0; l.image], vec![PixelStatus::BadValue; l.pixels]);
+        let valid = photometric_residuals(&pr.p, &f.cam, &f.pose, &f.inputs(), &mut res, &mut st, None).unwrap();
+        assert_eq!(valid, l.pixels);
+        let worst = res.iter().fold(0.0f32, |m, r| m.max(libm::fabsf(*r)));
+        assert!(worst < 1e-5, "identity pose residual {worst}");
+    }
+
+    #[test]
+    fn pixels_shifted_past_the_border_are_masked_exactly() {
+        // Pure x translation, fronto-parallel depth: u' = u + fx * tx * rho.
+        let p = PhotometricParams { channels: 1, height: 4, width: 6, gamma: GammaLayout::Shared, min_depth: 1e-3 };
+        let cam = Camera { fx: 10.0, fy: 10.0, cx: 2.5, cy: 1.5 };
+        let pose = [1.0, 0.0, 0.0, 0.25, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let rho = vec![0.5f32; 24]; // shift 1.25 px to the right
+        let img = random(24, 80, 0.0, 1.0);
+        let gamma = vec![1.0f32; 24];
+        let inp = PhotometricInputs { image_k: &img, image_t: &img, inv_depth: &rho, gamma: &gamma };
+        let (mut res, mut st) = (vec![0.0; 24], vec![PixelStatus::Valid; 24]);
+        let valid = photometric_residuals(&p, &cam, &pose, &inp, &mut res, &mut st, None).unwrap();
+        for k in 0..24 {
+            let want = if (k % 6) as f32 + 1.25 > 5.0 { PixelStatus::OutsideImage } else { PixelStatus::Valid };
+            assert_eq!(st[k], want, "pixel {k}");
+        }
+        assert_eq!(valid, 4 * 4, "columns 4 and 5 leave the image");
+    }
+
+    #[test]
+    fn points_behind_or_at_the_camera_are_masked() {
+        // Frame t is 1 unit in front of the keyframe along its axis: X_t = X_k - (0, 0, 1).
+        let p = PhotometricParams { channels: 1, height: 3, width: 3, gamma: GammaLayout::Shared, min_depth: 0.01 };
+        let cam = Camera { fx: 2.0, fy: 2.0, cx: 1.0, cy: 1.0 };
+        let pose = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0];
+        // Depths 0.5 and 1.0 end behind / on the camera, 1.005 within min_depth;
+        // the centre pixel at depth 100 stays in front.
+        let rho = [2.0, 1.0, 1.0 / 1.005, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01];
+        let img = [0.5f32; 9];
+        let gamma = [1.0f32; 9];
+        let inp = PhotometricInputs { image_k: &img, image_t: &img, inv_depth: &rho, gamma: &gamma };
+        let (mut res, mut st) = (vec![0.0; 9], vec![PixelStatus::Valid; 9]);
+        photometric_residuals(&p, &cam, &pose, &inp, &mut res, &mut st, None).unwrap();
+        assert_eq!(&st[..3], &[PixelStatus::BehindCamera; 3]);
+        assert_eq!(st[4], PixelStatus::Valid);
+    }
+
+    /// Runs every kernel and checks that nothing it writes is NaN.
+    fn all_outputs_finite(p: &PhotometricParams, cam: &Camera, pose: &Pose, inp: &PhotometricInputs) -> (Vec<PixelStatus>, NllValue) {
+        let l = p.lengths().unwrap();
+        let (mut res, mut st, mut jac) = (vec![0.0; l.image], vec![PixelStatus::Valid; l.pixels], vec![0.0; l.jacobian]);
+        photometric_residuals(p, cam, pose, inp, &mut res, &mut st, Some(&mut jac)).unwrap();
+        let v = laplacian_nll(p, cam, pose, inp).unwrap();
+        let (mut dit, mut dik, mut drho, mut dg, mut dxi) = (vec![0.0; l.image], vec![0.0; l.image], vec![0.0; l.pixels], vec![0.0; l.gamma], [0.0f32; 6]);
+        let grads = NllGradients { image_t: Some(&mut dit), image_k: Some(&mut dik), inv_depth: Some(&mut drho), gamma: Some(&mut dg), pose: Some(&mut dxi) };
+        laplacian_nll_backward(p, cam, pose, inp, 1.0, grads).unwrap();
+        for (name, xs) in [("residual", &res[..]), ("jacobian", &jac), ("d image_t", &dit), ("d image_k", &dik), ("d rho", &drho), ("d gamma", &dg), ("d xi", &dxi)] {
+            assert!(xs.iter().all(|x| x.is_finite()), "{name} has a non-finite value");
+        }
+        assert!(v.mean.is_finite() && v.sum.is_finite());
+        (st, v)
+    }
+
+    #[test]
+    fn nan_inputs_give_masked_pixels_never_nan_outputs() {
+        let pr = problem(2, GammaLayout::PerChannel, 90);
+        let f = f32s(&pr);
+        let l = pr.p.lengths().unwrap();
+        let (clean, _) = all_outputs_finite(&pr.p, &f.cam, &f.pose, &f.inputs());
+        let first_valid = clean.iter().position(|s| *s == PixelStatus::Valid).unwrap();
+
+        let mut g = f32s(&pr);
+        g.rho[first_valid] = f32::NAN;
+        g.rho[first_valid + 1] = f32::INFINITY;
+        g.rho[first_valid + 2] = -1.0;
+        let (st, _) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
+        assert!(st[first_valid..first_valid + 3].iter().all(|s| *s == PixelStatus::BadInverseDepth));
+
+        let mut g = f32s(&pr);
+        g.ik[l.pixels + first_valid] = f32::NAN; // channel 1 of the keyframe
+        g.gamma[first_valid + 1] = f32::NAN;
+        g.gamma[first_valid + 2] = 0.0;
+        let (st, _) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
+        for k in first_valid..first_valid + 3 {
+            assert!(clean[k] != PixelStatus::Valid || st[k] == PixelStatus::BadValue, "pixel {k}: {:?}", st[k]);
+        }
+
+        // A NaN in image t masks exactly the pixels whose samples read it.
+        let mut g = f32s(&pr);
+        g.it.iter_mut().step_by(7).for_each(|v| *v = f32::NAN);
+        let (st, v) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
+        assert!(st.iter().any(|s| *s == PixelStatus::BadValue) && v.valid_pixels > 0);
+
+        // A NaN pose masks everything; the loss is 0 over no terms.
+        let mut g = f32s(&pr);
+        g.pose[5] = f32::NAN;
+        let (st, v) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
+        assert!(st.iter().all(|s| *s != PixelStatus::Valid));
+        assert_eq!(v, NllValue { mean: 0.0, sum: 0.0, valid_pixels: 0 });
+    }
+
+    #[test]
+    fn bad_shapes_and_cameras_are_errors() {
+        let pr = problem(1, GammaLayout::Shared, 100);
+        let f = f32s(&pr);
+        let l = pr.p.lengths().unwrap();
+        let (mut res, mut st) = (vec![0.0; l.image], vec![PixelStatus::Valid; l.pixels]);
+        let bad_cam = Camera { fx: 0.0, ..f.cam };
+        assert_eq!(photometric_residuals(&pr.p, &bad_cam, &f.pose, &f.inputs(), &mut res, &mut st, None), Err(PhotometricError::BadCamera));
+        let nan_cam = Camera { cy: f32::NAN, ..f.cam };
+        assert_eq!(laplacian_nll(&pr.p, &nan_cam, &f.pose, &f.inputs()), Err(PhotometricError::BadCamera));
+        let short = PhotometricInputs { gamma: &f.gamma[1..], ..f.inputs() };
+        assert_eq!(laplacian_nll(&pr.p, &f.cam, &f.pose, &short), Err(PhotometricError::LengthMismatch));
+        assert_eq!(photometric_residuals(&pr.p, &f.cam, &f.pose, &f.inputs(), &mut res, &mut st, Some(&mut [0.0; 3])), Err(PhotometricError::LengthMismatch));
+        let zero = PhotometricParams { width: 0, ..pr.p };
+        assert_eq!(zero.lengths(), Err(PhotometricError::ZeroSize));
+        let neg = PhotometricParams { min_depth: -1.0, ..pr.p };
+        assert_eq!(neg.lengths(), Err(PhotometricError::BadMinDepth));
+        let huge = PhotometricParams { height: usize::MAX, width: 2, ..pr.p };
+        assert_eq!(huge.lengths(), Err(PhotometricError::Overflow));
+        let mut dg = vec![0.0; l.gamma + 1];
+        let grads = NllGradients { gamma: Some(&mut dg), ..Default::default() };
+        assert_eq!(laplacian_nll_backward(&pr.p, &f.cam, &f.pose, &f.inputs(), 1.0, grads), Err(PhotometricError::LengthMismatch));
+    }
 }
