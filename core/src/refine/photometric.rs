@@ -245,6 +245,8 @@ pub fn warp_point(cam: &Camera, pose: &Pose, u: f32, v: f32, rho: f32, min_depth
     let row = |i: usize, a: &[f32; 3]| pose[4 * i] * a[0] + pose[4 * i + 1] * a[1] + pose[4 * i + 2] * a[2];
     let p = [row(0, &xk) + pose[3], row(1, &xk) + pose[7], row(2, &xk) + pose[11]];
     let z = p[2];
+    // Written negated so that a NaN depth is masked too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(z > min_depth) {
         return Err(PixelStatus::BehindCamera);
     }
@@ -335,7 +337,8 @@ impl<'a> Pair<'a> {
             }
             let r = (s - ik) / gamma;
             let j = jacobian(&px.warp, gx, gy, gamma);
-            if !(r.is_finite() && libm::logf(gamma).is_finite() && j.iter().all(|v| v.is_finite())) {
+            // (log Gamma is finite for any finite Gamma > 0, subnormals included.)
+            if !(r.is_finite() && j.iter().all(|v| v.is_finite())) {
                 return Err(PixelStatus::BadValue);
             }
         }
@@ -525,6 +528,8 @@ pub fn laplacian_nll_backward(
 }
 
 #[cfg(test)]
+// Negated comparisons keep NaN out as in the kernels; index loops mirror the formulas.
+#[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 mod tests {
     extern crate std;
     use super::*;
@@ -878,7 +883,7 @@ mod tests {
         let mut g = f32s(&pr);
         g.it.iter_mut().step_by(7).for_each(|v| *v = f32::NAN);
         let (st, v) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
-        assert!(st.iter().any(|s| *s == PixelStatus::BadValue) && v.valid_pixels > 0);
+        assert!(st.contains(&PixelStatus::BadValue) && v.valid_pixels > 0);
 
         // A NaN pose masks everything; the loss is 0 over no terms.
         let mut g = f32s(&pr);
