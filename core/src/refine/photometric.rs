@@ -879,11 +879,23 @@ mod tests {
             assert!(clean[k] != PixelStatus::Valid || st[k] == PixelStatus::BadValue, "pixel {k}: {:?}", st[k]);
         }
 
-        // A NaN in image t masks exactly the pixels whose samples read it.
+        // A NaN in image t masks the pixels whose 2x2 bilinear cell holds it, and no others.
         let mut g = f32s(&pr);
         g.it.iter_mut().step_by(7).for_each(|v| *v = f32::NAN);
         let (st, v) = all_outputs_finite(&pr.p, &g.cam, &g.pose, &g.inputs());
         assert!(st.contains(&PixelStatus::BadValue) && v.valid_pixels > 0);
+        let (h, w) = (pr.p.height, pr.p.width);
+        for k in (0..l.pixels).filter(|&k| clean[k] == PixelStatus::Valid) {
+            let wp = warp_point(&g.cam, &g.pose, (k % w) as f32, (k / w) as f32, g.rho[k], pr.p.min_depth).unwrap();
+            let (x0, y0) = (libm::floorf(wp.uv[0]) as usize, libm::floorf(wp.uv[1]) as usize);
+            let cell_has_nan = (0..pr.p.channels).any(|c| {
+                [(y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)]
+                    .iter()
+                    .any(|&(y, x)| y < h && x < w && g.it[c * l.pixels + y * w + x].is_nan())
+            });
+            let want = if cell_has_nan { PixelStatus::BadValue } else { PixelStatus::Valid };
+            assert_eq!(st[k], want, "pixel {k} at {:?}", wp.uv);
+        }
 
         // A NaN pose masks everything; the loss is 0 over no terms.
         let mut g = f32s(&pr);
