@@ -274,7 +274,7 @@ class CorrPyramid:
     with dx = a - r, dy = b - r (x-offset major, as RAFT's meshgrid(dy, dx)
     stacked onto (x, y))."""
 
-    def __init__(self, f1, f2, levels, radius):
+    def __init__(self, f1, f2, levels, radius, sampler="pixel"):
         b, d, h, w = f1.shape
         assert b == 1, "batch 1"
         vol = torch.matmul(f1.reshape(d, h * w).t(), f2.reshape(d, h * w)) / math.sqrt(d)
@@ -283,6 +283,11 @@ class CorrPyramid:
             self.pyramid.append(F.avg_pool2d(self.pyramid[-1], 2, stride=2))
         self.radius = radius
         self.h, self.w = h, w
+        # "grid_sample" = RAFT's own sampler (faster in PyTorch; every level
+        # must be >= 2 px, checked); "pixel" = pixel_bilinear (any size).
+        if sampler == "grid_sample" and min(min(v.shape[-2:]) for v in self.pyramid) < 2:
+            raise ValueError("grid_sample lookup needs every pyramid level >= 2 px (H, W >= 128)")
+        self.sample = raft_grid_sample if sampler == "grid_sample" else pixel_bilinear
 
     def lookup(self, coords):
         r = self.radius
@@ -297,7 +302,7 @@ class CorrPyramid:
         for lvl, vol in enumerate(self.pyramid):
             s = 2.0**lvl
             x, y = torch.broadcast_tensors(cx / s + ox, cy / s + oy)  # [h*w, k, k]
-            sampled = pixel_bilinear(vol, x, y)  # [h*w, 1, k, k]
+            sampled = self.sample(vol, x, y)  # [h*w, 1, k, k]
             out.append(sampled.reshape(h, w, k * k))
         return torch.cat(out, dim=-1).permute(2, 0, 1).unsqueeze(0)
 
@@ -313,6 +318,7 @@ class FlowNet(nn.Module):
         self.cnet = SmallEncoder(hidden + context, norm=False)
         self.update_block = SmallUpdateBlock(corr_levels * (2 * corr_radius + 1) ** 2, hidden, context)
         self.gamma_head = nn.Conv2d(hidden, 1, 5, padding=2)
+        self.corr_sampler = "pixel"  # or "grid_sample" (benchmarks, H, W >= 128)
 
     def forward(self, image1, image2, iters=12, flow_init=None):
         """image1, image2: [1,3,H,W] in [0,255], H, W multiples of 8.
@@ -325,7 +331,7 @@ class FlowNet(nn.Module):
         i1 = 2 * (image1 / 255.0) - 1.0
         i2 = 2 * (image2 / 255.0) - 1.0
         fmaps = self.fnet(torch.cat([i1, i2], dim=0))  # instance norm is per sample
-        corr = CorrPyramid(fmaps[0:1], fmaps[1:2], self.corr_levels, self.corr_radius)
+        corr = CorrPyramid(fmaps[0:1], fmaps[1:2], self.corr_levels, self.corr_radius, self.corr_sampler)
         c = self.cnet(i1)
         net = torch.tanh(c[:, : self.hidden])
         inp = torch.relu(c[:, self.hidden :])
@@ -669,6 +675,8 @@ def check_corr_lookup():
     f2 = torch.randn((1, d, h, w), generator=g, dtype=torch.float64)
     coords = torch.rand((1, 2, h, w), generator=g, dtype=torch.float64) * torch.tensor([w, h]).view(1, 2, 1, 1).double()
     got = CorrPyramid(f1, f2, levels, r).lookup(coords)
+    via_grid = CorrPyramid(f1, f2, levels, r, sampler="grid_sample").lookup(coords)
+    check((got - via_grid).abs().max().item() < 1e-12, "pixel and grid_sample lookups differ")
     vol = (torch.matmul(f1.view(1, d, h * w).transpose(1, 2), f2.view(1, d, h * w)) / math.sqrt(d)).reshape(h * w, 1, h, w)
     pyr = [vol]
     for _ in range(levels - 1):
