@@ -84,7 +84,12 @@ engine loads the very same numbers):
       (float32, exact), `loss` (float64, shape [1]), and `grad.<param>` =
       dL/dparam (computed in float64, stored as float32).
       Loss L = sum over outputs o of sum(output.o * lossw.o) (every output,
-      so every parameter gets a gradient).
+      so every parameter gets a gradient). Exception, listed in the io
+      metadata `zero_gradient_params`: FlowNet's fnet conv biases that feed
+      an instance norm have an exact gradient of 0; the stored values are
+      float64 rounding noise (<= 2e-13), to be compared with an absolute
+      tolerance. Every other gradient tensor has max |g| > 1e-6 of the
+      largest (checked).
       FlowNet inputs: image1, image2 [1,3,64,96] (integers 0..255),
       flow_init [1,2,8,12]; outputs flows.0..flows.3 [1,2,64,96] (4
       iterations), flow_low [1,2,8,12], gamma [1,1,64,96].
@@ -798,6 +803,19 @@ def run_depthnet(model, inp):
     return flat_outputs(model(inp["image"]))
 
 
+def zero_gradient_params(model):
+    """Parameters whose exact gradient is 0 for every loss: the conv biases
+    that feed an instance norm (the norm subtracts the per-channel mean, so a
+    per-channel constant has no effect): FlowNet's fnet biases except the
+    final 1x1 conv2. Their stored gradients are float64 rounding noise
+    (< 1e-12 of the largest gradient); a port must compare them with an
+    absolute tolerance."""
+    if not isinstance(model, FlowNet):
+        return []
+    return [n for n, _ in model.named_parameters()
+            if n.startswith("fnet.") and n.endswith(".bias") and n != "fnet.conv2.bias"]
+
+
 def exact_f32(v):
     f = v.detach().to(torch.float32).contiguous()
     check(torch.equal(f.double(), v.double()), "value not exactly representable in float32")
@@ -818,9 +836,17 @@ def export_case(name, model, inputs, run, loss_seed, meta, fd_names):
     io.update({f"output.{k}": v.detach().contiguous() for k, v in outs.items()})
     io.update({f"lossw.{k}": exact_f32(v) for k, v in lw.items()})
     io["loss"] = loss.detach().reshape(1)
+    zero = zero_gradient_params(model)
+    gmax = max(p.grad.abs().max().item() for p in model.parameters())
     for n, p in model.named_parameters():
         check(p.grad is not None and torch.isfinite(p.grad).all().item(), f"{name}: no/NaN grad for {n}")
+        big = p.grad.abs().max().item()
+        if n in zero:
+            check(big < 1e-12 * gmax, f"{name}: {n} should have a zero gradient, max {big}")
+        else:
+            check(big > 1e-6 * gmax, f"{name}: {n} has a (near) zero gradient {big}: the fixture would not test it")
         io[f"grad.{n}"] = p.grad.detach().to(torch.float32).contiguous()
+    meta = dict(meta, zero_gradient_params=zero)
     for k, v in io.items():
         check(torch.isfinite(v).all().item(), f"{name}: non-finite {k}")
     meta = dict(meta, generator=GENERATOR_NAME, loss="L = sum over outputs o of sum(output.o * lossw.o)",
