@@ -33,10 +33,11 @@ Design decisions (binding for the Rust port; the fixtures pin them):
   Why the hidden state: it is the only tensor that has seen the correlation
   evidence (how well the match fits) over all iterations, which is what a
   photometric-residual uncertainty must predict; features of one image alone
-  cannot know where the matching failed. Why convolve before upsampling: the
-  conv and the bilinear upsampling are both linear, so this costs 64x less
-  than convolving a 96-channel full-resolution map and needs no such map in
-  memory, and the sigmoid is applied at full resolution (values in (0, 1)).
+  cannot know where the matching failed. Why convolve before upsampling: it
+  costs 64x less than a 5x5 conv on a 96-channel full-resolution map, needs
+  no such map in memory (forward or backward), and gives the head the same
+  1/8-resolution receptive field as the flow head; the sigmoid is applied
+  after upsampling, so Gamma is a full-resolution map in (0, 1).
   96*25 + 1 = 2,401 parameters: RAFT-small (990,162) + 2,401 = 992,563.
 * Sigma head: Conv2d(16w -> 1, 5x5) on the decoder's final (scale-0,
   full-resolution) features, reflection padding 2 like the decoder's convs,
@@ -78,7 +79,12 @@ engine loads the very same numbers):
       canonical (registration) order, the buffers, and the total parameter
       count at the default configs.
   flownet_weights.safetensors, depthnet_weights.safetensors: seeded weights
-      (float32). The DepthNet fixture has width 0.125 (12 MB budget: FlowNet weights + gradients take 8 MB), not 0.5.
+      (float32; PyTorch/RAFT/torchvision init, except that the DepthNet BN
+      weight, bias, running mean and running var are randomised so that a
+      port that ignores or swaps them fails). The DepthNet fixture has width
+      0.125, not 0.5: the budget is 12 MB and FlowNet's weights + gradients
+      take 8 MB; every code path is the same at any width, and the shapes at
+      0.5 and 1.0 are pinned by depthnet_params.json.
   flownet_io.safetensors, depthnet_io.safetensors: `input.<name>` (float32,
       exact), `output.<name>` (float64), the loss weights `lossw.<output>`
       (float32, exact), `loss` (float64, shape [1]), and `grad.<param>` =
@@ -98,8 +104,12 @@ engine loads the very same numbers):
   Each io file's safetensors metadata holds its config, size and iteration
   count (values are JSON strings).
 
-Deterministic: single thread, fixed seeds, sorted outputs; running it twice
-gives byte-identical files.
+Ops a port needs beyond RAFT's: max_pool2d 3x3 stride 2 padding 1 (pad =
+-inf; the ResNet stem), eval-mode BN (a per-channel affine map), reflection
+padding 1 (decoder) and 2 (Sigma head), nearest x2 upsampling, ELU, softplus.
+
+Deterministic: single thread, fixed seeds, safetensors headers with sorted
+metadata; running it twice gives byte-identical files.
 """
 
 import argparse
