@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Parser, Debug)]
-#[command(name = "pose2", about = "Relative pose of two views from pixel correspondences (X1 = R X0 + t, |t| = 1)")]
+#[command(name = "pose2", bin_name = "ovo pose2", about = "Relative pose of two views from pixel correspondences (X1 = R X0 + t, |t| = 1)")]
 struct Pose2Args {
     /// Text file, one correspondence per line: x0 y0 x1 y1 (pixels).
     #[arg(long)]
@@ -112,7 +112,7 @@ pub fn run_pose2(args: &[String]) -> Result<()> {
 }
 
 #[derive(Parser, Debug)]
-#[command(name = "pnp", about = "Camera pose from 3D-2D correspondences (X_cam = R X + t)")]
+#[command(name = "pnp", bin_name = "ovo pnp", about = "Camera pose from 3D-2D correspondences (X_cam = R X + t)")]
 struct PnpArgs {
     /// Text file, one point per line: X Y Z x y (X in the reference camera, x y pixels).
     #[arg(long)]
