@@ -1,1 +1,46 @@
-pub fn run(_args: &[String]) -> anyhow::Result<()> { anyhow::bail!("not built yet") }
+//! `ovo bench <name> [--json] [--reps N]`: runs one benchmark of `ovo::bench`.
+
+use clap::Parser;
+
+use crate::bench::{self, Options};
+
+#[derive(Parser, Debug)]
+#[command(name = "ovo bench", about = "Run a benchmark and print its measurements", after_help = after_help())]
+struct Args {
+    /// Which benchmark (see the list below).
+    name: String,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Timed repetitions per measurement (best and median are reported).
+    #[arg(long, default_value_t = 7, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    reps: u32,
+}
+
+fn after_help() -> String {
+    let mut s = String::from("benchmarks:\n");
+    for b in bench::BENCHES {
+        s.push_str(&format!("  {:<8} {}\n", b.name, b.about));
+    }
+    s
+}
+
+/// Parses `args` (`args[0]` is `bench`), runs the bench, prints its report.
+pub fn run(args: &[String]) -> anyhow::Result<()> {
+    let args = match Args::try_parse_from(args) {
+        Ok(a) => a,
+        Err(e) if !e.use_stderr() => {
+            // --help / --version: clap prints them, and it is not a failure.
+            e.print()?;
+            return Ok(());
+        }
+        Err(e) => return Err(anyhow::anyhow!("{e}")),
+    };
+    let report = bench::run_named(&args.name, &Options { reps: args.reps as usize })?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report.json)?);
+    } else {
+        print!("{}", report.text);
+    }
+    Ok(())
+}

@@ -1,0 +1,232 @@
+//! The BLIS-style blocked driver shared by every SIMD path.
+//!
+//! Loop nest (outer to inner): `jc` over `NC` columns of B/C, `pc` over `KC`
+//! terms of the sum (pack a `KC x NC` panel of B), `ic` over `MC` rows (pack
+//! an `MC x KC` panel of A), `jr` over `NR`-wide strips, `ir` over `MR`-tall
+//! strips, then one register-tile microkernel call that runs `kc` fused
+//! multiply-adds per output in increasing `p`.
+//!
+//! The `pc` loop is the only split of the sum: the microkernel starts from
+//! `0.0` only on the first `KC` panel of a non-accumulating call and
+//! otherwise reloads the running sums from `c`, so every output's sum runs
+//! in `p = 0..k` order as the contract demands.
+//!
+//! Why `unsafe` is allowed here: the microkernels read packed panels and
+//! read/write C tiles through raw pointers (SIMD loads and stores of a
+//! whole register tile); the driver is where the bounds that make those
+//! pointers valid are established, so the unsafe calls live next to them.
+
+// Only the SIMD targets instantiate the driver (thumbv7em runs the reference).
+#![cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(dead_code))]
+
+use super::MatRef;
+
+/// f32 elements reserved for the packed A panel (`MC * KC` of any path).
+pub(super) const A_LEN: usize = 64 * 1024;
+/// f32 elements reserved for the packed B panel (`KC * NC` of any path).
+pub(super) const B_LEN: usize = 256 * 1024;
+/// Slack so that both panels can start on a 64-byte boundary.
+const ALIGN_SLACK: usize = 16;
+/// Total scratch: see [`super::PACK_LEN`].
+pub(super) const PACK_LEN: usize = ALIGN_SLACK + A_LEN + B_LEN;
+/// Largest register tile (`MR * NR`) of any path (edge tiles go through a
+/// stack buffer of this size).
+const TILE_MAX: usize = 512;
+
+/// One register-tile microkernel and its cache blocking.
+///
+/// Invariants every implementation states with [`Micro::CHECK`]:
+/// `MC % MR == 0`, `NC % NR == 0`, `MC * KC <= A_LEN`, `KC * NC <= B_LEN`,
+/// `MR * NR <= TILE_MAX`.
+pub(super) trait Micro {
+    /// Rows of the register tile.
+    const MR: usize;
+    /// Columns of the register tile (a multiple of the SIMD width).
+    const NR: usize;
+    /// Rows of A packed at once.
+    const MC: usize;
+    /// Terms of the sum per panel.
+    const KC: usize;
+    /// Columns of B packed at once.
+    const NC: usize;
+    /// Evaluated (at compile time) where the path is used.
+    const CHECK: () = assert!(
+        Self::MC % Self::MR == 0
+            && Self::NC % Self::NR == 0
+            && Self::MC * Self::KC <= A_LEN
+            && Self::KC * Self::NC <= B_LEN
+            && Self::MR * Self::NR <= TILE_MAX
+            && Self::MR > 0
+            && Self::NR > 0
+            && Self::KC > 0
+    );
+
+    /// `tile[r][j] = (load ? tile[r][j] : 0) + sum_p a[p][r] * b[p][j]`, one
+    /// fused multiply-add per term in increasing `p`, for the full
+    /// `MR x NR` tile.
+    ///
+    /// # Safety
+    /// `a` is valid for reads of `kc * MR` f32, `b` for `kc * NR` f32, and
+    /// for every `r < MR` the `NR` f32 at `c + r * ldc` are valid for reads
+    /// and writes and overlap neither `a` nor `b`; the CPU has the features
+    /// the implementation needs.
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool);
+}
+
+/// `c = [c +] a * b` through the blocked loop nest of `K`; shapes and
+/// bounds were checked by the caller, `k > 0`, `m > 0`, `n > 0`,
+/// `pack.len() >= PACK_LEN`.
+///
+/// # Safety
+/// The CPU has the features `K::tile` needs.
+#[inline(always)]
+pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    #[allow(clippy::let_unit_value)]
+    let () = K::CHECK;
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    let off = pack.as_ptr().align_offset(64).min(ALIGN_SLACK);
+    let (apack, bpack) = pack[off..off + A_LEN + B_LEN].split_at_mut(A_LEN);
+    let mut jc = 0;
+    while jc < n {
+        let nc = K::NC.min(n - jc);
+        let mut pc = 0;
+        while pc < k {
+            let kc = K::KC.min(k - pc);
+            pack_b::<K>(&b, pc, kc, jc, nc, bpack);
+            let load = accumulate || pc > 0;
+            let mut ic = 0;
+            while ic < m {
+                let mc = K::MC.min(m - ic);
+                pack_a::<K>(&a, ic, mc, pc, kc, apack);
+                // SAFETY: forwarded from the caller (CPU features); the panels
+                // were packed for exactly (mc, kc, nc).
+                unsafe { macro_tile::<K>(kc, mc, nc, ic, jc, apack, bpack, c, ldc, load) };
+                ic += mc;
+            }
+            pc += kc;
+        }
+        jc += nc;
+    }
+}
+
+/// All `MR x NR` register tiles of one `mc x nc` block of C.
+///
+/// # Safety
+/// The CPU has the features `K::tile` needs; `apack` holds
+/// `ceil(mc / MR)` packed strips of `kc * MR` and `bpack` `ceil(nc / NR)`
+/// strips of `kc * NR`; rows `ic..ic + mc` and columns `jc..jc + nc` lie in
+/// the checked extent of `c`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn macro_tile<K: Micro>(
+    kc: usize,
+    mc: usize,
+    nc: usize,
+    ic: usize,
+    jc: usize,
+    apack: &[f32],
+    bpack: &[f32],
+    c: &mut [f32],
+    ldc: usize,
+    load: bool,
+) {
+    let mut jr = 0;
+    while jr < nc {
+        let nr = K::NR.min(nc - jr);
+        let bp = bpack[(jr / K::NR) * kc * K::NR..][..kc * K::NR].as_ptr();
+        let mut ir = 0;
+        while ir < mc {
+            let mr = K::MR.min(mc - ir);
+            let ap = apack[(ir / K::MR) * kc * K::MR..][..kc * K::MR].as_ptr();
+            let corner = (ic + ir) * ldc + jc + jr;
+            if mr == K::MR && nr == K::NR {
+                // SAFETY: `ap`/`bp` come from slices of exactly `kc*MR` and
+                // `kc*NR` elements; the full tile's last element is
+                // `(ic+ir+MR-1)*ldc + jc+jr+NR-1 <= (m-1)*ldc + n-1`, inside
+                // `c` (checked by `super::check`); `c` is a `&mut` so it does
+                // not overlap the packed panels; features from the caller.
+                unsafe { K::tile(kc, ap, bp, c.as_mut_ptr().add(corner), ldc, load) };
+            } else {
+                // Edge tile: run the full tile on a scratch buffer (the
+                // packed panels are zero-padded) and copy the valid part.
+                let mut tmp = [0.0f32; TILE_MAX];
+                if load {
+                    for r in 0..mr {
+                        tmp[r * K::NR..r * K::NR + nr].copy_from_slice(&c[corner + r * ldc..][..nr]);
+                    }
+                }
+                // SAFETY: as above for `ap`/`bp`; `tmp` holds
+                // `TILE_MAX >= MR*NR` elements at row stride `NR`.
+                unsafe { K::tile(kc, ap, bp, tmp.as_mut_ptr(), K::NR, load) };
+                for r in 0..mr {
+                    c[corner + r * ldc..][..nr].copy_from_slice(&tmp[r * K::NR..r * K::NR + nr]);
+                }
+            }
+            ir += K::MR;
+        }
+        jr += K::NR;
+    }
+}
+
+/// Packs rows `ic..ic+mc`, terms `pc..pc+kc` of A as `MR`-tall strips:
+/// strip `s` holds `a[ic + s*MR + r][pc + p]` at `p * MR + r`, zero past `mc`.
+#[inline(always)]
+fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apack: &mut [f32]) {
+    let strips = mc.div_ceil(K::MR);
+    for (s, strip) in apack.chunks_exact_mut(kc * K::MR).take(strips).enumerate() {
+        let rows = K::MR.min(mc - s * K::MR);
+        let row0 = ic + s * K::MR;
+        if a.cs == 1 {
+            // Row-major A (weights): walk each row contiguously.
+            for r in 0..K::MR {
+                if r < rows {
+                    let src = &a.data[(row0 + r) * a.rs + pc..][..kc];
+                    for (p, &x) in src.iter().enumerate() {
+                        strip[p * K::MR + r] = x;
+                    }
+                } else {
+                    for p in 0..kc {
+                        strip[p * K::MR + r] = 0.0;
+                    }
+                }
+            }
+        } else {
+            for (p, dst) in strip.chunks_exact_mut(K::MR).enumerate() {
+                for (r, d) in dst.iter_mut().enumerate() {
+                    *d = if r < rows { a.at(row0 + r, pc + p) } else { 0.0 };
+                }
+            }
+        }
+    }
+}
+
+/// Packs terms `pc..pc+kc`, columns `jc..jc+nc` of B as `NR`-wide strips:
+/// strip `s` holds `b[pc + p][jc + s*NR + j]` at `p * NR + j`, zero past `nc`.
+#[inline(always)]
+fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &mut [f32]) {
+    let strips = nc.div_ceil(K::NR);
+    for (s, strip) in bpack.chunks_exact_mut(kc * K::NR).take(strips).enumerate() {
+        let cols = K::NR.min(nc - s * K::NR);
+        let col0 = jc + s * K::NR;
+        if b.cs == 1 {
+            // Row-major B (im2col columns): contiguous row pieces.
+            for (p, dst) in strip.chunks_exact_mut(K::NR).enumerate() {
+                let src = &b.data[(pc + p) * b.rs + col0..][..cols];
+                dst[..cols].copy_from_slice(src);
+                dst[cols..].iter_mut().for_each(|d| *d = 0.0);
+            }
+        } else {
+            for j in 0..K::NR {
+                if j < cols {
+                    for p in 0..kc {
+                        strip[p * K::NR + j] = b.at(pc + p, col0 + j);
+                    }
+                } else {
+                    for p in 0..kc {
+                        strip[p * K::NR + j] = 0.0;
+                    }
+                }
+            }
+        }
+    }
+}

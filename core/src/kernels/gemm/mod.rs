@@ -1,0 +1,229 @@
+//! Deterministic GEMM: `C = [C +] A * B`.
+//!
+//! The contract that makes golden files portable: every output `c[i][j]` is
+//! accumulated over `p = 0..k` in increasing order, one `libm::fmaf` per term,
+//! starting from `c[i][j]` (when accumulating) or from `0.0`. Any faster path
+//! must give the same bits (it vectorises across outputs, never along `k`).
+//!
+//! How the fast paths keep that contract:
+//! - each SIMD lane holds one output `c[i][j]`; a lane only ever sees
+//!   `acc = fma(a[i][p], b[p][j], acc)` for increasing `p`, with a hardware
+//!   fused multiply-add (one rounding, as `libm::fmaf`);
+//! - blocking over `k` (BLIS-style `KC` panels) stores the running sums into
+//!   `c` after one panel and reloads them for the next, so the sum still
+//!   runs through `c` in `p` order; only the first panel starts from `0.0`
+//!   when not accumulating;
+//! - edge tiles are computed on zero-padded packed panels into a scratch
+//!   tile; the padded lanes are discarded, the valid ones are unaffected.
+//!
+//! NaN payloads are not part of the contract (any NaN in gives a NaN out on
+//! every path, but which NaN may differ); every other bit is.
+//!
+//! Paths: [`GemmPath::Avx512`] (x86_64 with AVX-512F, 12x32 microkernel),
+//! [`GemmPath::Avx2`] (x86_64 with AVX2+FMA, 6x16), [`GemmPath::Neon`]
+//! (aarch64, 8x12) and [`GemmPath::Scalar`] (the reference loop, every
+//! target). x86 features are detected at run time without `std` (CPUID +
+//! XGETBV) and the answer is cached.
+
+#[allow(unsafe_code)]
+mod blocked;
+#[cfg(target_arch = "aarch64")]
+#[allow(unsafe_code)]
+mod neon;
+#[cfg(test)]
+mod tests;
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod x86;
+
+/// A read-only strided matrix view: element `(i, j)` is `data[i * rs + j * cs]`.
+/// Transposes are views with swapped strides.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// Row-major `rows x cols` with contiguous rows.
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        MatRef { data, rows, cols, rs: cols, cs: 1 }
+    }
+    /// The transpose, without copying.
+    pub fn t(self) -> Self {
+        MatRef { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
+    }
+    /// Every element `(i, j)` lies inside `data` (checked arithmetic, so a
+    /// huge stride is a refusal rather than an overflow).
+    fn fits(&self) -> bool {
+        if self.rows == 0 || self.cols == 0 {
+            return true;
+        }
+        let last = (self.rows - 1)
+            .checked_mul(self.rs)
+            .and_then(|r| (self.cols - 1).checked_mul(self.cs).and_then(|c| r.checked_add(c)));
+        matches!(last, Some(last) if last < self.data.len())
+    }
+    #[inline(always)]
+    fn at(&self, i: usize, j: usize) -> f32 {
+        self.data[i * self.rs + j * self.cs]
+    }
+}
+
+/// Why a GEMM call was refused (nothing is written then).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GemmError {
+    /// `a.cols != b.rows` or `c` is not `a.rows x b.cols`.
+    ShapeMismatch,
+    /// A view or `c` points past the end of its slice.
+    OutOfBounds,
+    /// The packing buffer is shorter than [`PACK_LEN`].
+    PackTooSmall,
+    /// [`gemm_on`] was asked for a path this CPU or target does not have.
+    PathUnavailable,
+}
+
+/// f32 elements of packing scratch a [`gemm`] call needs, whatever the shape
+/// and whichever path runs (the largest blocking of all paths, plus room to
+/// align the panels to 64 bytes). About 1.2 MB.
+pub const PACK_LEN: usize = blocked::PACK_LEN;
+
+/// An implementation of the same contract; all give identical bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GemmPath {
+    /// The reference triple loop: portable, slow.
+    Scalar,
+    /// x86_64 AVX2 + FMA, packed panels, 6x16 register tile.
+    Avx2,
+    /// x86_64 AVX-512F, packed panels, 12x32 register tile.
+    Avx512,
+    /// aarch64 NEON, packed panels, 8x12 register tile.
+    Neon,
+}
+
+impl GemmPath {
+    /// A short lower-case name (for benchmark output).
+    pub fn name(self) -> &'static str {
+        match self {
+            GemmPath::Scalar => "scalar",
+            GemmPath::Avx2 => "avx2",
+            GemmPath::Avx512 => "avx512",
+            GemmPath::Neon => "neon",
+        }
+    }
+    /// Whether this path can run here (CPU features and target).
+    pub fn available(self) -> bool {
+        match self {
+            GemmPath::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            GemmPath::Avx2 => x86::features().avx2_fma,
+            #[cfg(target_arch = "x86_64")]
+            GemmPath::Avx512 => x86::features().avx512f,
+            #[cfg(target_arch = "aarch64")]
+            GemmPath::Neon => true,
+            #[allow(unreachable_patterns)]
+            _ => false,
+        }
+    }
+}
+
+/// The fastest path available here; what [`gemm`] uses.
+pub fn best_path() -> GemmPath {
+    [GemmPath::Avx512, GemmPath::Avx2, GemmPath::Neon]
+        .into_iter()
+        .find(|p| p.available())
+        .unwrap_or(GemmPath::Scalar)
+}
+
+/// `c = [c +] a * b` where `c` is row-major `a.rows x b.cols` with row stride `ldc`.
+///
+/// `pack` is scratch of at least [`PACK_LEN`] elements (its contents on
+/// return are unspecified). Errors are returned before anything is written.
+pub fn gemm(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) -> Result<(), GemmError> {
+    gemm_on(best_path(), a, b, c, ldc, accumulate, pack)
+}
+
+/// [`gemm`] on a chosen path (for tests and benchmarks); the bits are the same
+/// on every path.
+pub fn gemm_on(
+    path: GemmPath,
+    a: MatRef,
+    b: MatRef,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+    pack: &mut [f32],
+) -> Result<(), GemmError> {
+    check(&a, &b, c, ldc)?;
+    if pack.len() < PACK_LEN {
+        return Err(GemmError::PackTooSmall);
+    }
+    if !path.available() {
+        return Err(GemmError::PathUnavailable);
+    }
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        // An empty sum: c stays (accumulate) or becomes 0.0.
+        if !accumulate {
+            for row in c.chunks_mut(ldc).take(m) {
+                row.iter_mut().take(n).for_each(|x| *x = 0.0);
+            }
+        }
+        return Ok(());
+    }
+    match path {
+        GemmPath::Scalar => reference(a, b, c, ldc, accumulate),
+        #[cfg(target_arch = "x86_64")]
+        GemmPath::Avx512 => x86::gemm_avx512(a, b, c, ldc, accumulate, pack),
+        #[cfg(target_arch = "x86_64")]
+        GemmPath::Avx2 => x86::gemm_avx2(a, b, c, ldc, accumulate, pack),
+        #[cfg(target_arch = "aarch64")]
+        GemmPath::Neon => neon::gemm_neon(a, b, c, ldc, accumulate, pack),
+        #[allow(unreachable_patterns)]
+        _ => return Err(GemmError::PathUnavailable),
+    }
+    Ok(())
+}
+
+/// The reference implementation of the contract, needing no scratch; the
+/// fast paths are tested against it bit for bit.
+pub fn gemm_reference(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) -> Result<(), GemmError> {
+    check(&a, &b, c, ldc)?;
+    reference(a, b, c, ldc, accumulate);
+    Ok(())
+}
+
+/// Shape and bounds checks shared by every entry point.
+fn check(a: &MatRef, b: &MatRef, c: &[f32], ldc: usize) -> Result<(), GemmError> {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if b.rows != k || ldc < n {
+        return Err(GemmError::ShapeMismatch);
+    }
+    let c_fits = m == 0
+        || n == 0
+        || matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= c.len());
+    if !a.fits() || !b.fits() || !c_fits {
+        return Err(GemmError::OutOfBounds);
+    }
+    Ok(())
+}
+
+/// The scalar loop that defines the bits (shapes already checked).
+fn reference(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    for i in 0..m {
+        for j in 0..n {
+            let mut acc = if accumulate { c[i * ldc + j] } else { 0.0 };
+            for p in 0..k {
+                acc = libm::fmaf(a.at(i, p), b.at(p, j), acc);
+            }
+            c[i * ldc + j] = acc;
+        }
+    }
+}

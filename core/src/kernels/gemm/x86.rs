@@ -1,0 +1,237 @@
+//! x86_64 paths: run-time feature detection (no `std`) and the AVX-512F and
+//! AVX2+FMA microkernels.
+//!
+//! Why `unsafe` is allowed here: SIMD intrinsics on raw pointers, CPUID /
+//! XGETBV, and calling `#[target_feature]` functions, which is only sound
+//! once the features were detected; each block says why it holds.
+//! `_mm512_fmadd_ps` / `_mm256_fmadd_ps` round once, exactly like
+//! `libm::fmaf`, so every lane reproduces the reference bits.
+
+use core::arch::x86_64::*;
+use core::sync::atomic::{AtomicU8, Ordering};
+
+use super::blocked::{self, Micro};
+use super::MatRef;
+
+/// What this CPU and OS can run.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Features {
+    pub avx2_fma: bool,
+    pub avx512f: bool,
+}
+
+const KNOWN: u8 = 1;
+const AVX2_FMA: u8 = 2;
+const AVX512F: u8 = 4;
+/// Detection result, 0 until first asked (detecting twice is harmless).
+static FEATURES: AtomicU8 = AtomicU8::new(0);
+
+/// The cached detection result.
+pub(super) fn features() -> Features {
+    let mut bits = FEATURES.load(Ordering::Relaxed);
+    if bits & KNOWN == 0 {
+        bits = detect();
+        FEATURES.store(bits, Ordering::Relaxed);
+    }
+    Features { avx2_fma: bits & AVX2_FMA != 0, avx512f: bits & AVX512F != 0 }
+}
+
+/// CPUID says what the CPU has; XCR0 (read by XGETBV) says which register
+/// states the OS saves on a context switch; a path needs both.
+fn detect() -> u8 {
+    let mut bits = KNOWN;
+    // SAFETY (for the `unsafe` the older signatures of `__cpuid*` need):
+    // the CPUID instruction exists on every x86_64 CPU.
+    #[allow(unused_unsafe)]
+    let (max_leaf, leaf1) = unsafe { (__cpuid(0).eax, __cpuid(1)) };
+    let osxsave = leaf1.ecx & (1 << 27) != 0;
+    let avx = leaf1.ecx & (1 << 28) != 0;
+    let fma = leaf1.ecx & (1 << 12) != 0;
+    if !osxsave || !avx || max_leaf < 7 {
+        return bits;
+    }
+    // SAFETY: OSXSAVE is set, so XGETBV is enabled (that is what the bit means).
+    let xcr0 = unsafe { xgetbv0() };
+    #[allow(unused_unsafe)]
+    // SAFETY: leaf 7 exists (max_leaf >= 7).
+    let leaf7 = unsafe { __cpuid_count(7, 0) };
+    let ymm_saved = xcr0 & 0b110 == 0b110; // SSE and AVX state
+    let zmm_saved = xcr0 & 0b1110_0110 == 0b1110_0110; // + opmask, ZMM_Hi256, Hi16_ZMM
+    if ymm_saved && fma && leaf7.ebx & (1 << 5) != 0 {
+        bits |= AVX2_FMA;
+    }
+    if zmm_saved && leaf7.ebx & (1 << 16) != 0 {
+        bits |= AVX512F;
+    }
+    bits
+}
+
+/// XCR0.
+///
+/// # Safety
+/// CPUID.1:ECX.OSXSAVE must be set.
+#[target_feature(enable = "xsave")]
+unsafe fn xgetbv0() -> u64 {
+    _xgetbv(0)
+}
+
+/// The AVX-512 path; falls back to the reference loop if the CPU lacks
+/// AVX-512F (the caller already checked, this keeps the fn sound on its own).
+pub(super) fn gemm_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    if !features().avx512f {
+        return super::reference(a, b, c, ldc, accumulate);
+    }
+    // SAFETY: AVX-512F (and its OS state) was detected just above.
+    unsafe { run_avx512(a, b, c, ldc, accumulate, pack) }
+}
+
+/// The AVX2+FMA path; falls back like [`gemm_avx512`].
+pub(super) fn gemm_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    if !features().avx2_fma {
+        return super::reference(a, b, c, ldc, accumulate);
+    }
+    // SAFETY: AVX2 and FMA (and the OS's YMM state) were detected just above.
+    unsafe { run_avx2(a, b, c, ldc, accumulate, pack) }
+}
+
+/// The driver compiled with AVX-512F enabled so the microkernel inlines.
+///
+/// # Safety
+/// The CPU supports AVX-512F.
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    // SAFETY: forwarded (AVX-512F present).
+    unsafe { blocked::run::<Avx512Tile>(a, b, c, ldc, accumulate, pack) }
+}
+
+/// The driver compiled with AVX2+FMA enabled so the microkernel inlines.
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    // SAFETY: forwarded (AVX2+FMA present).
+    unsafe { blocked::run::<Avx2Tile>(a, b, c, ldc, accumulate, pack) }
+}
+
+/// Rows and 16-lane vectors of the AVX-512 register tile: 12 x 2 = 24
+/// accumulators + 2 B vectors + 1 broadcast of the 32 ZMM registers.
+const MR512: usize = 12;
+const NV512: usize = 2;
+
+struct Avx512Tile;
+impl Micro for Avx512Tile {
+    const MR: usize = MR512;
+    const NR: usize = 16 * NV512;
+    const MC: usize = 16 * MR512;
+    const KC: usize = 256;
+    const NC: usize = 1024;
+    #[inline(always)]
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+        // SAFETY: the trait's contract (pointers, features) is forwarded.
+        unsafe { tile512::<MR512, NV512>(kc, a, b, c, ldc, load) }
+    }
+}
+
+/// The AVX-512 register tile: `MR` rows x `NV` vectors of 16 outputs.
+///
+/// # Safety
+/// As [`Micro::tile`] with `NR = 16 * NV`; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile512<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+    // SAFETY (whole body): every pointer offset stays inside the regions the
+    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR`; A `p*MR + r`
+    // and B `p*NR + 16*v + 0..16` for `p < kc`.
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); NV]; MR];
+        if load {
+            for (r, row) in acc.iter_mut().enumerate() {
+                for (v, x) in row.iter_mut().enumerate() {
+                    *x = _mm512_loadu_ps(c.add(r * ldc + 16 * v));
+                }
+            }
+        }
+        let (mut ap, mut bp) = (a, b);
+        for _ in 0..kc {
+            let mut bv = [_mm512_setzero_ps(); NV];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm512_loadu_ps(bp.add(16 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(*ap.add(r));
+                for (x, &bb) in row.iter_mut().zip(bv.iter()) {
+                    // acc + a * b, rounded once: libm::fmaf(a, b, acc).
+                    *x = _mm512_fmadd_ps(av, bb, *x);
+                }
+            }
+            ap = ap.add(MR);
+            bp = bp.add(16 * NV);
+        }
+        for (r, row) in acc.iter().enumerate() {
+            for (v, x) in row.iter().enumerate() {
+                _mm512_storeu_ps(c.add(r * ldc + 16 * v), *x);
+            }
+        }
+    }
+}
+
+/// Rows and 8-lane vectors of the AVX2 register tile: 6 x 2 = 12
+/// accumulators + 2 B vectors + 1 broadcast of the 16 YMM registers.
+const MR256: usize = 6;
+const NV256: usize = 2;
+
+struct Avx2Tile;
+impl Micro for Avx2Tile {
+    const MR: usize = MR256;
+    const NR: usize = 8 * NV256;
+    const MC: usize = 24 * MR256;
+    const KC: usize = 256;
+    const NC: usize = 1024;
+    #[inline(always)]
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+        // SAFETY: the trait's contract (pointers, features) is forwarded.
+        unsafe { tile256::<MR256, NV256>(kc, a, b, c, ldc, load) }
+    }
+}
+
+/// The AVX2 register tile: `MR` rows x `NV` vectors of 8 outputs.
+///
+/// # Safety
+/// As [`Micro::tile`] with `NR = 8 * NV`; AVX2 and FMA present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn tile256<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+    // SAFETY (whole body): offsets as in `tile512` with 8-lane vectors.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); NV]; MR];
+        if load {
+            for (r, row) in acc.iter_mut().enumerate() {
+                for (v, x) in row.iter_mut().enumerate() {
+                    *x = _mm256_loadu_ps(c.add(r * ldc + 8 * v));
+                }
+            }
+        }
+        let (mut ap, mut bp) = (a, b);
+        for _ in 0..kc {
+            let mut bv = [_mm256_setzero_ps(); NV];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm256_loadu_ps(bp.add(8 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm256_set1_ps(*ap.add(r));
+                for (x, &bb) in row.iter_mut().zip(bv.iter()) {
+                    // acc + a * b, rounded once: libm::fmaf(a, b, acc).
+                    *x = _mm256_fmadd_ps(av, bb, *x);
+                }
+            }
+            ap = ap.add(MR);
+            bp = bp.add(8 * NV);
+        }
+        for (r, row) in acc.iter().enumerate() {
+            for (v, x) in row.iter().enumerate() {
+                _mm256_storeu_ps(c.add(r * ldc + 8 * v), *x);
+            }
+        }
+    }
+}

@@ -1,1 +1,0 @@
-//! (placeholder of the workspace skeleton; filled by its issue)

@@ -1,0 +1,169 @@
+//! `ovo bench gemm`: GFLOP/s of the core GEMM against faer (one thread,
+//! `Par::Seq`) on the convolution shapes of FlowNet-S at 128x416.
+//!
+//! The machine may be shared, so the two libraries are timed interleaved
+//! (alternating which goes first) on the same inputs, and the report gives
+//! the best and the median of `reps` timed calls of each; the ratio
+//! core/faer is computed from the medians (and from the bests). One warm-up
+//! call of each precedes the timing. GFLOP/s = 2*M*N*K / seconds / 1e9.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use anyhow::{anyhow, Result};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Par};
+use ovo_core::kernels::gemm::{self, MatRef, PACK_LEN};
+use ovo_core::rng::Pcg32;
+use serde_json::json;
+
+use super::{Options, Report};
+
+/// One GEMM problem `C (m x n) = A (m x k) * B (k x n)`; the `*_t` flags say
+/// that the operand is a transposed view (strides swapped), as in backward.
+#[derive(Clone, Copy, Debug)]
+pub struct Shape {
+    pub label: &'static str,
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    pub a_t: bool,
+    pub b_t: bool,
+}
+
+/// FlowNet-S at 128x416 as im2col GEMMs (M = out channels, K = in channels
+/// * 3*3, N = output pixels), plus two backward products of the first one.
+pub const SHAPES: &[Shape] = &[
+    Shape { label: "conv3_1 fwd (M=96,K=242*9,N=832)", m: 96, k: 242 * 9, n: 832, a_t: false, b_t: false },
+    Shape { label: "conv2 fwd (M=64,K=576,N=13312)", m: 64, k: 576, n: 13312, a_t: false, b_t: false },
+    Shape { label: "conv4 fwd (M=128,K=9*96,N=832)", m: 128, k: 9 * 96, n: 832, a_t: false, b_t: false },
+    Shape { label: "conv3_1 dW = dY * X^T (B transposed)", m: 96, k: 832, n: 242 * 9, a_t: false, b_t: true },
+    Shape { label: "conv3_1 dX = W^T * dY (A transposed)", m: 242 * 9, k: 96, n: 832, a_t: true, b_t: false },
+];
+
+/// Timings of one shape.
+#[derive(Clone, Debug)]
+pub struct Row {
+    pub shape: Shape,
+    pub core_best: f64,
+    pub core_median: f64,
+    pub faer_best: f64,
+    pub faer_median: f64,
+    /// max |core - faer| / max |faer|: both compute the same product.
+    pub rel_diff: f64,
+}
+
+fn gflops(s: &Shape, seconds: f64) -> f64 {
+    2.0 * (s.m * s.n * s.k) as f64 / seconds / 1e9
+}
+
+fn random(len: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Pcg32::new(seed, 7);
+    (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect()
+}
+
+fn best_median(mut t: Vec<f64>) -> (f64, f64) {
+    t.sort_by(f64::total_cmp);
+    (t[0], t[t.len() / 2])
+}
+
+/// Times one shape, `reps` calls of each library, interleaved.
+pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
+    let reps = reps.max(1);
+    let a_data = random(s.m * s.k, 1);
+    let b_data = random(s.k * s.n, 2);
+    // Stored row-major as the view's transpose when the operand is transposed.
+    let (a_core, a_faer) = if s.a_t {
+        (MatRef::row_major(&a_data, s.k, s.m).t(), faer::MatRef::from_row_major_slice(&a_data, s.k, s.m).transpose())
+    } else {
+        (MatRef::row_major(&a_data, s.m, s.k), faer::MatRef::from_row_major_slice(&a_data, s.m, s.k))
+    };
+    let (b_core, b_faer) = if s.b_t {
+        (MatRef::row_major(&b_data, s.n, s.k).t(), faer::MatRef::from_row_major_slice(&b_data, s.n, s.k).transpose())
+    } else {
+        (MatRef::row_major(&b_data, s.k, s.n), faer::MatRef::from_row_major_slice(&b_data, s.k, s.n))
+    };
+    let mut c_core = vec![0.0f32; s.m * s.n];
+    let mut c_faer = vec![0.0f32; s.m * s.n];
+    let mut pack = vec![0.0f32; PACK_LEN];
+
+    let run_core = |c: &mut [f32], pack: &mut [f32]| -> Result<f64> {
+        let t = Instant::now();
+        gemm::gemm(a_core, b_core, black_box(c), s.n, false, pack).map_err(|e| anyhow!("core gemm refused {s:?}: {e:?}"))?;
+        Ok(t.elapsed().as_secs_f64())
+    };
+    let run_faer = |c: &mut [f32]| -> f64 {
+        let t = Instant::now();
+        let dst = faer::MatMut::from_row_major_slice_mut(black_box(c), s.m, s.n);
+        matmul(dst, Accum::Replace, a_faer, b_faer, 1.0f32, Par::Seq);
+        t.elapsed().as_secs_f64()
+    };
+
+    run_core(&mut c_core, &mut pack)?;
+    run_faer(&mut c_faer);
+    let (mut tc, mut tf) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
+    for rep in 0..reps {
+        if rep % 2 == 0 {
+            tc.push(run_core(&mut c_core, &mut pack)?);
+            tf.push(run_faer(&mut c_faer));
+        } else {
+            tf.push(run_faer(&mut c_faer));
+            tc.push(run_core(&mut c_core, &mut pack)?);
+        }
+    }
+    let scale = c_faer.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(f32::MIN_POSITIVE);
+    let diff = c_core.iter().zip(&c_faer).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    let (core_best, core_median) = best_median(tc);
+    let (faer_best, faer_median) = best_median(tf);
+    Ok(Row {
+        shape: *s,
+        core_best: gflops(s, core_best),
+        core_median: gflops(s, core_median),
+        faer_best: gflops(s, faer_best),
+        faer_median: gflops(s, faer_median),
+        rel_diff: (diff / scale) as f64,
+    })
+}
+
+/// The `gemm` entry of [`super::BENCHES`].
+pub fn run(options: &Options) -> Result<Report> {
+    let rows = SHAPES.iter().map(|s| measure(s, options.reps)).collect::<Result<Vec<_>>>()?;
+    let path = gemm::best_path().name();
+    let mut text = format!(
+        "core GEMM ({path} path) vs faer 0.24 (Par::Seq); GFLOP/s = 2MNK/t, {} interleaved reps, median (best)\n",
+        options.reps
+    );
+    text.push_str(&format!("{:<40} {:>16} {:>16} {:>14}\n", "shape", "core", "faer", "core/faer"));
+    for r in &rows {
+        text.push_str(&format!(
+            "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2})\n",
+            r.shape.label,
+            r.core_median,
+            r.core_best,
+            r.faer_median,
+            r.faer_best,
+            r.core_median / r.faer_median,
+            r.core_best / r.faer_best
+        ));
+    }
+    let json = json!({
+        "bench": "gemm",
+        "core_path": path,
+        "reference": "faer 0.24, Par::Seq",
+        "reps": options.reps,
+        "gflops": "2*M*N*K / seconds / 1e9",
+        "shapes": rows.iter().map(|r| json!({
+            "label": r.shape.label,
+            "m": r.shape.m, "k": r.shape.k, "n": r.shape.n,
+            "a_transposed": r.shape.a_t, "b_transposed": r.shape.b_t,
+            "core_gflops_median": r.core_median,
+            "core_gflops_best": r.core_best,
+            "faer_gflops_median": r.faer_median,
+            "faer_gflops_best": r.faer_best,
+            "ratio_median": r.core_median / r.faer_median,
+            "ratio_best": r.core_best / r.faer_best,
+            "max_rel_diff_vs_faer": r.rel_diff,
+        })).collect::<Vec<_>>(),
+    });
+    Ok(Report { json, text })
+}
