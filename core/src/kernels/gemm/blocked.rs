@@ -71,6 +71,19 @@ pub(super) trait Micro {
     /// and writes and overlap neither `a` nor `b`; the CPU has the features
     /// the implementation needs.
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool);
+
+    /// The same for only the first `mr < MR` rows of the tile (a bottom
+    /// edge), writing only those rows; returns `false` (and does nothing)
+    /// when the implementation has no such kernel, and the driver then goes
+    /// through a scratch tile.
+    ///
+    /// # Safety
+    /// As [`Micro::tile`], with C valid for rows `r < mr` only.
+    #[inline(always)]
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+        let _ = (mr, kc, a, b, c, ldc, load);
+        false
+    }
 }
 
 /// `c = [c +] a * b` through the blocked loop nest of `K`; shapes and
@@ -146,6 +159,11 @@ unsafe fn macro_tile<K: Micro>(
                 // `c` (checked by `super::check`); `c` is a `&mut` so it does
                 // not overlap the packed panels; features from the caller.
                 unsafe { K::tile(kc, ap, bp, c.as_mut_ptr().add(corner), ldc, load) };
+            } else if nr == K::NR
+                // SAFETY: as above, for rows `ic+ir .. ic+ir+mr` (< m).
+                && unsafe { K::tile_rows(mr, kc, ap, bp, c.as_mut_ptr().add(corner), ldc, load) }
+            {
+                // Bottom edge done in place.
             } else {
                 // Edge tile: run the full tile on a scratch buffer (the
                 // packed panels are zero-padded) and copy the valid part.
@@ -214,6 +232,21 @@ fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpac
                 let src = &b.data[(pc + p) * b.rs + col0..][..cols];
                 dst[..cols].copy_from_slice(src);
                 dst[cols..].iter_mut().for_each(|d| *d = 0.0);
+            }
+        } else if b.rs == 1 {
+            // Column-major B (a transposed view, as in dW = dY * X^T): walk
+            // each column contiguously.
+            for j in 0..K::NR {
+                if j < cols {
+                    let src = &b.data[(col0 + j) * b.cs + pc..][..kc];
+                    for (d, &x) in strip[j..].iter_mut().step_by(K::NR).zip(src) {
+                        *d = x;
+                    }
+                } else {
+                    for p in 0..kc {
+                        strip[p * K::NR + j] = 0.0;
+                    }
+                }
             }
         } else {
             for j in 0..K::NR {

@@ -101,6 +101,17 @@ fn fast_paths_match_reference_bits_on_edge_and_blocked_shapes() {
 }
 
 #[test]
+fn fast_paths_match_reference_bits_for_every_bottom_edge_height() {
+    // m = 1..=25 hits every remainder of every path's MR (6, 8, 12), both
+    // with a full NR-wide strip (in-place edge kernels) and a ragged one.
+    for m in 1..=25 {
+        for accumulate in [false, true] {
+            check_shape(m, 5, 40, Layout::Plain, Layout::Plain, accumulate, 1000 + m as u64);
+        }
+    }
+}
+
+#[test]
 fn fast_paths_match_reference_bits_on_transposed_and_strided_views() {
     let layouts = [Layout::Plain, Layout::Transposed, Layout::Strided];
     for (s, &(m, k, n)) in [(13, 29, 35), (30, 260, 19), (5, 3, 70)].iter().enumerate() {

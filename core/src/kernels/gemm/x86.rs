@@ -123,25 +123,42 @@ struct Avx512Tile;
 impl Micro for Avx512Tile {
     const MR: usize = MR512;
     const NR: usize = 16 * NV512;
-    const MC: usize = 16 * MR512;
+    const MC: usize = 192;
     const KC: usize = 256;
     const NC: usize = 1024;
     #[inline(always)]
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers, features) is forwarded.
-        unsafe { tile512::<MR512, NV512>(kc, a, b, c, ldc, load) }
+        unsafe { tile512::<MR512, NV512, MR512>(kc, a, b, c, ldc, load) }
+    }
+    #[inline(always)]
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+        macro_rules! rows {
+            ($($r:literal)*) => {
+                match mr {
+                    // SAFETY: the trait's contract, with C valid for `mr` rows
+                    // and the kernel touching exactly `$r == mr` rows.
+                    $($r => unsafe { tile512::<$r, NV512, MR512>(kc, a, b, c, ldc, load) },)*
+                    _ => return false,
+                }
+            };
+        }
+        rows!(1 2 3 4 5 6 7 8 9 10 11);
+        true
     }
 }
 
-/// The AVX-512 register tile: `MR` rows x `NV` vectors of 16 outputs.
+/// The AVX-512 register tile: `MR` rows x `NV` vectors of 16 outputs, from
+/// an A panel packed with `AS >= MR` values per term.
 ///
 /// # Safety
-/// As [`Micro::tile`] with `NR = 16 * NV`; AVX-512F present.
+/// As [`Micro::tile`] with `NR = 16 * NV` and A valid for `kc * AS` f32;
+/// AVX-512F present.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile512<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): every pointer offset stays inside the regions the
-    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR`; A `p*MR + r`
+    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR`; A `p*AS + r`
     // and B `p*NR + 16*v + 0..16` for `p < kc`.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); NV]; MR];
@@ -165,7 +182,7 @@ unsafe fn tile512<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b:
                     *x = _mm512_fmadd_ps(av, bb, *x);
                 }
             }
-            ap = ap.add(MR);
+            ap = ap.add(AS);
             bp = bp.add(16 * NV);
         }
         for (r, row) in acc.iter().enumerate() {
