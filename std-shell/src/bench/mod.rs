@@ -43,3 +43,30 @@ pub fn run_named(name: &str, options: &Options) -> anyhow::Result<Report> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_bench_name_is_an_error_listing_the_known_ones() {
+        let err = run_named("no-such-bench", &Options { reps: 1 }).err().expect("an unknown name must be refused");
+        let msg = format!("{err}");
+        assert!(msg.contains("no-such-bench"), "{msg}");
+        for b in BENCHES {
+            assert!(msg.contains(b.name), "{msg} does not list {}", b.name);
+        }
+    }
+
+    #[test]
+    fn gemm_bench_core_and_faer_compute_the_same_product_in_every_layout() {
+        for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+            let shape = gemm::Shape { label: "small", m: 19, k: 300, n: 45, a_t, b_t };
+            let row = gemm::measure(&shape, 2).unwrap();
+            assert!(row.rel_diff < 1e-5, "core and faer disagree on {shape:?}: {}", row.rel_diff);
+            for g in [row.core_best, row.core_median, row.faer_best, row.faer_median] {
+                assert!(g.is_finite() && g > 0.0, "{shape:?}: {g}");
+            }
+        }
+    }
+}

@@ -5,7 +5,7 @@ use clap::Parser;
 use crate::bench::{self, Options};
 
 #[derive(Parser, Debug)]
-#[command(name = "ovo bench", about = "Run a benchmark and print its measurements", after_help = after_help())]
+#[command(name = "ovo bench", bin_name = "ovo bench", about = "Run a benchmark and print its measurements", after_help = after_help())]
 struct Args {
     /// Which benchmark (see the list below).
     name: String,
@@ -43,4 +43,22 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
         print!("{}", report.text);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(list: &[&str]) -> Vec<String> {
+        list.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn bench_cli_refuses_unknown_names_and_bad_reps() {
+        let err = run(&args(&["bench", "nets2"])).unwrap_err().to_string();
+        assert!(err.contains("known benches: gemm"), "{err}");
+        assert!(run(&args(&["bench", "gemm", "--reps", "0"])).is_err());
+        assert!(run(&args(&["bench", "gemm", "--reps", "many"])).is_err());
+        assert!(run(&args(&["bench"])).is_err());
+    }
 }
