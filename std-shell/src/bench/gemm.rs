@@ -3,9 +3,10 @@
 //!
 //! The machine may be shared, so the two libraries are timed interleaved
 //! (alternating which goes first) on the same inputs, and the report gives
-//! the best and the median of `reps` timed calls of each; the ratio
-//! core/faer is computed from the medians (and from the bests). One warm-up
-//! call of each precedes the timing. GFLOP/s = 2*M*N*K / seconds / 1e9.
+//! the best (fastest) and the median of `reps` timed calls of each. The best
+//! is the headline number, since other processes only ever slow a call
+//! down; the ratio core/faer is given for both. One warm-up call of each
+//! precedes the timing. GFLOP/s = 2*M*N*K / seconds / 1e9.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -130,7 +131,7 @@ pub fn run(options: &Options) -> Result<Report> {
     let rows = SHAPES.iter().map(|s| measure(s, options.reps)).collect::<Result<Vec<_>>>()?;
     let path = gemm::best_path().name();
     let mut text = format!(
-        "core GEMM ({path} path) vs faer 0.24 (Par::Seq); GFLOP/s = 2MNK/t, {} interleaved reps, median (best)\n",
+        "core GEMM ({path} path) vs faer 0.24 (Par::Seq); GFLOP/s = 2MNK/t, {} interleaved reps, best (median)\n",
         options.reps
     );
     text.push_str(&format!("{:<40} {:>16} {:>16} {:>14}\n", "shape", "core", "faer", "core/faer"));
@@ -138,12 +139,12 @@ pub fn run(options: &Options) -> Result<Report> {
         text.push_str(&format!(
             "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2})\n",
             r.shape.label,
-            r.core_median,
             r.core_best,
-            r.faer_median,
+            r.core_median,
             r.faer_best,
-            r.core_median / r.faer_median,
-            r.core_best / r.faer_best
+            r.faer_median,
+            r.core_best / r.faer_best,
+            r.core_median / r.faer_median
         ));
     }
     let json = json!({
@@ -152,6 +153,7 @@ pub fn run(options: &Options) -> Result<Report> {
         "reference": "faer 0.24, Par::Seq",
         "reps": options.reps,
         "gflops": "2*M*N*K / seconds / 1e9",
+        "headline": "best of reps (median also given)",
         "shapes": rows.iter().map(|r| json!({
             "label": r.shape.label,
             "m": r.shape.m, "k": r.shape.k, "n": r.shape.n,

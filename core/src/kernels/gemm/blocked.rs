@@ -79,6 +79,21 @@ pub(super) trait Micro {
     ///
     /// # Safety
     /// As [`Micro::tile`], with C valid for rows `r < mr` only.
+    /// Packs one `NR`-wide strip of a column-major B (`b.rs == 1`): element
+    /// `(p, j)` of the strip is `data[base + j * cs + p]` for `j < cols`, zero
+    /// for `cols <= j < NR`, stored at `strip[p * NR + j]` for `p < kc`.
+    /// Returns `false` (and does nothing) when the implementation has no
+    /// such packer for these arguments; the driver then packs in scalar code.
+    ///
+    /// # Safety
+    /// Every `data[base + j * cs + p]` with `j < cols`, `p < kc` is in
+    /// bounds, `strip.len() >= kc * NR`, the CPU has the features of `tile`.
+    #[inline(always)]
+    unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
+        let _ = (data, base, cs, kc, cols, strip);
+        false
+    }
+
     #[inline(always)]
     unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
         let _ = (mr, kc, a, b, c, ldc, load);
@@ -105,7 +120,8 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usi
         let mut pc = 0;
         while pc < k {
             let kc = K::KC.min(k - pc);
-            pack_b::<K>(&b, pc, kc, jc, nc, bpack);
+            // SAFETY: features forwarded from the caller; `b` was checked.
+            unsafe { pack_b::<K>(&b, pc, kc, jc, nc, bpack) };
             let load = accumulate || pc > 0;
             let mut ic = 0;
             while ic < m {
@@ -220,8 +236,11 @@ fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apac
 
 /// Packs terms `pc..pc+kc`, columns `jc..jc+nc` of B as `NR`-wide strips:
 /// strip `s` holds `b[pc + p][jc + s*NR + j]` at `p * NR + j`, zero past `nc`.
+///
+/// # Safety
+/// The CPU has the features `K` needs; `b` was checked by `super::check`.
 #[inline(always)]
-fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &mut [f32]) {
+unsafe fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &mut [f32]) {
     let strips = nc.div_ceil(K::NR);
     for (s, strip) in bpack.chunks_exact_mut(kc * K::NR).take(strips).enumerate() {
         let cols = K::NR.min(nc - s * K::NR);
@@ -233,6 +252,13 @@ fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpac
                 dst[..cols].copy_from_slice(src);
                 dst[cols..].iter_mut().for_each(|d| *d = 0.0);
             }
+        } else if b.rs == 1
+            // SAFETY: `b` fits its slice (checked by `super::check`), so every
+            // element (pc + p, col0 + j) with p < kc, j < cols is in bounds;
+            // the strip has `kc * NR` elements; features from the caller.
+            && unsafe { K::pack_b_cols(b.data, col0 * b.cs + pc, b.cs, kc, cols, strip) }
+        {
+            // Column-major B packed by the path's own packer.
         } else if b.rs == 1 {
             // Column-major B (a transposed view, as in dW = dY * X^T): walk
             // each column contiguously.

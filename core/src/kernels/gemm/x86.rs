@@ -132,6 +132,18 @@ impl Micro for Avx512Tile {
         unsafe { tile512::<MR512, NV512, MR512>(kc, a, b, c, ldc, load) }
     }
     #[inline(always)]
+    unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
+        // The gather's lane offsets are i32 element indices.
+        match i32::try_from(cs) {
+            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
+                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
+                unsafe { pack_b_gather512::<NV512>(data, base, cs32, kc, cols, strip) };
+                true
+            }
+            _ => false,
+        }
+    }
+    #[inline(always)]
     unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
         macro_rules! rows {
             ($($r:literal)*) => {
@@ -188,6 +200,42 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
                 _mm512_storeu_ps(c.add(r * ldc + 16 * v), *x);
+            }
+        }
+    }
+}
+
+/// Packs a `16*NV`-wide strip of column-major B with masked gathers: lane
+/// `l` of vector `v` at term `p` reads `data[base + (16v + l) * cs + p]`.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 16 * NV`, and `16 * NV * cs` fits
+/// an i32; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pack_b_gather512<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
+    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let mut idx = [_mm512_setzero_si512(); NV];
+    let mut mask = [0u16; NV];
+    for v in 0..NV {
+        idx[v] = _mm512_mullo_epi32(_mm512_add_epi32(lanes, _mm512_set1_epi32(16 * v as i32)), _mm512_set1_epi32(cs));
+        let valid = cols.saturating_sub(16 * v).min(16);
+        mask[v] = ((1u32 << valid) - 1) as u16;
+    }
+    let zero = _mm512_setzero_ps();
+    // SAFETY: lanes outside `mask` are not read (masked gathers do not
+    // access them); a lane `l` inside it reads element (p, 16v + l) with
+    // `16v + l < cols`, in bounds by the caller's contract; the offsets
+    // `(16v + l) * cs < 16 * NV * cs` fit an i32 (checked by the caller);
+    // stores write `strip[p*16NV .. (p+1)*16NV]` with `p < kc` and
+    // `strip.len() >= kc * 16NV`.
+    unsafe {
+        let src = data.as_ptr().add(base);
+        let dst = strip.as_mut_ptr();
+        for p in 0..kc {
+            for v in 0..NV {
+                let x = _mm512_mask_i32gather_ps::<4>(zero, mask[v], idx[v], src.add(p));
+                _mm512_storeu_ps(dst.add(p * 16 * NV + 16 * v), x);
             }
         }
     }
