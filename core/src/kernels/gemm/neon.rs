@@ -25,7 +25,22 @@ impl Micro for NeonTile {
     #[inline(always)]
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers) is forwarded.
-        unsafe { tile_neon(kc, a, b, c, ldc, load) }
+        unsafe { tile_neon::<MR>(kc, a, b, c, ldc, load) }
+    }
+    #[inline(always)]
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+        macro_rules! rows {
+            ($($r:literal)*) => {
+                match mr {
+                    // SAFETY: the trait's contract, with C valid for `mr` rows
+                    // and the kernel touching exactly `$r == mr` rows.
+                    $($r => unsafe { tile_neon::<$r>(kc, a, b, c, ldc, load) },)*
+                    _ => return false,
+                }
+            };
+        }
+        rows!(1 2 3 4 5 6 7);
+        true
     }
 }
 
@@ -35,18 +50,19 @@ pub(super) fn gemm_neon(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumul
     unsafe { blocked::run::<NeonTile>(a, b, c, ldc, accumulate, pack) }
 }
 
-/// The register tile: `MR` rows x `NV` vectors of 4 outputs.
+/// The register tile: `ROWS <= MR` rows x `NV` vectors of 4 outputs, from an
+/// A panel packed with `MR` values per term.
 ///
 /// # Safety
-/// As [`Micro::tile`] with `NR = 4 * NV`.
+/// As [`Micro::tile`] with `NR = 4 * NV` and C valid for `ROWS` rows.
 #[inline]
 #[allow(unused_unsafe)]
-unsafe fn tile_neon(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile_neon<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): every offset stays inside the regions the caller
-    // guarantees: C rows `r < MR`, lanes `4*v + 0..4 < NR`; A `p*MR + r` and
+    // guarantees: C rows `r < ROWS`, lanes `4*v + 0..4 < NR`; A `p*MR + r` and
     // B `p*NR + 4*v + 0..4` for `p < kc`.
     unsafe {
-        let mut acc = [[vdupq_n_f32(0.0); NV]; MR];
+        let mut acc = [[vdupq_n_f32(0.0); NV]; ROWS];
         if load {
             for (r, row) in acc.iter_mut().enumerate() {
                 for (v, x) in row.iter_mut().enumerate() {

@@ -256,17 +256,34 @@ impl Micro for Avx2Tile {
     #[inline(always)]
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers, features) is forwarded.
-        unsafe { tile256::<MR256, NV256>(kc, a, b, c, ldc, load) }
+        unsafe { tile256::<MR256, NV256, MR256>(kc, a, b, c, ldc, load) }
+    }
+    #[inline(always)]
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+        macro_rules! rows {
+            ($($r:literal)*) => {
+                match mr {
+                    // SAFETY: the trait's contract, with C valid for `mr` rows
+                    // and the kernel touching exactly `$r == mr` rows.
+                    $($r => unsafe { tile256::<$r, NV256, MR256>(kc, a, b, c, ldc, load) },)*
+                    _ => return false,
+                }
+            };
+        }
+        rows!(1 2 3 4 5);
+        true
     }
 }
 
-/// The AVX2 register tile: `MR` rows x `NV` vectors of 8 outputs.
+/// The AVX2 register tile: `MR` rows x `NV` vectors of 8 outputs, from an A
+/// panel packed with `AS >= MR` values per term.
 ///
 /// # Safety
-/// As [`Micro::tile`] with `NR = 8 * NV`; AVX2 and FMA present.
+/// As [`Micro::tile`] with `NR = 8 * NV` and A valid for `kc * AS` f32;
+/// AVX2 and FMA present.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-unsafe fn tile256<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): offsets as in `tile512` with 8-lane vectors.
     unsafe {
         let mut acc = [[_mm256_setzero_ps(); NV]; MR];
@@ -290,7 +307,7 @@ unsafe fn tile256<const MR: usize, const NV: usize>(kc: usize, a: *const f32, b:
                     *x = _mm256_fmadd_ps(av, bb, *x);
                 }
             }
-            ap = ap.add(MR);
+            ap = ap.add(AS);
             bp = bp.add(8 * NV);
         }
         for (r, row) in acc.iter().enumerate() {
