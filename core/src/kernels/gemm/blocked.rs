@@ -242,17 +242,29 @@ fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apac
 #[inline(always)]
 unsafe fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &mut [f32]) {
     let strips = nc.div_ceil(K::NR);
+    if b.cs == 1 {
+        // Row-major B (im2col columns): read each row of the panel once,
+        // front to back (so the hardware prefetcher streams it from memory),
+        // and deal its NR-wide pieces out to the strips.
+        for p in 0..kc {
+            let row = &b.data[(pc + p) * b.rs + jc..][..nc];
+            for (s, piece) in row.chunks(K::NR).enumerate() {
+                let dst = &mut bpack[s * kc * K::NR + p * K::NR..][..K::NR];
+                if piece.len() == K::NR {
+                    // A constant-length copy: vector moves, not a `memcpy` call.
+                    dst.copy_from_slice(&piece[..K::NR]);
+                } else {
+                    dst[..piece.len()].copy_from_slice(piece);
+                    dst[piece.len()..].iter_mut().for_each(|d| *d = 0.0);
+                }
+            }
+        }
+        return;
+    }
     for (s, strip) in bpack.chunks_exact_mut(kc * K::NR).take(strips).enumerate() {
         let cols = K::NR.min(nc - s * K::NR);
         let col0 = jc + s * K::NR;
-        if b.cs == 1 {
-            // Row-major B (im2col columns): contiguous row pieces.
-            for (p, dst) in strip.chunks_exact_mut(K::NR).enumerate() {
-                let src = &b.data[(pc + p) * b.rs + col0..][..cols];
-                dst[..cols].copy_from_slice(src);
-                dst[cols..].iter_mut().for_each(|d| *d = 0.0);
-            }
-        } else if b.rs == 1
+        if b.rs == 1
             // SAFETY: `b` fits its slice (checked by `super::check`), so every
             // element (pc + p, col0 + j) with p < kc, j < cols is in bounds;
             // the strip has `kc * NR` elements; features from the caller.
