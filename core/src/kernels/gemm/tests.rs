@@ -63,10 +63,13 @@ fn check_shape(m: usize, k: usize, n: usize, la: Layout, lb: Layout, accumulate:
     let c0 = values(m * ldc, seed + 2);
     let mut want = c0.clone();
     gemm_reference(a, b, &mut want, ldc, accumulate).unwrap();
-    let mut pack = vec![f32::NAN; PACK_LEN];
+    // NaN scratch: a kernel that read packing it had not written would show.
+    // The offset varies the scratch's alignment (the driver aligns panels).
+    let mut pack = vec![f32::NAN; PACK_LEN + 3];
+    let pack = &mut pack[(seed % 4) as usize..][..PACK_LEN];
     for path in PATHS.into_iter().filter(|p| p.available()) {
         let mut got = c0.clone();
-        gemm_on(path, a, b, &mut got, ldc, accumulate, &mut pack).unwrap();
+        gemm_on(path, a, b, &mut got, ldc, accumulate, pack).unwrap();
         assert_eq!(
             bits(&got),
             bits(&want),
