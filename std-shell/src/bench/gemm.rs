@@ -14,7 +14,7 @@ use std::time::Instant;
 use anyhow::{anyhow, Result};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Par};
-use ovo_core::kernels::gemm::{self, MatRef, PACK_LEN};
+use ovo_core::kernels::gemm::{self, GemmPath, MatRef, PACK_LEN};
 use ovo_core::rng::Pcg32;
 use serde_json::json;
 
@@ -52,6 +52,9 @@ pub struct Row {
     pub faer_median: f64,
     /// max |core - faer| / max |faer|: both compute the same product.
     pub rel_diff: f64,
+    /// The AVX2 path too when the best path is another one (AVX-512):
+    /// (best, median) GFLOP/s, and whether its output has the same bits.
+    pub avx2: Option<(f64, f64, bool)>,
 }
 
 fn gflops(s: &Shape, seconds: f64) -> f64 {
@@ -88,9 +91,10 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
     let mut c_faer = vec![0.0f32; s.m * s.n];
     let mut pack = vec![0.0f32; PACK_LEN];
 
-    let run_core = |c: &mut [f32], pack: &mut [f32]| -> Result<f64> {
+    let run_core = |path: GemmPath, c: &mut [f32], pack: &mut [f32]| -> Result<f64> {
         let t = Instant::now();
-        gemm::gemm(a_core, b_core, black_box(c), s.n, false, pack).map_err(|e| anyhow!("core gemm refused {s:?}: {e:?}"))?;
+        gemm::gemm_on(path, a_core, b_core, black_box(c), s.n, false, pack)
+            .map_err(|e| anyhow!("core gemm ({}) refused {s:?}: {e:?}", path.name()))?;
         Ok(t.elapsed().as_secs_f64())
     };
     let run_faer = |c: &mut [f32]| -> f64 {
@@ -100,22 +104,36 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
         t.elapsed().as_secs_f64()
     };
 
-    run_core(&mut c_core, &mut pack)?;
+    let best = gemm::best_path();
+    let alt = (best != GemmPath::Avx2 && GemmPath::Avx2.available()).then_some(GemmPath::Avx2);
+    let mut c_alt = vec![0.0f32; if alt.is_some() { s.m * s.n } else { 0 }];
+    run_core(best, &mut c_core, &mut pack)?;
     run_faer(&mut c_faer);
-    let (mut tc, mut tf) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
+    if let Some(path) = alt {
+        run_core(path, &mut c_alt, &mut pack)?;
+    }
+    let (mut tc, mut tf, mut ta) = (Vec::with_capacity(reps), Vec::with_capacity(reps), Vec::with_capacity(reps));
     for rep in 0..reps {
         if rep % 2 == 0 {
-            tc.push(run_core(&mut c_core, &mut pack)?);
+            tc.push(run_core(best, &mut c_core, &mut pack)?);
             tf.push(run_faer(&mut c_faer));
         } else {
             tf.push(run_faer(&mut c_faer));
-            tc.push(run_core(&mut c_core, &mut pack)?);
+            tc.push(run_core(best, &mut c_core, &mut pack)?);
+        }
+        if let Some(path) = alt {
+            ta.push(run_core(path, &mut c_alt, &mut pack)?);
         }
     }
     let scale = c_faer.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(f32::MIN_POSITIVE);
     let diff = c_core.iter().zip(&c_faer).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     let (core_best, core_median) = best_median(tc);
     let (faer_best, faer_median) = best_median(tf);
+    let avx2 = alt.map(|_| {
+        let same = c_alt.iter().zip(&c_core).all(|(x, y)| x.to_bits() == y.to_bits());
+        let (b, m) = best_median(ta);
+        (gflops(s, b), gflops(s, m), same)
+    });
     Ok(Row {
         shape: *s,
         core_best: gflops(s, core_best),
@@ -123,6 +141,7 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
         faer_best: gflops(s, faer_best),
         faer_median: gflops(s, faer_median),
         rel_diff: (diff / scale) as f64,
+        avx2,
     })
 }
 
@@ -134,17 +153,21 @@ pub fn run(options: &Options) -> Result<Report> {
         "core GEMM ({path} path) vs faer 0.24 (Par::Seq); GFLOP/s = 2MNK/t, {} interleaved reps, best (median)\n",
         options.reps
     );
-    text.push_str(&format!("{:<40} {:>16} {:>16} {:>14}\n", "shape", "core", "faer", "core/faer"));
+    text.push_str(&format!("{:<40} {:>16} {:>16} {:>14} {:>16}\n", "shape", "core", "faer", "core/faer", "core avx2 path"));
     for r in &rows {
         text.push_str(&format!(
-            "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2})\n",
+            "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2}) {}\n",
             r.shape.label,
             r.core_best,
             r.core_median,
             r.faer_best,
             r.faer_median,
             r.core_best / r.faer_best,
-            r.core_median / r.faer_median
+            r.core_median / r.faer_median,
+            match r.avx2 {
+                Some((b, m, same)) => format!("{b:>7.1} ({m:>6.1}){}", if same { "" } else { " BITS DIFFER" }),
+                None => "-".to_string(),
+            }
         ));
     }
     let json = json!({
@@ -165,6 +188,9 @@ pub fn run(options: &Options) -> Result<Report> {
             "ratio_median": r.core_median / r.faer_median,
             "ratio_best": r.core_best / r.faer_best,
             "max_rel_diff_vs_faer": r.rel_diff,
+            "avx2_gflops_best": r.avx2.map(|a| a.0),
+            "avx2_gflops_median": r.avx2.map(|a| a.1),
+            "avx2_bits_equal_best_path": r.avx2.map(|a| a.2),
         })).collect::<Vec<_>>(),
     });
     Ok(Report { json, text })
