@@ -72,13 +72,6 @@ pub(super) trait Micro {
     /// the implementation needs.
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool);
 
-    /// The same for only the first `mr < MR` rows of the tile (a bottom
-    /// edge), writing only those rows; returns `false` (and does nothing)
-    /// when the implementation has no such kernel, and the driver then goes
-    /// through a scratch tile.
-    ///
-    /// # Safety
-    /// As [`Micro::tile`], with C valid for rows `r < mr` only.
     /// Packs one `NR`-wide strip of a column-major B (`b.rs == 1`): element
     /// `(p, j)` of the strip is `data[base + j * cs + p]` for `j < cols`, zero
     /// for `cols <= j < NR`, stored at `strip[p * NR + j]` for `p < kc`.
@@ -94,6 +87,13 @@ pub(super) trait Micro {
         false
     }
 
+    /// [`Micro::tile`] for only the first `mr < MR` rows of the tile (a bottom
+    /// edge), writing only those rows; returns `false` (and does nothing)
+    /// when the implementation has no such kernel, and the driver then goes
+    /// through a scratch tile.
+    ///
+    /// # Safety
+    /// As [`Micro::tile`], with C valid for rows `r < mr` only.
     #[inline(always)]
     unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
         let _ = (mr, kc, a, b, c, ldc, load);
