@@ -29,6 +29,9 @@ pub(super) const B_LEN: usize = 256 * 1024;
 const ALIGN_SLACK: usize = 16;
 /// Total scratch: see [`super::PACK_LEN`].
 pub(super) const PACK_LEN: usize = ALIGN_SLACK + A_LEN + B_LEN;
+/// Largest B (elements) read in place for a thin A whatever its height:
+/// about 1 MB, which a per-core L2 holds.
+const IN_PLACE_MAX_B: usize = 256 * 1024;
 /// Largest register tile (`MR * NR`) of any path (edge tiles go through a
 /// stack buffer of this size).
 const TILE_MAX: usize = 512;
@@ -63,14 +66,15 @@ pub(super) trait Micro {
 
     /// `tile[r][j] = (load ? tile[r][j] : 0) + sum_p a[p][r] * b[p][j]`, one
     /// fused multiply-add per term in increasing `p`, for the full
-    /// `MR x NR` tile.
+    /// `MR x NR` tile; term `p` of B is the `NR` f32 at `b + p * bs` (`bs`
+    /// is `NR` for a packed strip, B's row stride when read in place).
     ///
     /// # Safety
-    /// `a` is valid for reads of `kc * MR` f32, `b` for `kc * NR` f32, and
-    /// for every `r < MR` the `NR` f32 at `c + r * ldc` are valid for reads
-    /// and writes and overlap neither `a` nor `b`; the CPU has the features
-    /// the implementation needs.
-    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool);
+    /// `a` is valid for reads of `kc * MR` f32, `b + p * bs` for reads of
+    /// `NR` f32 for every `p < kc`, and for every `r < MR` the `NR` f32 at
+    /// `c + r * ldc` are valid for reads and writes and overlap neither `a`
+    /// nor `b`; the CPU has the features the implementation needs.
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool);
 
     /// Packs one `NR`-wide strip of a column-major B (`b.rs == 1`): element
     /// `(p, j)` of the strip is `data[base + j * cs + p]` for `j < cols`, zero
@@ -95,8 +99,9 @@ pub(super) trait Micro {
     /// # Safety
     /// As [`Micro::tile`], with C valid for rows `r < mr` only.
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
-        let _ = (mr, kc, a, b, c, ldc, load);
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        let _ = (mr, kc, a, b, bs, c, ldc, load);
         false
     }
 }
@@ -114,22 +119,42 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usi
     let (m, k, n) = (a.rows, a.cols, b.cols);
     let off = pack.as_ptr().align_offset(64).min(ALIGN_SLACK);
     let (apack, bpack) = pack[off..off + A_LEN + B_LEN].split_at_mut(A_LEN);
+    // With at most MR rows every strip of B meets one register tile only, so
+    // packing it buys no reuse: row-major B is then read in place when it is
+    // small enough to be cached anyway or A is so thin that the copy would
+    // cost as much as the arithmetic (a 2-channel flow head). A large B
+    // streamed from memory is still packed: the packing reads it front to
+    // back, which the prefetcher follows far better than the strided reads
+    // of the kernel (measured: M=12, K=576, N=13312 packed 66 vs in place 44
+    // GFLOP/s; M=6, K=128, N=1024 in place 139 vs packed 60; M=2, K=1746,
+    // N=3328 in place 18 vs packed 13).
+    let in_place = b.cs == 1 && m <= K::MR && (2 * m <= K::MR || k.saturating_mul(n) <= IN_PLACE_MAX_B);
     let mut jc = 0;
     while jc < n {
         let nc = K::NC.min(n - jc);
         let mut pc = 0;
         while pc < k {
             let kc = K::KC.min(k - pc);
-            // SAFETY: features forwarded from the caller; `b` was checked.
-            unsafe { pack_b::<K>(&b, pc, kc, jc, nc, bpack) };
+            if in_place {
+                // Only the ragged last strip (if any) needs packing, into strip 0.
+                let full = nc / K::NR * K::NR;
+                if full < nc {
+                    // SAFETY: features forwarded from the caller; `b` was checked.
+                    unsafe { pack_b::<K>(&b, pc, kc, jc + full, nc - full, bpack) };
+                }
+            } else {
+                // SAFETY: features forwarded from the caller; `b` was checked.
+                unsafe { pack_b::<K>(&b, pc, kc, jc, nc, bpack) };
+            }
             let load = accumulate || pc > 0;
             let mut ic = 0;
             while ic < m {
                 let mc = K::MC.min(m - ic);
                 pack_a::<K>(&a, ic, mc, pc, kc, apack);
                 // SAFETY: forwarded from the caller (CPU features); the panels
-                // were packed for exactly (mc, kc, nc).
-                unsafe { macro_tile::<K>(kc, mc, nc, ic, jc, apack, bpack, c, ldc, load) };
+                // were packed for exactly (mc, kc, nc) (or, in place, only the
+                // ragged last strip); `b` was checked.
+                unsafe { macro_tile::<K>(kc, mc, nc, ic, jc, pc, apack, bpack, &b, in_place, c, ldc, load) };
                 ic += mc;
             }
             pc += kc;
@@ -142,9 +167,11 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usi
 ///
 /// # Safety
 /// The CPU has the features `K::tile` needs; `apack` holds
-/// `ceil(mc / MR)` packed strips of `kc * MR` and `bpack` `ceil(nc / NR)`
-/// strips of `kc * NR`; rows `ic..ic + mc` and columns `jc..jc + nc` lie in
-/// the checked extent of `c`.
+/// `ceil(mc / MR)` packed strips of `kc * MR`; `bpack` holds `ceil(nc / NR)`
+/// strips of `kc * NR`, or, when `in_place` (then `b.cs == 1`), only the
+/// ragged last strip as strip 0; `b` fits its slice and has terms
+/// `pc..pc + kc`; rows `ic..ic + mc` and columns `jc..jc + nc` lie in the
+/// checked extent of `c`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn macro_tile<K: Micro>(
@@ -153,8 +180,11 @@ unsafe fn macro_tile<K: Micro>(
     nc: usize,
     ic: usize,
     jc: usize,
+    pc: usize,
     apack: &[f32],
     bpack: &[f32],
+    b: &MatRef,
+    in_place: bool,
     c: &mut [f32],
     ldc: usize,
     load: bool,
@@ -162,22 +192,33 @@ unsafe fn macro_tile<K: Micro>(
     let mut jr = 0;
     while jr < nc {
         let nr = K::NR.min(nc - jr);
-        let bp = bpack[(jr / K::NR) * kc * K::NR..][..kc * K::NR].as_ptr();
+        let (bp, bs) = if in_place && nr == K::NR {
+            // The strip's first term; the kernel steps by B's row stride.
+            // Terms pc..pc+kc and columns jc+jr..jc+jr+NR are elements of B
+            // (jc + jr + NR <= n), which fits its slice; this slice check
+            // covers the first term and `fits` the rest.
+            (b.data[pc * b.rs + jc + jr..][..K::NR].as_ptr(), b.rs)
+        } else if in_place {
+            (bpack[..kc * K::NR].as_ptr(), K::NR)
+        } else {
+            (bpack[(jr / K::NR) * kc * K::NR..][..kc * K::NR].as_ptr(), K::NR)
+        };
         let mut ir = 0;
         while ir < mc {
             let mr = K::MR.min(mc - ir);
             let ap = apack[(ir / K::MR) * kc * K::MR..][..kc * K::MR].as_ptr();
             let corner = (ic + ir) * ldc + jc + jr;
             if mr == K::MR && nr == K::NR {
-                // SAFETY: `ap`/`bp` come from slices of exactly `kc*MR` and
-                // `kc*NR` elements; the full tile's last element is
+                // SAFETY: `ap` comes from a slice of exactly `kc*MR` elements,
+                // `bp + p*bs` for p < kc from a packed strip of `kc*NR` or from
+                // B itself (see above); the full tile's last element is
                 // `(ic+ir+MR-1)*ldc + jc+jr+NR-1 <= (m-1)*ldc + n-1`, inside
                 // `c` (checked by `super::check`); `c` is a `&mut` so it does
                 // not overlap the packed panels; features from the caller.
-                unsafe { K::tile(kc, ap, bp, c.as_mut_ptr().add(corner), ldc, load) };
+                unsafe { K::tile(kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) };
             } else if nr == K::NR
                 // SAFETY: as above, for rows `ic+ir .. ic+ir+mr` (< m).
-                && unsafe { K::tile_rows(mr, kc, ap, bp, c.as_mut_ptr().add(corner), ldc, load) }
+                && unsafe { K::tile_rows(mr, kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) }
             {
                 // Bottom edge done in place.
             } else {
@@ -191,7 +232,7 @@ unsafe fn macro_tile<K: Micro>(
                 }
                 // SAFETY: as above for `ap`/`bp`; `tmp` holds
                 // `TILE_MAX >= MR*NR` elements at row stride `NR`.
-                unsafe { K::tile(kc, ap, bp, tmp.as_mut_ptr(), K::NR, load) };
+                unsafe { K::tile(kc, ap, bp, bs, tmp.as_mut_ptr(), K::NR, load) };
                 for r in 0..mr {
                     c[corner + r * ldc..][..nr].copy_from_slice(&tmp[r * K::NR..r * K::NR + nr]);
                 }

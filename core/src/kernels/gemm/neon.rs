@@ -23,18 +23,18 @@ impl Micro for NeonTile {
     const KC: usize = 256;
     const NC: usize = 85 * 4 * NV;
     #[inline(always)]
-    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers) is forwarded.
-        unsafe { tile_neon::<MR>(kc, a, b, c, ldc, load) }
+        unsafe { tile_neon::<MR>(kc, a, b, bs, c, ldc, load) }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {
                     // SAFETY: the trait's contract, with C valid for `mr` rows
                     // and the kernel touching exactly `$r == mr` rows.
-                    $($r => unsafe { tile_neon::<$r>(kc, a, b, c, ldc, load) },)*
+                    $($r => unsafe { tile_neon::<$r>(kc, a, b, bs, c, ldc, load) },)*
                     _ => return false,
                 }
             };
@@ -57,7 +57,7 @@ pub(super) fn gemm_neon(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumul
 /// As [`Micro::tile`] with `NR = 4 * NV` and C valid for `ROWS` rows.
 #[inline]
 #[allow(unused_unsafe)]
-unsafe fn tile_neon<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile_neon<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): every offset stays inside the regions the caller
     // guarantees: C rows `r < ROWS`, lanes `4*v + 0..4 < NR`; A `p*MR + r` and
     // B `p*NR + 4*v + 0..4` for `p < kc`.
@@ -84,7 +84,7 @@ unsafe fn tile_neon<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, 
                 }
             }
             ap = ap.add(MR);
-            bp = bp.add(4 * NV);
+            bp = bp.add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {

@@ -95,6 +95,10 @@ fn fast_paths_match_reference_bits_on_edge_and_blocked_shapes() {
         (9, 513, 13),
         (37, 45, 1100),
         (200, 20, 47),
+        // Thin A (B read in place): full strips, a ragged one, KC and NC crossings.
+        (5, 600, 1100),
+        (12, 300, 71),
+        (3, 40, 64),
     ];
     for (s, &(m, k, n)) in shapes.iter().enumerate() {
         for accumulate in [false, true] {

@@ -127,9 +127,9 @@ impl Micro for Avx512Tile {
     const KC: usize = 256;
     const NC: usize = 1024;
     #[inline(always)]
-    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers, features) is forwarded.
-        unsafe { tile512::<MR512, NV512, MR512>(kc, a, b, c, ldc, load) }
+        unsafe { tile512::<MR512, NV512, MR512>(kc, a, b, bs, c, ldc, load) }
     }
     #[inline(always)]
     unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
@@ -144,13 +144,13 @@ impl Micro for Avx512Tile {
         }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {
                     // SAFETY: the trait's contract, with C valid for `mr` rows
                     // and the kernel touching exactly `$r == mr` rows.
-                    $($r => unsafe { tile512::<$r, NV512, MR512>(kc, a, b, c, ldc, load) },)*
+                    $($r => unsafe { tile512::<$r, NV512, MR512>(kc, a, b, bs, c, ldc, load) },)*
                     _ => return false,
                 }
             };
@@ -168,7 +168,7 @@ impl Micro for Avx512Tile {
 /// AVX-512F present.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): every pointer offset stays inside the regions the
     // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR`; A `p*AS + r`
     // and B `p*NR + 16*v + 0..16` for `p < kc`.
@@ -195,7 +195,7 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
                 }
             }
             ap = ap.add(AS);
-            bp = bp.add(16 * NV);
+            bp = bp.add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
@@ -254,18 +254,18 @@ impl Micro for Avx2Tile {
     const KC: usize = 256;
     const NC: usize = 1024;
     #[inline(always)]
-    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers, features) is forwarded.
-        unsafe { tile256::<MR256, NV256, MR256>(kc, a, b, c, ldc, load) }
+        unsafe { tile256::<MR256, NV256, MR256>(kc, a, b, bs, c, ldc, load) }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {
                     // SAFETY: the trait's contract, with C valid for `mr` rows
                     // and the kernel touching exactly `$r == mr` rows.
-                    $($r => unsafe { tile256::<$r, NV256, MR256>(kc, a, b, c, ldc, load) },)*
+                    $($r => unsafe { tile256::<$r, NV256, MR256>(kc, a, b, bs, c, ldc, load) },)*
                     _ => return false,
                 }
             };
@@ -283,7 +283,7 @@ impl Micro for Avx2Tile {
 /// AVX2 and FMA present.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, c: *mut f32, ldc: usize, load: bool) {
+unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
     // SAFETY (whole body): offsets as in `tile512` with 8-lane vectors.
     unsafe {
         let mut acc = [[_mm256_setzero_ps(); NV]; MR];
@@ -308,7 +308,7 @@ unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
                 }
             }
             ap = ap.add(AS);
-            bp = bp.add(8 * NV);
+            bp = bp.add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
