@@ -259,6 +259,18 @@ impl Micro for Avx2Tile {
         unsafe { tile256::<MR256, NV256, MR256>(kc, a, b, bs, c, ldc, load) }
     }
     #[inline(always)]
+    unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
+        // The gather's lane offsets are i32 element indices.
+        match i32::try_from(cs) {
+            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
+                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
+                unsafe { pack_b_gather256::<NV256>(data, base, cs32, kc, cols, strip) };
+                true
+            }
+            _ => false,
+        }
+    }
+    #[inline(always)]
     unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
         macro_rules! rows {
             ($($r:literal)*) => {
@@ -272,6 +284,40 @@ impl Micro for Avx2Tile {
         }
         rows!(1 2 3 4 5);
         true
+    }
+}
+
+/// Packs an `8*NV`-wide strip of column-major B with masked gathers, as
+/// [`pack_b_gather512`] with 8-lane vectors.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 8 * NV`, and `8 * NV * cs` fits an
+/// i32; AVX2 present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn pack_b_gather256<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut idx = [_mm256_setzero_si256(); NV];
+    let mut mask = [_mm256_setzero_ps(); NV];
+    for v in 0..NV {
+        idx[v] = _mm256_mullo_epi32(_mm256_add_epi32(lanes, _mm256_set1_epi32(8 * v as i32)), _mm256_set1_epi32(cs));
+        let valid = cols.saturating_sub(8 * v).min(8) as i32;
+        // All-ones (sign bit set) in lanes `l < valid`.
+        mask[v] = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(valid), lanes));
+    }
+    let zero = _mm256_setzero_ps();
+    // SAFETY: as in `pack_b_gather512`: masked-off lanes are not read (nor
+    // can they fault), masked-in lanes read in-bounds elements, offsets fit
+    // an i32, stores stay within `strip[..kc * 8NV]`.
+    unsafe {
+        let src = data.as_ptr().add(base);
+        let dst = strip.as_mut_ptr();
+        for p in 0..kc {
+            for v in 0..NV {
+                let x = _mm256_mask_i32gather_ps::<4>(zero, src.add(p), idx[v], mask[v]);
+                _mm256_storeu_ps(dst.add(p * 8 * NV + 8 * v), x);
+            }
+        }
     }
 }
 
