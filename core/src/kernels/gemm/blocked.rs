@@ -91,17 +91,18 @@ pub(super) trait Micro {
         false
     }
 
-    /// [`Micro::tile`] for only the first `mr < MR` rows of the tile (a bottom
-    /// edge), writing only those rows; returns `false` (and does nothing)
-    /// when the implementation has no such kernel, and the driver then goes
+    /// [`Micro::tile`] for an edge tile: only the first `mr <= MR` rows and
+    /// `nr <= NR` columns of C are read and written (B and A are still whole,
+    /// zero-padded strips). Returns `false` (and does nothing) when the
+    /// implementation has no kernel for this edge; the driver then goes
     /// through a scratch tile.
     ///
     /// # Safety
-    /// As [`Micro::tile`], with C valid for rows `r < mr` only.
+    /// As [`Micro::tile`], with C valid for rows `r < mr`, columns `j < nr` only.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
-        let _ = (mr, kc, a, b, bs, c, ldc, load);
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        let _ = (mr, nr, kc, a, b, bs, c, ldc, load);
         false
     }
 }
@@ -216,11 +217,10 @@ unsafe fn macro_tile<K: Micro>(
                 // `c` (checked by `super::check`); `c` is a `&mut` so it does
                 // not overlap the packed panels; features from the caller.
                 unsafe { K::tile(kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) };
-            } else if nr == K::NR
-                // SAFETY: as above, for rows `ic+ir .. ic+ir+mr` (< m).
-                && unsafe { K::tile_rows(mr, kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) }
-            {
-                // Bottom edge done in place.
+            // SAFETY: as above, for rows `ic+ir .. ic+ir+mr` (<= m) and
+            // columns `jc+jr .. jc+jr+nr` (<= n).
+            } else if unsafe { K::tile_edge(mr, nr, kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) } {
+                // Edge tile done in place.
             } else {
                 // Edge tile: run the full tile on a scratch buffer (the
                 // packed panels are zero-padded) and copy the valid part.

@@ -28,7 +28,10 @@ impl Micro for NeonTile {
         unsafe { tile_neon::<MR>(kc, a, b, bs, c, ldc, load) }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        if nr != Self::NR {
+            return false;
+        }
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {

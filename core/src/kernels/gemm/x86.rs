@@ -129,7 +129,7 @@ impl Micro for Avx512Tile {
     #[inline(always)]
     unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
         // SAFETY: the trait's contract (pointers, features) is forwarded.
-        unsafe { tile512::<MR512, NV512, MR512>(kc, a, b, bs, c, ldc, load) }
+        unsafe { tile512::<MR512, NV512, MR512, false>(kc, a, b, bs, c, ldc, load, [0; NV512]) }
     }
     #[inline(always)]
     unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
@@ -144,40 +144,61 @@ impl Micro for Avx512Tile {
         }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        let mut masks = [0u16; NV512];
+        for (v, m) in masks.iter_mut().enumerate() {
+            let valid = nr.saturating_sub(16 * v).min(16);
+            *m = ((1u32 << valid) - 1) as u16;
+        }
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {
                     // SAFETY: the trait's contract, with C valid for `mr` rows
-                    // and the kernel touching exactly `$r == mr` rows.
-                    $($r => unsafe { tile512::<$r, NV512, MR512>(kc, a, b, bs, c, ldc, load) },)*
+                    // and `nr` columns and the kernel touching exactly
+                    // `$r == mr` rows and the `nr` lanes the masks let through.
+                    $($r => unsafe { tile512::<$r, NV512, MR512, true>(kc, a, b, bs, c, ldc, load, masks) },)*
                     _ => return false,
                 }
             };
         }
-        rows!(1 2 3 4 5 6 7 8 9 10 11);
+        rows!(1 2 3 4 5 6 7 8 9 10 11 12);
         true
     }
 }
 
 /// The AVX-512 register tile: `MR` rows x `NV` vectors of 16 outputs, from
-/// an A panel packed with `AS >= MR` values per term.
+/// an A panel packed with `AS >= MR` values per term. With `MASKED`, lane
+/// `l` of vector `v` of C is read and written only if bit `l` of `masks[v]`
+/// is set (a right-edge tile); B is always read whole (a zero-padded strip).
 ///
 /// # Safety
-/// As [`Micro::tile`] with `NR = 16 * NV` and A valid for `kc * AS` f32;
-/// AVX-512F present.
+/// As [`Micro::tile`] with `NR = 16 * NV` and A valid for `kc * AS` f32,
+/// C only where the masks say when `MASKED`; AVX-512F present.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize, const MASKED: bool>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    bs: usize,
+    c: *mut f32,
+    ldc: usize,
+    load: bool,
+    masks: [u16; NV],
+) {
     // SAFETY (whole body): every pointer offset stays inside the regions the
-    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR`; A `p*AS + r`
-    // and B `p*NR + 16*v + 0..16` for `p < kc`.
+    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR` (masked
+    // lanes are not accessed: AVX-512 masked loads/stores do not touch, nor
+    // fault on, masked-off elements); A `p*AS + r` and B `p*bs + 16*v + 0..16`
+    // for `p < kc`.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); NV]; MR];
         if load {
             for (r, row) in acc.iter_mut().enumerate() {
                 for (v, x) in row.iter_mut().enumerate() {
-                    *x = _mm512_loadu_ps(c.add(r * ldc + 16 * v));
+                    let at = c.add(r * ldc + 16 * v);
+                    *x = if MASKED { _mm512_maskz_loadu_ps(masks[v], at) } else { _mm512_loadu_ps(at) };
                 }
             }
         }
@@ -199,7 +220,12 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
-                _mm512_storeu_ps(c.add(r * ldc + 16 * v), *x);
+                let at = c.add(r * ldc + 16 * v);
+                if MASKED {
+                    _mm512_mask_storeu_ps(at, masks[v], *x);
+                } else {
+                    _mm512_storeu_ps(at, *x);
+                }
             }
         }
     }
@@ -271,7 +297,10 @@ impl Micro for Avx2Tile {
         }
     }
     #[inline(always)]
-    unsafe fn tile_rows(mr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        if nr != Self::NR {
+            return false;
+        }
         macro_rules! rows {
             ($($r:literal)*) => {
                 match mr {
