@@ -13,8 +13,12 @@
 //!   `c` after one panel and reloads them for the next, so the sum still
 //!   runs through `c` in `p` order; only the first panel starts from `0.0`
 //!   when not accumulating;
-//! - edge tiles are computed on zero-padded packed panels into a scratch
-//!   tile; the padded lanes are discarded, the valid ones are unaffected.
+//! - edge tiles run the full register tile on zero-padded packed panels and
+//!   write only the valid rows/lanes (in place, or via a scratch tile); the
+//!   padded lanes are discarded, the valid ones are unaffected.
+//!
+//! Speed (see `docs/bench.md`, `ovo bench gemm`): on the FlowNet-S conv
+//! shapes the AVX-512 path runs at about faer's single-thread speed.
 //!
 //! NaN payloads are not part of the contract (any NaN in gives a NaN out on
 //! every path, but which NaN may differ); every other bit is.
