@@ -91,9 +91,15 @@ pub enum GemmError {
 }
 
 /// f32 elements of packing scratch a [`gemm`] call needs, whatever the shape
-/// and whichever path runs (the largest blocking of all paths, plus room to
-/// align the panels to 64 bytes). About 1.2 MB.
+/// and whichever path runs: on x86_64 and aarch64 the largest blocking of
+/// all SIMD paths plus room to align the panels to 64 bytes (327,696, about
+/// 1.3 MB); on other targets (thumbv7em) only the scalar loop exists and
+/// needs none, so a microcontroller does not pay for it.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 pub const PACK_LEN: usize = blocked::PACK_LEN;
+/// See the x86_64/aarch64 definition: no SIMD path here, so no scratch.
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+pub const PACK_LEN: usize = 0;
 
 /// An implementation of the same contract; all give identical bits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

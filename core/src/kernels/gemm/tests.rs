@@ -200,8 +200,11 @@ fn bad_shapes_and_short_buffers_are_errors_and_write_nothing() {
         }
         assert_eq!(gemm_reference(a, b, &mut c[..clen], ldc, false), Err(err), "case {i} reference");
     }
-    assert_eq!(gemm(a, b, &mut c, 5, false, &mut pack[..PACK_LEN - 1]), Err(GemmError::PackTooSmall));
-    assert!(c.iter().all(|&x| x == 9.0));
+    // (Targets without a SIMD path need no scratch: PACK_LEN = 0.)
+    if let Some(short) = PACK_LEN.checked_sub(1) {
+        assert_eq!(gemm(a, b, &mut c, 5, false, &mut pack[..short]), Err(GemmError::PackTooSmall));
+        assert!(c.iter().all(|&x| x == 9.0));
+    }
 }
 
 #[test]
