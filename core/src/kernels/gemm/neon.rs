@@ -86,8 +86,11 @@ unsafe fn tile_neon<const ROWS: usize>(kc: usize, a: *const f32, b: *const f32, 
                     *x = vfmaq_f32(*x, bb, av);
                 }
             }
-            ap = ap.add(MR);
-            bp = bp.add(bs);
+            // Stepping past the last term may point beyond the operand (B
+            // read in place): `wrapping_add` makes that pointer harmless,
+            // and it is never dereferenced.
+            ap = ap.wrapping_add(MR);
+            bp = bp.wrapping_add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {

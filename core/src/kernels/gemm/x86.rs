@@ -197,7 +197,7 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize, const MASKE
         if load {
             for (r, row) in acc.iter_mut().enumerate() {
                 for (v, x) in row.iter_mut().enumerate() {
-                    let at = c.add(r * ldc + 16 * v);
+                    let at = c.wrapping_add(r * ldc + 16 * v);
                     *x = if MASKED { _mm512_maskz_loadu_ps(masks[v], at) } else { _mm512_loadu_ps(at) };
                 }
             }
@@ -215,12 +215,15 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize, const MASKE
                     *x = _mm512_fmadd_ps(av, bb, *x);
                 }
             }
-            ap = ap.add(AS);
-            bp = bp.add(bs);
+            // Stepping past the last term may point beyond the operand (B
+            // read in place): `wrapping_add` makes that pointer harmless,
+            // and it is never dereferenced.
+            ap = ap.wrapping_add(AS);
+            bp = bp.wrapping_add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
-                let at = c.add(r * ldc + 16 * v);
+                let at = c.wrapping_add(r * ldc + 16 * v);
                 if MASKED {
                     _mm512_mask_storeu_ps(at, masks[v], *x);
                 } else {
@@ -382,8 +385,11 @@ unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
                     *x = _mm256_fmadd_ps(av, bb, *x);
                 }
             }
-            ap = ap.add(AS);
-            bp = bp.add(bs);
+            // Stepping past the last term may point beyond the operand (B
+            // read in place): `wrapping_add` makes that pointer harmless,
+            // and it is never dereferenced.
+            ap = ap.wrapping_add(AS);
+            bp = bp.wrapping_add(bs);
         }
         for (r, row) in acc.iter().enumerate() {
             for (v, x) in row.iter().enumerate() {
