@@ -34,7 +34,9 @@ pub struct Shape {
 
 /// FlowNet-S at 128x416 as im2col GEMMs (M = out channels, K = 3x3 x in
 /// channels, N = output pixels), two backward products of the first one, and
-/// a 2-channel flow prediction head (a thin GEMM: few rows to reuse B).
+/// two thin GEMMs (few rows to reuse B, so bound by reading B): FlowNet-S's
+/// 2-channel flow head and the depth net's 1-channel full-resolution
+/// disparity head (16 input channels at 128x416).
 pub const SHAPES: &[Shape] = &[
     Shape { label: "conv3_1 fwd (M=96,K=242*9,N=832)", m: 96, k: 242 * 9, n: 832, a_t: false, b_t: false },
     Shape { label: "conv2 fwd (M=64,K=576,N=13312)", m: 64, k: 576, n: 13312, a_t: false, b_t: false },
@@ -42,6 +44,7 @@ pub const SHAPES: &[Shape] = &[
     Shape { label: "conv3_1 dW = dY * X^T (B transposed)", m: 96, k: 832, n: 242 * 9, a_t: false, b_t: true },
     Shape { label: "conv3_1 dX = W^T * dY (A transposed)", m: 242 * 9, k: 96, n: 832, a_t: true, b_t: false },
     Shape { label: "predict_flow2 fwd (M=2,K=194*9,N=3328)", m: 2, k: 194 * 9, n: 3328, a_t: false, b_t: false },
+    Shape { label: "depth disp0 fwd (M=1,K=16*9,N=53248)", m: 1, k: 16 * 9, n: 53248, a_t: false, b_t: false },
 ];
 
 /// Timings of one shape.

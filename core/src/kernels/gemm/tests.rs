@@ -108,6 +108,17 @@ fn fast_paths_match_reference_bits_on_edge_and_blocked_shapes() {
 }
 
 #[test]
+fn fast_paths_match_reference_bits_on_thin_gemms_over_a_large_b() {
+    // m <= 4 with more than 256K elements of row-major B: the AVX-512 path
+    // streams B row by row, in column blocks of 64K / m with a ragged tail.
+    for (s, &(m, k, n)) in [(1, 5, 70001), (2, 9, 33000), (3, 300, 1000), (4, 20, 16390)].iter().enumerate() {
+        for accumulate in [false, true] {
+            check_shape(m, k, n, Layout::Plain, Layout::Plain, accumulate, 2000 + s as u64);
+        }
+    }
+}
+
+#[test]
 fn fast_paths_match_reference_bits_for_every_bottom_edge_height() {
     // m = 1..=25 hits every remainder of every path's MR (6, 8, 12), both
     // with a full NR-wide strip (in-place edge kernels) and a ragged one.

@@ -81,8 +81,102 @@ pub(super) fn gemm_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accum
     if !features().avx512f {
         return super::reference(a, b, c, ldc, accumulate);
     }
+    // A thin A over a B too large to stay cached: stream B (see `thin512`).
+    // A cached B goes to the register-tiled kernels, which do not pay a C
+    // load and store per multiply-add (measured M=3, K=64, N=1000: tiled ~100
+    // vs streamed ~46 GFLOP/s; M=2, K=1746, N=3328: streamed ~27 vs ~19).
+    if a.rows <= THIN_MAX_ROWS && b.cs == 1 && a.cols.saturating_mul(b.cols) > THIN_MIN_B {
+        // SAFETY: AVX-512F detected above; `a`, `b`, `c` were checked by
+        // `super::check`, and m, n, k > 0 (`super::gemm_on`).
+        return unsafe { thin512_dispatch(a, b, c, ldc, accumulate) };
+    }
     // SAFETY: AVX-512F (and its OS state) was detected just above.
     unsafe { run_avx512(a, b, c, ldc, accumulate, pack) }
+}
+
+/// Heights of A up to which the AVX-512 path streams B row by row.
+const THIN_MAX_ROWS: usize = 4;
+/// Elements of B above which a thin GEMM streams B (1 MB: past a per-core
+/// L2 share, B comes from memory anyway).
+const THIN_MIN_B: usize = 256 * 1024;
+/// f32 of C updated per block of the row-streaming path (256 KB: L2-resident).
+const THIN_BLOCK: usize = 64 * 1024;
+
+/// Picks the row-streaming kernel for `a.rows` (1..=THIN_MAX_ROWS).
+///
+/// # Safety
+/// AVX-512F present; shapes and bounds checked, `1 <= m <= THIN_MAX_ROWS`,
+/// `n, k > 0`, `b.cs == 1`.
+#[target_feature(enable = "avx512f")]
+unsafe fn thin512_dispatch(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    // SAFETY (each arm): the caller's contract, with `M == a.rows`.
+    unsafe {
+        match a.rows {
+            1 => thin512::<1>(a, b, c, ldc, accumulate),
+            2 => thin512::<2>(a, b, c, ldc, accumulate),
+            3 => thin512::<3>(a, b, c, ldc, accumulate),
+            _ => thin512::<4>(a, b, c, ldc, accumulate),
+        }
+    }
+}
+
+/// A thin GEMM (`M` rows, row-major B) is bound by reading B from memory,
+/// so this reads B exactly once, front to back, row by row: for each block
+/// of columns (C kept in cache), for each term `p`, every output of the
+/// block gets `c = fma(a[i][p], b[p][j], c)`: the same sums in the same
+/// order as the reference, with C (exact f32 stores) between the terms.
+///
+/// # Safety
+/// AVX-512F present; `a.rows == M`, shapes and bounds checked, `n, k > 0`,
+/// `b.cs == 1`.
+#[target_feature(enable = "avx512f")]
+unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    let (k, n) = (a.cols, b.cols);
+    let jb_max = (THIN_BLOCK / M) / 16 * 16;
+    let mut j0 = 0;
+    while j0 < n {
+        let jb = jb_max.min(n - j0);
+        if !accumulate {
+            for i in 0..M {
+                c[i * ldc + j0..][..jb].fill(0.0);
+            }
+        }
+        let full = jb / 16 * 16;
+        let tail = ((1u32 << (jb - full)) - 1) as u16;
+        for p in 0..k {
+            let brow = &b.data[p * b.rs + j0..][..jb];
+            let mut av = [_mm512_setzero_ps(); M];
+            for (i, x) in av.iter_mut().enumerate() {
+                *x = _mm512_set1_ps(a.at(i, p));
+            }
+            let crow = c.as_mut_ptr().wrapping_add(j0);
+            // SAFETY: `brow` holds `jb` elements and lanes `j..j+16` with
+            // `j + 16 <= full <= jb` are read whole, the tail only under its
+            // mask (masked-off lanes are not touched); C row `i < M` has
+            // elements `j0 .. j0 + jb` (checked extent of `c`), written
+            // through a pointer derived from `c` while no reference to it is
+            // live.
+            unsafe {
+                let mut j = 0;
+                while j < full {
+                    let bv = _mm512_loadu_ps(brow.as_ptr().add(j));
+                    for (i, &x) in av.iter().enumerate() {
+                        let cp = crow.add(i * ldc + j);
+                        _mm512_storeu_ps(cp, _mm512_fmadd_ps(x, bv, _mm512_loadu_ps(cp)));
+                    }
+                    j += 16;
+                }
+                if tail != 0 {
+                    let bv = _mm512_maskz_loadu_ps(tail, brow.as_ptr().wrapping_add(full));
+                    for (i, &x) in av.iter().enumerate() {
+                        let cp = crow.wrapping_add(i * ldc + full);
+                        _mm512_mask_storeu_ps(cp, tail, _mm512_fmadd_ps(x, bv, _mm512_maskz_loadu_ps(tail, cp)));
+                    }
+                }
+            }
+        }
+        j0 += jb;
+    }
 }
 
 /// The AVX2+FMA path; falls back like [`gemm_avx512`].
