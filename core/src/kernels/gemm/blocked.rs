@@ -11,6 +11,9 @@
 //! otherwise reloads the running sums from `c`, so every output's sum runs
 //! in `p = 0..k` order as the contract demands.
 //!
+//! For a thin A (at most `MR` rows) a row-major B may be read in place
+//! instead of packed (see `run`); only its ragged last strip is packed.
+//!
 //! Why `unsafe` is allowed here: the microkernels read packed panels and
 //! read/write C tiles through raw pointers (SIMD loads and stores of a
 //! whole register tile); the driver is where the bounds that make those

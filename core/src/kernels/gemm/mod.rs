@@ -23,7 +23,8 @@
 //! NaN payloads are not part of the contract (any NaN in gives a NaN out on
 //! every path, but which NaN may differ); every other bit is.
 //!
-//! Paths: [`GemmPath::Avx512`] (x86_64 with AVX-512F, 12x32 microkernel),
+//! Paths: [`GemmPath::Avx512`] (x86_64 with AVX-512F, 12x32 microkernel;
+//! a thin A of at most 4 rows over a large B streams B row by row instead),
 //! [`GemmPath::Avx2`] (x86_64 with AVX2+FMA, 6x16), [`GemmPath::Neon`]
 //! (aarch64, 8x12) and [`GemmPath::Scalar`] (the reference loop, every
 //! target). x86 features are detected at run time without `std` (CPUID +
