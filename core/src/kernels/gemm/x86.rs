@@ -1,0 +1,494 @@
+//! x86_64 paths: run-time feature detection (no `std`) and the AVX-512F and
+//! AVX2+FMA microkernels.
+//!
+//! Why `unsafe` is allowed here: SIMD intrinsics on raw pointers, CPUID /
+//! XGETBV, and calling `#[target_feature]` functions, which is only sound
+//! once the features were detected; each block says why it holds.
+//! `_mm512_fmadd_ps` / `_mm256_fmadd_ps` round once, exactly like
+//! `libm::fmaf`, so every lane reproduces the reference bits.
+
+use core::arch::x86_64::*;
+use core::sync::atomic::{AtomicU8, Ordering};
+
+use super::blocked::{self, Micro};
+use super::MatRef;
+
+/// What this CPU and OS can run.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Features {
+    pub avx2_fma: bool,
+    pub avx512f: bool,
+}
+
+const KNOWN: u8 = 1;
+const AVX2_FMA: u8 = 2;
+const AVX512F: u8 = 4;
+/// Detection result, 0 until first asked (detecting twice is harmless).
+static FEATURES: AtomicU8 = AtomicU8::new(0);
+
+/// The cached detection result.
+pub(super) fn features() -> Features {
+    let mut bits = FEATURES.load(Ordering::Relaxed);
+    if bits & KNOWN == 0 {
+        bits = detect();
+        FEATURES.store(bits, Ordering::Relaxed);
+    }
+    Features { avx2_fma: bits & AVX2_FMA != 0, avx512f: bits & AVX512F != 0 }
+}
+
+/// CPUID says what the CPU has; XCR0 (read by XGETBV) says which register
+/// states the OS saves on a context switch; a path needs both.
+fn detect() -> u8 {
+    let mut bits = KNOWN;
+    // SAFETY (for the `unsafe` the older signatures of `__cpuid*` need):
+    // the CPUID instruction exists on every x86_64 CPU.
+    #[allow(unused_unsafe)]
+    let (max_leaf, leaf1) = unsafe { (__cpuid(0).eax, __cpuid(1)) };
+    let osxsave = leaf1.ecx & (1 << 27) != 0;
+    let avx = leaf1.ecx & (1 << 28) != 0;
+    let fma = leaf1.ecx & (1 << 12) != 0;
+    if !osxsave || !avx || max_leaf < 7 {
+        return bits;
+    }
+    // SAFETY: OSXSAVE is set, so XGETBV is enabled (that is what the bit means).
+    let xcr0 = unsafe { xgetbv0() };
+    #[allow(unused_unsafe)]
+    // SAFETY: leaf 7 exists (max_leaf >= 7).
+    let leaf7 = unsafe { __cpuid_count(7, 0) };
+    let ymm_saved = xcr0 & 0b110 == 0b110; // SSE and AVX state
+    let zmm_saved = xcr0 & 0b1110_0110 == 0b1110_0110; // + opmask, ZMM_Hi256, Hi16_ZMM
+    if ymm_saved && fma && leaf7.ebx & (1 << 5) != 0 {
+        bits |= AVX2_FMA;
+    }
+    if zmm_saved && leaf7.ebx & (1 << 16) != 0 {
+        bits |= AVX512F;
+    }
+    bits
+}
+
+/// XCR0.
+///
+/// # Safety
+/// CPUID.1:ECX.OSXSAVE must be set.
+#[target_feature(enable = "xsave")]
+unsafe fn xgetbv0() -> u64 {
+    _xgetbv(0)
+}
+
+/// The AVX-512 path; falls back to the reference loop if the CPU lacks
+/// AVX-512F (the caller already checked, this keeps the fn sound on its own).
+pub(super) fn gemm_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    if !features().avx512f {
+        return super::reference(a, b, c, ldc, accumulate);
+    }
+    // A thin A over a B too large to stay cached: stream B (see `thin512`).
+    // A cached B goes to the register-tiled kernels, which do not pay a C
+    // load and store per multiply-add (measured M=3, K=64, N=1000: tiled ~100
+    // vs streamed ~46 GFLOP/s; M=2, K=1746, N=3328: streamed ~27 vs ~19).
+    if a.rows <= THIN_MAX_ROWS && b.cs == 1 && a.cols.saturating_mul(b.cols) > THIN_MIN_B {
+        // SAFETY: AVX-512F detected above; `a`, `b`, `c` were checked by
+        // `super::check`, and m, n, k > 0 (`super::gemm_on`).
+        return unsafe { thin512_dispatch(a, b, c, ldc, accumulate) };
+    }
+    // SAFETY: AVX-512F (and its OS state) was detected just above.
+    unsafe { run_avx512(a, b, c, ldc, accumulate, pack) }
+}
+
+/// Heights of A up to which the AVX-512 path streams B row by row.
+const THIN_MAX_ROWS: usize = 4;
+/// Elements of B above which a thin GEMM streams B (1 MB: past a per-core
+/// L2 share, B comes from memory anyway).
+const THIN_MIN_B: usize = 256 * 1024;
+/// f32 of C updated per block of the row-streaming path (256 KB: L2-resident).
+const THIN_BLOCK: usize = 64 * 1024;
+
+/// Picks the row-streaming kernel for `a.rows` (1..=THIN_MAX_ROWS).
+///
+/// # Safety
+/// AVX-512F present; shapes and bounds checked, `1 <= m <= THIN_MAX_ROWS`,
+/// `n, k > 0`, `b.cs == 1`.
+#[target_feature(enable = "avx512f")]
+unsafe fn thin512_dispatch(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    // SAFETY (each arm): the caller's contract, with `M == a.rows`.
+    unsafe {
+        match a.rows {
+            1 => thin512::<1>(a, b, c, ldc, accumulate),
+            2 => thin512::<2>(a, b, c, ldc, accumulate),
+            3 => thin512::<3>(a, b, c, ldc, accumulate),
+            _ => thin512::<4>(a, b, c, ldc, accumulate),
+        }
+    }
+}
+
+/// A thin GEMM (`M` rows, row-major B) is bound by reading B from memory,
+/// so this reads B exactly once, front to back, row by row: for each block
+/// of columns (C kept in cache), for each term `p`, every output of the
+/// block gets `c = fma(a[i][p], b[p][j], c)`: the same sums in the same
+/// order as the reference, with C (exact f32 stores) between the terms.
+///
+/// # Safety
+/// AVX-512F present; `a.rows == M`, shapes and bounds checked, `n, k > 0`,
+/// `b.cs == 1`.
+#[target_feature(enable = "avx512f")]
+unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    let (k, n) = (a.cols, b.cols);
+    let jb_max = (THIN_BLOCK / M) / 16 * 16;
+    let mut j0 = 0;
+    while j0 < n {
+        let jb = jb_max.min(n - j0);
+        if !accumulate {
+            for i in 0..M {
+                c[i * ldc + j0..][..jb].fill(0.0);
+            }
+        }
+        let full = jb / 16 * 16;
+        let tail = ((1u32 << (jb - full)) - 1) as u16;
+        for p in 0..k {
+            let brow = &b.data[p * b.rs + j0..][..jb];
+            let mut av = [_mm512_setzero_ps(); M];
+            for (i, x) in av.iter_mut().enumerate() {
+                *x = _mm512_set1_ps(a.at(i, p));
+            }
+            let crow = c.as_mut_ptr().wrapping_add(j0);
+            // SAFETY: `brow` holds `jb` elements and lanes `j..j+16` with
+            // `j + 16 <= full <= jb` are read whole, the tail only under its
+            // mask (masked-off lanes are not touched); C row `i < M` has
+            // elements `j0 .. j0 + jb` (checked extent of `c`), written
+            // through a pointer derived from `c` while no reference to it is
+            // live.
+            unsafe {
+                let mut j = 0;
+                while j < full {
+                    let bv = _mm512_loadu_ps(brow.as_ptr().add(j));
+                    for (i, &x) in av.iter().enumerate() {
+                        let cp = crow.add(i * ldc + j);
+                        _mm512_storeu_ps(cp, _mm512_fmadd_ps(x, bv, _mm512_loadu_ps(cp)));
+                    }
+                    j += 16;
+                }
+                if tail != 0 {
+                    let bv = _mm512_maskz_loadu_ps(tail, brow.as_ptr().wrapping_add(full));
+                    for (i, &x) in av.iter().enumerate() {
+                        let cp = crow.wrapping_add(i * ldc + full);
+                        _mm512_mask_storeu_ps(cp, tail, _mm512_fmadd_ps(x, bv, _mm512_maskz_loadu_ps(tail, cp)));
+                    }
+                }
+            }
+        }
+        j0 += jb;
+    }
+}
+
+/// The AVX2+FMA path; falls back like [`gemm_avx512`].
+pub(super) fn gemm_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    if !features().avx2_fma {
+        return super::reference(a, b, c, ldc, accumulate);
+    }
+    // SAFETY: AVX2 and FMA (and the OS's YMM state) were detected just above.
+    unsafe { run_avx2(a, b, c, ldc, accumulate, pack) }
+}
+
+/// The driver compiled with AVX-512F enabled so the microkernel inlines.
+///
+/// # Safety
+/// The CPU supports AVX-512F.
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    // SAFETY: forwarded (AVX-512F present).
+    unsafe { blocked::run::<Avx512Tile>(a, b, c, ldc, accumulate, pack) }
+}
+
+/// The driver compiled with AVX2+FMA enabled so the microkernel inlines.
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    // SAFETY: forwarded (AVX2+FMA present).
+    unsafe { blocked::run::<Avx2Tile>(a, b, c, ldc, accumulate, pack) }
+}
+
+/// Rows and 16-lane vectors of the AVX-512 register tile: 12 x 2 = 24
+/// accumulators + 2 B vectors + 1 broadcast of the 32 ZMM registers.
+const MR512: usize = 12;
+const NV512: usize = 2;
+
+struct Avx512Tile;
+impl Micro for Avx512Tile {
+    const MR: usize = MR512;
+    const NR: usize = 16 * NV512;
+    const MC: usize = 192;
+    const KC: usize = 256;
+    const NC: usize = 1024;
+    #[inline(always)]
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
+        // SAFETY: the trait's contract (pointers, features) is forwarded.
+        unsafe { tile512::<MR512, NV512, MR512, false>(kc, a, b, bs, c, ldc, load, [0; NV512]) }
+    }
+    #[inline(always)]
+    unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
+        // The gather's lane offsets are i32 element indices.
+        match i32::try_from(cs) {
+            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
+                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
+                unsafe { pack_b_gather512::<NV512>(data, base, cs32, kc, cols, strip) };
+                true
+            }
+            _ => false,
+        }
+    }
+    #[inline(always)]
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        let mut masks = [0u16; NV512];
+        for (v, m) in masks.iter_mut().enumerate() {
+            let valid = nr.saturating_sub(16 * v).min(16);
+            *m = ((1u32 << valid) - 1) as u16;
+        }
+        macro_rules! rows {
+            ($($r:literal)*) => {
+                match mr {
+                    // SAFETY: the trait's contract, with C valid for `mr` rows
+                    // and `nr` columns and the kernel touching exactly
+                    // `$r == mr` rows and the `nr` lanes the masks let through.
+                    $($r => unsafe { tile512::<$r, NV512, MR512, true>(kc, a, b, bs, c, ldc, load, masks) },)*
+                    _ => return false,
+                }
+            };
+        }
+        rows!(1 2 3 4 5 6 7 8 9 10 11 12);
+        true
+    }
+}
+
+/// The AVX-512 register tile: `MR` rows x `NV` vectors of 16 outputs, from
+/// an A panel packed with `AS >= MR` values per term. With `MASKED`, lane
+/// `l` of vector `v` of C is read and written only if bit `l` of `masks[v]`
+/// is set (a right-edge tile); B is always read whole (a zero-padded strip).
+///
+/// # Safety
+/// As [`Micro::tile`] with `NR = 16 * NV` and A valid for `kc * AS` f32,
+/// C only where the masks say when `MASKED`; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize, const MASKED: bool>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    bs: usize,
+    c: *mut f32,
+    ldc: usize,
+    load: bool,
+    masks: [u16; NV],
+) {
+    // SAFETY (whole body): every pointer offset stays inside the regions the
+    // caller guarantees: C rows `r < MR`, lanes `16*v + 0..16 < NR` (masked
+    // lanes are not accessed: AVX-512 masked loads/stores do not touch, nor
+    // fault on, masked-off elements); A `p*AS + r` and B `p*bs + 16*v + 0..16`
+    // for `p < kc`.
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); NV]; MR];
+        if load {
+            for (r, row) in acc.iter_mut().enumerate() {
+                for (v, x) in row.iter_mut().enumerate() {
+                    let at = c.wrapping_add(r * ldc + 16 * v);
+                    *x = if MASKED { _mm512_maskz_loadu_ps(masks[v], at) } else { _mm512_loadu_ps(at) };
+                }
+            }
+        }
+        let (mut ap, mut bp) = (a, b);
+        for _ in 0..kc {
+            let mut bv = [_mm512_setzero_ps(); NV];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm512_loadu_ps(bp.add(16 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm512_set1_ps(*ap.add(r));
+                for (x, &bb) in row.iter_mut().zip(bv.iter()) {
+                    // acc + a * b, rounded once: libm::fmaf(a, b, acc).
+                    *x = _mm512_fmadd_ps(av, bb, *x);
+                }
+            }
+            // Stepping past the last term may point beyond the operand (B
+            // read in place): `wrapping_add` makes that pointer harmless,
+            // and it is never dereferenced.
+            ap = ap.wrapping_add(AS);
+            bp = bp.wrapping_add(bs);
+        }
+        for (r, row) in acc.iter().enumerate() {
+            for (v, x) in row.iter().enumerate() {
+                let at = c.wrapping_add(r * ldc + 16 * v);
+                if MASKED {
+                    _mm512_mask_storeu_ps(at, masks[v], *x);
+                } else {
+                    _mm512_storeu_ps(at, *x);
+                }
+            }
+        }
+    }
+}
+
+/// Packs a `16*NV`-wide strip of column-major B with masked gathers: lane
+/// `l` of vector `v` at term `p` reads `data[base + (16v + l) * cs + p]`.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 16 * NV`, and `16 * NV * cs` fits
+/// an i32; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pack_b_gather512<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
+    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let mut idx = [_mm512_setzero_si512(); NV];
+    let mut mask = [0u16; NV];
+    for v in 0..NV {
+        idx[v] = _mm512_mullo_epi32(_mm512_add_epi32(lanes, _mm512_set1_epi32(16 * v as i32)), _mm512_set1_epi32(cs));
+        let valid = cols.saturating_sub(16 * v).min(16);
+        mask[v] = ((1u32 << valid) - 1) as u16;
+    }
+    let zero = _mm512_setzero_ps();
+    // SAFETY: lanes outside `mask` are not read (masked gathers do not
+    // access them); a lane `l` inside it reads element (p, 16v + l) with
+    // `16v + l < cols`, in bounds by the caller's contract; the offsets
+    // `(16v + l) * cs < 16 * NV * cs` fit an i32 (checked by the caller);
+    // stores write `strip[p*16NV .. (p+1)*16NV]` with `p < kc` and
+    // `strip.len() >= kc * 16NV`.
+    unsafe {
+        let src = data.as_ptr().add(base);
+        let dst = strip.as_mut_ptr();
+        for p in 0..kc {
+            for v in 0..NV {
+                let x = _mm512_mask_i32gather_ps::<4>(zero, mask[v], idx[v], src.add(p));
+                _mm512_storeu_ps(dst.add(p * 16 * NV + 16 * v), x);
+            }
+        }
+    }
+}
+
+/// Rows and 8-lane vectors of the AVX2 register tile: 6 x 2 = 12
+/// accumulators + 2 B vectors + 1 broadcast of the 16 YMM registers.
+const MR256: usize = 6;
+const NV256: usize = 2;
+
+struct Avx2Tile;
+impl Micro for Avx2Tile {
+    const MR: usize = MR256;
+    const NR: usize = 8 * NV256;
+    const MC: usize = 24 * MR256;
+    const KC: usize = 256;
+    const NC: usize = 1024;
+    #[inline(always)]
+    unsafe fn tile(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
+        // SAFETY: the trait's contract (pointers, features) is forwarded.
+        unsafe { tile256::<MR256, NV256, MR256>(kc, a, b, bs, c, ldc, load) }
+    }
+    #[inline(always)]
+    unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
+        // The gather's lane offsets are i32 element indices.
+        match i32::try_from(cs) {
+            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
+                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
+                unsafe { pack_b_gather256::<NV256>(data, base, cs32, kc, cols, strip) };
+                true
+            }
+            _ => false,
+        }
+    }
+    #[inline(always)]
+    unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
+        if nr != Self::NR {
+            return false;
+        }
+        macro_rules! rows {
+            ($($r:literal)*) => {
+                match mr {
+                    // SAFETY: the trait's contract, with C valid for `mr` rows
+                    // and the kernel touching exactly `$r == mr` rows.
+                    $($r => unsafe { tile256::<$r, NV256, MR256>(kc, a, b, bs, c, ldc, load) },)*
+                    _ => return false,
+                }
+            };
+        }
+        rows!(1 2 3 4 5);
+        true
+    }
+}
+
+/// Packs an `8*NV`-wide strip of column-major B with masked gathers, as
+/// [`pack_b_gather512`] with 8-lane vectors.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 8 * NV`, and `8 * NV * cs` fits an
+/// i32; AVX2 present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn pack_b_gather256<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut idx = [_mm256_setzero_si256(); NV];
+    let mut mask = [_mm256_setzero_ps(); NV];
+    for v in 0..NV {
+        idx[v] = _mm256_mullo_epi32(_mm256_add_epi32(lanes, _mm256_set1_epi32(8 * v as i32)), _mm256_set1_epi32(cs));
+        let valid = cols.saturating_sub(8 * v).min(8) as i32;
+        // All-ones (sign bit set) in lanes `l < valid`.
+        mask[v] = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(valid), lanes));
+    }
+    let zero = _mm256_setzero_ps();
+    // SAFETY: as in `pack_b_gather512`: masked-off lanes are not read (nor
+    // can they fault), masked-in lanes read in-bounds elements, offsets fit
+    // an i32, stores stay within `strip[..kc * 8NV]`.
+    unsafe {
+        let src = data.as_ptr().add(base);
+        let dst = strip.as_mut_ptr();
+        for p in 0..kc {
+            for v in 0..NV {
+                let x = _mm256_mask_i32gather_ps::<4>(zero, src.add(p), idx[v], mask[v]);
+                _mm256_storeu_ps(dst.add(p * 8 * NV + 8 * v), x);
+            }
+        }
+    }
+}
+
+/// The AVX2 register tile: `MR` rows x `NV` vectors of 8 outputs, from an A
+/// panel packed with `AS >= MR` values per term.
+///
+/// # Safety
+/// As [`Micro::tile`] with `NR = 8 * NV` and A valid for `kc * AS` f32;
+/// AVX2 and FMA present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) {
+    // SAFETY (whole body): offsets as in `tile512` with 8-lane vectors.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); NV]; MR];
+        if load {
+            for (r, row) in acc.iter_mut().enumerate() {
+                for (v, x) in row.iter_mut().enumerate() {
+                    *x = _mm256_loadu_ps(c.add(r * ldc + 8 * v));
+                }
+            }
+        }
+        let (mut ap, mut bp) = (a, b);
+        for _ in 0..kc {
+            let mut bv = [_mm256_setzero_ps(); NV];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm256_loadu_ps(bp.add(8 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let av = _mm256_set1_ps(*ap.add(r));
+                for (x, &bb) in row.iter_mut().zip(bv.iter()) {
+                    // acc + a * b, rounded once: libm::fmaf(a, b, acc).
+                    *x = _mm256_fmadd_ps(av, bb, *x);
+                }
+            }
+            // Stepping past the last term may point beyond the operand (B
+            // read in place): `wrapping_add` makes that pointer harmless,
+            // and it is never dereferenced.
+            ap = ap.wrapping_add(AS);
+            bp = bp.wrapping_add(bs);
+        }
+        for (r, row) in acc.iter().enumerate() {
+            for (v, x) in row.iter().enumerate() {
+                _mm256_storeu_ps(c.add(r * ldc + 8 * v), *x);
+            }
+        }
+    }
+}
