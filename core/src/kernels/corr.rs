@@ -519,7 +519,7 @@ mod tests {
         let mut level: Vec<f64> = (0..a * b)
             .map(|ij| {
                 let (i, j) = (ij / b, ij % b);
-                (0..s.d).map(|d| f1[d * a + i] * f2[d * b + j]).sum::<f64>() / (s.d as f64).sqrt()
+                (0..s.d).map(|d| f1[d * a + i] * f2[d * b + j]).sum::<f64>() / libm::sqrt(s.d as f64)
             })
             .collect();
         let (mut h, mut w) = (s.h2, s.w2);
@@ -586,7 +586,7 @@ mod tests {
         let f2 = random(5 * 10, 52, -1.0, 1.0);
         let mut vol = vec![0.0; 120];
         corr_volume_forward(&s, &f1, &f2, &mut vol, &mut vec![0.0; PACK_LEN]).unwrap();
-        let want: Vec<f64> = (0..120).map(|ij| (0..5).map(|d| f1[d * 12 + ij / 10] as f64 * f2[d * 10 + ij % 10] as f64).sum::<f64>() / 5f64.sqrt()).collect();
+        let want: Vec<f64> = (0..120).map(|ij| (0..5).map(|d| f1[d * 12 + ij / 10] as f64 * f2[d * 10 + ij % 10] as f64).sum::<f64>() / libm::sqrt(5.0)).collect();
         assert_close("vol", &vol, &want, 1e-6, 1e-5);
     }
 

@@ -122,7 +122,7 @@ mod tests {
         for p in x.chunks(len) {
             let mean = p.iter().sum::<f64>() / len as f64;
             let var = p.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / len as f64;
-            y.extend(p.iter().map(|v| (v - mean) / (var + eps).sqrt()));
+            y.extend(p.iter().map(|v| (v - mean) / libm::sqrt(var + eps)));
         }
         y
     }

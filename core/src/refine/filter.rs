@@ -838,7 +838,7 @@ mod tests {
         // fixed angle per pixel make this ~6% larger here; more than 10% off
         // would mean a wrong angle or a wrong range/z-depth conversion.
         let expected_sd = 1.0 / (f as f64 * baseline as f64);
-        let sd = (m.tau2() as f64).sqrt();
+        let sd = libm::sqrt(m.tau2() as f64);
         assert!((sd / expected_sd - 1.0).abs() < 0.1, "sd {sd} vs {expected_sd}");
         assert_eq!(m.inv_depth(), 0.25);
     }

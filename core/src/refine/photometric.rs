@@ -627,7 +627,7 @@ mod tests {
                     GammaLayout::PerChannel => gamma[ch * hw + k],
                 };
                 res[ch * hw + k] = (s - pr.ik[ch * hw + k]) / g;
-                log_gamma[ch * hw + k] = g.ln();
+                log_gamma[ch * hw + k] = libm::log(g);
             }
         }
         (res, log_gamma)

@@ -1,5 +1,7 @@
 //! Unit tests of the tape machinery (the ops themselves are checked against
 //! PyTorch in tests/tests/ops_reference.rs).
+//!
+//! Compiled only under #[cfg(test)] (declared `#[cfg(test)] mod tests;` in mod.rs).
 
 use super::*;
 

@@ -1,4 +1,6 @@
 //! Every fast path against the reference loop, bit for bit, and the refusals.
+//!
+//! Compiled only under #[cfg(test)] (declared `#[cfg(test)] mod tests;` in mod.rs).
 
 extern crate std;
 use std::vec;
