@@ -1,1 +1,3 @@
 //! ovo-tools: shared code of the tool binaries.
+
+pub mod synth;

@@ -1,0 +1,305 @@
+//! Ray-primitive intersection (rectangles, oriented boxes) and a BVH over them.
+//!
+//! Primitives live in the frame of the object they belong to; the scene moves
+//! rays into that frame, so a moving object's texture moves with it.
+
+use super::math::{v3, M3, V3};
+use super::texture::{Material, Surf};
+
+#[derive(Clone, Copy, Debug)]
+pub struct Ray {
+    pub o: V3,
+    pub d: V3,
+}
+
+/// A planar rectangle `corner + a*s + b*t`, `s in [0, la]`, `t in [0, lb]`,
+/// two-sided. `b` points "up" for vertical faces so that `t` is a height.
+#[derive(Clone, Debug)]
+pub struct Rect {
+    pub corner: V3,
+    pub a: V3,
+    pub b: V3,
+    pub la: f64,
+    pub lb: f64,
+    pub vertical: bool,
+    pub mat: u32,
+    /// Unit normal `a x b`.
+    pub n: V3,
+}
+
+/// An oriented box: `local = axes * (p - center)`, `|local_k| <= half_k`.
+/// Local axis 1 is vertical and points down (the worlds are y-down).
+#[derive(Clone, Debug)]
+pub struct Cuboid {
+    pub center: V3,
+    pub axes: M3,
+    pub half: V3,
+    pub mat_side: u32,
+    pub mat_top: u32,
+}
+
+#[derive(Clone, Debug)]
+pub enum Prim {
+    Rect(Rect),
+    Cuboid(Cuboid),
+}
+
+/// The nearest hit of a ray: distance along the (unnormalised) direction,
+/// normal and surface coordinates, all in the primitive's frame.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    pub t: f64,
+    pub normal: V3,
+    pub surf: Surf,
+    pub mat: u32,
+}
+
+const EPS: f64 = 1e-9;
+
+impl Rect {
+    pub fn new(corner: V3, a: V3, b: V3, vertical: bool, mat: u32) -> Rect {
+        let (la, lb) = (a.norm(), b.norm());
+        let (a, b) = (a * (1.0 / la), b * (1.0 / lb));
+        Rect { corner, a, b, la, lb, vertical, mat, n: a.cross(b) }
+    }
+    fn intersect(&self, r: &Ray, t_max: f64, mats: &[Material]) -> Option<Hit> {
+        let n = self.n;
+        let den = n.dot(r.d);
+        if den.abs() < EPS {
+            return None;
+        }
+        let t = n.dot(self.corner - r.o) / den;
+        if t <= EPS || t >= t_max {
+            return None;
+        }
+        let p = r.o + r.d * t - self.corner;
+        let (s, q) = (p.dot(self.a), p.dot(self.b));
+        if s < 0.0 || s > self.la || q < 0.0 || q > self.lb {
+            return None;
+        }
+        let surf = Surf { u: s, v: q, vertical: self.vertical, size_u: self.la, size_v: self.lb };
+        let m = mats.get(self.mat as usize)?;
+        if m.has_alpha() && !m.opaque(&surf) {
+            return None;
+        }
+        Some(Hit { t, normal: n, surf, mat: self.mat })
+    }
+    fn bounds(&self) -> (V3, V3) {
+        let c = [self.corner, self.corner + self.a * self.la, self.corner + self.b * self.lb];
+        let d = self.corner + self.a * self.la + self.b * self.lb;
+        let lo = c.iter().fold(d, |m, p| m.min(*p));
+        let hi = c.iter().fold(d, |m, p| m.max(*p));
+        (lo, hi)
+    }
+}
+
+impl Cuboid {
+    /// A box standing on `base` (its bottom centre; y-down world), rotated by
+    /// `yaw` about the vertical axis, with full sizes `size` (x, height, z).
+    pub fn standing(base: V3, yaw: f64, size: V3, mat_side: u32, mat_top: u32) -> Cuboid {
+        let half = size * 0.5;
+        Cuboid { center: base - v3(0.0, half.y, 0.0), axes: M3::rot_y(yaw).transpose(), half, mat_side, mat_top }
+    }
+    fn intersect(&self, r: &Ray, t_max: f64) -> Option<Hit> {
+        let o = self.axes.mul_v(r.o - self.center);
+        let d = self.axes.mul_v(r.d);
+        let (mut t0, mut t1) = (EPS, t_max);
+        let mut axis = 3;
+        let mut sign = 0.0;
+        for k in 0..3 {
+            let (ok, dk, hk) = (o.get(k), d.get(k), self.half.get(k));
+            if dk.abs() < EPS {
+                if ok.abs() > hk {
+                    return None;
+                }
+                continue;
+            }
+            let inv = 1.0 / dk;
+            let (mut a, mut b) = ((-hk - ok) * inv, (hk - ok) * inv);
+            let mut s = -1.0;
+            if a > b {
+                core::mem::swap(&mut a, &mut b);
+                s = 1.0;
+            }
+            if a > t0 {
+                t0 = a;
+                axis = k;
+                sign = s;
+            }
+            t1 = t1.min(b);
+            if t0 > t1 {
+                return None;
+            }
+        }
+        if axis == 3 {
+            // The ray starts inside the box: no visible outer face.
+            return None;
+        }
+        let p = o + d * t0;
+        let h = self.half;
+        let n_local = match axis {
+            0 => v3(sign, 0.0, 0.0),
+            1 => v3(0.0, sign, 0.0),
+            _ => v3(0.0, 0.0, sign),
+        };
+        let (surf, mat) = match axis {
+            0 => (Surf { u: p.z + h.z, v: h.y - p.y, vertical: true, size_u: 2.0 * h.z, size_v: 2.0 * h.y }, self.mat_side),
+            2 => (Surf { u: p.x + h.x, v: h.y - p.y, vertical: true, size_u: 2.0 * h.x, size_v: 2.0 * h.y }, self.mat_side),
+            _ => (Surf { u: p.x + h.x, v: p.z + h.z, vertical: false, size_u: 2.0 * h.x, size_v: 2.0 * h.z }, self.mat_top),
+        };
+        Some(Hit { t: t0, normal: self.axes.transpose().mul_v(n_local), surf, mat })
+    }
+    fn bounds(&self) -> (V3, V3) {
+        let rt = self.axes.transpose();
+        let mut lo = v3(f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        let mut hi = -lo;
+        for i in 0..8 {
+            let c = v3(
+                if i & 1 == 0 { -self.half.x } else { self.half.x },
+                if i & 2 == 0 { -self.half.y } else { self.half.y },
+                if i & 4 == 0 { -self.half.z } else { self.half.z },
+            );
+            let p = rt.mul_v(c) + self.center;
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        (lo, hi)
+    }
+}
+
+impl Prim {
+    pub fn intersect(&self, r: &Ray, t_max: f64, mats: &[Material]) -> Option<Hit> {
+        match self {
+            Prim::Rect(q) => q.intersect(r, t_max, mats),
+            Prim::Cuboid(b) => b.intersect(r, t_max),
+        }
+    }
+    pub fn bounds(&self) -> (V3, V3) {
+        match self {
+            Prim::Rect(q) => q.bounds(),
+            Prim::Cuboid(b) => b.bounds(),
+        }
+    }
+}
+
+struct Node {
+    lo: V3,
+    hi: V3,
+    /// Leaf: first primitive index and count; inner: left child (right = left + 1).
+    first: u32,
+    count: u32,
+    /// Split axis of an inner node (the left child has the lower centroids).
+    axis: u8,
+}
+
+/// Bounding-volume hierarchy (median split on the longest centroid axis).
+pub struct Bvh {
+    prims: Vec<Prim>,
+    nodes: Vec<Node>,
+}
+
+fn slab(lo: V3, hi: V3, o: V3, inv: V3, t_max: f64) -> bool {
+    let (ax, bx) = ((lo.x - o.x) * inv.x, (hi.x - o.x) * inv.x);
+    let (ay, by) = ((lo.y - o.y) * inv.y, (hi.y - o.y) * inv.y);
+    let (az, bz) = ((lo.z - o.z) * inv.z, (hi.z - o.z) * inv.z);
+    let t0 = ax.min(bx).max(ay.min(by)).max(az.min(bz)).max(0.0);
+    let t1 = ax.max(bx).min(ay.max(by)).min(az.max(bz)).min(t_max);
+    t0 <= t1
+}
+
+impl Bvh {
+    pub fn new(prims: Vec<Prim>) -> Bvh {
+        let boxes: Vec<(V3, V3)> = prims.iter().map(|p| p.bounds()).collect();
+        let mut order: Vec<usize> = (0..prims.len()).collect();
+        let mut nodes = vec![Node { lo: V3::default(), hi: V3::default(), first: 0, count: 0, axis: 0 }];
+        if !prims.is_empty() {
+            build(&boxes, &mut order, 0, 0, &mut nodes);
+        }
+        let mut slots: Vec<Option<Prim>> = prims.into_iter().map(Some).collect();
+        let prims = order.iter().filter_map(|&i| slots[i].take()).collect();
+        Bvh { prims, nodes }
+    }
+
+    /// Nearest hit closer than `t_max`, with the index of the primitive.
+    pub fn intersect(&self, r: &Ray, t_max: f64, mats: &[Material]) -> Option<Hit> {
+        if self.prims.is_empty() {
+            return None;
+        }
+        let inv = v3(1.0 / r.d.x, 1.0 / r.d.y, 1.0 / r.d.z);
+        let mut best: Option<Hit> = None;
+        let mut t_best = t_max;
+        let mut stack = [0u32; 64];
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.nodes[stack[sp] as usize];
+            if !slab(node.lo, node.hi, r.o, inv, t_best) {
+                continue;
+            }
+            if node.count > 0 {
+                let (f, c) = (node.first as usize, node.count as usize);
+                for p in &self.prims[f..f + c] {
+                    if let Some(h) = p.intersect(r, t_best, mats) {
+                        t_best = h.t;
+                        best = Some(h);
+                    }
+                }
+            } else if sp + 2 <= stack.len() {
+                // Visit the child nearer along the ray first (pushed last).
+                let (near, far) = if r.d.get(node.axis as usize) >= 0.0 {
+                    (node.first, node.first + 1)
+                } else {
+                    (node.first + 1, node.first)
+                };
+                stack[sp] = far;
+                stack[sp + 1] = near;
+                sp += 2;
+            }
+        }
+        best
+    }
+}
+
+fn build(boxes: &[(V3, V3)], order: &mut [usize], offset: usize, node: usize, nodes: &mut Vec<Node>) {
+    let mut lo = v3(f64::INFINITY, f64::INFINITY, f64::INFINITY);
+    let mut hi = -lo;
+    let (mut clo, mut chi) = (lo, hi);
+    for &i in order.iter() {
+        lo = lo.min(boxes[i].0);
+        hi = hi.max(boxes[i].1);
+        let c = (boxes[i].0 + boxes[i].1) * 0.5;
+        clo = clo.min(c);
+        chi = chi.max(c);
+    }
+    nodes[node].lo = lo;
+    nodes[node].hi = hi;
+    let ext = chi - clo;
+    if order.len() <= 2 || ext.norm() < 1e-9 {
+        nodes[node].first = offset as u32;
+        nodes[node].count = order.len() as u32;
+        return;
+    }
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    let key = |i: &usize| (boxes[*i].0.get(axis) + boxes[*i].1.get(axis), *i);
+    order.sort_by(|a, b| {
+        let (ka, ia) = key(a);
+        let (kb, ib) = key(b);
+        ka.total_cmp(&kb).then(ia.cmp(&ib))
+    });
+    let mid = order.len() / 2;
+    let left = nodes.len();
+    nodes.push(Node { lo, hi, first: 0, count: 0, axis: 0 });
+    nodes.push(Node { lo, hi, first: 0, count: 0, axis: 0 });
+    nodes[node].first = left as u32;
+    nodes[node].count = 0;
+    nodes[node].axis = axis as u8;
+    let (a, b) = order.split_at_mut(mid);
+    build(boxes, a, offset, left, nodes);
+    build(boxes, b, offset + mid, left + 1, nodes);
+}
