@@ -77,7 +77,8 @@ fn sofa(prims: &mut Vec<Prim>, at: V3, yaw: f64, fabric: u32) {
     }
 }
 
-fn room(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> Vec<Prim> {
+/// The room: (shell of floor, ceiling and walls; furniture and wall decor).
+fn room(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> (Vec<Prim>, Vec<Prim>) {
     let wall_colours: [Rgb; 5] = [[0.78, 0.76, 0.7], [0.7, 0.74, 0.72], [0.8, 0.72, 0.62], [0.62, 0.68, 0.74], [0.75, 0.7, 0.72]];
     let wall = push_mat(mats, Material::Paint { base: wall_colours[rng.below(5) as usize], seed: rng.u64() });
     let accent = push_mat(mats, Material::Paint { base: wall_colours[rng.below(5) as usize], seed: rng.u64() });
@@ -105,6 +106,7 @@ fn room(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> Vec<Prim> {
         prims.push(on_wall(k, 0.0, 0.0, len, h, 0.0, m));
         prims.push(on_wall(k, 0.0, 0.0, len, 0.1, 0.01, skirting));
     }
+    let shell = core::mem::take(&mut prims);
     // Door, pictures, a tiled strip and a window-like bright panel.
     prims.push(on_wall(1, rng.range(0.5, 4.0), 0.0, 0.9, 2.05, 0.015, pale));
     for k in 0..4 {
@@ -135,7 +137,7 @@ fn room(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> Vec<Prim> {
         false,
         rug,
     )));
-    prims
+    (shell, prims)
 }
 
 /// Rate at which translation advances: 0 during pure-rotation stretches.
@@ -151,7 +153,7 @@ fn translation_rate(i: f64, stretches: &[(f64, f64)]) -> f64 {
 pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool) -> Scene {
     let mut rng = LayoutRng::new(seed, 11);
     let mut mats = Vec::new();
-    let prims = room(&mut mats, &mut rng);
+    let (shell, prims) = room(&mut mats, &mut rng);
     // Hand-held motion: sums of slow sinusoids with seeded phases.
     let mut m = LayoutRng::new(seed, 12);
     let ph: Vec<f64> = (0..12).map(|_| m.range(0.0, 6.283)).collect();
@@ -224,6 +226,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
     Scene {
         materials: mats,
         statics: Bvh::new(prims),
+        shell,
         ground: None,
         movers,
         light: Lighting::Lamps { lamps, ambient: [0.22, 0.2, 0.18] },

@@ -115,7 +115,10 @@ impl KittiWriter {
         let inv0 = camera.first().copied().unwrap_or(Pose::IDENTITY).inverse();
         let poses: String = camera
             .iter()
-            .map(|c| inv0.compose(c).to_3x4().iter().map(|v| sci(*v, 9)).collect::<Vec<_>>().join(" ") + "\n")
+            .enumerate()
+            // Frame 0 is written as the exact identity (no rounding residue).
+            .map(|(i, c)| if i == 0 { Pose::IDENTITY } else { inv0.compose(c) })
+            .map(|c| c.to_3x4().iter().map(|v| sci(*v, 9)).collect::<Vec<_>>().join(" ") + "\n")
             .collect();
         write_text(&out.join("poses.txt"), &poses)
     }

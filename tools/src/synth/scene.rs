@@ -4,7 +4,7 @@
 //! Worlds are y-down (like a camera frame), so a camera with identity
 //! rotation looks along +z with +x to the right.
 
-use super::geometry::{Bvh, Ray};
+use super::geometry::{Bvh, Prim, Ray};
 use super::math::{Pose, V3};
 use super::texture::{Material, Rgb, Surf};
 
@@ -45,6 +45,9 @@ pub enum Lighting {
 pub struct Scene {
     pub materials: Vec<Material>,
     pub statics: Bvh,
+    /// Large static primitives (room walls) tested before the BVH, whose
+    /// boxes would otherwise overlap every node.
+    pub shell: Vec<Prim>,
     /// Infinite ground plane at world `y` with a material.
     pub ground: Option<(f64, u32)>,
     pub movers: Vec<Mover>,
@@ -101,6 +104,12 @@ impl Scene {
                     t_best = t;
                     best = Some(SceneHit { t, normal: super::math::v3(0.0, -1.0, 0.0), surf, mat, object: 0, p_object: p });
                 }
+            }
+        }
+        for p in &self.shell {
+            if let Some(h) = p.intersect(r, t_best, &self.materials) {
+                t_best = h.t;
+                best = Some(SceneHit { t: h.t, normal: h.normal, surf: h.surf, mat: h.mat, object: 0, p_object: r.o + r.d * h.t });
             }
         }
         if let Some(h) = self.statics.intersect(r, t_best, &self.materials) {

@@ -245,6 +245,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
     Scene {
         materials: mats,
         statics: Bvh::new(prims),
+        shell: Vec::new(),
         ground: Some((0.0, 0)),
         movers,
         light: Lighting::Sun { to_sun, sun: [0.78, 0.75, 0.68], ambient: [0.36, 0.39, 0.45] },

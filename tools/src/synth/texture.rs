@@ -103,7 +103,7 @@ impl Material {
                 scale(*base, 0.97 + 0.06 * n)
             }
             Material::Fabric { base, seed } => {
-                let weave = 0.5 + 0.25 * (libm::sin(s.u * 90.0) + libm::sin(s.v * 90.0));
+                let weave = 0.5 + 0.25 * (libm::sin(s.u * 50.0) + libm::sin(s.v * 50.0));
                 let n = fbm2(s.u * 4.0, s.v * 4.0, *seed, 3);
                 scale(*base, 0.75 + 0.15 * weave + 0.25 * n)
             }
@@ -229,7 +229,7 @@ fn tree_color(seed: u64, s: &Surf) -> Rgb {
 fn wood(base: Rgb, plank: f64, seed: u64, s: &Surf) -> Rgb {
     let (p, fv) = cell(s.v, plank);
     let off = unit(hash3(p, 0, 4, seed)) * 10.0;
-    let grain = fbm2((s.u + off) * 1.5, s.v * 18.0, seed, 3);
+    let grain = fbm2((s.u + off) * 1.5, s.v * 7.0, seed, 2);
     let rings = 0.5 + 0.5 * libm::sin((s.u + off) * 3.0 + grain * 9.0);
     let tint = 0.8 + 0.35 * unit(hash3(p, 1, 4, seed));
     let seam = band(fv, 0.015, 0.02);
