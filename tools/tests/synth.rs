@@ -388,3 +388,43 @@ fn indoor_exposure_changes_over_time() {
     let steps = scene.exposure.windows(2).map(|w| (w[1] / w[0] - 1.0).abs()).fold(0.0, f64::max);
     assert!(steps < 0.03, "exposure must drift smoothly, max step {steps:.3}");
 }
+
+/// Decoded content of every file of a sequence folder: PNGs as pixel values
+/// (so the check does not depend on the PNG compressor), text as bytes.
+fn decoded(dir: &Path) -> Vec<(PathBuf, Vec<u16>)> {
+    all_files(dir)
+        .into_iter()
+        .filter(|(p, _)| !p.ends_with("README.md"))
+        .map(|(p, bytes)| {
+            if p.extension().is_some_and(|e| e == "png") {
+                let img = read_png(&dir.join(&p));
+                let mut v = vec![img.w as u16, img.h as u16, img.ch as u16];
+                v.extend(img.data);
+                (p, v)
+            } else {
+                (p, bytes.into_iter().map(u16::from).collect())
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn bundled_sequences_match_the_renderer() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fixtures/sequences");
+    let cases = [
+        ("street-kitti", Domain::Street, 1, Format::Kitti, (64, 208)),
+        ("indoor-tum", Domain::Indoor, 7, Format::Tum, (96, 128)),
+    ];
+    for (name, domain, seed, format, (height, width)) in cases {
+        let out = tmp(name);
+        let c = Config { domain, frames: 20, seed, height, width, moving_objects: false, supersampling: 3 };
+        generate(&c, format, &out).unwrap();
+        let (fresh, bundled) = (decoded(&out), decoded(&root.join(name)));
+        assert_eq!(fresh.len(), bundled.len(), "{name}: file count");
+        for ((pa, a), (pb, b)) in fresh.iter().zip(&bundled) {
+            assert_eq!(pa, pb);
+            assert!(a == b, "{name}/{}: differs from a fresh render (see fixtures/sequences/README.md)", pa.display());
+        }
+        let _ = fs::remove_dir_all(out);
+    }
+}

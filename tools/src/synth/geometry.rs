@@ -274,25 +274,77 @@ fn build(boxes: &[(V3, V3)], order: &mut [usize], offset: usize, node: usize, no
     nodes[node].lo = lo;
     nodes[node].hi = hi;
     let ext = chi - clo;
-    if order.len() <= 2 || ext.norm() < 1e-9 {
+    if order.len() <= 1 || ext.norm() < 1e-9 {
         nodes[node].first = offset as u32;
         nodes[node].count = order.len() as u32;
         return;
     }
-    let axis = if ext.x >= ext.y && ext.x >= ext.z {
-        0
-    } else if ext.y >= ext.z {
-        1
-    } else {
-        2
+    // Binned surface-area heuristic: the split with the least expected cost.
+    const BINS: usize = 16;
+    let area = |lo: V3, hi: V3| {
+        let e = hi - lo;
+        e.x * e.y + e.y * e.z + e.z * e.x
     };
-    let key = |i: &usize| (boxes[*i].0.get(axis) + boxes[*i].1.get(axis), *i);
-    order.sort_by(|a, b| {
-        let (ka, ia) = key(a);
-        let (kb, ib) = key(b);
-        ka.total_cmp(&kb).then(ia.cmp(&ib))
-    });
-    let mid = order.len() / 2;
+    let bin_of = |i: usize, axis: usize| {
+        let c = 0.5 * (boxes[i].0.get(axis) + boxes[i].1.get(axis));
+        let span = ext.get(axis);
+        if span <= 0.0 {
+            0
+        } else {
+            (((c - clo.get(axis)) / span * BINS as f64) as usize).min(BINS - 1)
+        }
+    };
+    let mut best: Option<(f64, usize, usize)> = None;
+    for axis in 0..3 {
+        if ext.get(axis) <= 0.0 {
+            continue;
+        }
+        let inf = v3(f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        let mut bins = [(0usize, inf, -inf); BINS];
+        for &i in order.iter() {
+            let b = &mut bins[bin_of(i, axis)];
+            b.0 += 1;
+            b.1 = b.1.min(boxes[i].0);
+            b.2 = b.2.max(boxes[i].1);
+        }
+        for split in 1..BINS {
+            let (mut nl, mut ll, mut hl) = (0, inf, -inf);
+            let (mut nr, mut lr, mut hr) = (0, inf, -inf);
+            for (k, b) in bins.iter().enumerate() {
+                if b.0 == 0 {
+                    continue;
+                }
+                if k < split {
+                    nl += b.0;
+                    ll = ll.min(b.1);
+                    hl = hl.max(b.2);
+                } else {
+                    nr += b.0;
+                    lr = lr.min(b.1);
+                    hr = hr.max(b.2);
+                }
+            }
+            if nl == 0 || nr == 0 {
+                continue;
+            }
+            let cost = nl as f64 * area(ll, hl) + nr as f64 * area(lr, hr);
+            if best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, axis, split));
+            }
+        }
+    }
+    let (axis, mid) = match best {
+        Some((cost, axis, split)) if cost < order.len() as f64 * area(lo, hi) || order.len() > 8 => {
+            // Stable partition by bin, ties kept in index order.
+            order.sort_by(|&a, &b| (bin_of(a, axis) >= split).cmp(&(bin_of(b, axis) >= split)).then(a.cmp(&b)));
+            (axis, order.iter().filter(|&&i| bin_of(i, axis) < split).count())
+        }
+        _ => {
+            nodes[node].first = offset as u32;
+            nodes[node].count = order.len() as u32;
+            return;
+        }
+    };
     let left = nodes.len();
     nodes.push(Node { lo, hi, first: 0, count: 0, axis: 0 });
     nodes.push(Node { lo, hi, first: 0, count: 0, axis: 0 });

@@ -127,9 +127,29 @@ fn room(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> (Vec<Prim>, Vec<Prim>)
     }
     let shelf_x = rng.range(-2.0, 0.0);
     bookshelf(mats, rng, &mut prims, shelf_x, furniture);
-    sofa(&mut prims, v3(rng.range(-1.5, 1.5), 0.0, -HALF_Z + 0.5), 0.0, fabric);
-    prims.push(boxed(v3(HALF_X - 0.35, 0.0, rng.range(-2.5, 0.5)), 0.0, v3(0.6, 0.8, 1.2), pale));
-    prims.push(boxed(v3(HALF_X - 0.4, -0.8, 0.3), 0.0, v3(0.1, 0.4, 0.6), dark));
+    sofa(&mut prims, v3(rng.range(-1.5, 0.4), 0.0, -HALF_Z + 0.5), 0.0, fabric);
+    let cab_z = rng.range(-2.0, 0.5);
+    prims.push(boxed(v3(HALF_X - 0.35, 0.0, cab_z), 0.0, v3(0.6, 0.8, 1.2), pale));
+    prims.push(boxed(v3(HALF_X - 0.4, -0.8, cab_z), 0.0, v3(0.1, 0.4, 0.6), dark));
+    // A desk with a screen, a lamp shade and papers against the opposite wall.
+    let desk_z = rng.range(-2.0, 1.5);
+    let desk = v3(-HALF_X + 0.4, 0.0, desk_z);
+    table(&mut prims, desk, 0.0, v3(0.7, 0.74, 1.4), furniture);
+    prims.push(boxed(desk + v3(-0.15, -0.74, 0.1), 0.0, v3(0.05, 0.35, 0.55), dark));
+    prims.push(boxed(desk + v3(0.05, -0.74, -0.45), 0.0, v3(0.22, 0.04, 0.3), skirting));
+    prims.push(boxed(desk + v3(-0.1, -0.74, 0.55), 0.0, v3(0.08, 0.4, 0.08), dark));
+    prims.push(boxed(desk + v3(-0.1, -1.14, 0.55), 0.0, v3(0.26, 0.18, 0.26), seat));
+    chair(&mut prims, desk + v3(0.7, 0.0, rng.range(-0.3, 0.3)), -core::f64::consts::FRAC_PI_2, pale, seat);
+    // A wardrobe and a stack of cardboard boxes in the corners.
+    prims.push(boxed(v3(HALF_X - 0.75, 0.0, -HALF_Z + 0.32), 0.0, v3(1.3, 2.1, 0.6), pale));
+    let cardboard = push_mat(mats, Material::Paint { base: [0.55, 0.4, 0.25], seed: rng.u64() });
+    let (bx, bz) = (HALF_X - 0.5, HALF_Z - 0.5);
+    let mut y = 0.0;
+    for k in 0..3 {
+        let sz = 0.55 - 0.1 * k as f64;
+        prims.push(boxed(v3(bx + rng.range(-0.05, 0.05), -y, bz), rng.range(-0.3, 0.3), v3(sz, sz * 0.8, sz), cardboard));
+        y += sz * 0.8;
+    }
     prims.push(Prim::Rect(Rect::new(
         v3(rng.range(-1.5, 0.0), -0.004, rng.range(-2.5, -1.5)),
         v3(2.2, 0.0, 0.0),

@@ -209,6 +209,13 @@ fn tree_alpha(seed: u64, s: &Surf) -> bool {
     let rv = 0.36 * h;
     let cv = s.v - 0.62 * h;
     let r = ((cu / ru).powi(2) + (cv / rv).powi(2)).sqrt();
+    // The noisy boundary lies in [0.78, 1.08]: decide outside it without noise.
+    if r < 0.78 {
+        return true;
+    }
+    if r > 1.08 {
+        return false;
+    }
     r < 0.78 + 0.3 * fbm2(s.u * 1.2, s.v * 1.2, seed, 3)
 }
 
