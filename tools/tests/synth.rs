@@ -428,3 +428,56 @@ fn bundled_sequences_match_the_renderer() {
         let _ = fs::remove_dir_all(out);
     }
 }
+
+fn rotation_angle_deg(a: &ovo_tools::synth::math::Pose, b: &ovo_tools::synth::math::Pose) -> f64 {
+    let r = a.r.transpose().mul_m(&b.r);
+    let tr = r.0[0][0] + r.0[1][1] + r.0[2][2];
+    ((tr - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn street_camera_drives_forward_and_turns() {
+    let scene = ovo_tools::synth::build_scene(&config(Domain::Street, 150, 4, false)).unwrap();
+    let cam = &scene.camera;
+    for w in cam.windows(2) {
+        let step = (w[1].t - w[0].t).norm();
+        assert!((0.4..1.2).contains(&step), "car-like speed: {step:.3} m per frame");
+        let forward = w[0].rotate(ovo_tools::synth::math::v3(0.0, 0.0, 1.0));
+        assert!((w[1].t - w[0].t).dot(forward) > 0.9 * step, "moves along its viewing direction");
+    }
+    // Turns at intersections: at least one quarter turn in 150 frames.
+    let heading = |p: &ovo_tools::synth::math::Pose| {
+        let f = p.rotate(ovo_tools::synth::math::v3(0.0, 0.0, 1.0));
+        f.x.atan2(f.z)
+    };
+    let turned: f64 = cam
+        .windows(2)
+        .map(|w| {
+            let d = heading(&w[1]) - heading(&w[0]);
+            (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+        })
+        .map(|d| d.abs().to_degrees())
+        .sum();
+    let max_rate = cam.windows(2).map(|w| rotation_angle_deg(&w[0], &w[1])).fold(0.0, f64::max);
+    eprintln!("heading change {turned:.1} deg, max rate {max_rate:.2} deg per frame");
+    assert!(turned > 80.0, "heading change over 150 frames: {turned:.1} deg");
+    assert!(max_rate < 6.0, "turn rate {max_rate:.2} deg per frame");
+}
+
+#[test]
+fn indoor_camera_is_hand_held_with_pure_rotation_stretches() {
+    let scene = ovo_tools::synth::build_scene(&config(Domain::Indoor, 200, 4, false)).unwrap();
+    let cam = &scene.camera;
+    let steps: Vec<(f64, f64)> = cam.windows(2).map(|w| ((w[1].t - w[0].t).norm(), rotation_angle_deg(&w[0], &w[1]))).collect();
+    assert!(steps.iter().all(|s| s.0 < 0.03), "small hand-held translations");
+    // At least 10 consecutive frames that rotate but hardly translate.
+    let mut run = 0;
+    let mut longest = 0;
+    for &(t, r) in &steps {
+        run = if t < 2e-4 && r > 0.05 { run + 1 } else { 0 };
+        longest = longest.max(run);
+    }
+    assert!(longest >= 10, "longest pure-rotation stretch: {longest} frames");
+    let moving = steps.iter().filter(|s| s.0 > 2e-3).count();
+    assert!(moving > 50, "translating frames: {moving}");
+}
