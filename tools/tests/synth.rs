@@ -347,8 +347,8 @@ fn colour_stats(img: &Img) -> ([f64; 3], f64) {
     let mut grad = 0.0;
     for y in 0..img.h {
         for x in 0..img.w {
-            for c in 0..3 {
-                mean[c] += img.data[(y * img.w + x) * 3 + c] as f64 / n;
+            for (c, m) in mean.iter_mut().enumerate() {
+                *m += img.data[(y * img.w + x) * 3 + c] as f64 / n;
             }
             if x + 1 < img.w {
                 grad += (grey(img, x + 1, y) - grey(img, x, y)).abs() / n;

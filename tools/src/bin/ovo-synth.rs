@@ -78,8 +78,14 @@ fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
     Ok((h, w))
 }
 
-fn main() -> anyhow::Result<()> {
-    let a = Args::parse();
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("ovo-synth: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
     let domain = match a.domain {
         DomainArg::Street => Domain::Street,
         DomainArg::Indoor => Domain::Indoor,

@@ -176,7 +176,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
     let (shell, prims) = room(&mut mats, &mut rng);
     // Hand-held motion: sums of slow sinusoids with seeded phases.
     let mut m = LayoutRng::new(seed, 12);
-    let ph: Vec<f64> = (0..12).map(|_| m.range(0.0, 6.283)).collect();
+    let ph: Vec<f64> = (0..12).map(|_| m.range(0.0, core::f64::consts::TAU)).collect();
     let mut stretches = Vec::new();
     let mut a = m.range(10.0, 40.0);
     while a < frames as f64 {
@@ -184,7 +184,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         stretches.push((a, a + len));
         a += len + m.range(40.0, 80.0);
     }
-    let yaw0 = m.range(-3.14, 3.14);
+    let yaw0 = m.range(-core::f64::consts::PI, core::f64::consts::PI);
     let mut tau = 0.0;
     let mut camera = Vec::with_capacity(frames);
     for i in 0..frames {
@@ -202,11 +202,11 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         camera.push(Pose::new(r, pos));
         tau += translation_rate(t, &stretches);
     }
-    let e_ph = m.range(0.0, 6.283);
+    let e_ph = m.range(0.0, core::f64::consts::TAU);
     let exposure = (0..frames)
         .map(|i| {
             let t = i as f64;
-            libm::exp(0.2 * libm::sin(t * 6.283 / 97.0 + e_ph) + 0.05 * libm::sin(t * 6.283 / 37.0 + 2.0 * e_ph))
+            libm::exp(0.2 * libm::sin(t * core::f64::consts::TAU / 97.0 + e_ph) + 0.05 * libm::sin(t * core::f64::consts::TAU / 37.0 + 2.0 * e_ph))
         })
         .collect();
     let mut movers = Vec::new();
@@ -214,7 +214,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         let mut mr = LayoutRng::new(seed, 13);
         let toy = push_mat(&mut mats, Material::Rug { a: [0.8, 0.6, 0.1], b: [0.1, 0.3, 0.7], seed: mr.u64() });
         let cart = vec![boxed(V3::default(), 0.0, v3(0.5, 0.35, 0.6), toy)];
-        let (cx, cz, ph0) = (mr.range(-1.0, 1.0), mr.range(-1.5, 0.0), mr.range(0.0, 6.28));
+        let (cx, cz, ph0) = (mr.range(-1.0, 1.0), mr.range(-1.5, 0.0), mr.range(0.0, core::f64::consts::TAU));
         let poses = (0..frames)
             .map(|i| {
                 let a = ph0 + i as f64 * 0.02;
@@ -229,12 +229,12 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
             boxed(v3(0.0, -0.85, 0.0), 0.0, v3(0.48, 0.65, 0.28), shirt),
             boxed(v3(0.0, -1.5, 0.0), 0.0, v3(0.2, 0.24, 0.22), push_mat(&mut mats, Material::Paint { base: [0.8, 0.6, 0.5], seed: 3 })),
         ];
-        let ph1 = mr.range(0.0, 6.28);
+        let ph1 = mr.range(0.0, core::f64::consts::TAU);
         let poses = (0..frames)
             .map(|i| {
                 let x = 2.0 * libm::sin(i as f64 * 0.012 + ph1);
                 let dir = libm::cos(i as f64 * 0.012 + ph1);
-                Pose::new(M3::rot_y(if dir >= 0.0 { 1.5708 } else { -1.5708 }), v3(x, 0.0, 2.4))
+                Pose::new(M3::rot_y(if dir >= 0.0 { core::f64::consts::FRAC_PI_2 } else { -core::f64::consts::FRAC_PI_2 }), v3(x, 0.0, 2.4))
             })
             .collect();
         movers.push(Mover { bvh: Bvh::new(person), poses });
@@ -252,7 +252,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         light: Lighting::Lamps { lamps, ambient: [0.22, 0.2, 0.18] },
         sky: None,
         camera,
-        intrinsics: Intrinsics::scaled(517.3, 516.5, 318.6, 255.3, 480.0, 640.0, height, width),
+        intrinsics: Intrinsics { fx: 517.3, fy: 516.5, cx: 318.6, cy: 255.3, width: 640, height: 480 }.scaled_to(height, width),
         exposure,
         white_balance: [1.0, 0.86, 0.66],
         dt: 1.0 / 30.0,

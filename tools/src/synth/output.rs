@@ -45,7 +45,7 @@ pub fn encode_depth(depth: &[f32], per_metre: f64) -> Vec<u16> {
         .iter()
         .map(|&z| {
             let q = (z as f64 * per_metre).round();
-            if z > 0.0 && q >= 1.0 && q <= 65535.0 {
+            if z > 0.0 && (1.0..=65535.0).contains(&q) {
                 q as u16
             } else {
                 0

@@ -10,6 +10,8 @@ pub struct P2 {
     pub z: f64,
 }
 
+// Plain methods rather than operator traits keep the path code short.
+#[allow(clippy::should_implement_trait)]
 impl P2 {
     pub fn add(self, o: P2) -> P2 {
         P2 { x: self.x + o.x, z: self.z + o.z }

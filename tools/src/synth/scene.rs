@@ -20,11 +20,18 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
-    /// Intrinsics of a `ref_h x ref_w` camera rescaled to `h x w` (pixel
-    /// centres map to pixel centres).
-    pub fn scaled(fx: f64, fy: f64, cx: f64, cy: f64, ref_h: f64, ref_w: f64, h: usize, w: usize) -> Intrinsics {
-        let (sx, sy) = (w as f64 / ref_w, h as f64 / ref_h);
-        Intrinsics { fx: fx * sx, fy: fy * sy, cx: (cx + 0.5) * sx - 0.5, cy: (cy + 0.5) * sy - 0.5, width: w, height: h }
+    /// These intrinsics rescaled to an `h x w` image (pixel centres map to
+    /// pixel centres, each axis scaled on its own as when resizing images).
+    pub fn scaled_to(&self, h: usize, w: usize) -> Intrinsics {
+        let (sx, sy) = (w as f64 / self.width as f64, h as f64 / self.height as f64);
+        Intrinsics {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+            width: w,
+            height: h,
+        }
     }
 }
 

@@ -61,7 +61,7 @@ pub fn car(mats: &mut Vec<Material>, rng: &mut LayoutRng) -> Vec<Prim> {
 fn tree(mats: &mut Vec<Material>, rng: &mut LayoutRng, at: V3) -> Vec<Prim> {
     let m = push_mat(mats, Material::Tree { seed: rng.u64() });
     let (w, h) = (rng.range(3.5, 5.0), rng.range(6.0, 9.0));
-    let yaw = rng.range(0.0, 3.14);
+    let yaw = rng.range(0.0, core::f64::consts::PI);
     (0..2)
         .map(|k| {
             let a = M3::rot_y(yaw + k as f64 * core::f64::consts::FRAC_PI_2).mul_v(v3(w, 0.0, 0.0));
@@ -181,7 +181,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
     // Speed: about 1 m per frame on straights, slower through turns.
     let mut s_cam = Vec::with_capacity(frames);
     let mut s = 0.0;
-    let phase = rng.range(0.0, 6.28);
+    let phase = rng.range(0.0, core::f64::consts::TAU);
     for i in 0..frames {
         s_cam.push(s);
         let slow = 1.0 - smoothstep(path.distance_to_turn(s) / 12.0);
@@ -240,7 +240,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         }
     }
     let el = rng.range(0.6, 1.0);
-    let az = rng.range(0.0, 6.28);
+    let az = rng.range(0.0, core::f64::consts::TAU);
     let to_sun = v3(libm::cos(el) * libm::sin(az), -libm::sin(el), libm::cos(el) * libm::cos(az));
     Scene {
         materials: mats,
@@ -251,7 +251,7 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         light: Lighting::Sun { to_sun, sun: [0.78, 0.75, 0.68], ambient: [0.36, 0.39, 0.45] },
         sky: Some(([0.78, 0.82, 0.86], [0.32, 0.48, 0.78])),
         camera,
-        intrinsics: Intrinsics::scaled(718.856, 718.856, 607.1928, 185.2157, 370.0, 1226.0, height, width),
+        intrinsics: Intrinsics { fx: 718.856, fy: 718.856, cx: 607.1928, cy: 185.2157, width: 1226, height: 370 }.scaled_to(height, width),
         exposure: vec![1.0; frames],
         white_balance: [1.0, 1.0, 1.0],
         dt: 0.1,
