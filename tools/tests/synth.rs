@@ -481,3 +481,40 @@ fn indoor_camera_is_hand_held_with_pure_rotation_stretches() {
     let moving = steps.iter().filter(|s| s.0 > 2e-3).count();
     assert!(moving > 50, "translating frames: {moving}");
 }
+
+#[test]
+fn shorter_sequence_is_a_prefix_of_a_longer_one() {
+    for (domain, format) in [(Domain::Street, Format::Kitti), (Domain::Indoor, Format::Tum)] {
+        let (short, long) = (tmp(&format!("prefix-2-{}", domain.name())), tmp(&format!("prefix-3-{}", domain.name())));
+        generate(&config(domain, 2, 5, true), format, &short).unwrap();
+        generate(&config(domain, 3, 5, true), format, &long).unwrap();
+        let long_files = all_files(&long);
+        for (p, bytes) in all_files(&short) {
+            let other = &long_files.iter().find(|(q, _)| *q == p).unwrap_or_else(|| panic!("{} missing", p.display())).1;
+            if p.extension().is_some_and(|e| e == "txt") {
+                let text = String::from_utf8(bytes).unwrap();
+                let other = String::from_utf8(other.clone()).unwrap();
+                for l in text.lines().filter(|l| !l.starts_with('#')) {
+                    assert!(other.lines().any(|o| o == l), "{}: line {l:?} not in the longer sequence", p.display());
+                }
+            } else {
+                assert!(bytes == *other, "{}: differs between 2 and 3 frames", p.display());
+            }
+        }
+        for d in [short, long] {
+            let _ = fs::remove_dir_all(d);
+        }
+        // Trajectories, exposure and movers of 1 or 40 frames are prefixes
+        // of those of 200 frames (the layout of later turns and stretches
+        // must not change the start).
+        let full = ovo_tools::synth::build_scene(&config(domain, 200, 5, true)).unwrap();
+        for n in [1, 40] {
+            let part = ovo_tools::synth::build_scene(&config(domain, n, 5, true)).unwrap();
+            assert!(part.camera[..] == full.camera[..n], "{}: camera of {n} frames", domain.name());
+            assert!(part.exposure[..] == full.exposure[..n], "{}: exposure of {n} frames", domain.name());
+            for (a, b) in part.movers.iter().zip(&full.movers) {
+                assert!(a.poses[..] == b.poses[..n], "{}: mover poses of {n} frames", domain.name());
+            }
+        }
+    }
+}

@@ -177,14 +177,18 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
     // Hand-held motion: sums of slow sinusoids with seeded phases.
     let mut m = LayoutRng::new(seed, 12);
     let ph: Vec<f64> = (0..12).map(|_| m.range(0.0, core::f64::consts::TAU)).collect();
-    let mut stretches = Vec::new();
-    let mut a = m.range(10.0, 40.0);
-    while a < frames as f64 {
-        let len = m.range(18.0, 30.0);
-        stretches.push((a, a + len));
-        a += len + m.range(40.0, 80.0);
-    }
     let yaw0 = m.range(-core::f64::consts::PI, core::f64::consts::PI);
+    let e_ph = m.range(0.0, core::f64::consts::TAU);
+    // Pure-rotation stretches from their own stream, so that a shorter
+    // sequence is a prefix of a longer one with the same seed.
+    let mut sr = LayoutRng::new(seed, 14);
+    let mut stretches = Vec::new();
+    let mut a = sr.range(10.0, 40.0);
+    while a < frames as f64 {
+        let len = sr.range(18.0, 30.0);
+        stretches.push((a, a + len));
+        a += len + sr.range(40.0, 80.0);
+    }
     let mut tau = 0.0;
     let mut camera = Vec::with_capacity(frames);
     for i in 0..frames {
@@ -202,7 +206,6 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         camera.push(Pose::new(r, pos));
         tau += translation_rate(t, &stretches);
     }
-    let e_ph = m.range(0.0, core::f64::consts::TAU);
     let exposure = (0..frames)
         .map(|i| {
             let t = i as f64;
@@ -214,11 +217,18 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
         let mut mr = LayoutRng::new(seed, 13);
         let toy = push_mat(&mut mats, Material::Rug { a: [0.8, 0.6, 0.1], b: [0.1, 0.3, 0.7], seed: mr.u64() });
         let cart = vec![boxed(V3::default(), 0.0, v3(0.5, 0.35, 0.6), toy)];
-        let (cx, cz, ph0) = (mr.range(-1.0, 1.0), mr.range(-1.5, 0.0), mr.range(0.0, core::f64::consts::TAU));
+        // Both movers stay where the camera mostly looks: in front of its
+        // mean position along its mean heading, inside the room.
+        let forward = v3(libm::sin(yaw0), 0.0, libm::cos(yaw0));
+        let side = v3(libm::cos(yaw0), 0.0, -libm::sin(yaw0));
+        let inside = |p: V3| v3(p.x.clamp(-HALF_X + 0.8, HALF_X - 0.8), 0.0, p.z.clamp(-HALF_Z + 0.8, HALF_Z - 0.8));
+        let origin = v3(0.0, 0.0, -0.3);
+        let c_cart = inside(origin + forward * 1.7);
+        let ph0 = mr.range(0.0, core::f64::consts::TAU);
         let poses = (0..frames)
             .map(|i| {
-                let a = ph0 + i as f64 * 0.02;
-                let p = v3(cx + 1.2 * libm::cos(a), 0.0, cz + 0.8 * libm::sin(a));
+                let a = ph0 + i as f64 * 0.03;
+                let p = c_cart + v3(0.6 * libm::cos(a), 0.0, 0.6 * libm::sin(a));
                 Pose::new(M3::rot_y(-a), p)
             })
             .collect();
@@ -229,12 +239,16 @@ pub fn build(frames: usize, seed: u64, height: usize, width: usize, moving: bool
             boxed(v3(0.0, -0.85, 0.0), 0.0, v3(0.48, 0.65, 0.28), shirt),
             boxed(v3(0.0, -1.5, 0.0), 0.0, v3(0.2, 0.24, 0.22), push_mat(&mut mats, Material::Paint { base: [0.8, 0.6, 0.5], seed: 3 })),
         ];
+        let c_walk = origin + forward * 2.4;
         let ph1 = mr.range(0.0, core::f64::consts::TAU);
         let poses = (0..frames)
             .map(|i| {
-                let x = 2.0 * libm::sin(i as f64 * 0.012 + ph1);
-                let dir = libm::cos(i as f64 * 0.012 + ph1);
-                Pose::new(M3::rot_y(if dir >= 0.0 { core::f64::consts::FRAC_PI_2 } else { -core::f64::consts::FRAC_PI_2 }), v3(x, 0.0, 2.4))
+                let a = i as f64 * 0.015 + ph1;
+                let p = inside(c_walk + side * (1.4 * libm::sin(a)));
+                // Facing the walking direction: local +z (the chest) along
+                // `side`, turned around at each end of the walk.
+                let yaw = yaw0 + core::f64::consts::FRAC_PI_2 + if libm::cos(a) >= 0.0 { 0.0 } else { core::f64::consts::PI };
+                Pose::new(M3::rot_y(yaw), p)
             })
             .collect();
         movers.push(Mover { bvh: Bvh::new(person), poses });
