@@ -22,6 +22,7 @@ pub mod texture;
 use std::path::Path;
 
 use anyhow::{bail, Result};
+use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Domain {
@@ -95,12 +96,14 @@ pub fn generate(c: &Config, format: Format, out: &Path) -> Result<usize> {
             output::TumWriter::write_meta(out, &scene.intrinsics, &scene.camera, scene.dt, &label)?;
         }
     }
-    for i in 0..scene.frames() {
+    // Frames render and encode in parallel; each writes only its own files,
+    // so the bytes do not depend on the schedule.
+    (0..scene.frames()).into_par_iter().try_for_each(|i| {
         let f = render::render_frame(&scene, i, c.supersampling, c.seed);
         match format {
-            Format::Kitti => output::KittiWriter::write_frame(out, i, &f)?,
-            Format::Tum => output::TumWriter::write_frame(out, i, scene.dt, &f)?,
+            Format::Kitti => output::KittiWriter::write_frame(out, i, &f),
+            Format::Tum => output::TumWriter::write_frame(out, i, scene.dt, &f),
         }
-    }
+    })?;
     Ok(scene.frames())
 }

@@ -70,16 +70,25 @@ fn flow_at(scene: &Scene, frame: usize, px: f64, py: f64, hit: &super::scene::Sc
 
 fn pixel(scene: &Scene, frame: usize, x: usize, y: usize, ss: usize, seed: u64) -> PixelOut {
     let (px, py) = (x as f64, y as f64);
-    let centre = scene.trace(frame, &camera_ray(scene, frame, px, py));
+    let centre_ray = camera_ray(scene, frame, px, py);
+    let centre = scene.trace(frame, &centre_ray);
     let depth = centre.map(|h| h.t as f32).unwrap_or(0.0);
     let flow = match (&centre, frame + 1 < scene.frames()) {
         (Some(h), true) => flow_at(scene, frame, px, py, h),
         _ => NO_FLOW,
     };
-    // Stratified, seeded jitter: ss x ss cells over the pixel footprint.
+    // Stratified, seeded jitter: ss x ss cells over the pixel footprint; for
+    // odd ss the middle cell's sample is the pixel centre, traced above.
     let mut sum = [0.0f64; 3];
     for j in 0..ss {
         for i in 0..ss {
+            if ss % 2 == 1 && i == ss / 2 && j == ss / 2 {
+                let c = scene.shade(&centre_ray, centre);
+                for k in 0..3 {
+                    sum[k] += c[k];
+                }
+                continue;
+            }
             let h = hash3(x as i64, y as i64, (frame * ss * ss + j * ss + i) as i64, seed);
             let ox = (i as f64 + unit(h)) / ss as f64 - 0.5;
             let oy = (j as f64 + unit(h.rotate_left(32))) / ss as f64 - 0.5;

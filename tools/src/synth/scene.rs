@@ -144,7 +144,12 @@ impl Scene {
 
     /// Linear radiance along a ray (before exposure and white balance).
     pub fn radiance(&self, frame: usize, r: &Ray) -> Rgb {
-        let Some(h) = self.trace(frame, r) else {
+        self.shade(r, self.trace(frame, r))
+    }
+
+    /// Linear radiance along `r` given its nearest hit (sky when none).
+    pub fn shade(&self, r: &Ray, hit: Option<SceneHit>) -> Rgb {
+        let Some(h) = hit else {
             return match self.sky {
                 Some((horizon, zenith)) => {
                     let up = (-r.d.y / r.d.norm()).max(0.0).sqrt();
