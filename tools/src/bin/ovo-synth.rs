@@ -24,7 +24,8 @@ enum FormatArg {
 /// intrinsics fx=fy=718.856, cx=607.19, cy=185.22 at 370x1226 scaled) and
 /// `indoor` (TUM-like hand-held camera in a room at 30 Hz, default 192x256,
 /// fx=517.3, fy=516.5, cx=318.6, cy=255.3 at 480x640 scaled). Pinhole, no
-/// distortion, pixel centres at integer coordinates.
+/// distortion, pixel centres at integer coordinates; each axis is scaled by
+/// its own ratio (so fx != fy at 128x416, as when resizing KITTI images).
 ///
 /// KITTI layout (--format kitti): DIR/image_2/%06d.png (8-bit RGB),
 /// DIR/depth_2/%06d.png (uint16, metres*256, 0 = invalid),
@@ -41,9 +42,13 @@ enum FormatArg {
 /// qw`, camera-to-world in a z-up world), DIR/intrinsics.txt (one line
 /// `fx fy cx cy`).
 ///
-/// Flow is invalid where the surface point is occluded in the next frame,
-/// leaves the image, or where there is no surface (sky). Same arguments give
-/// identical bytes.
+/// Depth is the z-depth of the surface at the pixel centre; it is 0 where
+/// there is no surface (sky) or beyond the format's range (255.99 m for
+/// KITTI, 13.1 m for TUM). Flow is invalid where the surface point is
+/// occluded in the next frame, leaves the image, or where there is no
+/// surface; with --moving-objects it includes the objects' own motion. Same
+/// arguments give identical bytes, whatever the thread count, and a shorter
+/// sequence is a prefix of a longer one with the same seed.
 #[derive(Parser)]
 #[command(name = "ovo-synth", verbatim_doc_comment)]
 struct Args {
