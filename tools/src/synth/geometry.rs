@@ -355,3 +355,39 @@ fn build(boxes: &[(V3, V3)], order: &mut [usize], offset: usize, node: usize, no
     build(boxes, a, offset, left, nodes);
     build(boxes, b, offset + mid, left + 1, nodes);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::noise::LayoutRng;
+    use crate::synth::texture::Material;
+
+    #[test]
+    fn bvh_finds_the_same_nearest_hit_as_a_linear_scan() {
+        let mut rng = LayoutRng::new(3, 0);
+        let mats = vec![Material::Rubber];
+        let mut prims = Vec::new();
+        for _ in 0..300 {
+            let c = v3(rng.range(-20.0, 20.0), rng.range(-5.0, 5.0), rng.range(-20.0, 20.0));
+            let size = v3(rng.range(0.1, 4.0), rng.range(0.1, 4.0), rng.range(0.1, 4.0));
+            if rng.chance(0.5) {
+                prims.push(Prim::Cuboid(Cuboid::standing(c, rng.range(-3.0, 3.0), size, 0, 0)));
+            } else {
+                let a = M3::rot_y(rng.range(-3.0, 3.0)).mul_v(v3(size.x, 0.0, 0.0));
+                prims.push(Prim::Rect(Rect::new(c, a, v3(0.0, -size.y, 0.0), true, 0)));
+            }
+        }
+        let bvh = Bvh::new(prims.clone());
+        let mut hits = 0;
+        for _ in 0..3000 {
+            let o = v3(rng.range(-25.0, 25.0), rng.range(-6.0, 6.0), rng.range(-25.0, 25.0));
+            let d = v3(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+            let r = Ray { o, d };
+            let linear = prims.iter().filter_map(|p| p.intersect(&r, f64::INFINITY, &mats)).map(|h| h.t).fold(f64::INFINITY, f64::min);
+            let fast = bvh.intersect(&r, f64::INFINITY, &mats).map(|h| h.t).unwrap_or(f64::INFINITY);
+            assert_eq!(linear, fast, "ray {r:?}");
+            hits += linear.is_finite() as usize;
+        }
+        assert!(hits > 500, "only {hits} rays hit something");
+    }
+}

@@ -182,3 +182,43 @@ pub fn smoothstep(x: f64) -> f64 {
     let x = x.clamp(0.0, 1.0);
     x * x * (3.0 - 2.0 * x)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: &M3, b: &M3) -> bool {
+        (0..3).all(|i| (0..3).all(|j| (a.0[i][j] - b.0[i][j]).abs() < 1e-12))
+    }
+
+    fn from_quaternion(q: [f64; 4]) -> M3 {
+        let [x, y, z, w] = q;
+        M3([
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+        ])
+    }
+
+    #[test]
+    fn quaternion_round_trips_in_every_branch() {
+        // Rotations near 0, 90, 180 degrees about each axis hit all four
+        // branches of the matrix-to-quaternion conversion.
+        for a in [0.3, 1.6, 3.1, -2.9] {
+            for r in [M3::rot_x(a), M3::rot_y(a), M3::rot_z(a), M3::rot_x(a).mul_m(&M3::rot_y(0.7)).mul_m(&M3::rot_z(-a))] {
+                let q = r.to_quaternion();
+                assert!(q[3] >= 0.0);
+                assert!(close(&from_quaternion(q), &r), "angle {a}");
+            }
+        }
+    }
+
+    #[test]
+    fn pose_inverse_undoes_pose() {
+        let p = Pose::new(M3::rot_y(0.4).mul_m(&M3::rot_x(-0.2)), v3(1.0, -2.0, 3.5));
+        let q = p.compose(&p.inverse());
+        assert!(close(&q.r, &M3::IDENTITY) && q.t.norm() < 1e-12);
+        let x = v3(0.3, 0.2, -0.1);
+        assert!((p.inverse().apply(p.apply(x)) - x).norm() < 1e-12);
+    }
+}

@@ -185,3 +185,30 @@ impl TumWriter {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sci_prints_like_c_printf_e() {
+        // The number format of KITTI's times.txt, poses and calib files.
+        assert_eq!(sci(0.0, 6), "0.000000e+00");
+        assert_eq!(sci(0.1, 6), "1.000000e-01");
+        assert_eq!(sci(-1234.5, 4), "-1.2345e+03");
+        assert_eq!(sci(1e-120, 2), "1.00e-120");
+    }
+
+    #[test]
+    fn tum_timestamps_are_exact_microseconds() {
+        assert_eq!(TumWriter::timestamp(0, 1.0 / 30.0), "1700000000.000000");
+        assert_eq!(TumWriter::timestamp(1, 1.0 / 30.0), "1700000000.033333");
+        assert_eq!(TumWriter::timestamp(30, 1.0 / 30.0), "1700000001.000000");
+    }
+
+    #[test]
+    fn depth_encoding_marks_out_of_range_invalid() {
+        let d = encode_depth(&[0.0, 1.0, 300.0, -2.0, f32::NAN], 256.0);
+        assert_eq!(d, vec![0, 256, 0, 0, 0]);
+    }
+}
