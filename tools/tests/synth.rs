@@ -369,6 +369,7 @@ fn indoor_and_street_look_different() {
     let (im, ig) = colour_stats(&i.rgb[0]);
     // Warm lamp light and white balance indoors; daylight and blue sky outside.
     let (warm_s, warm_i) = (sm[0] - sm[2], im[0] - im[2]);
+    eprintln!("mean RGB street {sm:.1?} indoor {im:.1?}; mean gradient street {sg:.2} indoor {ig:.2}");
     assert!(warm_i > warm_s + 15.0, "red minus blue: indoor {warm_i:.1}, street {warm_s:.1}");
     // Low-texture walls: weaker gradients indoors.
     assert!(ig < 0.8 * sg, "mean gradient: indoor {ig:.2}, street {sg:.2}");
