@@ -456,7 +456,7 @@ def cases_matmul(op):
 
 def cases_solve(op):
     out = []
-    for name, n, m in [("n1_m1", 1, 1), ("n2_m3", 2, 3), ("n3_m1", 3, 1), ("n6_m2", 6, 2)]:
+    for name, n, m in [("n1_m1", 1, 1), ("n2_m3", 2, 3), ("n3_m1", 3, 1), ("n6_m2", 6, 2), ("n12_m2", 12, 2), ("n24_m3", 24, 3)]:
         d = Draw(op, name)
         g = d.uniform([n, n])
         # SPD: G G^T + n I (well conditioned), rounded to f32 elementwise

@@ -1,5 +1,6 @@
-//! Small dense linear algebra: `x = A^{-1} b` for `A` up to 6x6, by LU with
-//! partial pivoting on a stack copy, and the gradients of a general solve.
+//! Small dense linear algebra: `x = A^{-1} b` for `A` up to 24x24 (the
+//! Schur-reduced pose system of four frames), by LU with partial pivoting on a
+//! stack copy, and the gradients of a general solve.
 //!
 //! The gradients are those of the mathematical solve, whatever the
 //! factorisation: `db = A^{-T} g` and `dA = -A^{-T} g x^T`. They are
@@ -9,7 +10,7 @@
 use super::KernelError;
 
 /// Largest `n` of [`solve`].
-pub const MAX_SOLVE: usize = 6;
+pub const MAX_SOLVE: usize = 24;
 
 /// An LU factorisation `P A = L U` (unit lower `L`), stored in one array.
 #[derive(Clone, Debug)]
@@ -187,8 +188,9 @@ mod tests {
     fn singular_and_oversized_systems_are_errors() {
         let mut x = [0.0; 2];
         assert_eq!(solve(&[1.0, 2.0, 2.0, 4.0], 2, &[1.0, 1.0], 1, &mut x), Err(KernelError::Singular));
-        let a = [0.0; 49];
-        let mut x7 = [0.0; 7];
-        assert_eq!(solve(&a, 7, &[0.0; 7], 1, &mut x7), Err(KernelError::TooLarge));
+        let n = MAX_SOLVE + 1;
+        let a = [0.0; (MAX_SOLVE + 1) * (MAX_SOLVE + 1)];
+        let mut x = [0.0; MAX_SOLVE + 1];
+        assert_eq!(solve(&a, n, &[0.0; MAX_SOLVE + 1], 1, &mut x), Err(KernelError::TooLarge));
     }
 }

@@ -14,6 +14,7 @@ pub mod pool;
 pub mod reduce;
 pub mod resize;
 pub mod sample;
+pub mod se3;
 
 /// Why a slice kernel refused to run (it then wrote nothing meaningful).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -22,6 +23,6 @@ pub enum KernelError {
     LengthMismatch,
     /// A matrix to factorise is singular (or not finite).
     Singular,
-    /// A size is outside what the kernel supports (e.g. a solve above 6x6).
+    /// A size is outside what the kernel supports (e.g. a solve above 24x24).
     TooLarge,
 }

@@ -123,6 +123,9 @@ pub enum Op {
     CorrVolume { f1: TensorId, f2: TensorId, s: CorrShape },
     CorrPyramid { f1: TensorId, f2: TensorId, s: CorrShape, levels: usize },
     CorrLookup { pyramid: TensorId, coords: TensorId, lk: CorrLookup },
+    Transpose { x: TensorId },
+    Select { x: TensorId, mask: TensorId, fill: f32 },
+    Se3LeftUpdate { xi: TensorId, pose: TensorId },
 }
 
 /// The inputs of an op, in order.
@@ -186,6 +189,9 @@ impl Op {
             Op::CorrVolume { .. } => "corr_volume",
             Op::CorrPyramid { .. } => "corr_pyramid",
             Op::CorrLookup { .. } => "corr_lookup",
+            Op::Transpose { .. } => "transpose",
+            Op::Select { .. } => "select",
+            Op::Se3LeftUpdate { .. } => "se3_left_update",
         }
     }
 
@@ -197,6 +203,8 @@ impl Op {
             Op::GridSample { x, coords, .. } => Inputs::of(&[x, coords]),
             Op::CorrVolume { f1, f2, .. } | Op::CorrPyramid { f1, f2, .. } => Inputs::of(&[f1, f2]),
             Op::CorrLookup { pyramid, coords, .. } => Inputs::of(&[pyramid, coords]),
+            Op::Select { x, mask, .. } => Inputs::of(&[x, mask]),
+            Op::Se3LeftUpdate { xi, pose } => Inputs::of(&[xi, pose]),
             Op::Unary { x, .. }
             | Op::SliceChannels { x, .. }
             | Op::Reshape { x }
@@ -205,7 +213,8 @@ impl Op {
             | Op::InstanceNorm { x, .. }
             | Op::AvgPool2 { x }
             | Op::UpsampleNearest2 { x }
-            | Op::ResizeBilinear { x, .. } => Inputs::of(&[x]),
+            | Op::ResizeBilinear { x, .. }
+            | Op::Transpose { x } => Inputs::of(&[x]),
             Op::Conv2d { x, w, b: Some(b), .. } => Inputs::of(&[x, w, b]),
             Op::Conv2d { x, w, b: None, .. } => Inputs::of(&[x, w]),
             Op::Concat { inputs, count } => Inputs::of(inputs.get(..count as usize).unwrap_or(&[])),

@@ -1,5 +1,5 @@
 //! Matrix product (through the deterministic GEMM) and the small dense
-//! solve `x = A^{-1} b` (A up to 6x6).
+//! solve `x = A^{-1} b` (A up to 24x24).
 
 use super::Out;
 use crate::kernels::gemm::{gemm, MatRef, PACK_LEN};
@@ -22,7 +22,7 @@ impl<'a, const N: usize> Tape<'a, N> {
         })
     }
 
-    /// `x = A^{-1} b` for `A [n, n]` (n <= 6, LU with partial pivoting) and
+    /// `x = A^{-1} b` for `A [n, n]` (n <= 24, LU with partial pivoting) and
     /// `b [n, m]`. A singular `A` is `Kernel(Singular)`.
     pub fn solve(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
         let (na, nb) = (*self.node(a)?, *self.node(b)?);

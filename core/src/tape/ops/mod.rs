@@ -10,7 +10,10 @@ pub mod norm;
 pub mod pool;
 pub mod reduce;
 pub mod sample;
+pub mod se3;
+pub mod select;
 pub mod shape;
+pub mod transpose;
 
 use super::arena::Span;
 use super::node::{Op, Shape};
@@ -38,5 +41,8 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::CorrVolume { .. } | Op::CorrPyramid { .. } | Op::CorrLookup { .. } => corr::backward(tape, op, out),
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
         Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
+        Op::Transpose { .. } => transpose::backward(tape, op, out),
+        Op::Select { .. } => select::backward(tape, op, out),
+        Op::Se3LeftUpdate { .. } => se3::backward(tape, op, out),
     }
 }

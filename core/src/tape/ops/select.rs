@@ -1,0 +1,42 @@
+//! Masked selection `y = mask != 0 ? x : fill`, elementwise, with a mask of
+//! the same shape (a constant: it gets no gradient).
+//!
+//! Why an op and not `x * mask`: a masked-out `x` may be NaN or infinite
+//! (a point behind the camera, an inverse depth of 0), and `NaN * 0` is NaN.
+//! `select` never reads a masked-out value into its output or its gradient.
+
+use super::Out;
+use crate::tape::node::Op;
+use crate::tape::{Tape, TapeError, TensorId};
+
+impl<'a, const N: usize> Tape<'a, N> {
+    /// `mask[i] != 0 ? x[i] : fill` (same shapes). The gradient flows to `x`
+    /// where the mask is set, nowhere else; `mask` receives none.
+    pub fn select(&mut self, x: TensorId, mask: TensorId, fill: f32) -> Result<TensorId, TapeError> {
+        let (nx, nm) = (*self.node(x)?, *self.node(mask)?);
+        if nx.shape != nm.shape {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let (sx, sm) = (nx.value, nm.value);
+        self.push_activation(Op::Select { x, mask, fill }, nx.shape, &[x], 0, 0, |r, out, _, _| {
+            for ((o, &v), &m) in out.iter_mut().zip(r.get(sx)?).zip(r.get(sm)?) {
+                *o = if m != 0.0 { v } else { fill };
+            }
+            Ok(())
+        })
+    }
+}
+
+pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
+    let Op::Select { x, mask, .. } = op else { return Err(TapeError::Internal) };
+    let sm = tape.spans(mask)?.0;
+    let g = out.grad;
+    tape.accumulate(x, 0, |r, gx, _| {
+        for ((d, &gv), &m) in gx.iter_mut().zip(r.get(g)?).zip(r.get(sm)?) {
+            if m != 0.0 {
+                *d += gv;
+            }
+        }
+        Ok(())
+    })
+}
