@@ -7,6 +7,10 @@
 //! - [`photometric`]: the keyframe warped into a frame by pose and inverse
 //!   depth, Gamma-weighted residuals, their pose/depth Jacobians and the
 //!   Laplacian NLL with its backward.
+//! - [`gauss_newton`]: the differentiable Gauss-Newton layer over the poses
+//!   of the frames between two keyframes and the keyframe inverse depths
+//!   (block-arrow normal equations, Schur complement, unrolled on the tape).
 
 pub mod filter;
+pub mod gauss_newton;
 pub mod photometric;
