@@ -9,8 +9,8 @@
 //! element passes when `|got - want| <= ATOL_REL * max|want| + RTOL * |want|`
 //! per tensor, with the bounds below. They reflect how much f32 rounding
 //! (about 1e-7 relative per op) grows through three linearisations and
-//! 6F x 6F solves (measured on x86_64: states within 0.003 of the bound, i.e.
-//! ~3e-6 relative; gradients within 0.36, i.e. ~2e-4 of each tensor's
+//! 6F x 6F solves (measured on x86_64: states within 0.013 of the bound, i.e.
+//! ~7e-6 of the largest entry; gradients within 0.36, i.e. ~2e-4 of each tensor's
 //! largest entry; the test prints them).
 
 use ovo_core::refine::gauss_newton::*;
@@ -52,7 +52,15 @@ fn unrolled_layer_matches_pytorch_float64_states_and_gradients() {
     let c = &doc["config"];
     let u = |k: &str| c[k].as_u64().unwrap() as usize;
     let fl = |k: &str| c[k].as_f64().unwrap() as f32;
-    let cfg = GaussNewtonConfig { frames: u("frames"), height: u("height"), width: u("width"), iterations: u("iterations"), lambda: fl("lambda"), epsilon: fl("epsilon"), min_depth: fl("min_depth") };
+    let cfg = GaussNewtonConfig {
+        frames: u("frames"),
+        height: u("height"),
+        width: u("width"),
+        iterations: u("iterations"),
+        lambda: fl("lambda"),
+        epsilon: fl("epsilon"),
+        min_depth: fl("min_depth"),
+    };
     let cam: Vec<f32> = doc["camera"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
     let cam = Camera { fx: cam[0], fy: cam[1], cx: cam[2], cy: cam[3] };
 
@@ -66,7 +74,11 @@ fn unrolled_layer_matches_pytorch_float64_states_and_gradients() {
     let mut leaf = |name: &str, grad: bool| -> TensorId {
         let (shape, data) = tensor(&inp[name]);
         let s = Shape::new(&shape).unwrap();
-        if grad { tape.input_with_grad(s, &data).unwrap() } else { tape.input(s, &data).unwrap() }
+        if grad {
+            tape.input_with_grad(s, &data).unwrap()
+        } else {
+            tape.input(s, &data).unwrap()
+        }
     };
     let inputs = GaussNewtonInputs {
         image_k: leaf("image_k", false),

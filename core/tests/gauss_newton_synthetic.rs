@@ -85,7 +85,10 @@ fn each_iteration_lowers_the_photometric_loss_and_the_poses_end_closer_to_the_tr
     for (i, (p, r)) in run.poses.iter().zip(&run.inv_depths).enumerate() {
         let loss = photometric_loss(&sc, p, r, &gamma);
         let (rot, tr) = pose_errors(&sc, p);
-        eprintln!("state {i}: loss {loss:.5}, rotation error {rot:.4} deg, translation error {tr:.4} (relative, summed), depth error {:.4}", depth_error(&sc, r));
+        eprintln!(
+            "state {i}: loss {loss:.5}, rotation error {rot:.4} deg, translation error {tr:.4} (relative, summed), depth error {:.4}",
+            depth_error(&sc, r)
+        );
         losses.push(loss);
     }
     for i in 1..losses.len() {

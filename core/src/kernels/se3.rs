@@ -145,6 +145,7 @@ fn check(frames: usize, xi: &[f32], pose: &[f32], other: usize) -> Result<(), Ke
 
 /// `out[f] = exp(xi[f]^) pose[f]` for `frames` poses (`xi` `[frames, 6]`,
 /// `pose` and `out` `[frames, 12]`).
+#[allow(clippy::needless_range_loop)] // 3x4 index loops read clearer with indices
 pub fn se3_left_update(frames: usize, xi: &[f32], pose: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
     check(frames, xi, pose, out.len())?;
     for ((x, p), o) in xi.chunks_exact(6).zip(pose.chunks_exact(12)).zip(out.chunks_exact_mut(12)) {
@@ -200,7 +201,10 @@ pub fn se3_left_update_grad_xi(frames: usize, xi: &[f32], pose: &[f32], g: &[f32
         let mut n = [[0.0f32; 3]; 3];
         for i in 0..3 {
             for j in 0..3 {
-                m[i][j] = pose_at(gf, i, 0) * pose_at(p, j, 0) + pose_at(gf, i, 1) * pose_at(p, j, 1) + pose_at(gf, i, 2) * pose_at(p, j, 2) + pose_at(gf, i, 3) * pose_at(p, j, 3);
+                m[i][j] = pose_at(gf, i, 0) * pose_at(p, j, 0)
+                    + pose_at(gf, i, 1) * pose_at(p, j, 1)
+                    + pose_at(gf, i, 2) * pose_at(p, j, 2)
+                    + pose_at(gf, i, 3) * pose_at(p, j, 3);
                 n[i][j] = gt[i] * tw.v[j];
             }
         }

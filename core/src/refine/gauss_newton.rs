@@ -368,7 +368,12 @@ impl<'m> GaussNewton<'m> {
     }
 
     /// A mask input built by `rule(k)` for each of `len` entries.
-    fn mask<const N: usize>(&mut self, tape: &mut Tape<'_, N>, shape: Shape, rule: impl Fn(&Tape<'_, N>, &mut [f32]) -> Result<(), TapeError>) -> Result<TensorId, GaussNewtonError> {
+    fn mask<const N: usize>(
+        &mut self,
+        tape: &mut Tape<'_, N>,
+        shape: Shape,
+        rule: impl Fn(&Tape<'_, N>, &mut [f32]) -> Result<(), TapeError>,
+    ) -> Result<TensorId, GaussNewtonError> {
         let w = self.work.get_mut(..shape.numel()).ok_or(GaussNewtonError::Overflow)?;
         rule(tape, w)?;
         Ok(tape.input(shape, w)?)
@@ -446,7 +451,8 @@ impl<'m> GaussNewton<'m> {
 
         let (umax, vmax) = ((w - 1) as f32 + EDGE_SLACK, (h - 1) as f32 + EDGE_SLACK);
         let m = self.mask(t, fhw, |t, d| {
-            let (mz, uu, vv, gm, is, gx, gy, ik) = (t.value(m_z)?, t.value(u)?, t.value(v)?, t.value(gamma)?, t.value(i_s)?, t.value(gx_s)?, t.value(gy_s)?, t.value(image_k)?);
+            let (mz, uu, vv, gm, is, gx, gy, ik) =
+                (t.value(m_z)?, t.value(u)?, t.value(v)?, t.value(gamma)?, t.value(i_s)?, t.value(gx_s)?, t.value(gy_s)?, t.value(image_k)?);
             for (k, o) in d.iter_mut().enumerate() {
                 let at = |s: &[f32], i: usize| s.get(i).copied().unwrap_or(f32::NAN);
                 let (pu, pv, g) = (at(uu, k), at(vv, k), at(gm, k));
