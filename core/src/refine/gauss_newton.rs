@@ -72,8 +72,11 @@
 //!
 //! Per (frame, pixel), as the photometric module (same order and the same
 //! [`EDGE_SLACK`]): the inverse depth must be finite and `> 0`,
-//! `Z > min_depth`, `p'` inside the image, Gamma finite and `> 0`, and every
-//! sampled value finite. A masked residual and its Jacobian are exactly 0
+//! `Z > min_depth`, `p'` inside the image, Gamma finite and `> 0`, the
+//! keyframe value finite, and every tap `p'` reads (of the frame and of its
+//! gradient images, as `Taps::sample` sees them) finite. Non-finite frame
+//! values are replaced by 0 before sampling (a NaN tap would make the
+//! coordinate gradient NaN even at weight 0). A masked residual and its Jacobian are exactly 0
 //! (through the `select` op, so a NaN or infinity behind a mask never
 //! reaches a value or a gradient). Masks are piecewise constant and carry
 //! no gradient (as in the PyTorch reference).
@@ -87,7 +90,7 @@
 //! `core/tests/gauss_newton_bench.rs` prints it for 192x256 and 4 frames).
 
 use crate::kernels::linalg::MAX_SOLVE;
-use crate::kernels::sample::SamplePadding;
+use crate::kernels::sample::{SamplePadding, Taps};
 use crate::refine::photometric::{Camera, EDGE_SLACK};
 use crate::tape::{Shape, Tape, TapeError, TensorId};
 
@@ -234,8 +237,15 @@ struct Consts {
     block: TensorId,
     /// `[6F, 6F]`: `epsilon I`.
     floor: TensorId,
+    /// The frames with non-finite values replaced by 0 (`select`, so the
+    /// gradient still reaches the finite values).
+    frames: TensorId,
     grad_x: TensorId,
     grad_y: TensorId,
+    /// `[F, 1, H, W]`: NaN where a frame or one of its gradient images is
+    /// not finite, 0 elsewhere. Sampling it with the photometric module's
+    /// taps flags exactly the pixels that read a bad value.
+    bad: TensorId,
 }
 
 impl<'m> GaussNewton<'m> {
@@ -295,7 +305,7 @@ impl<'m> GaussNewton<'m> {
         let mut state = GaussNewtonState { pose: inputs.pose, inv_depth: rho };
         out.states.push(state).map_err(|_| GaussNewtonError::BadIterations)?;
         for _ in 0..cfg.iterations {
-            let (next, r) = self.iteration(tape, cam, &c, image_k, gamma, inputs.frames, prior, state)?;
+            let (next, r) = self.iteration(tape, cam, &c, image_k, gamma, prior, state)?;
             state = next;
             out.states.push(state).map_err(|_| GaussNewtonError::BadIterations)?;
             out.residuals.push(r).map_err(|_| GaussNewtonError::BadIterations)?;
@@ -356,15 +366,38 @@ impl<'m> GaussNewton<'m> {
             }
         })?;
         let shape = Shape::nchw(f, 1, h, w);
+        let fhw = f * h * w;
+        // Sanitised frames and the bad-value map: a NaN sampled anywhere,
+        // even with weight 0, would make the coordinate gradient NaN.
+        let ok = self.mask(tape, shape, |t, d| {
+            for (o, v) in d.iter_mut().zip(t.value(frames)?) {
+                *o = if v.is_finite() { 1.0 } else { 0.0 };
+            }
+            Ok(())
+        })?;
+        let bad = self.mask(tape, shape, |t, d| {
+            for (o, &m) in d.iter_mut().zip(t.value(ok)?) {
+                *o = if m != 0.0 { 0.0 } else { f32::NAN };
+            }
+            Ok(())
+        })?;
+        let frames_s = tape.select(frames, ok, 0.0)?;
         let mut grads = [None, None];
         for (axis, slot) in grads.iter_mut().enumerate() {
             let img = tape.value(frames)?;
-            let d = self.work.get_mut(..f * hw).ok_or(GaussNewtonError::Overflow)?;
+            let d = self.work.get_mut(..fhw).ok_or(GaussNewtonError::Overflow)?;
             central_difference(img, f, h, w, axis == 1, d)?;
+            let flags = tape.value_mut(bad)?;
+            for (g, b) in d.iter_mut().zip(flags.iter_mut()) {
+                if !g.is_finite() {
+                    *g = 0.0;
+                    *b = f32::NAN;
+                }
+            }
             *slot = Some(tape.input(shape, d)?);
         }
         let [Some(grad_x), Some(grad_y)] = grads else { return Err(GaussNewtonError::Tape(TapeError::Internal)) };
-        Ok(Consts { rays, e4, ones_v, ones_fhw, ones_col, ones_f, block, floor, grad_x, grad_y })
+        Ok(Consts { rays, e4, ones_v, ones_fhw, ones_col, ones_f, block, floor, frames: frames_s, grad_x, grad_y, bad })
     }
 
     /// A mask input built by `rule(k)` for each of `len` entries.
@@ -389,7 +422,6 @@ impl<'m> GaussNewton<'m> {
         c: &Consts,
         image_k: TensorId,
         gamma: TensorId,
-        frames: TensorId,
         prior: Option<Prior>,
         s: GaussNewtonState,
     ) -> Result<(GaussNewtonState, TensorId), GaussNewtonError> {
@@ -443,7 +475,7 @@ impl<'m> GaussNewton<'m> {
         let uv = t.concat(&[u3, v3])?;
         let coords = t.reshape(uv, Shape::nchw(f, 2, h, w))?;
         let mut sampled = [None; 3];
-        for (slot, img) in sampled.iter_mut().zip([frames, c.grad_x, c.grad_y]) {
+        for (slot, img) in sampled.iter_mut().zip([c.frames, c.grad_x, c.grad_y]) {
             let smp = t.grid_sample(img, coords, SamplePadding::Border)?;
             *slot = Some(t.reshape(smp, fhw)?);
         }
@@ -453,6 +485,7 @@ impl<'m> GaussNewton<'m> {
         let m = self.mask(t, fhw, |t, d| {
             let (mz, uu, vv, gm, is, gx, gy, ik) =
                 (t.value(m_z)?, t.value(u)?, t.value(v)?, t.value(gamma)?, t.value(i_s)?, t.value(gx_s)?, t.value(gy_s)?, t.value(image_k)?);
+            let bad = t.value(c.bad)?;
             for (k, o) in d.iter_mut().enumerate() {
                 let at = |s: &[f32], i: usize| s.get(i).copied().unwrap_or(f32::NAN);
                 let (pu, pv, g) = (at(uu, k), at(vv, k), at(gm, k));
@@ -466,7 +499,8 @@ impl<'m> GaussNewton<'m> {
                     && at(is, k).is_finite()
                     && at(gx, k).is_finite()
                     && at(gy, k).is_finite()
-                    && at(ik, k % hw).is_finite();
+                    && at(ik, k % hw).is_finite()
+                    && Taps::new(h, w, pu, pv, SamplePadding::Border).sample(bad.get((k / hw) * hw..(k / hw + 1) * hw).unwrap_or(&[])).is_finite();
                 *o = if ok { 1.0 } else { 0.0 };
             }
             Ok(())
