@@ -14,6 +14,7 @@ pub mod pool;
 pub mod reduce;
 pub mod resize;
 pub mod sample;
+pub mod schur;
 pub mod se3;
 
 /// Why a slice kernel refused to run (it then wrote nothing meaningful).

@@ -7,6 +7,7 @@ use crate::kernels::conv::Conv2dParams;
 use crate::kernels::corr::{CorrLookup, CorrShape};
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
 use crate::kernels::sample::GridSampleParams;
+use crate::kernels::schur::SchurShape;
 
 /// Up to rank 4, row-major; images are NCHW.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -126,6 +127,8 @@ pub enum Op {
     Transpose { x: TensorId },
     Select { x: TensorId, mask: TensorId, fill: f32 },
     Se3LeftUpdate { xi: TensorId, pose: TensorId },
+    SchurReduce { jac: TensorId, hdd: TensorId, gd: TensorId, s: SchurShape, lambda: f32, epsilon: f32 },
+    BackSubstitute { jac: TensorId, hdd: TensorId, gd: TensorId, dx: TensorId, s: SchurShape },
 }
 
 /// The inputs of an op, in order.
@@ -192,6 +195,8 @@ impl Op {
             Op::Transpose { .. } => "transpose",
             Op::Select { .. } => "select",
             Op::Se3LeftUpdate { .. } => "se3_left_update",
+            Op::SchurReduce { .. } => "schur_reduce",
+            Op::BackSubstitute { .. } => "back_substitute",
         }
     }
 
@@ -205,6 +210,8 @@ impl Op {
             Op::CorrLookup { pyramid, coords, .. } => Inputs::of(&[pyramid, coords]),
             Op::Select { x, mask, .. } => Inputs::of(&[x, mask]),
             Op::Se3LeftUpdate { xi, pose } => Inputs::of(&[xi, pose]),
+            Op::SchurReduce { jac, hdd, gd, .. } => Inputs::of(&[jac, hdd, gd]),
+            Op::BackSubstitute { jac, hdd, gd, dx, .. } => Inputs::of(&[jac, hdd, gd, dx]),
             Op::Unary { x, .. }
             | Op::SliceChannels { x, .. }
             | Op::Reshape { x }

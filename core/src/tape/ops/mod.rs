@@ -10,6 +10,7 @@ pub mod norm;
 pub mod pool;
 pub mod reduce;
 pub mod sample;
+pub mod schur;
 pub mod se3;
 pub mod select;
 pub mod shape;
@@ -44,5 +45,6 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::Transpose { .. } => transpose::backward(tape, op, out),
         Op::Select { .. } => select::backward(tape, op, out),
         Op::Se3LeftUpdate { .. } => se3::backward(tape, op, out),
+        Op::SchurReduce { .. } | Op::BackSubstitute { .. } => schur::backward(tape, op, out),
     }
 }
