@@ -24,6 +24,9 @@
 //! formulas above (the module's tests check them against central
 //! differences).
 
+// Index loops over the pose unknowns `a, b` mirror the formulas above.
+#![allow(clippy::needless_range_loop)]
+
 use super::linalg::MAX_SOLVE;
 use super::KernelError;
 
