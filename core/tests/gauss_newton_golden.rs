@@ -114,4 +114,15 @@ fn unrolled_layer_matches_pytorch_float64_states_and_gradients() {
     for (name, r) in &report {
         eprintln!("{name}: worst {r:.3} of the bound");
     }
+    // Bits of the results, to compare across platforms by eye (x86_64 vs aarch64 under qemu).
+    let h = |id: TensorId| ovo_core::audit::hash_f32(tape.value(id).unwrap());
+    let hg = |id: TensorId| ovo_core::audit::hash_f32(tape.grad(id).unwrap());
+    eprintln!(
+        "bits: pose {:016x} inv_depth {:016x} d gamma {:016x} d inv_depth {:016x} d pose {:016x}",
+        h(last.pose),
+        h(last.inv_depth),
+        hg(inputs.gamma),
+        hg(inputs.inv_depth),
+        hg(inputs.pose)
+    );
 }

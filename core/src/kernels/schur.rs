@@ -45,7 +45,7 @@ impl SchurShape {
 
     /// `8 F HW`, the Jacobian stack's length.
     pub fn jac_len(&self) -> usize {
-        8 * self.frames * self.pixels
+        8usize.saturating_mul(self.frames).saturating_mul(self.pixels)
     }
 
     pub fn check(&self, jac: usize, hdd: usize, gd: usize) -> Result<(), KernelError> {

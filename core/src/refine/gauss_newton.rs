@@ -147,7 +147,7 @@ impl GaussNewtonConfig {
         if self.height == 0 || self.width == 0 {
             return Err(GaussNewtonError::ZeroSize);
         }
-        self.height.checked_mul(self.width).filter(|hw| hw.checked_mul(4 * self.frames.max(4)).is_some()).ok_or(GaussNewtonError::Overflow)
+        self.height.checked_mul(self.width).filter(|hw| hw.checked_mul(8 * MAX_FRAMES).is_some()).ok_or(GaussNewtonError::Overflow)
     }
 }
 
