@@ -44,8 +44,8 @@
 //! reduction and the back-substitution are the fused `schur_reduce` and
 //! `back_substitute` tape ops (`crate::kernels::schur`): one pass over the
 //! pixels each, instead of a dozen `[6F, HW]` intermediates and two
-//! `[6F, HW] x [HW, 6F]` products (4x faster, 40% less tape memory at
-//! 192x256 x 4 frames).
+//! `[6F, HW] x [HW, 6F]` products (4x faster and 40% less tape memory
+//! at 192x256 x 4 frames than the unfused graph).
 //!
 //! Damping (a documented choice): `epsilon` (default 1e-4, Levenberg-style,
 //! absolute) keeps the depth of a pixel without texture (all its Jacobians
@@ -90,11 +90,11 @@
 //!
 //! [`GaussNewton::memory_len`] f32 of workspace (constants and masks are
 //! built there, then copied onto the tape); the tape itself needs scratch
-//! for about 120 tensors of `F x H x W` per iteration, and as much again
-//! for their gradients: measure it with `Tape::scratch_high_water`. The
-//! benchmark (`core/tests/gauss_newton_bench.rs`) measured, at 192x256 with
-//! 4 frames: one iteration 24.1M f32 forward, 45.7M with backward; the
-//! 3-iteration layer 67.2M and 131M; about 133 nodes per iteration.
+//! for about 100 tensors of `F x H x W` per iteration, and about as much
+//! again for their gradients: measure it with `Tape::scratch_high_water`.
+//! The benchmark (`core/tests/gauss_newton_bench.rs`) measured, at 192x256
+//! with 4 frames: one iteration 20.5M f32 forward, 38.6M with backward; the
+//! 3-iteration layer 56.6M and 110M; about 110 nodes per iteration.
 
 use crate::kernels::linalg::MAX_SOLVE;
 use crate::kernels::sample::{SamplePadding, Taps};
@@ -421,14 +421,17 @@ impl<'m> GaussNewton<'m> {
         let rho_s = t.select(rho, m_rho, 1.0)?;
         let inv = t.div(c.ones_v, rho_s)?;
 
-        // X_f = R_f (ray / rho) + t_f for every frame: one [3F, 4] @ [4, HW].
+        // X_f = R_f (ray / rho) + t_f for every frame: row i of every pose
+        // ([F, 4]) @ [4, HW], one product per coordinate.
         let q = t.mul(c.rays, inv)?;
         let q = t.add(q, c.e4)?;
-        let p34 = t.reshape(s.pose, Shape::matrix(3 * f, 4))?;
-        let xyz = t.matmul(p34, q)?;
-        let rf = t.matmul(p34, c.rays)?;
-        let [xx, yy, zz] = rows3(t, xyz, f, hw)?;
-        let [rx, ry, rz] = rows3(t, rf, f, hw)?;
+        let rows = pose_rows(t, s.pose, f)?;
+        let mut planes = [q; 6];
+        for (i, &row) in rows.iter().enumerate() {
+            planes[i] = t.matmul(row, q)?;
+            planes[3 + i] = t.matmul(row, c.rays)?;
+        }
+        let [xx, yy, zz, rx, ry, rz] = planes;
 
         let min_depth = cfg.min_depth;
         let m_z = self.mask(t, fhw, |t, d| {
@@ -444,14 +447,16 @@ impl<'m> GaussNewton<'m> {
         let iz = t.div(c.ones_fhw, z_s)?;
         let x = t.mul(xx, iz)?;
         let y = t.mul(yy, iz)?;
-        let u = t.mul_scalar(x, cam.fx)?;
-        let u = t.add_scalar(u, cam.cx)?;
-        let v = t.mul_scalar(y, cam.fy)?;
-        let v = t.add_scalar(v, cam.cy)?;
+        // p' directly in the [F, 1, HW] layout the coordinates need.
+        let x3 = t.reshape(x, Shape::new(&[f, 1, hw])?)?;
+        let y3 = t.reshape(y, Shape::new(&[f, 1, hw])?)?;
+        let u3 = t.mul_scalar(x3, cam.fx)?;
+        let u3 = t.add_scalar(u3, cam.cx)?;
+        let v3 = t.mul_scalar(y3, cam.fy)?;
+        let v3 = t.add_scalar(v3, cam.cy)?;
+        let (u, v) = (u3, v3);
 
         // Sample the frames and their gradient images at p'.
-        let u3 = t.reshape(u, Shape::new(&[f, 1, hw])?)?;
-        let v3 = t.reshape(v, Shape::new(&[f, 1, hw])?)?;
         let uv = t.concat(&[u3, v3])?;
         let coords = t.reshape(uv, Shape::nchw(f, 2, h, w))?;
         let mut sampled = [None; 3];
@@ -577,13 +582,13 @@ struct Prior {
     mean: TensorId,
 }
 
-/// Rows `(f, i)` of a `[3F, HW]` matrix split into three `[F, HW]` matrices.
-fn rows3<const N: usize>(t: &mut Tape<'_, N>, m: TensorId, f: usize, hw: usize) -> Result<[TensorId; 3], GaussNewtonError> {
-    let m3 = t.reshape(m, Shape::new(&[f, 3, hw])?)?;
-    let mut out = [m3; 3];
+/// Row `i` (0, 1, 2) of every pose `[F, 12]` as three `[F, 4]` matrices.
+fn pose_rows<const N: usize>(t: &mut Tape<'_, N>, pose: TensorId, f: usize) -> Result<[TensorId; 3], GaussNewtonError> {
+    let p3 = t.reshape(pose, Shape::new(&[f, 3, 4])?)?;
+    let mut out = [p3; 3];
     for (i, o) in out.iter_mut().enumerate() {
-        let s = t.slice_channels(m3, i, 1)?;
-        *o = t.reshape(s, Shape::matrix(f, hw))?;
+        let s = t.slice_channels(p3, i, 1)?;
+        *o = t.reshape(s, Shape::matrix(f, 4))?;
     }
     Ok(out)
 }
