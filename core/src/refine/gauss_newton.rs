@@ -66,12 +66,13 @@
 //!
 //! With free per-pixel depths, the first step from a pose a few degrees off
 //! lets every depth absorb its own epipolar residual, and the depths never
-//! recover (measured there: mean relative depth error 5% -> 35% in 3 iterations). The optional
-//! prior `w_p (rho_p - rho0_p)^2` around the INITIAL inverse depth (the
-//! filter's or DepthNet's estimate, `w = 1 / sigma^2` from their
-//! uncertainty) adds `w_p` to `Hdd` and `w_p (rho_p - rho0_p)` to the depth
-//! gradient; it is part of the differentiable cost (gradients reach `w` and
-//! `rho0`).
+//! recover (measured there: mean relative depth error 5% -> 35% in 3
+//! iterations). The optional prior `w_p (rho_p - rho0_p)^2` around the
+//! INITIAL inverse depth (the filter's or DepthNet's estimate, `w = 1 /
+//! sigma^2` from their uncertainty) adds `w_p` to `Hdd` and
+//! `w_p (rho_p - rho0_p)` to the depth gradient; it is part of the
+//! differentiable cost (gradients reach `w` and `rho0`). The tests use
+//! `sigma = 0.3 rho0`.
 //!
 //! # Masks
 //!
@@ -81,10 +82,10 @@
 //! keyframe value finite, and every tap `p'` reads (of the frame and of its
 //! gradient images, as `Taps::sample` sees them) finite. Non-finite frame
 //! values are replaced by 0 before sampling (a NaN tap would make the
-//! coordinate gradient NaN even at weight 0). A masked residual and its Jacobian are exactly 0
-//! (through the `select` op, so a NaN or infinity behind a mask never
-//! reaches a value or a gradient). Masks are piecewise constant and carry
-//! no gradient (as in the PyTorch reference).
+//! coordinate gradient NaN even at weight 0). A masked residual and its
+//! Jacobian are exactly 0 (through the `select` op, so a NaN or infinity
+//! behind a mask never reaches a value or a gradient). Masks are piecewise
+//! constant and carry no gradient (as in the PyTorch reference).
 //!
 //! # Memory
 //!
