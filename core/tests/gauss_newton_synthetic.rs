@@ -138,3 +138,22 @@ fn large_gamma_on_a_corrupted_region_stops_it_pulling_the_poses() {
     assert!(ep.0 > 2.0 * ec.0 && ep.1 > 2.0 * ec.1, "the corruption should pull the poses off: clean {ec:?}, corrupted {ep:?}");
     assert!(ei.0 < 0.5 * ep.0 && ei.1 < 0.5 * ep.1, "large Gamma should stop the pull: {ei:?} vs {ep:?}");
 }
+
+#[test]
+fn one_to_three_frames_also_end_closer_to_the_truth() {
+    for frames in 1..F {
+        let sc = scene(H, W, frames);
+        let (pose0, rho0) = start(&sc);
+        let gamma = vec![0.1f32; frames * H * W];
+        let cfg = GaussNewtonConfig::new(frames, H, W);
+        let run = run(&sc, &cfg, &pose0, &rho0, &gamma, Some(&prior_weights(&rho0)), SCRATCH);
+        let (r0, t0) = pose_errors(&sc, &run.poses[0]);
+        let (r3, t3) = pose_errors(&sc, run.poses.last().unwrap());
+        let (l0, l3) = (
+            photometric_loss(&sc, &run.poses[0], &run.inv_depths[0], &gamma),
+            photometric_loss(&sc, run.poses.last().unwrap(), run.inv_depths.last().unwrap(), &gamma),
+        );
+        eprintln!("{frames} frame(s): rotation {r0:.3} -> {r3:.3} deg, translation {t0:.3} -> {t3:.3}, loss {l0:.4} -> {l3:.4}");
+        assert!(r3 < 0.5 * r0 && t3 < 0.5 * t0 && l3 < l0, "{frames} frame(s): rotation {r0} -> {r3}, translation {t0} -> {t3}, loss {l0} -> {l3}");
+    }
+}
