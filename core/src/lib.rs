@@ -19,3 +19,4 @@ pub mod learn;
 pub mod refine;
 pub mod rng;
 pub mod tape;
+pub mod vo;

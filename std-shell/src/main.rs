@@ -13,6 +13,7 @@ commands:
   pnp          pose from 3D-2D correspondences
   eval         trajectory metrics (ATE, RPE, KITTI t_err/r_err)
   eval-depth   depth metrics against ground truth
+  run          visual odometry over a sequence (ORACLE flow/depth from ground truth for now)
 ";
 
 fn main() -> ExitCode {
@@ -27,6 +28,7 @@ fn main() -> ExitCode {
         "pnp" => ovo::cli::pose::run_pnp(&args),
         "eval" => ovo::cli::eval::run_eval(&args),
         "eval-depth" => ovo::cli::eval::run_eval_depth(&args),
+        "run" => ovo::cli::run::run(&args),
         "-h" | "--help" | "help" => {
             print!("{USAGE}");
             return ExitCode::SUCCESS;

@@ -1,0 +1,388 @@
+//! [`Odometry`]: the state carried from frame to frame (keyframe, its depth
+//! filter, the last poses) and the per-frame loop described in the module
+//! docs of `vo`.
+
+use super::config::OdometryConfig;
+use super::pose::{self, Scratch};
+use super::track::{finite_pose, Failure, Solver, Track, VoError};
+use crate::geometry::correspondences::{self, SelectionConfig};
+use crate::geometry::se3::Se3;
+use crate::geometry::triangulation::triangulate_pair;
+use crate::refine::filter::{self, DepthFilter, FilterConfig, Measurement, PatchPoint, Seed, UpdateStats};
+
+/// DepthNet's output for a keyframe: depth (z, metres or the network's
+/// units) and the inverse-depth standard deviation `Sigma`, one value per
+/// pixel, row-major.
+#[derive(Clone, Copy, Debug)]
+pub struct DepthPrior<'a> {
+    pub depth: &'a [f32],
+    pub sigma: &'a [f32],
+}
+
+/// What one frame brings: FlowNet's output between the current keyframe k
+/// and this frame t, full resolution, row-major `[u, v]` per pixel.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInputs<'a> {
+    /// F(k, t): keyframe pixel p moves to p + F(k, t)(p) in frame t.
+    pub flow_fwd: &'a [f32],
+    /// F(t, k): the backward flow, for the forward-backward check.
+    pub flow_bwd: &'a [f32],
+    /// The depth prior of *this* frame, used only if it becomes a keyframe.
+    /// Callers that compute depth lazily pass `None` and, when the returned
+    /// track says `keyframe`, call [`Odometry::set_keyframe_prior`].
+    pub depth_prior: Option<DepthPrior<'a>>,
+}
+
+/// The geometric odometry. See the `vo` module docs.
+pub struct Odometry<'m> {
+    cfg: OdometryConfig,
+    filter: DepthFilter<'m>,
+    scratch: Scratch,
+    started: bool,
+    pending_prior: bool,
+    frame: u64,
+    keyframe_frame: u64,
+    /// `T_w_k` of the current keyframe.
+    keyframe_pose: Se3,
+    /// `T_w_c` of the last frame and of the one before it.
+    last_pose: Se3,
+    prev_pose: Option<Se3>,
+    consecutive_failures: u32,
+}
+
+impl<'m> Odometry<'m> {
+    /// f32 the odometry needs from the caller (the keyframe's depth filter).
+    pub fn memory_len(cfg: &OdometryConfig) -> Result<usize, VoError> {
+        if !cfg.is_valid() {
+            return Err(VoError::BadConfig);
+        }
+        DepthFilter::memory_len(&filter_config(cfg)).map_err(VoError::Filter)
+    }
+
+    /// Checks the configuration and carves the filter out of `memory`.
+    pub fn new(cfg: &OdometryConfig, memory: &'m mut [f32]) -> Result<Self, VoError> {
+        let needed = Self::memory_len(cfg)?;
+        if memory.len() < needed {
+            return Err(VoError::MemoryTooSmall { needed, got: memory.len() });
+        }
+        let cells = cfg.selection.grid.saturating_mul(cfg.selection.grid);
+        if cfg.selection.grid == 0 || cells > cfg.width * cfg.height || cfg.selection.total / cells.max(1) == 0 {
+            return Err(VoError::BadConfig);
+        }
+        let filter = DepthFilter::new(&filter_config(cfg), memory).map_err(VoError::Filter)?;
+        Ok(Odometry {
+            cfg: *cfg,
+            filter,
+            scratch: Scratch::new(),
+            started: false,
+            pending_prior: false,
+            frame: 0,
+            keyframe_frame: 0,
+            keyframe_pose: Se3::IDENTITY,
+            last_pose: Se3::IDENTITY,
+            prev_pose: None,
+            consecutive_failures: 0,
+        })
+    }
+
+    pub fn config(&self) -> &OdometryConfig {
+        &self.cfg
+    }
+
+    /// The current keyframe's filtered inverse depth (row-major), once started.
+    pub fn keyframe_inv_depth(&self) -> Result<&[f32], VoError> {
+        self.filter.inv_depth().map_err(VoError::Filter)
+    }
+
+    /// The first frame: it is the first keyframe, at pose `start_pose`
+    /// (`T_w_c`, e.g. identity). Restarts the odometry if called again.
+    pub fn start(&mut self, prior: DepthPrior<'_>, start_pose: Se3) -> Result<Track, VoError> {
+        if !finite_pose(&start_pose) {
+            return Err(VoError::BadConfig);
+        }
+        self.check_prior(&prior)?;
+        self.filter.init_from_prior(prior.depth, prior.sigma).map_err(VoError::Filter)?;
+        self.started = true;
+        self.pending_prior = false;
+        self.frame = 0;
+        self.keyframe_frame = 0;
+        self.keyframe_pose = start_pose;
+        self.last_pose = start_pose;
+        self.prev_pose = None;
+        self.consecutive_failures = 0;
+        Ok(Track {
+            frame: 0,
+            pose: start_pose,
+            keyframe: true,
+            reference_keyframe: 0,
+            solver: Solver::Initial,
+            rotation_only: false,
+            two_view_failure: None,
+            pnp_failure: None,
+            correspondences: 0,
+            inliers: 0,
+            mean_flow_px: 0.0,
+            scale: 0.0,
+            scale_inliers: 0,
+            gric_essential: f64::INFINITY,
+            gric_homography: f64::INFINITY,
+            filter: UpdateStats::default(),
+        })
+    }
+
+    /// The depth prior of the frame the last track made a keyframe, when it
+    /// was not passed with that frame's inputs.
+    pub fn set_keyframe_prior(&mut self, prior: DepthPrior<'_>) -> Result<(), VoError> {
+        if !self.pending_prior {
+            return Err(VoError::NoPendingKeyframe);
+        }
+        self.check_prior(&prior)?;
+        self.filter.init_from_prior(prior.depth, prior.sigma).map_err(VoError::Filter)?;
+        self.pending_prior = false;
+        Ok(())
+    }
+
+    /// Tracks one frame against the current keyframe. Errors (nothing
+    /// changes): not started, a keyframe still waiting for its prior, flow or
+    /// prior of the wrong size, a prior with unusable values. Everything else
+    /// — NaN or empty flow, degenerate motion, failing solvers — gives a
+    /// finite pose with `solver` and the failure fields saying what happened.
+    pub fn track(&mut self, inputs: &FrameInputs<'_>) -> Result<Track, VoError> {
+        if !self.started {
+            return Err(VoError::NotStarted);
+        }
+        if self.pending_prior {
+            return Err(VoError::KeyframePriorMissing);
+        }
+        let expected = 2 * self.cfg.width * self.cfg.height;
+        for len in [inputs.flow_fwd.len(), inputs.flow_bwd.len()] {
+            if len != expected {
+                return Err(VoError::LengthMismatch { expected, got: len });
+            }
+        }
+        if let Some(p) = &inputs.depth_prior {
+            self.check_prior(p)?;
+        }
+        let frame = self.frame + 1;
+        let seed = self.cfg.seed ^ frame.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        let mut track = Track {
+            frame,
+            pose: self.last_pose,
+            keyframe: false,
+            reference_keyframe: self.keyframe_frame,
+            solver: Solver::Fallback,
+            rotation_only: false,
+            two_view_failure: None,
+            pnp_failure: None,
+            correspondences: 0,
+            inliers: 0,
+            mean_flow_px: 0.0,
+            scale: 0.0,
+            scale_inliers: 0,
+            gric_essential: f64::INFINITY,
+            gric_homography: f64::INFINITY,
+            filter: UpdateStats::default(),
+        };
+        let inv_depth = self.filter.inv_depth().map_err(VoError::Filter)?;
+        let cfg = self.cfg;
+        let s = &mut self.scratch;
+
+        // 1. Correspondences for 2D-2D (with the magnitude filter).
+        let first = correspondences::select(inputs.flow_fwd, inputs.flow_bwd, cfg.width, cfg.height, &cfg.selection, &mut s.corr);
+        let mut relative: Option<Se3> = None; // T_t_k
+        let mut rotation = None;
+        let mut pnp_inliers_len = None;
+        let mut n = s.normalise(&cfg);
+        match first {
+            Ok(()) if cfg.force_pnp => track.two_view_failure = Some(Failure::Disabled),
+            Ok(()) => {
+                let tv = pose::two_view(&cfg, s, n, inv_depth, seed);
+                track.gric_essential = tv.gric_essential;
+                track.gric_homography = tv.gric_homography;
+                track.rotation_only = tv.rotation.is_some();
+                rotation = tv.rotation;
+                match tv.pose {
+                    Ok(p) => {
+                        relative = Some(p);
+                        track.solver = Solver::Essential;
+                        track.inliers = tv.inliers;
+                        track.scale = tv.scale;
+                        track.scale_inliers = tv.scale_inliers;
+                    }
+                    Err(f) => track.two_view_failure = Some(f),
+                }
+            }
+            Err(e) => {
+                track.two_view_failure = Some(Failure::Selection(e));
+            }
+        }
+        track.correspondences = n;
+        track.mean_flow_px = mean_flow(s);
+
+        // 2. PnP when 2D-2D did not give the pose. Small motion fails the
+        // magnitude filter, so PnP selects again without it.
+        if relative.is_none() {
+            let mut have_points = first.is_ok();
+            if !have_points {
+                let no_magnitude = SelectionConfig { min_flow: 0.0, ..cfg.selection };
+                match correspondences::select(inputs.flow_fwd, inputs.flow_bwd, cfg.width, cfg.height, &no_magnitude, &mut s.corr) {
+                    Ok(()) => {
+                        have_points = true;
+                        n = s.normalise(&cfg);
+                        track.correspondences = n;
+                        track.mean_flow_px = mean_flow(s);
+                    }
+                    Err(e) => track.pnp_failure = Some(Failure::Selection(e)),
+                }
+            }
+            if have_points {
+                match pose::pnp(&cfg, s, n, inv_depth, seed) {
+                    Ok((p, inliers, m)) => {
+                        relative = Some(p);
+                        pnp_inliers_len = Some(m);
+                        track.solver = Solver::Pnp;
+                        track.inliers = inliers;
+                        track.scale = crate::geometry::linalg::norm(&p.t);
+                    }
+                    Err(f) => track.pnp_failure = Some(f),
+                }
+            }
+            if relative.is_none() {
+                if let Some(r) = rotation {
+                    relative = Some(Se3 { r, t: [0.0; 3] });
+                    track.solver = Solver::RotationOnly;
+                }
+            }
+        }
+
+        // 3. The world pose, or the flagged fallback.
+        let candidate = relative.map(|rel| self.keyframe_pose.compose(&rel.inverse()));
+        match candidate {
+            Some(p) if finite_pose(&p) => track.pose = p,
+            other => {
+                if other.is_some() {
+                    track.pnp_failure = Some(Failure::NonFinitePose);
+                }
+                track.solver = Solver::Fallback;
+                relative = None;
+                track.pose = self.constant_velocity();
+            }
+        }
+
+        // 4. Depth filter: triangulated inliers of the pose that was used.
+        if let (Some(rel), false) = (relative, track.rotation_only) {
+            let source = match track.solver {
+                Solver::Essential => Some(None),
+                Solver::Pnp => Some(pnp_inliers_len),
+                _ => None,
+            };
+            if let Some(packed) = source {
+                track.filter = self.update_filter(&rel, n, packed)?;
+            }
+        }
+
+        // 5. Keyframe decision.
+        if track.solver == Solver::Fallback {
+            self.consecutive_failures += 1;
+        } else {
+            self.consecutive_failures = 0;
+        }
+        let moved_enough = track.solver != Solver::Fallback && track.mean_flow_px > cfg.keyframe_mean_flow_px;
+        let lost = self.consecutive_failures >= cfg.rekey_after_failures;
+        if moved_enough || lost {
+            track.keyframe = true;
+            self.keyframe_frame = frame;
+            self.keyframe_pose = track.pose;
+            self.consecutive_failures = 0;
+            match &inputs.depth_prior {
+                Some(p) => self.filter.init_from_prior(p.depth, p.sigma).map_err(VoError::Filter)?,
+                None => self.pending_prior = true,
+            }
+        }
+        self.prev_pose = Some(self.last_pose);
+        self.last_pose = track.pose;
+        self.frame = frame;
+        Ok(track)
+    }
+
+    /// Constant velocity: the last inter-frame motion applied once more; the
+    /// last pose when there is no history or the result is not finite.
+    fn constant_velocity(&self) -> Se3 {
+        let Some(prev) = self.prev_pose else { return self.last_pose };
+        let delta = prev.inverse().compose(&self.last_pose);
+        let p = self.last_pose.compose(&delta);
+        if finite_pose(&p) {
+            p
+        } else {
+            self.last_pose
+        }
+    }
+
+    /// Triangulates the solver's inliers with the metric pose `rel`
+    /// (`X_t = R X_k + t`) and fuses them into the keyframe's seeds, each
+    /// densified to its 3x3 patch. `packed` is `None` for the 2D-2D inliers
+    /// (`best[..n]`), `Some(m)` for PnP's (`mask[..m]` over `src`).
+    fn update_filter(&mut self, rel: &Se3, n: usize, packed: Option<usize>) -> Result<UpdateStats, VoError> {
+        let t_ref_cur = rel.inverse().t;
+        if !(crate::geometry::linalg::norm(&t_ref_cur) > 0.0) {
+            return Ok(UpdateStats::default());
+        }
+        let t32 = [t_ref_cur[0] as f32, t_ref_cur[1] as f32, t_ref_cur[2] as f32];
+        let angle = filter::px_error_angle(libm::fabs(self.cfg.camera.fx) as f32);
+        let s = &mut self.scratch;
+        s.patch.clear();
+        let count = packed.unwrap_or(n);
+        for j in 0..count {
+            let (inlier, k) = match packed {
+                None => (s.best.get(j).copied().unwrap_or(false), j),
+                Some(_) => (s.mask.get(j).copied().unwrap_or(false), s.src.get(j).copied().unwrap_or(usize::MAX)),
+            };
+            if !inlier {
+                continue;
+            }
+            let (Some(a), Some(b), Some(c)) = (s.x0.get(k), s.x1.get(k), s.corr.get(k)) else { continue };
+            let Ok(x) = triangulate_pair(*a, *b, rel) else { continue };
+            if !(x[2] > 0.0) {
+                continue;
+            }
+            let Ok(m) = Measurement::from_point([x[0] as f32, x[1] as f32, x[2] as f32], t32, angle) else { continue };
+            let point = PatchPoint { col: c.p0[0] as usize, row: c.p0[1] as usize, measurement: m };
+            if s.patch.push(point).is_err() {
+                break;
+            }
+        }
+        self.filter.update_from_points(&s.patch).map_err(VoError::Filter)
+    }
+
+    fn check_prior(&self, prior: &DepthPrior<'_>) -> Result<(), VoError> {
+        let expected = self.cfg.width * self.cfg.height;
+        for len in [prior.depth.len(), prior.sigma.len()] {
+            if len != expected {
+                return Err(VoError::LengthMismatch { expected, got: len });
+            }
+        }
+        for (index, (d, sg)) in prior.depth.iter().zip(prior.sigma).enumerate() {
+            if Seed::from_prior(*d, *sg, &self.cfg.filter).is_none() {
+                return Err(VoError::BadPrior { index });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn filter_config(cfg: &OdometryConfig) -> FilterConfig {
+    FilterConfig { width: cfg.width, height: cfg.height, params: cfg.filter }
+}
+
+fn mean_flow(s: &Scratch) -> f32 {
+    if s.corr.is_empty() {
+        return 0.0;
+    }
+    let mut sum = 0.0f64;
+    for c in &s.corr {
+        let (du, dv) = ((c.p1[0] - c.p0[0]) as f64, (c.p1[1] - c.p0[1]) as f64);
+        sum += libm::sqrt(du * du + dv * dv);
+    }
+    (sum / s.corr.len() as f64) as f32
+}
+

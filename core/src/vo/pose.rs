@@ -1,0 +1,239 @@
+//! The two pose solvers of one frame, on the odometry's fixed buffers:
+//! 2D-2D (essential + GRIC + triangulation scale) and PnP on the keyframe
+//! points lifted with the keyframe's filtered depth.
+//!
+//! Poses here are keyframe-to-frame, `X_t = R X_k + t` (the geometry
+//! module's convention), metric in the units of the depth prior.
+
+use heapless::Vec;
+
+use super::config::{OdometryConfig, MAX_POINTS};
+use super::track::{finite_pose, Failure};
+use crate::geometry::correspondences::Correspondence;
+use crate::geometry::essential::{self, EssentialConfig, EssentialEstimate};
+use crate::geometry::gric::{gric, Model};
+use crate::geometry::homography::{self, HomographyConfig};
+use crate::geometry::linalg::{Mat3, Vec3};
+use crate::geometry::pnp::{self, PnpConfig};
+use crate::geometry::scale::{robust_scale, ScaleConfig};
+use crate::geometry::se3::Se3;
+use crate::geometry::triangulation::triangulate_pair;
+use crate::geometry::GeometryError;
+use crate::refine::filter::PatchPoint;
+
+/// Per-frame buffers, sized once. `x0`/`x1` hold the normalised
+/// correspondences, `best` the 2D-2D inliers; `world`/`obs`/`src` the PnP
+/// problem (lifted keyframe points, their observations, and which
+/// correspondence each came from), `mask` its inliers.
+pub(crate) struct Scratch {
+    pub corr: Vec<Correspondence, MAX_POINTS>,
+    pub x0: [[f64; 2]; MAX_POINTS],
+    pub x1: [[f64; 2]; MAX_POINTS],
+    pub mask: [bool; MAX_POINTS],
+    pub best: [bool; MAX_POINTS],
+    pub world: [Vec3; MAX_POINTS],
+    pub obs: [[f64; 2]; MAX_POINTS],
+    pub src: [usize; MAX_POINTS],
+    pub tri: [f64; MAX_POINTS],
+    pub reference: [f64; MAX_POINTS],
+    pub patch: Vec<PatchPoint, MAX_POINTS>,
+}
+
+impl Scratch {
+    pub fn new() -> Self {
+        Scratch {
+            corr: Vec::new(),
+            x0: [[0.0; 2]; MAX_POINTS],
+            x1: [[0.0; 2]; MAX_POINTS],
+            mask: [false; MAX_POINTS],
+            best: [false; MAX_POINTS],
+            world: [[0.0; 3]; MAX_POINTS],
+            obs: [[0.0; 2]; MAX_POINTS],
+            src: [0; MAX_POINTS],
+            tri: [0.0; MAX_POINTS],
+            reference: [0.0; MAX_POINTS],
+            patch: Vec::new(),
+        }
+    }
+
+    /// Normalises the selected correspondences into `x0`/`x1`; returns their count.
+    pub fn normalise(&mut self, cfg: &OdometryConfig) -> usize {
+        let n = self.corr.len().min(MAX_POINTS);
+        for (k, c) in self.corr.iter().take(n).enumerate() {
+            if let (Some(a), Some(b)) = (self.x0.get_mut(k), self.x1.get_mut(k)) {
+                *a = cfg.camera.normalize([c.p0[0] as f64, c.p0[1] as f64]);
+                *b = cfg.camera.normalize([c.p1[0] as f64, c.p1[1] as f64]);
+            }
+        }
+        n
+    }
+}
+
+/// The keyframe's depth at an integer keyframe pixel from the filter's
+/// inverse-depth plane; `None` outside or where it is not usable.
+pub(crate) fn depth_at(inv_depth: &[f32], width: usize, p: [f32; 2]) -> Option<f64> {
+    if !(p[0] >= 0.0 && p[1] >= 0.0) {
+        return None;
+    }
+    let (x, y) = (p[0] as usize, p[1] as usize);
+    if x >= width {
+        return None;
+    }
+    let inv = *inv_depth.get(y.checked_mul(width)?.checked_add(x)?)? as f64;
+    let d = 1.0 / inv;
+    if inv > 0.0 && d.is_finite() {
+        Some(d)
+    } else {
+        None
+    }
+}
+
+/// What the 2D-2D solver found.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct TwoView {
+    /// Metric keyframe-to-frame pose, when 2D-2D succeeded.
+    pub pose: Result<Se3, Failure>,
+    pub inliers: usize,
+    pub scale: f64,
+    pub scale_inliers: usize,
+    /// The rotation of a rotation homography, when GRIC detected one.
+    pub rotation: Option<Mat3>,
+    pub gric_essential: f64,
+    pub gric_homography: f64,
+}
+
+/// Essential RANSAC (best of `essential_runs` seeded runs), GRIC against a
+/// homography, then the scale from triangulated inliers against the
+/// keyframe depth. The 2D-2D inliers are left in `s.best[..n]`.
+pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], seed: u64) -> TwoView {
+    let focal = cfg.camera.mean_focal();
+    let mut out = TwoView {
+        pose: Err(Failure::Essential(GeometryError::NoModel)),
+        inliers: 0,
+        scale: 0.0,
+        scale_inliers: 0,
+        rotation: None,
+        gric_essential: f64::INFINITY,
+        gric_homography: f64::INFINITY,
+    };
+    let (Some(x0), Some(x1)) = (s.x0.get(..n), s.x1.get(..n)) else { return out };
+    let mut ecfg = EssentialConfig::with_pixel_threshold(cfg.essential_threshold_px, focal);
+    ecfg.confidence = cfg.essential_confidence;
+    ecfg.max_iterations = cfg.essential_max_iterations;
+    ecfg.min_front_fraction = cfg.min_front_fraction;
+    let mut best: Option<EssentialEstimate> = None;
+    let mut last_err = GeometryError::NoModel;
+    for run in 0..cfg.essential_runs {
+        ecfg.seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15u64.wrapping_mul(run as u64 + 1));
+        let Some(mask) = s.mask.get_mut(..n) else { return out };
+        match essential::estimate(x0, x1, &ecfg, mask) {
+            Ok(e) if finite_pose(&e.pose) => {
+                if best.map_or(true, |b| e.inliers > b.inliers) {
+                    best = Some(e);
+                    if let Some(dst) = s.best.get_mut(..n) {
+                        dst.copy_from_slice(mask);
+                    }
+                }
+            }
+            Ok(_) => last_err = GeometryError::NonFinite,
+            Err(e) => last_err = e,
+        }
+    }
+    // GRIC: a homography that explains the matches at least as well and is a
+    // rotation means rotation-only / low parallax.
+    let hcfg = HomographyConfig {
+        threshold: ecfg.threshold,
+        confidence: ecfg.confidence,
+        max_iterations: ecfg.max_iterations.min(200),
+        seed: seed ^ 0x4848,
+    };
+    let sigma = cfg.gric_sigma_px / focal;
+    let h = homography::estimate(x0, x1, &hcfg).ok();
+    if let Some(h) = &h {
+        out.gric_homography = gric(x0.iter().zip(x1).map(|(a, b)| homography::sampson_sq(&h.h, *a, *b)), sigma, Model::Homography);
+    }
+    let Some(e) = best else {
+        // No essential matrix (no parallax): rotation-only if H is a rotation
+        // explaining a fifth of the matches.
+        if let Some(h) = &h {
+            if 5 * h.inliers >= n && h.inliers >= 8 {
+                out.rotation = homography::as_rotation(&h.h, cfg.rotation_tolerance);
+            }
+        }
+        out.pose = Err(if out.rotation.is_some() { Failure::RotationOnly } else { Failure::Essential(last_err) });
+        return out;
+    };
+    out.gric_essential = gric(x0.iter().zip(x1).map(|(a, b)| essential::sampson_sq(&e.e, *a, *b)), sigma, Model::Essential);
+    out.inliers = e.inliers;
+    if let Some(h) = &h {
+        if out.gric_homography < out.gric_essential {
+            out.rotation = homography::as_rotation(&h.h, cfg.rotation_tolerance);
+        }
+    }
+    if out.rotation.is_some() {
+        out.pose = Err(Failure::RotationOnly);
+        return out;
+    }
+    // Scale: triangulate the inliers with the unit-baseline pose and compare
+    // their depth with the keyframe's (DF-VO's RANSAC over depth ratios).
+    let mut m = 0usize;
+    for k in 0..n {
+        if !s.best.get(k).copied().unwrap_or(false) {
+            continue;
+        }
+        let (Some(a), Some(b), Some(c)) = (x0.get(k), x1.get(k), s.corr.get(k)) else { continue };
+        let Some(reference) = depth_at(inv_depth, cfg.width, c.p0) else { continue };
+        let Ok(p) = triangulate_pair(*a, *b, &e.pose) else { continue };
+        if let (Some(t), Some(r)) = (s.tri.get_mut(m), s.reference.get_mut(m)) {
+            *t = p[2];
+            *r = reference;
+            m += 1;
+        }
+    }
+    let scfg = ScaleConfig { threshold: cfg.scale_threshold, trials: cfg.scale_trials, min_points: cfg.scale_min_points, seed: seed ^ 0x5ca1e };
+    let (Some(tri), Some(reference)) = (s.tri.get(..m), s.reference.get(..m)) else { return out };
+    match robust_scale(tri, reference, &scfg) {
+        Ok(sc) if sc.scale > 0.0 && sc.scale.is_finite() => {
+            let pose = Se3 { r: e.pose.r, t: [e.pose.t[0] * sc.scale, e.pose.t[1] * sc.scale, e.pose.t[2] * sc.scale] };
+            out.scale = sc.scale;
+            out.scale_inliers = sc.inliers;
+            out.pose = if finite_pose(&pose) { Ok(pose) } else { Err(Failure::NonFinitePose) };
+        }
+        Ok(_) => out.pose = Err(Failure::Scale(GeometryError::Degenerate)),
+        Err(err) => out.pose = Err(Failure::Scale(err)),
+    }
+    out
+}
+
+/// PnP: every correspondence whose keyframe pixel has a usable depth is
+/// lifted (`world`), observed at its normalised frame point (`obs`);
+/// RANSAC + refinement. Returns the pose, the inlier count and the size of
+/// the packed problem (`s.mask[..m]` marks the inliers, `s.src` maps back).
+pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], seed: u64) -> Result<(Se3, usize, usize), Failure> {
+    let mut m = 0usize;
+    for k in 0..n {
+        let (Some(c), Some(b)) = (s.corr.get(k), s.x1.get(k)) else { continue };
+        let Some(d) = depth_at(inv_depth, cfg.width, c.p0) else { continue };
+        let x = cfg.camera.backproject([c.p0[0] as f64, c.p0[1] as f64], d);
+        if let (Some(w), Some(o), Some(src)) = (s.world.get_mut(m), s.obs.get_mut(m), s.src.get_mut(m)) {
+            *w = x;
+            *o = *b;
+            *src = k;
+            m += 1;
+        }
+    }
+    let mut pcfg = PnpConfig::with_pixel_threshold(cfg.pnp_threshold_px, cfg.camera.mean_focal());
+    pcfg.max_iterations = cfg.pnp_iterations;
+    pcfg.seed = seed ^ 0x9e9;
+    let (Some(world), Some(obs), Some(mask)) = (s.world.get(..m), s.obs.get(..m), s.mask.get_mut(..m)) else {
+        return Err(Failure::Pnp(GeometryError::Capacity));
+    };
+    let est = pnp::estimate(world, obs, &pcfg, mask).map_err(Failure::Pnp)?;
+    if est.inliers < cfg.pnp_min_inliers {
+        return Err(Failure::Pnp(GeometryError::TooFewPoints));
+    }
+    if !finite_pose(&est.pose) {
+        return Err(Failure::NonFinitePose);
+    }
+    Ok((est.pose, est.inliers, m))
+}
