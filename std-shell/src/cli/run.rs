@@ -286,7 +286,7 @@ pub fn run(args: &[String]) -> Result<()> {
                     "pnp_failure": t.pnp_failure.map(|f| format!("{f:?}")),
                     "correspondences": t.correspondences, "inliers": t.inliers,
                     "mean_flow_px": t.mean_flow_px, "scale": t.scale, "scale_inliers": t.scale_inliers,
-                    "filter_updated": t.filter.updated, "track_ms": 1e3 * s,
+                    "filter_updated": t.filter.updated, "filter": format!("{:?}", t.filter), "track_ms": 1e3 * s,
                 })
             })
             .collect();
