@@ -29,6 +29,9 @@
 //! `rel / D`: for `gt` 0.05, for `gt-noisy` twice the field amplitude, and 1
 //! / max_depth where depth was invalid.
 
+// `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use anyhow::{bail, Result};
 use ovo_core::rng::Pcg32;
 
@@ -179,7 +182,7 @@ pub fn depth_prior(gt: &DepthMap, source: DepthSource, range: DepthRange, frame:
     let (field, amp, scale, rel) = match source {
         DepthSource::Gt => (None, 0.0, 1.0, 0.05),
         DepthSource::GtNoisy { amplitude, global_scale, seed } => {
-            if !(amplitude >= 0.0 && amplitude < 1.0 && global_scale > 0.0 && global_scale.is_finite()) {
+            if !((0.0..1.0).contains(&amplitude) && global_scale > 0.0 && global_scale.is_finite()) {
                 bail!("gt-noisy needs 0 <= amplitude < 1 and a positive global scale");
             }
             let field = smooth_field(gt.width, gt.height, seed.wrapping_add(frame as u64 * 7919));

@@ -30,6 +30,10 @@
 //! callers with small stacks should place it in a static or a box. Nothing
 //! allocates after [`Odometry::new`].
 
+// `!(x > 0.0)` is deliberate: it also rejects NaN, which `x <= 0.0` would
+// let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 mod config;
 mod odometry;
 mod pose;

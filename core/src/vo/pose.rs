@@ -128,7 +128,7 @@ pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_dept
         let Some(mask) = s.mask.get_mut(..n) else { return out };
         match essential::estimate(x0, x1, &ecfg, mask) {
             Ok(e) if finite_pose(&e.pose) => {
-                if best.map_or(true, |b| e.inliers > b.inliers) {
+                if best.is_none_or(|b| e.inliers > b.inliers) {
                     best = Some(e);
                     if let Some(dst) = s.best.get_mut(..n) {
                         dst.copy_from_slice(mask);
