@@ -24,8 +24,14 @@
 //!    the threshold (30 px), and its filter is re-initialised from the new
 //!    depth prior.
 //!
+//! "Keyframe depth" (scale reference and PnP lifting) is the filter's MAP
+//! depth `1 / mu`: the prior right after a keyframe starts, then refined by
+//! each frame's triangulations. Points with less than one pixel of parallax
+//! give no filter measurement (SVO's `computeTau` is undefined there), and
+//! rotation-only frames update nothing.
+//!
 //! Memory: the depth filter lives in the caller's f32 slice
-//! ([`Odometry::memory_len`]); the per-frame point buffers (about 250 KB at
+//! ([`Odometry::memory_len`]); the per-frame point buffers (about 290 KB at
 //! [`MAX_POINTS`] = 2000) are fixed arrays inside the [`Odometry`] value, so
 //! callers with small stacks should place it in a static or a box. Nothing
 //! allocates after [`Odometry::new`].
