@@ -6,7 +6,7 @@
 //! keyframes the inputs must be built against (the run is deterministic).
 
 use ovo::cli::run::{run_oracle, RunOptions};
-use ovo::datasets::{self, Sequence};
+use ovo::datasets;
 use ovo::vo_inputs::{depth_prior, rigid_flow, DepthRange, DepthSource};
 use ovo_core::geometry::camera::Pinhole;
 use ovo_core::geometry::se3::Se3;
