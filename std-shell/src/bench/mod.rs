@@ -1,0 +1,72 @@
+//! Benchmarks behind `ovo bench <name>`: each one measures something and
+//! returns a report that prints as text or as one JSON object.
+//!
+//! Adding a bench: a submodule with a `run(&Options) -> Result<Report>` and
+//! one line in [`BENCHES`].
+
+pub mod gemm;
+
+/// Options every bench understands.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Timed repetitions per measurement (the best and the median are reported).
+    pub reps: usize,
+}
+
+/// What a bench returns: the JSON object and a human-readable table.
+pub struct Report {
+    pub json: serde_json::Value,
+    pub text: String,
+}
+
+/// A bench: its name on the command line, a one-line description, its runner.
+pub struct Bench {
+    pub name: &'static str,
+    pub about: &'static str,
+    pub run: fn(&Options) -> anyhow::Result<Report>,
+}
+
+/// Every bench `ovo bench` knows.
+pub const BENCHES: &[Bench] = &[Bench {
+    name: "gemm",
+    about: "core GEMM vs faer (one thread) on FlowNet-S convolution shapes, GFLOP/s",
+    run: gemm::run,
+}];
+
+/// Runs the bench called `name`; an unknown name is an error that lists the known ones.
+pub fn run_named(name: &str, options: &Options) -> anyhow::Result<Report> {
+    match BENCHES.iter().find(|b| b.name == name) {
+        Some(bench) => (bench.run)(options),
+        None => {
+            let known: Vec<&str> = BENCHES.iter().map(|b| b.name).collect();
+            anyhow::bail!("unknown bench `{name}`; known benches: {}", known.join(", "))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_bench_name_is_an_error_listing_the_known_ones() {
+        let err = run_named("no-such-bench", &Options { reps: 1 }).err().expect("an unknown name must be refused");
+        let msg = format!("{err}");
+        assert!(msg.contains("no-such-bench"), "{msg}");
+        for b in BENCHES {
+            assert!(msg.contains(b.name), "{msg} does not list {}", b.name);
+        }
+    }
+
+    #[test]
+    fn gemm_bench_core_and_faer_compute_the_same_product_in_every_layout() {
+        for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+            let shape = gemm::Shape { label: "small", m: 19, k: 300, n: 45, a_t, b_t };
+            let row = gemm::measure(&shape, 2).unwrap();
+            assert!(row.rel_diff < 1e-5, "core and faer disagree on {shape:?}: {}", row.rel_diff);
+            for g in [row.core_best, row.core_median, row.faer_best, row.faer_median] {
+                assert!(g.is_finite() && g > 0.0, "{shape:?}: {g}");
+            }
+        }
+    }
+}
