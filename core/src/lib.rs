@@ -16,6 +16,7 @@ pub mod audit;
 pub mod geometry;
 pub mod kernels;
 pub mod learn;
+pub mod nn;
 pub mod refine;
 pub mod rng;
 pub mod tape;

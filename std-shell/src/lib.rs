@@ -8,3 +8,4 @@ pub mod eval;
 pub mod geometry_io;
 pub mod imageio;
 pub mod plot;
+pub mod weights;

@@ -10,6 +10,7 @@ pub mod gemm;
 pub mod im2col;
 pub mod linalg;
 pub mod norm;
+pub mod maxpool;
 pub mod pool;
 pub mod reduce;
 pub mod resize;

@@ -42,6 +42,7 @@ use crate::audit::{hash_f32, AuditSink, Phase, Record};
 use crate::kernels::conv::ConvError;
 use crate::kernels::corr::CorrError;
 use crate::kernels::gemm::GemmError;
+use crate::kernels::maxpool::MaxPoolError;
 use crate::kernels::norm::NormError;
 use crate::kernels::pool::PoolError;
 use crate::kernels::resize::ResizeError;
@@ -90,6 +91,8 @@ pub enum TapeError {
     Norm(NormError),
     /// The pooling / upsampling kernel refused its arguments.
     Pool(PoolError),
+    /// The max-pooling kernel refused its arguments.
+    MaxPool(MaxPoolError),
     /// The bilinear resize kernel refused its arguments.
     Resize(ResizeError),
     /// The bilinear sampler refused its arguments.
@@ -116,6 +119,12 @@ impl From<ConvError> for TapeError {
 impl From<NormError> for TapeError {
     fn from(e: NormError) -> Self {
         TapeError::Norm(e)
+    }
+}
+
+impl From<MaxPoolError> for TapeError {
+    fn from(e: MaxPoolError) -> Self {
+        TapeError::MaxPool(e)
     }
 }
 

@@ -6,6 +6,7 @@ use super::TapeError;
 use crate::kernels::conv::Conv2dParams;
 use crate::kernels::corr::{CorrLookup, CorrShape};
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
+use crate::kernels::maxpool::MaxPoolParams;
 use crate::kernels::sample::GridSampleParams;
 
 /// Up to rank 4, row-major; images are NCHW.
@@ -117,6 +118,7 @@ pub enum Op {
     Conv2d { x: TensorId, w: TensorId, b: Option<TensorId>, p: Conv2dParams },
     InstanceNorm { x: TensorId, eps: f32 },
     AvgPool2 { x: TensorId },
+    MaxPool2d { x: TensorId, p: MaxPoolParams },
     UpsampleNearest2 { x: TensorId },
     ResizeBilinear { x: TensorId, out_h: usize, out_w: usize, align_corners: bool },
     GridSample { x: TensorId, coords: TensorId, p: GridSampleParams },
@@ -180,6 +182,7 @@ impl Op {
             Op::Conv2d { .. } => "conv2d",
             Op::InstanceNorm { .. } => "instance_norm",
             Op::AvgPool2 { .. } => "avg_pool2",
+            Op::MaxPool2d { .. } => "max_pool2d",
             Op::UpsampleNearest2 { .. } => "upsample_nearest2",
             Op::ResizeBilinear { .. } => "resize_bilinear",
             Op::GridSample { .. } => "grid_sample",
@@ -204,6 +207,7 @@ impl Op {
             | Op::Mean { x }
             | Op::InstanceNorm { x, .. }
             | Op::AvgPool2 { x }
+            | Op::MaxPool2d { x, .. }
             | Op::UpsampleNearest2 { x }
             | Op::ResizeBilinear { x, .. } => Inputs::of(&[x]),
             Op::Conv2d { x, w, b: Some(b), .. } => Inputs::of(&[x, w, b]),

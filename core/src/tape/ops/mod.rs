@@ -5,7 +5,9 @@
 pub mod conv;
 pub mod corr;
 pub mod elementwise;
+pub mod leaf;
 pub mod linalg;
+pub mod maxpool;
 pub mod norm;
 pub mod pool;
 pub mod reduce;
@@ -37,6 +39,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::GridSample { .. } => sample::backward(tape, op, out),
         Op::CorrVolume { .. } | Op::CorrPyramid { .. } | Op::CorrLookup { .. } => corr::backward(tape, op, out),
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
+        Op::MaxPool2d { .. } => maxpool::backward(tape, op, out),
         Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
     }
 }

@@ -1,0 +1,386 @@
+//! The ops the networks are written in, as a trait with two builders: the
+//! [`Tape`] (which computes) and the [`Planner`] (which only follows shapes
+//! and counts memory the way the tape would spend it).
+//!
+//! Writing each network once against [`Graph`] is what lets
+//! `memory_len(&config)` be exact instead of guessed: the planner walks the
+//! very same graph a step records, adds up outputs, saved values and
+//! gradients, and tracks the transient kernel workspace (im2col columns,
+//! GEMM packing) on top, as `Tape::push_op`, `Tape::accumulate` and
+//! `Tape::backward` do. The result is an upper bound of the tape's
+//! high-water mark (tests check it is also close).
+
+use crate::kernels::conv::{conv2d_scratch_len, Conv2dParams};
+use crate::kernels::corr::{corr_volume_scratch_len, CorrLookup, CorrShape};
+use crate::kernels::elementwise::UnaryKind;
+use crate::kernels::gemm::PACK_LEN;
+use crate::kernels::im2col::ConvGeom;
+use crate::kernels::maxpool::MaxPoolParams;
+use crate::kernels::pool::Planes;
+use crate::tape::ops::conv::ConvOptions;
+use crate::tape::{Shape, Tape, TapeError, TensorId};
+
+/// What a network builder can do. `Id` is a tensor handle.
+pub trait Graph {
+    type Id: Copy;
+
+    /// A trainable parameter (zero-filled on a tape).
+    fn param(&mut self, shape: Shape) -> Result<Self::Id, TapeError>;
+    /// Makes a parameter a frozen buffer (no gradient, Adam skips it) and
+    /// returns the handle to use from then on.
+    fn freeze(&mut self, p: Self::Id) -> Result<Self::Id, TapeError>;
+    /// The shape of a tensor.
+    fn shape_of(&self, x: Self::Id) -> Result<Shape, TapeError>;
+    /// An input copied from `data` (`data.len() == shape.numel()`).
+    fn input(&mut self, shape: Shape, data: &[f32]) -> Result<Self::Id, TapeError>;
+    /// A constant input written in place by `fill`.
+    fn input_with(&mut self, shape: Shape, fill: impl FnOnce(&mut [f32])) -> Result<Self::Id, TapeError>;
+    /// A copy of `x` without a gradient path.
+    fn detach(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
+    fn conv2d(&mut self, x: Self::Id, w: Self::Id, b: Option<Self::Id>, opt: ConvOptions) -> Result<Self::Id, TapeError>;
+    fn unary(&mut self, kind: UnaryKind, x: Self::Id) -> Result<Self::Id, TapeError>;
+    fn add(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
+    fn sub(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
+    fn mul(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
+    fn div(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
+    fn instance_norm(&mut self, x: Self::Id, eps: f32) -> Result<Self::Id, TapeError>;
+    fn max_pool2d(&mut self, x: Self::Id, k: usize, stride: usize, pad: usize) -> Result<Self::Id, TapeError>;
+    fn upsample_nearest2(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
+    fn resize_bilinear(&mut self, x: Self::Id, out_h: usize, out_w: usize, align_corners: bool) -> Result<Self::Id, TapeError>;
+    fn concat(&mut self, parts: &[Self::Id]) -> Result<Self::Id, TapeError>;
+    fn slice_channels(&mut self, x: Self::Id, start: usize, len: usize) -> Result<Self::Id, TapeError>;
+    fn corr_pyramid(&mut self, f1: Self::Id, f2: Self::Id, levels: usize) -> Result<Self::Id, TapeError>;
+    fn corr_lookup(&mut self, pyramid: Self::Id, coords: Self::Id, radius: usize) -> Result<Self::Id, TapeError>;
+    /// `sum(x * w)`, a scalar.
+    fn weighted_sum(&mut self, x: Self::Id, w: Self::Id) -> Result<Self::Id, TapeError>;
+    /// Reverse pass from a scalar.
+    fn backward(&mut self, loss: Self::Id) -> Result<(), TapeError>;
+
+    fn relu(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Relu, x)
+    }
+    fn sigmoid(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Sigmoid, x)
+    }
+    fn tanh(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Tanh, x)
+    }
+    fn elu(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Elu, x)
+    }
+    fn softplus(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Softplus, x)
+    }
+    fn sqrt(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Sqrt, x)
+    }
+    fn mul_scalar(&mut self, x: Self::Id, s: f32) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::MulScalar(s), x)
+    }
+    fn add_scalar(&mut self, x: Self::Id, s: f32) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::AddScalar(s), x)
+    }
+}
+
+impl<'a, const N: usize> Graph for Tape<'a, N> {
+    type Id = TensorId;
+
+    fn param(&mut self, shape: Shape) -> Result<TensorId, TapeError> {
+        Tape::param(self, shape)
+    }
+    fn freeze(&mut self, p: TensorId) -> Result<TensorId, TapeError> {
+        self.set_trainable(p, false)?;
+        Ok(p)
+    }
+    fn shape_of(&self, x: TensorId) -> Result<Shape, TapeError> {
+        self.shape(x)
+    }
+    fn input(&mut self, shape: Shape, data: &[f32]) -> Result<TensorId, TapeError> {
+        Tape::input(self, shape, data)
+    }
+    fn input_with(&mut self, shape: Shape, fill: impl FnOnce(&mut [f32])) -> Result<TensorId, TapeError> {
+        Tape::input_with(self, shape, fill)
+    }
+    fn detach(&mut self, x: TensorId) -> Result<TensorId, TapeError> {
+        Tape::detach(self, x)
+    }
+    fn conv2d(&mut self, x: TensorId, w: TensorId, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        Tape::conv2d(self, x, w, b, opt)
+    }
+    fn unary(&mut self, kind: UnaryKind, x: TensorId) -> Result<TensorId, TapeError> {
+        Tape::unary(self, kind, x)
+    }
+    fn add(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
+        Tape::add(self, a, b)
+    }
+    fn sub(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
+        Tape::sub(self, a, b)
+    }
+    fn mul(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
+        Tape::mul(self, a, b)
+    }
+    fn div(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
+        Tape::div(self, a, b)
+    }
+    fn instance_norm(&mut self, x: TensorId, eps: f32) -> Result<TensorId, TapeError> {
+        Tape::instance_norm(self, x, eps)
+    }
+    fn max_pool2d(&mut self, x: TensorId, k: usize, stride: usize, pad: usize) -> Result<TensorId, TapeError> {
+        Tape::max_pool2d(self, x, k, stride, pad)
+    }
+    fn upsample_nearest2(&mut self, x: TensorId) -> Result<TensorId, TapeError> {
+        Tape::upsample_nearest2(self, x)
+    }
+    fn resize_bilinear(&mut self, x: TensorId, out_h: usize, out_w: usize, align_corners: bool) -> Result<TensorId, TapeError> {
+        Tape::resize_bilinear(self, x, out_h, out_w, align_corners)
+    }
+    fn concat(&mut self, parts: &[TensorId]) -> Result<TensorId, TapeError> {
+        Tape::concat(self, parts)
+    }
+    fn slice_channels(&mut self, x: TensorId, start: usize, len: usize) -> Result<TensorId, TapeError> {
+        Tape::slice_channels(self, x, start, len)
+    }
+    fn corr_pyramid(&mut self, f1: TensorId, f2: TensorId, levels: usize) -> Result<TensorId, TapeError> {
+        Tape::corr_pyramid(self, f1, f2, levels)
+    }
+    fn corr_lookup(&mut self, pyramid: TensorId, coords: TensorId, radius: usize) -> Result<TensorId, TapeError> {
+        Tape::corr_lookup(self, pyramid, coords, radius)
+    }
+    fn weighted_sum(&mut self, x: TensorId, w: TensorId) -> Result<TensorId, TapeError> {
+        Tape::weighted_sum(self, x, w)
+    }
+    fn backward(&mut self, loss: TensorId) -> Result<(), TapeError> {
+        Tape::backward(self, loss)
+    }
+}
+
+/// A tensor as the planner knows it.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanId {
+    shape: Shape,
+    requires_grad: bool,
+    param: bool,
+    /// Set on a correlation pyramid: its shape and level count.
+    corr: Option<(CorrShape, usize)>,
+}
+
+/// Follows a graph's shapes and adds up the memory a [`Tape`] would use.
+#[derive(Clone, Copy, Debug)]
+pub struct Planner {
+    grad_enabled: bool,
+    /// Persistent f32 (parameters and their gradients).
+    persistent: usize,
+    /// Scratch f32 held by recorded tensors (and saved values).
+    top: usize,
+    /// Most scratch f32 in use at once, workspace included.
+    high: usize,
+    /// Gradient buffers `backward` will allocate (activations and inputs).
+    grads: usize,
+    /// Largest backward workspace of any recorded op.
+    back_work: usize,
+    nodes: usize,
+    params: usize,
+}
+
+impl Planner {
+    pub fn new(grad_enabled: bool) -> Planner {
+        Planner { grad_enabled, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0 }
+    }
+    /// Persistent f32 the parameters take (values and gradients).
+    pub fn persistent_len(&self) -> usize {
+        self.persistent
+    }
+    /// Scratch f32 the recorded step needs at its peak.
+    pub fn scratch_len(&self) -> usize {
+        self.high
+    }
+    /// Nodes the step records, parameters included.
+    pub fn nodes(&self) -> usize {
+        self.nodes
+    }
+    /// Parameter f32 elements (what Adam's moments cover).
+    pub fn param_len(&self) -> usize {
+        self.persistent / 2
+    }
+    /// Number of parameter tensors.
+    pub fn param_count(&self) -> usize {
+        self.params
+    }
+
+    fn rg(&self, inputs: &[PlanId]) -> bool {
+        self.grad_enabled && inputs.iter().any(|i| i.requires_grad)
+    }
+
+    /// Mirrors `Tape::push_op`; `back_work` is the op's largest backward workspace.
+    fn push(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, back_work: usize) -> Result<PlanId, TapeError> {
+        let numel = shape.numel();
+        let keep = numel.checked_add(if rg { saved } else { 0 }).ok_or(TapeError::ScratchFull)?;
+        let temp = work.checked_add(if rg { 0 } else { saved }).ok_or(TapeError::ScratchFull)?;
+        let end = self.top.checked_add(keep).and_then(|e| e.checked_add(temp)).ok_or(TapeError::ScratchFull)?;
+        self.high = self.high.max(end);
+        self.top += keep;
+        self.nodes += 1;
+        if rg {
+            self.grads = self.grads.saturating_add(numel);
+            self.back_work = self.back_work.max(back_work);
+        }
+        Ok(PlanId { shape, requires_grad: rg, param: false, corr: None })
+    }
+
+    fn op(&mut self, shape: Shape, inputs: &[PlanId], saved: usize, work: usize, back_work: usize) -> Result<PlanId, TapeError> {
+        let rg = self.rg(inputs);
+        self.push(shape, rg, saved, work, back_work)
+    }
+
+    fn same_or_channel(a: Shape, b: Shape) -> Result<(), TapeError> {
+        if a == b || (b.rank() == 1 && a.rank() >= 2 && a.dims().get(1) == b.dims().first()) {
+            Ok(())
+        } else {
+            Err(TapeError::ShapeMismatch)
+        }
+    }
+
+    fn binary(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        Self::same_or_channel(a.shape, b.shape)?;
+        self.op(a.shape, &[a, b], 0, 0, 0)
+    }
+}
+
+impl Graph for Planner {
+    type Id = PlanId;
+
+    fn param(&mut self, shape: Shape) -> Result<PlanId, TapeError> {
+        if self.nodes != self.params {
+            return Err(TapeError::ParamAfterActivations);
+        }
+        self.persistent = shape.numel().checked_mul(2).and_then(|n| n.checked_add(self.persistent)).ok_or(TapeError::PersistentFull)?;
+        self.nodes += 1;
+        self.params += 1;
+        Ok(PlanId { shape, requires_grad: true, param: true, corr: None })
+    }
+    fn freeze(&mut self, mut p: PlanId) -> Result<PlanId, TapeError> {
+        if !p.param {
+            return Err(TapeError::NotALeaf);
+        }
+        p.requires_grad = false;
+        Ok(p)
+    }
+    fn shape_of(&self, x: PlanId) -> Result<Shape, TapeError> {
+        Ok(x.shape)
+    }
+    fn input(&mut self, shape: Shape, data: &[f32]) -> Result<PlanId, TapeError> {
+        if data.len() != shape.numel() {
+            return Err(TapeError::ShapeMismatch);
+        }
+        self.push(shape, false, 0, 0, 0)
+    }
+    fn input_with(&mut self, shape: Shape, _fill: impl FnOnce(&mut [f32])) -> Result<PlanId, TapeError> {
+        self.push(shape, false, 0, 0, 0)
+    }
+    fn detach(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        self.push(x.shape, false, 0, 0, 0)
+    }
+    fn conv2d(&mut self, x: PlanId, w: PlanId, b: Option<PlanId>, opt: ConvOptions) -> Result<PlanId, TapeError> {
+        let [n, cin, h, wd] = x.shape.as_nchw()?;
+        let [cout, wcin, kh, kw] = w.shape.as_nchw()?;
+        if wcin != cin || b.is_some_and(|b| b.shape.dims() != [cout]) {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
+        let p = Conv2dParams { n, cout, geom };
+        p.check()?;
+        let work = conv2d_scratch_len(&p) + PACK_LEN;
+        let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
+        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work)
+    }
+    fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
+        self.op(x.shape, &[x], 0, 0, 0)
+    }
+    fn add(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        self.binary(a, b)
+    }
+    fn sub(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        self.binary(a, b)
+    }
+    fn mul(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        self.binary(a, b)
+    }
+    fn div(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        self.binary(a, b)
+    }
+    fn instance_norm(&mut self, x: PlanId, _eps: f32) -> Result<PlanId, TapeError> {
+        let [n, c, _, _] = x.shape.as_nchw()?;
+        self.op(x.shape, &[x], 2 * n * c, 0, 0)
+    }
+    fn max_pool2d(&mut self, x: PlanId, k: usize, stride: usize, pad: usize) -> Result<PlanId, TapeError> {
+        let [n, c, h, w] = x.shape.as_nchw()?;
+        let o = MaxPoolParams { planes: Planes { count: n * c, h, w }, k, stride, pad }.out()?;
+        self.op(Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, 0)
+    }
+    fn upsample_nearest2(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        let [n, c, h, w] = x.shape.as_nchw()?;
+        self.op(Shape::nchw(n, c, 2 * h, 2 * w), &[x], 0, 0, 0)
+    }
+    fn resize_bilinear(&mut self, x: PlanId, out_h: usize, out_w: usize, _ac: bool) -> Result<PlanId, TapeError> {
+        let [n, c, _, _] = x.shape.as_nchw()?;
+        self.op(Shape::nchw(n, c, out_h, out_w), &[x], 0, 0, 0)
+    }
+    fn concat(&mut self, parts: &[PlanId]) -> Result<PlanId, TapeError> {
+        let first = parts.first().ok_or(TapeError::BadParam)?;
+        let [n, _, h, w] = first.shape.as_nchw()?;
+        let mut c = 0;
+        for p in parts {
+            let [pn, pc, ph, pw] = p.shape.as_nchw()?;
+            if (pn, ph, pw) != (n, h, w) {
+                return Err(TapeError::ShapeMismatch);
+            }
+            c += pc;
+        }
+        self.op(Shape::nchw(n, c, h, w), parts, 0, 0, 0)
+    }
+    fn slice_channels(&mut self, x: PlanId, start: usize, len: usize) -> Result<PlanId, TapeError> {
+        let [n, c, h, w] = x.shape.as_nchw()?;
+        if len == 0 || start + len > c {
+            return Err(TapeError::BadParam);
+        }
+        self.op(Shape::nchw(n, len, h, w), &[x], 0, 0, 0)
+    }
+    fn corr_pyramid(&mut self, f1: PlanId, f2: PlanId, levels: usize) -> Result<PlanId, TapeError> {
+        let [n1, d1, h1, w1] = f1.shape.as_nchw()?;
+        let [n2, d2, h2, w2] = f2.shape.as_nchw()?;
+        if n1 != 1 || n2 != 1 || d1 != d2 {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let s = CorrShape { d: d1, h1, w1, h2, w2 };
+        let p = s.pyramid(levels);
+        p.check()?;
+        let back = p.len() + corr_volume_scratch_len(&s) + PACK_LEN;
+        let mut id = self.op(Shape::vector(p.len()), &[f1, f2], 0, PACK_LEN, back)?;
+        id.corr = Some((s, levels));
+        Ok(id)
+    }
+    fn corr_lookup(&mut self, pyramid: PlanId, coords: PlanId, radius: usize) -> Result<PlanId, TapeError> {
+        let (s, levels) = pyramid.corr.ok_or(TapeError::BadParam)?;
+        let [n, two, h, w] = coords.shape.as_nchw()?;
+        if n != 1 || two != 2 || h != s.h1 || w != s.w1 {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let lk = CorrLookup { pyramid: s.pyramid(levels), radius };
+        lk.lengths()?;
+        self.op(Shape::nchw(1, lk.channels(), h, w), &[pyramid, coords], 0, 0, 0)
+    }
+    fn weighted_sum(&mut self, x: PlanId, w: PlanId) -> Result<PlanId, TapeError> {
+        if x.shape != w.shape {
+            return Err(TapeError::ShapeMismatch);
+        }
+        self.op(Shape::scalar(), &[x, w], 0, 0, 0)
+    }
+    fn backward(&mut self, loss: PlanId) -> Result<(), TapeError> {
+        if !loss.requires_grad {
+            return Err(TapeError::NoGradient);
+        }
+        let top = self.top.saturating_add(self.grads);
+        self.high = self.high.max(top.saturating_add(self.back_work));
+        Ok(())
+    }
+}

@@ -1,0 +1,247 @@
+//! The building blocks both networks share: a convolution with its
+//! parameters, eval-mode batch norm, RAFT's bottleneck block, torchvision's
+//! basic block and the convolutional GRU. Each block registers its tensors
+//! under PyTorch's names when built and records its ops when applied.
+
+use super::graph::Graph;
+use super::registry::{join, Init, Kind, Registry};
+use super::NnError;
+use crate::kernels::im2col::Padding;
+use crate::tape::ops::conv::ConvOptions;
+use crate::tape::{Shape, TapeError};
+
+/// `nn.Conv2d(cin, cout, k, stride, padding)` with the given padding mode.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv<Id> {
+    pub w: Id,
+    pub b: Option<Id>,
+    pub opt: ConvOptions,
+}
+
+/// How a convolution is shaped and initialised.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvSpec {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub padding: Padding,
+    pub bias: bool,
+    /// `KaimingNormalFanOut` (RAFT encoders, ResNet) or `DefaultWeight`.
+    pub init: Init,
+}
+
+impl ConvSpec {
+    /// A zero-padded convolution with bias and PyTorch's default init.
+    pub const fn new(cin: usize, cout: usize, k: usize, stride: usize, pad: usize) -> ConvSpec {
+        ConvSpec { cin, cout, k, stride, pad, padding: Padding::Zeros, bias: true, init: Init::DefaultWeight }
+    }
+    pub const fn kaiming(mut self) -> ConvSpec {
+        self.init = Init::KaimingNormalFanOut;
+        self
+    }
+    pub const fn no_bias(mut self) -> ConvSpec {
+        self.bias = false;
+        self
+    }
+    pub const fn reflect(mut self) -> ConvSpec {
+        self.padding = Padding::Reflect;
+        self
+    }
+}
+
+impl<Id: Copy> Conv<Id> {
+    /// Registers `prefix.weight` (and `prefix.bias`).
+    pub fn build<G: Graph<Id = Id>>(g: &mut G, reg: &mut Registry<Id>, prefix: &str, s: ConvSpec) -> Result<Conv<Id>, NnError> {
+        let w = reg.add(g, prefix, "weight", Shape::nchw(s.cout, s.cin, s.k, s.k), Kind::Param, s.init)?;
+        let b = if s.bias { Some(reg.add(g, prefix, "bias", Shape::vector(s.cout), Kind::Param, Init::DefaultBias { fan_in: s.cin * s.k * s.k })?) } else { None };
+        Ok(Conv { w, b, opt: ConvOptions { stride: s.stride, pad: s.pad, padding: s.padding } })
+    }
+
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
+        g.conv2d(x, self.w, self.b, self.opt)
+    }
+}
+
+/// `BatchNorm2d` in eval mode: `(x - mean) / sqrt(var + eps) * weight + bias`
+/// with frozen running statistics, computed as `x * scale + shift`,
+/// `scale = weight / sqrt(var + eps)`, `shift = bias - mean * scale`.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchNorm<Id> {
+    pub weight: Id,
+    pub bias: Id,
+    pub mean: Id,
+    pub var: Id,
+}
+
+/// PyTorch's batch-norm epsilon.
+pub const BN_EPS: f32 = 1e-5;
+
+impl<Id: Copy> BatchNorm<Id> {
+    /// Registers `prefix.{weight, bias, running_mean, running_var}` (the
+    /// `state_dict` order).
+    pub fn build<G: Graph<Id = Id>>(g: &mut G, reg: &mut Registry<Id>, prefix: &str, c: usize) -> Result<BatchNorm<Id>, NnError> {
+        let v = Shape::vector(c);
+        Ok(BatchNorm {
+            weight: reg.add(g, prefix, "weight", v, Kind::Param, Init::Ones)?,
+            bias: reg.add(g, prefix, "bias", v, Kind::Param, Init::Zeros)?,
+            mean: reg.add(g, prefix, "running_mean", v, Kind::Buffer, Init::Zeros)?,
+            var: reg.add(g, prefix, "running_var", v, Kind::Buffer, Init::Ones)?,
+        })
+    }
+
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
+        let var = g.add_scalar(self.var, BN_EPS)?;
+        let std = g.sqrt(var)?;
+        let scale = g.div(self.weight, std)?;
+        let ms = g.mul(self.mean, scale)?;
+        let shift = g.sub(self.bias, ms)?;
+        let y = g.mul(x, scale)?;
+        g.add(y, shift)
+    }
+}
+
+/// RAFT's `BottleneckBlock` (1x1 to planes/4, 3x3 with the stride, 1x1 to
+/// planes; instance norm + relu after each when `norm`; a strided 1x1
+/// shortcut (+ norm) when the stride is not 1), then `relu(x + y)`.
+#[derive(Clone, Copy, Debug)]
+pub struct Bottleneck<Id> {
+    pub conv1: Conv<Id>,
+    pub conv2: Conv<Id>,
+    pub conv3: Conv<Id>,
+    pub downsample: Option<Conv<Id>>,
+    pub norm: bool,
+}
+
+/// Instance norm's epsilon (`F.instance_norm`'s default).
+pub const IN_EPS: f32 = 1e-5;
+
+impl<Id: Copy> Bottleneck<Id> {
+    pub fn build<G: Graph<Id = Id>>(g: &mut G, reg: &mut Registry<Id>, prefix: &str, cin: usize, planes: usize, stride: usize, norm: bool) -> Result<Bottleneck<Id>, NnError> {
+        let q = planes / 4;
+        let conv1 = Conv::build(g, reg, &join(prefix, "conv1")?, ConvSpec::new(cin, q, 1, 1, 0).kaiming())?;
+        let conv2 = Conv::build(g, reg, &join(prefix, "conv2")?, ConvSpec::new(q, q, 3, stride, 1).kaiming())?;
+        let conv3 = Conv::build(g, reg, &join(prefix, "conv3")?, ConvSpec::new(q, planes, 1, 1, 0).kaiming())?;
+        let downsample = if stride != 1 { Some(Conv::build(g, reg, &join(prefix, "downsample.0")?, ConvSpec::new(cin, planes, 1, stride, 0).kaiming())?) } else { None };
+        Ok(Bottleneck { conv1, conv2, conv3, downsample, norm })
+    }
+
+    fn n<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
+        if self.norm {
+            g.instance_norm(x, IN_EPS)
+        } else {
+            Ok(x)
+        }
+    }
+
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
+        let mut y = x;
+        for c in [&self.conv1, &self.conv2, &self.conv3] {
+            y = c.apply(g, y)?;
+            y = self.n(g, y)?;
+            y = g.relu(y)?;
+        }
+        let short = match &self.downsample {
+            Some(d) => {
+                let s = d.apply(g, x)?;
+                self.n(g, s)?
+            }
+            None => x,
+        };
+        let sum = g.add(short, y)?;
+        g.relu(sum)
+    }
+}
+
+/// torchvision's `BasicBlock`: `relu(bn1(conv1(x)))`, `bn2(conv2(.))`, a
+/// 1x1 conv + bn shortcut when the shape changes, then `relu(x + y)`.
+#[derive(Clone, Copy, Debug)]
+pub struct BasicBlock<Id> {
+    pub conv1: Conv<Id>,
+    pub bn1: BatchNorm<Id>,
+    pub conv2: Conv<Id>,
+    pub bn2: BatchNorm<Id>,
+    pub downsample: Option<(Conv<Id>, BatchNorm<Id>)>,
+}
+
+impl<Id: Copy> BasicBlock<Id> {
+    pub fn build<G: Graph<Id = Id>>(g: &mut G, reg: &mut Registry<Id>, prefix: &str, cin: usize, planes: usize, stride: usize) -> Result<BasicBlock<Id>, NnError> {
+        let conv1 = Conv::build(g, reg, &join(prefix, "conv1")?, ConvSpec::new(cin, planes, 3, stride, 1).kaiming().no_bias())?;
+        let bn1 = BatchNorm::build(g, reg, &join(prefix, "bn1")?, planes)?;
+        let conv2 = Conv::build(g, reg, &join(prefix, "conv2")?, ConvSpec::new(planes, planes, 3, 1, 1).kaiming().no_bias())?;
+        let bn2 = BatchNorm::build(g, reg, &join(prefix, "bn2")?, planes)?;
+        let downsample = if stride != 1 || cin != planes {
+            let c = Conv::build(g, reg, &join(prefix, "downsample.0")?, ConvSpec::new(cin, planes, 1, stride, 0).kaiming().no_bias())?;
+            Some((c, BatchNorm::build(g, reg, &join(prefix, "downsample.1")?, planes)?))
+        } else {
+            None
+        };
+        Ok(BasicBlock { conv1, bn1, conv2, bn2, downsample })
+    }
+
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
+        let y = self.conv1.apply(g, x)?;
+        let y = self.bn1.apply(g, y)?;
+        let y = g.relu(y)?;
+        let y = self.conv2.apply(g, y)?;
+        let y = self.bn2.apply(g, y)?;
+        let short = match &self.downsample {
+            Some((c, bn)) => {
+                let s = c.apply(g, x)?;
+                bn.apply(g, s)?
+            }
+            None => x,
+        };
+        let sum = g.add(short, y)?;
+        g.relu(sum)
+    }
+}
+
+/// RAFT's `ConvGRU` (3x3 gates, hidden state first in every concat):
+/// `z = sig(convz[h, x])`, `r = sig(convr[h, x])`,
+/// `q = tanh(convq[r h, x])`, `h' = (1 - z) h + z q`. The input `x` is given
+/// as up to three parts that are concatenated after `h`.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvGru<Id> {
+    pub convz: Conv<Id>,
+    pub convr: Conv<Id>,
+    pub convq: Conv<Id>,
+}
+
+impl<Id: Copy> ConvGru<Id> {
+    pub fn build<G: Graph<Id = Id>>(g: &mut G, reg: &mut Registry<Id>, prefix: &str, hidden: usize, input: usize) -> Result<ConvGru<Id>, NnError> {
+        let s = ConvSpec::new(hidden + input, hidden, 3, 1, 1);
+        Ok(ConvGru {
+            convz: Conv::build(g, reg, &join(prefix, "convz")?, s)?,
+            convr: Conv::build(g, reg, &join(prefix, "convr")?, s)?,
+            convq: Conv::build(g, reg, &join(prefix, "convq")?, s)?,
+        })
+    }
+
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, h: Id, x: &[Id]) -> Result<Id, TapeError> {
+        let mut parts = [h; 4];
+        let n = x.len() + 1;
+        if n > parts.len() {
+            return Err(TapeError::BadParam);
+        }
+        for (slot, &p) in parts.iter_mut().skip(1).zip(x) {
+            *slot = p;
+        }
+        let hx = g.concat(&parts[..n])?;
+        let z = self.convz.apply(g, hx)?;
+        let z = g.sigmoid(z)?;
+        let r = self.convr.apply(g, hx)?;
+        let r = g.sigmoid(r)?;
+        parts[0] = g.mul(r, h)?;
+        let rhx = g.concat(&parts[..n])?;
+        let q = self.convq.apply(g, rhx)?;
+        let q = g.tanh(q)?;
+        // (1 - z) * h + z * q, as PyTorch evaluates it.
+        let nz = g.mul_scalar(z, -1.0)?;
+        let keep = g.add_scalar(nz, 1.0)?;
+        let keep = g.mul(keep, h)?;
+        let upd = g.mul(z, q)?;
+        g.add(keep, upd)
+    }
+}
