@@ -53,6 +53,8 @@ pub trait Graph {
     fn corr_lookup(&mut self, pyramid: Self::Id, coords: Self::Id, radius: usize) -> Result<Self::Id, TapeError>;
     /// `sum(x * w)`, a scalar.
     fn weighted_sum(&mut self, x: Self::Id, w: Self::Id) -> Result<Self::Id, TapeError>;
+    /// `mean(x)`, a scalar.
+    fn mean(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
     /// Reverse pass from a scalar.
     fn backward(&mut self, loss: Self::Id) -> Result<(), TapeError>;
 
@@ -149,6 +151,9 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     fn weighted_sum(&mut self, x: TensorId, w: TensorId) -> Result<TensorId, TapeError> {
         Tape::weighted_sum(self, x, w)
     }
+    fn mean(&mut self, x: TensorId) -> Result<TensorId, TapeError> {
+        Tape::mean(self, x)
+    }
     fn backward(&mut self, loss: TensorId) -> Result<(), TapeError> {
         Tape::backward(self, loss)
     }
@@ -180,11 +185,13 @@ pub struct Planner {
     back_work: usize,
     nodes: usize,
     params: usize,
+    /// Forward multiply-adds x 2 of the convolutions and the correlation volume.
+    flops: u64,
 }
 
 impl Planner {
     pub fn new(grad_enabled: bool) -> Planner {
-        Planner { grad_enabled, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0 }
+        Planner { grad_enabled, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
     }
     /// Persistent f32 the parameters take (values and gradients).
     pub fn persistent_len(&self) -> usize {
@@ -201,6 +208,12 @@ impl Planner {
     /// Parameter f32 elements (what Adam's moments cover).
     pub fn param_len(&self) -> usize {
         self.persistent / 2
+    }
+    /// Forward FLOP recorded so far: 2 x the multiply-adds of every
+    /// convolution and of the all-pairs correlation (the usual count; the
+    /// elementwise ops are not counted).
+    pub fn forward_flops(&self) -> u64 {
+        self.flops
     }
     /// Number of parameter tensors.
     pub fn param_count(&self) -> usize {
@@ -290,6 +303,8 @@ impl Graph for Planner {
         let p = Conv2dParams { n, cout, geom };
         p.check()?;
         let work = conv2d_scratch_len(&p) + PACK_LEN;
+        let macs = (n * cout * geom.out_h() * geom.out_w()) as u64 * geom.col_rows() as u64;
+        self.flops = self.flops.saturating_add(2 * macs);
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
         self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work)
     }
@@ -355,6 +370,7 @@ impl Graph for Planner {
         let p = s.pyramid(levels);
         p.check()?;
         let back = p.len() + corr_volume_scratch_len(&s) + PACK_LEN;
+        self.flops = self.flops.saturating_add(2 * (d1 * h1 * w1) as u64 * (h2 * w2) as u64);
         let mut id = self.op(Shape::vector(p.len()), &[f1, f2], 0, PACK_LEN, back)?;
         id.corr = Some((s, levels));
         Ok(id)
@@ -374,6 +390,9 @@ impl Graph for Planner {
             return Err(TapeError::ShapeMismatch);
         }
         self.op(Shape::scalar(), &[x, w], 0, 0, 0)
+    }
+    fn mean(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        self.op(Shape::scalar(), &[x], 0, 0, 0)
     }
     fn backward(&mut self, loss: PlanId) -> Result<(), TapeError> {
         if !loss.requires_grad {

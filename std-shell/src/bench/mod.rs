@@ -5,6 +5,7 @@
 //! one line in [`BENCHES`].
 
 pub mod gemm;
+pub mod nets;
 
 /// Options every bench understands.
 #[derive(Clone, Copy, Debug)]
@@ -31,6 +32,10 @@ pub const BENCHES: &[Bench] = &[Bench {
     name: "gemm",
     about: "core GEMM vs faer (one thread) on FlowNet-S convolution shapes, GFLOP/s",
     run: gemm::run,
+}, Bench {
+    name: "nets",
+    about: "FlowNet-S (8, 12 iterations) and DepthNet-0.5 forward and forward+backward, 128x416 and 192x256, one thread",
+    run: nets::run,
 }];
 
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.

@@ -1,0 +1,261 @@
+//! `ovo bench nets`: forward and forward+backward time of FlowNet-S (8 and
+//! 12 GRU iterations) and DepthNet (width 0.5) at 128x416 and 192x256,
+//! single thread, with the peak tape arena and the achieved GFLOP/s.
+//!
+//! The same cases as `tools/reference/bench_models.py` (PyTorch), so the
+//! two reports line up: batch 1, float32; forward = the whole network with
+//! gradients off; forward+backward = forward with gradients, the same
+//! scalar loss as the PyTorch script (FlowNet: sum_i 0.8^(n-1-i)
+//! mean|flow_i| + mean(gamma); DepthNet: sum_s mean(disp_s) + mean(sigma)),
+//! then backward. One warm-up, then `reps` timed runs; best and median are
+//! reported (the best is the steadier figure on a shared machine).
+//! GFLOP = 2 x the forward multiply-adds of the convolutions and the
+//! correlation volume (the planner counts them), GFLOP/s = GFLOP / best
+//! forward time. Peak arena = persistent (weights + gradients) + the
+//! tape's scratch high-water mark, in MB of f32.
+
+use std::time::Instant;
+
+use anyhow::{anyhow, Result};
+use ovo_core::nn::depthnet::{DepthNet, DepthNetConfig};
+use ovo_core::nn::flownet::{FlowNet, FlowNetConfig};
+use ovo_core::nn::graph::{Graph, Planner};
+use ovo_core::nn::NnError;
+use ovo_core::rng::Pcg32;
+use ovo_core::tape::{Shape, Tape, TapeConfig};
+use serde_json::json;
+
+use super::{Options, Report};
+
+/// Nodes of the largest case (FlowNet, 12 iterations) with room to spare.
+const NODES: usize = 2048;
+
+const SIZES: [(usize, usize); 2] = [(128, 416), (192, 256)];
+
+#[derive(Clone, Copy, Debug)]
+enum Net {
+    Flow(usize),
+    Depth,
+}
+
+impl Net {
+    fn label(&self) -> &'static str {
+        match self {
+            Net::Flow(_) => "FlowNet-S",
+            Net::Depth => "DepthNet-0.5",
+        }
+    }
+}
+
+/// Either network, built on some graph.
+enum Built<Id> {
+    Flow(FlowNet<Id>),
+    Depth(DepthNet<Id>),
+}
+
+fn build<G: Graph>(g: &mut G, net: Net, h: usize, w: usize) -> Result<Built<G::Id>, NnError> {
+    Ok(match net {
+        Net::Flow(iters) => Built::Flow(FlowNet::build(g, &FlowNetConfig::small(h, w, iters))?),
+        Net::Depth => Built::Depth(DepthNet::build(g, &DepthNetConfig::new(h, w, 0.5))?),
+    })
+}
+
+/// Records inputs (from `images`, or constants on a planner), the forward
+/// pass and, when `train`, the loss; returns the loss.
+fn step<G: Graph>(g: &mut G, built: &Built<G::Id>, images: Option<(&[f32], &[f32])>, h: usize, w: usize, train: bool) -> Result<Option<G::Id>, NnError> {
+    let shape = Shape::nchw(1, 3, h, w);
+    let input = |g: &mut G, k: usize| -> Result<G::Id, NnError> {
+        Ok(match images {
+            Some((a, b)) => g.input(shape, if k == 0 { a } else { b })?,
+            None => g.input_with(shape, |_| {})?,
+        })
+    };
+    let terms = |g: &mut G, parts: &[(G::Id, f32)]| -> Result<G::Id, NnError> {
+        let mut loss = None;
+        for &(x, s) in parts {
+            let m = g.mean(x)?;
+            let m = g.mul_scalar(m, s)?;
+            loss = Some(match loss {
+                Some(l) => g.add(l, m)?,
+                None => m,
+            });
+        }
+        loss.ok_or(NnError::InputShape)
+    };
+    match built {
+        Built::Flow(net) => {
+            let i1 = input(g, 0)?;
+            let i2 = input(g, 1)?;
+            let out = net.forward(g, i1, i2, None)?;
+            if !train {
+                return Ok(None);
+            }
+            let n = out.flows.len();
+            let mut parts: Vec<(G::Id, f32)> = Vec::with_capacity(n + 1);
+            for (i, &f) in out.flows.iter().enumerate() {
+                let a = g.unary(ovo_core::kernels::elementwise::UnaryKind::Abs, f)?;
+                parts.push((a, libm_powf(0.8, (n - 1 - i) as i32)));
+            }
+            parts.push((out.gamma, 1.0));
+            Ok(Some(terms(g, &parts)?))
+        }
+        Built::Depth(net) => {
+            let i = input(g, 0)?;
+            let out = net.forward(g, i)?;
+            if !train {
+                return Ok(None);
+            }
+            let parts: Vec<(G::Id, f32)> = out.disp.iter().map(|&d| (d, 1.0)).chain([(out.sigma, 1.0)]).collect();
+            Ok(Some(terms(g, &parts)?))
+        }
+    }
+}
+
+fn libm_powf(b: f32, e: i32) -> f32 {
+    (0..e).fold(1.0, |a, _| a * b)
+}
+
+/// Memory, nodes and forward FLOP of one step, from the planner.
+fn plan(net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
+    let mut p = Planner::new(train);
+    let built = build(&mut p, net, h, w).map_err(|e| anyhow!("{e:?}"))?;
+    let loss = step(&mut p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
+    if let Some(l) = loss {
+        p.backward(l).map_err(|e| anyhow!("{e:?}"))?;
+    }
+    Ok((TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, p.nodes(), p.forward_flops()))
+}
+
+fn best_median(mut t: Vec<f64>) -> (f64, f64) {
+    t.sort_by(f64::total_cmp);
+    (t[0], t[t.len() / 2])
+}
+
+/// One case: (forward best, median), (fwd+bwd best, median) in seconds,
+/// forward FLOP, peak arena f32 of forward and of a training step.
+struct Row {
+    net: Net,
+    h: usize,
+    w: usize,
+    fwd: (f64, f64),
+    train: (f64, f64),
+    flops: u64,
+    peak_fwd: usize,
+    peak_train: usize,
+    planned_train: usize,
+    nodes: usize,
+    params: usize,
+}
+
+fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
+    let (cfg_train, nodes, flops) = plan(net, h, w, true)?;
+    if nodes > NODES {
+        return Err(anyhow!("{} needs {nodes} tape nodes, the bench has {NODES}", net.label()));
+    }
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg_train)];
+    let mut tape = Tape::<NODES>::new(&cfg_train, &mut mem).map_err(|e| anyhow!("{e:?}"))?;
+    let built = match net {
+        Net::Flow(iters) => Built::Flow(FlowNet::new(&mut tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
+        Net::Depth => Built::Depth(DepthNet::new(&mut tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
+    };
+    let params = match &built {
+        Built::Flow(n) => n.registry.param_count(),
+        Built::Depth(n) => n.registry.param_count(),
+    };
+    let mut rng = Pcg32::new(3, 0);
+    let scale = if matches!(net, Net::Flow(_)) { 255.0 } else { 1.0 };
+    let a: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
+    let b: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
+    let persistent = tape.persistent_used();
+
+    let time = |tape: &mut Tape<'_, NODES>, train: bool| -> Result<(Vec<f64>, usize)> {
+        tape.set_grad_enabled(train);
+        let mut times = Vec::with_capacity(reps);
+        let mut peak = 0;
+        for k in 0..=reps {
+            tape.reset();
+            let t0 = Instant::now();
+            let loss = step(tape, &built, Some((&a, &b)), h, w, train).map_err(|e| anyhow!("{e:?}"))?;
+            if let Some(l) = loss {
+                tape.backward(l).map_err(|e| anyhow!("{e:?}"))?;
+            }
+            let dt = t0.elapsed().as_secs_f64();
+            if k > 0 {
+                times.push(dt);
+            }
+            peak = peak.max(tape.scratch_used());
+        }
+        Ok((times, peak))
+    };
+    let (tf, _) = time(&mut tape, false)?;
+    let peak_fwd_scratch = tape.scratch_high_water();
+    let (tt, _) = time(&mut tape, true)?;
+    let peak_train_scratch = tape.scratch_high_water();
+    Ok(Row {
+        net,
+        h,
+        w,
+        fwd: best_median(tf),
+        train: best_median(tt),
+        flops,
+        peak_fwd: persistent + peak_fwd_scratch,
+        peak_train: persistent + peak_train_scratch,
+        planned_train: cfg_train.persistent_len + cfg_train.scratch_len,
+        nodes,
+        params,
+    })
+}
+
+/// Runs every case.
+pub fn run(opt: &Options) -> Result<Report> {
+    let mut rows = Vec::new();
+    for (h, w) in SIZES {
+        for net in [Net::Flow(8), Net::Flow(12), Net::Depth] {
+            rows.push(measure(net, h, w, opt.reps)?);
+        }
+    }
+    let mb = |f32s: usize| f32s as f64 * 4.0 / 1e6;
+    let mut text = String::from("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB\n");
+    let mut results = Vec::new();
+    for r in &rows {
+        let iters = match r.net {
+            Net::Flow(i) => Some(i),
+            Net::Depth => None,
+        };
+        let gflop = r.flops as f64 / 1e9;
+        let gps = gflop / r.fwd.0;
+        text.push_str(&format!(
+            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}\n",
+            r.net.label(),
+            iters.map(|i| i.to_string()).unwrap_or_else(|| "-".into()),
+            r.h,
+            r.w,
+            1e3 * r.fwd.0,
+            1e3 * r.fwd.1,
+            1e3 * r.train.0,
+            1e3 * r.train.1,
+            gflop,
+            gps,
+            mb(r.peak_fwd),
+            mb(r.peak_train),
+        ));
+        results.push(json!({
+            "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": 1,
+            "parameters": r.params,
+            "forward_ms_best": 1e3 * r.fwd.0, "forward_ms_median": 1e3 * r.fwd.1,
+            "forward_backward_ms_best": 1e3 * r.train.0, "forward_backward_ms_median": 1e3 * r.train.1,
+            "forward_gflop": gflop, "forward_gflops_per_s": gps,
+            "forward_backward_gflops_per_s": 3.0 * gflop / r.train.0,
+            "peak_arena_mb_forward": mb(r.peak_fwd), "peak_arena_mb_train": mb(r.peak_train),
+            "planned_arena_mb_train": mb(r.planned_train), "tape_nodes_train": r.nodes,
+        }));
+    }
+    text.push_str("(forward+backward GFLOP/s in the JSON counts backward as 2x forward)\n");
+    let load = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next().map(str::to_string));
+    let json = json!({
+        "bench": "nets", "dtype": "float32", "batch": 1, "threads": 1, "reps": opt.reps,
+        "gemm_path": ovo_core::kernels::gemm::best_path().name(),
+        "loadavg_1min_at_end": load, "results": results,
+    });
+    Ok(Report { json, text })
+}
