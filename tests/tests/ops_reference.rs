@@ -23,7 +23,7 @@ use std::fmt::Write as _;
 /// The op list of OPSPEC.md: each must have a fixture.
 const OPS: &[&str] = &[
     "add", "sub", "mul", "div", "add_scalar", "mul_scalar", "relu", "elu", "sigmoid", "tanh", "softplus", "exp", "log", "abs", "sqrt",
-    "square", "conv2d", "instance_norm", "avg_pool2", "upsample_nearest2", "resize_bilinear", "concat", "slice_channels", "grid_sample",
+    "square", "conv2d", "instance_norm", "avg_pool2", "upsample_nearest2", "resize_bilinear", "max_pool2d", "concat", "slice_channels", "grid_sample",
     "corr_volume", "corr_lookup", "sum", "mean", "weighted_sum", "matmul", "solve", "adam",
 ];
 
@@ -120,6 +120,7 @@ fn build(tape: &mut Tape<'_, MAX_NODES>, op: &str, p: &Value, ids: &[TensorId]) 
         "instance_norm" => tape.instance_norm(x, param_f32(p, "eps")?).map_err(e),
         "avg_pool2" => tape.avg_pool2(x).map_err(e),
         "upsample_nearest2" => tape.upsample_nearest2(x).map_err(e),
+        "max_pool2d" => tape.max_pool2d(x, param_usize(p, "kernel")?, param_usize(p, "stride")?, param_usize(p, "padding")?).map_err(e),
         "resize_bilinear" => {
             let ac = p["align_corners"].as_bool().ok_or("align_corners missing")?;
             tape.resize_bilinear(x, param_usize(p, "out_h")?, param_usize(p, "out_w")?, ac).map_err(e)

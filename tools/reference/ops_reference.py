@@ -199,6 +199,7 @@ OPS = {
     "conv2d": conv2d_op,
     "instance_norm": lambda t, p: F.instance_norm(t["x"], eps=p["eps"]),
     "avg_pool2": lambda t, p: F.avg_pool2d(t["x"], 2, stride=2),
+    "max_pool2d": lambda t, p: F.max_pool2d(t["x"], p["kernel"], stride=p["stride"], padding=p["padding"]),
     "upsample_nearest2": lambda t, p: F.interpolate(t["x"], scale_factor=2, mode="nearest"),
     "resize_bilinear": lambda t, p: F.interpolate(
         t["x"], size=(p["out_h"], p["out_w"]), mode="bilinear", align_corners=p["align_corners"]
@@ -341,6 +342,21 @@ def cases_shape_only(op, specs):
     for name, shape in specs:
         d = Draw(op, name)
         out.append((name, {}, [("x", d.uniform(shape), True)]))
+    return out
+
+
+def cases_max_pool(op):
+    """The ResNet stem's 3x3 / stride 2 / padding 1 (odd and even sizes,
+    batch 2) and a plain 2x2 / stride 2. Values are continuous draws, so no
+    window has a tie (ties are pinned by the kernel's unit test)."""
+    out = []
+    for name, shape, k, s, pad in (
+        ("k3_s2_p1_c3_7x9", [1, 3, 7, 9], 3, 2, 1),
+        ("k3_s2_p1_n2_c2_8x6", [2, 2, 8, 6], 3, 2, 1),
+        ("k2_s2_p0_c2_5x6", [1, 2, 5, 6], 2, 2, 0),
+    ):
+        d = Draw(op, name)
+        out.append((name, {"kernel": k, "stride": s, "padding": pad}, [("x", d.uniform(shape), True)]))
     return out
 
 
@@ -491,6 +507,7 @@ CASES = {
     "instance_norm": cases_instance_norm,
     "avg_pool2": lambda op: cases_shape_only(op, [("even_c3_6x8", [1, 3, 6, 8]), ("odd_n2_c2_7x9", [2, 2, 7, 9])]),
     "upsample_nearest2": lambda op: cases_shape_only(op, [("c3_5x7", [1, 3, 5, 7]), ("n2_c2_4x3", [2, 2, 4, 3])]),
+    "max_pool2d": cases_max_pool,
     "resize_bilinear": cases_resize,
     "concat": cases_concat,
     "slice_channels": cases_slice,
@@ -510,7 +527,7 @@ OP_ORDER = [
     "add", "sub", "mul", "div", "add_scalar", "mul_scalar",
     "relu", "elu", "sigmoid", "tanh", "softplus", "exp", "log", "abs", "sqrt", "square",
     "conv2d", "instance_norm", "avg_pool2", "upsample_nearest2", "resize_bilinear",
-    "concat", "slice_channels", "grid_sample", "corr_volume", "corr_lookup",
+    "max_pool2d", "concat", "slice_channels", "grid_sample", "corr_volume", "corr_lookup",
     "sum", "mean", "weighted_sum", "matmul", "solve", "adam",
 ]  # fmt: skip
 
