@@ -16,7 +16,7 @@
 //! itself is the column matrix, and need no scratch.
 
 use super::gemm::{gemm, GemmError, MatRef};
-use super::im2col::{col2im, im2col, ConvGeom, Im2colError};
+use super::im2col::{col2im, im2col_rows, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -85,22 +85,52 @@ impl Conv2dParams {
     }
 }
 
+/// Column matrices above this many f32 (1 MB, half an L2 of the machines
+/// measured) are processed in pieces that stay in cache: the forward pass
+/// and `dw` band by band over output rows, `dx` group by group over input
+/// channels. Neither changes a single bit: an output's sum over `k`, a
+/// weight gradient's sum over pixels (chained GEMM accumulation over the
+/// bands, in pixel order) and each input plane's `col2im` order are the
+/// same as with the whole matrix.
+pub const COLS_TARGET: usize = 1 << 18;
+
+/// How a convolution is cut: output rows per band (forward, `dw`) and input
+/// channels per group (`dx`), for a column budget of `target` f32.
+fn tiling(g: &ConvGeom, target: usize) -> (usize, usize) {
+    let (ho, wo) = (g.out_h(), g.out_w());
+    if g.cols_len() <= target {
+        return (ho, g.cin);
+    }
+    let per_row = g.col_rows().saturating_mul(wo).max(1);
+    let per_channel = g.kh.saturating_mul(g.kw).saturating_mul(g.col_cols()).max(1);
+    ((target / per_row).clamp(1, ho), (target / per_channel).clamp(1, g.cin))
+}
+
+fn scratch_for(g: &ConvGeom, target: usize) -> usize {
+    let (rows, chans) = tiling(g, target);
+    let band = g.col_rows().saturating_mul(rows).saturating_mul(g.out_w());
+    let group = chans.saturating_mul(g.kh * g.kw).saturating_mul(g.col_cols());
+    band.max(group)
+}
+
 /// f32 elements of column scratch that [`conv2d_forward`] and [`conv2d_backward`]
-/// need: one image's column matrix, or 0 for a pointwise convolution.
+/// need: one band / channel group of the column matrix (the whole matrix
+/// when it is at most [`COLS_TARGET`]), or 0 for a pointwise convolution.
 pub fn conv2d_scratch_len(p: &Conv2dParams) -> usize {
     if p.geom.is_pointwise() {
         0
     } else {
-        p.geom.cols_len()
+        scratch_for(&p.geom, COLS_TARGET)
     }
 }
 
-fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32]) -> Result<(), ConvError> {
+/// Checks the lengths and that `scratch` holds the columns for `target`.
+fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target: usize) -> Result<(), ConvError> {
     p.check()?;
     if x.len() != p.x_len() || w.len() != p.w_len() {
         return Err(ConvError::LengthMismatch);
     }
-    if scratch.len() < conv2d_scratch_len(p) {
+    if !p.geom.is_pointwise() && scratch.len() < scratch_for(&p.geom, target) {
         return Err(ConvError::ScratchTooSmall);
     }
     Ok(())
@@ -121,21 +151,20 @@ pub fn conv2d_forward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch)?;
+    forward_with(p, x, w, b, y, scratch, pack, COLS_TARGET)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: usize) -> Result<(), ConvError> {
+    check_lengths(p, x, w, scratch, target)?;
     if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
     }
     let g = &p.geom;
-    let (k, hw) = (g.col_rows(), g.col_cols());
+    let (k, hw, wo, ho) = (g.col_rows(), g.col_cols(), g.out_w(), g.out_h());
+    let (band_rows, _) = tiling(g, target);
     let wm = MatRef::row_major(w, p.cout, k);
     for (xn, yn) in x.chunks_exact(g.input_len()).zip(y.chunks_exact_mut(p.cout * hw)) {
-        let cols: &[f32] = if g.is_pointwise() {
-            xn
-        } else {
-            let c = &mut scratch[..g.cols_len()];
-            im2col(g, xn, c)?;
-            c
-        };
         match b {
             Some(b) => {
                 for (row, &bias) in yn.chunks_exact_mut(hw).zip(b) {
@@ -144,7 +173,19 @@ pub fn conv2d_forward(
             }
             None => yn.fill(0.0),
         }
-        gemm(wm, MatRef::row_major(cols, k, hw), yn, hw, true, pack)?;
+        if g.is_pointwise() {
+            gemm(wm, MatRef::row_major(xn, k, hw), yn, hw, true, pack)?;
+            continue;
+        }
+        let mut oy0 = 0;
+        while oy0 < ho {
+            let oy1 = (oy0 + band_rows).min(ho);
+            let n = (oy1 - oy0) * wo;
+            let c = &mut scratch[..k * n];
+            im2col_rows(g, xn, oy0, oy1, c)?;
+            gemm(wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
+            oy0 = oy1;
+        }
     }
     Ok(())
 }
@@ -162,13 +203,29 @@ pub fn conv2d_backward(
     x: &[f32],
     w: &[f32],
     dy: &[f32],
+    dx: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
+    db: Option<&mut [f32]>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    backward_with(p, x, w, dy, dx, dw, db, scratch, pack, COLS_TARGET)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_with(
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
     mut dx: Option<&mut [f32]>,
     mut dw: Option<&mut [f32]>,
     db: Option<&mut [f32]>,
     scratch: &mut [f32],
     pack: &mut [f32],
+    target: usize,
 ) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch)?;
+    check_lengths(p, x, w, scratch, target)?;
     if dy.len() != p.y_len()
         || dx.as_ref().is_some_and(|d| d.len() != p.x_len())
         || dw.as_ref().is_some_and(|d| d.len() != p.w_len())
@@ -190,27 +247,47 @@ pub fn conv2d_backward(
         }
     }
     let wt = MatRef::row_major(w, p.cout, k).t();
+    let (band_rows, group) = tiling(g, target);
+    let (ho, wo, kk) = (g.out_h(), g.out_w(), g.kh * g.kw);
     for (i, dyn_) in dy.chunks_exact(p.cout * hw).enumerate() {
         let xn = &x[i * il..(i + 1) * il];
         let dym = MatRef::row_major(dyn_, p.cout, hw);
         if let Some(dw) = dw.as_deref_mut() {
-            let cols: &[f32] = if g.is_pointwise() {
-                xn
+            if g.is_pointwise() {
+                gemm(dym, MatRef::row_major(xn, k, hw).t(), dw, k, true, pack)?;
             } else {
-                let c = &mut scratch[..g.cols_len()];
-                im2col(g, xn, c)?;
-                c
-            };
-            gemm(dym, MatRef::row_major(cols, k, hw).t(), dw, k, true, pack)?;
+                // dw += dy[:, band] cols[:, band]^T, bands in pixel order.
+                let mut oy0 = 0;
+                while oy0 < ho {
+                    let oy1 = (oy0 + band_rows).min(ho);
+                    let n = (oy1 - oy0) * wo;
+                    let c = &mut scratch[..k * n];
+                    im2col_rows(g, xn, oy0, oy1, c)?;
+                    let dyb = MatRef { data: &dyn_[oy0 * wo..], rows: p.cout, cols: n, rs: hw, cs: 1 };
+                    gemm(dyb, MatRef::row_major(c, k, n).t(), dw, k, true, pack)?;
+                    oy0 = oy1;
+                }
+            }
         }
         if let Some(dx) = dx.as_deref_mut() {
             let dxn = &mut dx[i * il..(i + 1) * il];
             if g.is_pointwise() {
                 gemm(wt, dym, dxn, hw, true, pack)?;
             } else {
-                let c = &mut scratch[..g.cols_len()];
-                gemm(wt, dym, c, hw, false, pack)?;
-                col2im(g, c, dxn)?;
+                // Channel groups: the rows of channels c0..c1 of w^T dy, then
+                // their col2im into those channels' planes only.
+                let plane = g.h * g.w;
+                let mut c0 = 0;
+                while c0 < g.cin {
+                    let c1 = (c0 + group).min(g.cin);
+                    let rows = (c1 - c0) * kk;
+                    let wg = MatRef { data: &w[c0 * kk..], rows, cols: p.cout, rs: 1, cs: k };
+                    let c = &mut scratch[..rows * hw];
+                    gemm(wg, dym, c, hw, false, pack)?;
+                    let sub = ConvGeom { cin: c1 - c0, ..*g };
+                    col2im(&sub, c, &mut dxn[c0 * plane..c1 * plane])?;
+                    c0 = c1;
+                }
             }
         }
     }
@@ -335,6 +412,35 @@ mod tests {
             if bias {
                 let fb = central_diff(&bd, 1e-3, |bv| dot(&naive(&p, &xd, &wd, Some(bv)), &gd));
                 assert_close(&std::format!("db case {i}"), &db, &shift(fb), 1e-4, 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn cache_sized_bands_and_channel_groups_give_the_same_bits_as_whole_column_matrices() {
+        let cases = [
+            params(2, 3, 4, 12, 10, 3, 1, 1, Padding::Reflect),
+            params(1, 5, 3, 13, 11, 3, 2, 1, Padding::Zeros),
+            params(1, 2, 1, 9, 14, 5, 1, 2, Padding::Reflect),
+        ];
+        for (i, p) in cases.into_iter().enumerate() {
+            let x = random(p.x_len(), 800 + i as u64, -1.0, 1.0);
+            let w = random(p.w_len(), 810 + i as u64, -0.5, 0.5);
+            let b = random(p.cout, 820 + i as u64, -0.5, 0.5);
+            let g = random(p.y_len(), 830 + i as u64, -1.0, 1.0);
+            let mut pack = vec![0.0; PACK_LEN];
+            let run = |target: usize, pack: &mut [f32]| {
+                assert!(target >= p.geom.cols_len() || tiling(&p.geom, target) != (p.geom.out_h(), p.geom.cin), "case {i} must be tiled");
+                let mut scratch = vec![f32::NAN; scratch_for(&p.geom, target)];
+                let mut y = vec![f32::NAN; p.y_len()];
+                forward_with(&p, &x, &w, Some(&b), &mut y, &mut scratch, pack, target).unwrap();
+                let (mut dx, mut dw, mut db) = (vec![0.5; p.x_len()], vec![0.5; p.w_len()], vec![0.5; p.cout]);
+                backward_with(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
+                [y, dx, dw, db].map(|v| v.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
+            };
+            let whole = run(usize::MAX, &mut pack);
+            for target in [1, 60, 300] {
+                assert_eq!(run(target, &mut pack), whole, "case {i} target {target}");
             }
         }
     }

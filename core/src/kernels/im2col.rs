@@ -167,19 +167,30 @@ fn axes(g: &ConvGeom) -> (Axis, Axis) {
 /// Writes the column matrix of one image `x[cin, h, w]` into `cols` (length
 /// [`ConvGeom::cols_len`]); every element of `cols` is overwritten.
 pub fn im2col(g: &ConvGeom, x: &[f32], cols: &mut [f32]) -> Result<(), Im2colError> {
+    im2col_rows(g, x, 0, g.out_h(), cols)
+}
+
+/// The columns of output rows `oy0..oy1` only: `cols[(c * kh + ki) * kw + kj,
+/// (oy - oy0) * wo + ox]`, length `col_rows * (oy1 - oy0) * wo` (a band of
+/// [`im2col`]'s matrix, for convolutions that go band by band).
+pub fn im2col_rows(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
     g.check()?;
-    if x.len() != g.input_len() || cols.len() != g.cols_len() {
-        return Err(Im2colError::LengthMismatch);
-    }
     let (ay, ax) = axes(g);
     let (ho, wo) = (ay.out, ax.out);
-    let mut rows = cols.chunks_exact_mut(ho * wo);
+    if oy0 >= oy1 || oy1 > ho {
+        return Err(Im2colError::LengthMismatch);
+    }
+    let band = (oy1 - oy0) * wo;
+    if x.len() != g.input_len() || cols.len() != g.col_rows() * band {
+        return Err(Im2colError::LengthMismatch);
+    }
+    let mut rows = cols.chunks_exact_mut(band);
     for plane in x.chunks_exact(g.h * g.w) {
         for ki in 0..g.kh {
             for kj in 0..g.kw {
                 let Some(row) = rows.next() else { return Err(Im2colError::LengthMismatch) };
                 let (lo, hi) = ax.interior(kj);
-                for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
+                for (oy, out) in (oy0..oy1).zip(row.chunks_exact_mut(wo)) {
                     let Some(sy) = ay.source(oy, ki) else {
                         out.fill(0.0);
                         continue;

@@ -13,6 +13,9 @@
 //! correlation volume (the planner counts them), GFLOP/s = GFLOP / best
 //! forward time. Peak arena = persistent (weights + gradients) + the
 //! tape's scratch high-water mark, in MB of f32.
+//!
+//! `OVO_BENCH_NETS=<substring>` runs only the cases whose label contains it
+//! (e.g. `DepthNet`, `FlowNet-S 12`, `192x256`), for profiling.
 
 use std::time::Instant;
 
@@ -209,8 +212,16 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
 /// Runs every case.
 pub fn run(opt: &Options) -> Result<Report> {
     let mut rows = Vec::new();
+    let only = std::env::var("OVO_BENCH_NETS").ok();
     for (h, w) in SIZES {
         for net in [Net::Flow(8), Net::Flow(12), Net::Depth] {
+            let label = match net {
+                Net::Flow(i) => format!("{} {i} {h}x{w}", net.label()),
+                Net::Depth => format!("{} {h}x{w}", net.label()),
+            };
+            if only.as_deref().is_some_and(|o| !label.contains(o)) {
+                continue;
+            }
             rows.push(measure(net, h, w, opt.reps)?);
         }
     }
