@@ -94,20 +94,37 @@ impl Conv2dParams {
 /// same as with the whole matrix.
 pub const COLS_TARGET: usize = 1 << 18;
 
+/// Fewest output pixels in a band (see [`tiling`]).
+const MIN_BAND: usize = 1024;
+
+/// The column budget of a call: at most `cols` f32 per piece, bands of at
+/// least `min_band` pixels.
+#[derive(Clone, Copy, Debug)]
+struct Budget {
+    cols: usize,
+    min_band: usize,
+}
+
+const BUDGET: Budget = Budget { cols: COLS_TARGET, min_band: MIN_BAND };
+
 /// How a convolution is cut: output rows per band (forward, `dw`) and input
 /// channels per group (`dx`), for a column budget of `target` f32.
-fn tiling(g: &ConvGeom, target: usize) -> (usize, usize) {
+fn tiling(g: &ConvGeom, budget: Budget) -> (usize, usize) {
+    let Budget { cols: target, min_band } = budget;
     let (ho, wo) = (g.out_h(), g.out_w());
     if g.cols_len() <= target {
         return (ho, g.cin);
     }
     let per_row = g.col_rows().saturating_mul(wo).max(1);
     let per_channel = g.kh.saturating_mul(g.kw).saturating_mul(g.col_cols()).max(1);
-    ((target / per_row).clamp(1, ho), (target / per_channel).clamp(1, g.cin))
+    // Bands of at least MIN_BAND pixels: narrower GEMMs would spend more on
+    // repacking the weights for every band than the cache saves (measured).
+    let min_rows = min_band.div_ceil(wo.max(1));
+    ((target / per_row).max(min_rows).clamp(1, ho), (target / per_channel).clamp(1, g.cin))
 }
 
-fn scratch_for(g: &ConvGeom, target: usize) -> usize {
-    let (rows, chans) = tiling(g, target);
+fn scratch_for(g: &ConvGeom, budget: Budget) -> usize {
+    let (rows, chans) = tiling(g, budget);
     let band = g.col_rows().saturating_mul(rows).saturating_mul(g.out_w());
     let group = chans.saturating_mul(g.kh * g.kw).saturating_mul(g.col_cols());
     band.max(group)
@@ -120,12 +137,12 @@ pub fn conv2d_scratch_len(p: &Conv2dParams) -> usize {
     if p.geom.is_pointwise() {
         0
     } else {
-        scratch_for(&p.geom, COLS_TARGET)
+        scratch_for(&p.geom, BUDGET)
     }
 }
 
 /// Checks the lengths and that `scratch` holds the columns for `target`.
-fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target: usize) -> Result<(), ConvError> {
+fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target: Budget) -> Result<(), ConvError> {
     p.check()?;
     if x.len() != p.x_len() || w.len() != p.w_len() {
         return Err(ConvError::LengthMismatch);
@@ -151,11 +168,11 @@ pub fn conv2d_forward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    forward_with(p, x, w, b, y, scratch, pack, COLS_TARGET)
+    forward_with(p, x, w, b, y, scratch, pack, BUDGET)
 }
 
 #[allow(clippy::too_many_arguments)]
-fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: usize) -> Result<(), ConvError> {
+fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
     check_lengths(p, x, w, scratch, target)?;
     if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
@@ -209,7 +226,7 @@ pub fn conv2d_backward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    backward_with(p, x, w, dy, dx, dw, db, scratch, pack, COLS_TARGET)
+    backward_with(p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -223,7 +240,7 @@ fn backward_with(
     db: Option<&mut [f32]>,
     scratch: &mut [f32],
     pack: &mut [f32],
-    target: usize,
+    target: Budget,
 ) -> Result<(), ConvError> {
     check_lengths(p, x, w, scratch, target)?;
     if dy.len() != p.y_len()
@@ -429,8 +446,12 @@ mod tests {
             let b = random(p.cout, 820 + i as u64, -0.5, 0.5);
             let g = random(p.y_len(), 830 + i as u64, -1.0, 1.0);
             let mut pack = vec![0.0; PACK_LEN];
-            let run = |target: usize, pack: &mut [f32]| {
-                assert!(target >= p.geom.cols_len() || tiling(&p.geom, target) != (p.geom.out_h(), p.geom.cin), "case {i} must be tiled");
+            let run = |cols: usize, pack: &mut [f32]| {
+                let target = Budget { cols, min_band: 1 };
+                if cols < p.geom.cols_len() {
+                    let (rows, chans) = tiling(&p.geom, target);
+                    assert!(rows < p.geom.out_h() && chans < p.geom.cin, "case {i} must be tiled both ways");
+                }
                 let mut scratch = vec![f32::NAN; scratch_for(&p.geom, target)];
                 let mut y = vec![f32::NAN; p.y_len()];
                 forward_with(&p, &x, &w, Some(&b), &mut y, &mut scratch, pack, target).unwrap();
