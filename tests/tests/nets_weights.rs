@@ -48,7 +48,8 @@ fn malformed_weights_files_are_refused_naming_the_tensor() {
     let mut tape = Tape::<N>::new(&plan.tape, &mut mem).unwrap();
     let net = FlowNet::new(&mut tape, &cfg, 1).unwrap();
     let good = weights::read_f32(&nets_common::nets_dir().join("flownet_weights.safetensors")).unwrap();
-    let write = |path: &Path, edit: &dyn Fn(&str, &mut Vec<usize>, &mut Vec<f32>) -> bool| {
+    type Edit<'a> = &'a dyn Fn(&str, &mut Vec<usize>, &mut Vec<f32>) -> bool;
+    let write = |path: &Path, edit: Edit| {
         let mut owned = Vec::new();
         for (name, t) in &good {
             let (mut s, mut d) = (t.shape.clone(), t.data.clone());

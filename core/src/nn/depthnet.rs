@@ -36,7 +36,7 @@ impl DepthNetConfig {
     }
 
     fn check(&self) -> Result<(), NnError> {
-        if self.height % 32 != 0 || self.width % 32 != 0 || self.height < 32 || self.width < 32 {
+        if !self.height.is_multiple_of(32) || !self.width.is_multiple_of(32) || self.height < 32 || self.width < 32 {
             return Err(NnError::BadConfig("DepthNet needs height and width multiples of 32, at least 32"));
         }
         if !(self.width_mult > 0.0 && self.width_mult <= 4.0) {
@@ -124,8 +124,8 @@ impl<Id: Copy> DepthNet<Id> {
             }
         }
         let mut dispconv = heapless::Vec::<Conv<Id>, 4>::new();
-        for s in 0..4 {
-            let conv = Conv::build(g, &mut reg, &name(format_args!("{}.conv", join_index("decoder", 10 + s)?))?, ConvSpec::new(dec[s], 1, 3, 1, 1).reflect())?;
+        for (s, &c) in dec.iter().take(4).enumerate() {
+            let conv = Conv::build(g, &mut reg, &name(format_args!("{}.conv", join_index("decoder", 10 + s)?))?, ConvSpec::new(c, 1, 3, 1, 1).reflect())?;
             dispconv.push(conv).map_err(|_| NnError::TooManyTensors)?;
         }
         let sigma = Conv::build(g, &mut reg, "sigma_head", ConvSpec::new(dec[0], 1, 5, 1, 2).reflect())?;

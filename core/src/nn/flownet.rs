@@ -43,7 +43,7 @@ impl FlowNetConfig {
     }
 
     fn check(&self) -> Result<(), NnError> {
-        if self.height % 8 != 0 || self.width % 8 != 0 || self.height < 8 || self.width < 8 {
+        if !self.height.is_multiple_of(8) || !self.width.is_multiple_of(8) || self.height < 8 || self.width < 8 {
             return Err(NnError::BadConfig("FlowNet needs height and width multiples of 8, at least 8"));
         }
         if self.iters == 0 || self.iters > MAX_ITERS {

@@ -50,7 +50,9 @@ impl Net {
     }
 }
 
-/// Either network, built on some graph.
+/// Either network, built on some graph (one per case: the size difference
+/// of the variants does not matter).
+#[allow(clippy::large_enum_variant)]
 enum Built<Id> {
     Flow(FlowNet<Id>),
     Depth(DepthNet<Id>),
