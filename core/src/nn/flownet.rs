@@ -191,6 +191,7 @@ impl<Id: Copy> FlowNet<Id> {
             Some(f) => g.add(coords0, f)?,
             None => coords0,
         };
+        let gates = self.gru.fuse_gates(g)?;
         let mut flows = heapless::Vec::new();
         let mut flow_low = coords0;
         for _ in 0..c.iters {
@@ -208,7 +209,7 @@ impl<Id: Copy> FlowNet<Id> {
             let m = self.conv.apply(g, cat)?;
             let m = g.relu(m)?;
             // GRU input = [context, motion features, flow].
-            net = self.gru.apply(g, net, &[inp, m, flow])?;
+            net = self.gru.apply(g, &gates, net, &[inp, m, flow])?;
             let d = self.head1.apply(g, net)?;
             let d = g.relu(d)?;
             let delta = self.head2.apply(g, d)?;

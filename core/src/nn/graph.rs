@@ -49,6 +49,8 @@ pub trait Graph {
     fn resize_bilinear(&mut self, x: Self::Id, out_h: usize, out_w: usize, align_corners: bool) -> Result<Self::Id, TapeError>;
     fn concat(&mut self, parts: &[Self::Id]) -> Result<Self::Id, TapeError>;
     fn slice_channels(&mut self, x: Self::Id, start: usize, len: usize) -> Result<Self::Id, TapeError>;
+    /// The same elements under a new shape (a copy).
+    fn reshape(&mut self, x: Self::Id, shape: Shape) -> Result<Self::Id, TapeError>;
     fn corr_pyramid(&mut self, f1: Self::Id, f2: Self::Id, levels: usize) -> Result<Self::Id, TapeError>;
     fn corr_lookup(&mut self, pyramid: Self::Id, coords: Self::Id, radius: usize) -> Result<Self::Id, TapeError>;
     /// `sum(x * w)`, a scalar.
@@ -144,6 +146,9 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     }
     fn corr_pyramid(&mut self, f1: TensorId, f2: TensorId, levels: usize) -> Result<TensorId, TapeError> {
         Tape::corr_pyramid(self, f1, f2, levels)
+    }
+    fn reshape(&mut self, x: TensorId, shape: Shape) -> Result<TensorId, TapeError> {
+        Tape::reshape(self, x, shape)
     }
     fn corr_lookup(&mut self, pyramid: TensorId, coords: TensorId, radius: usize) -> Result<TensorId, TapeError> {
         Tape::corr_lookup(self, pyramid, coords, radius)
@@ -342,16 +347,23 @@ impl Graph for Planner {
     }
     fn concat(&mut self, parts: &[PlanId]) -> Result<PlanId, TapeError> {
         let first = parts.first().ok_or(TapeError::BadParam)?;
-        let [n, _, h, w] = first.shape.as_nchw()?;
+        let rank = first.shape.rank();
+        if rank < 2 || parts.len() > crate::tape::MAX_CONCAT {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let mut dims = [0usize; 4];
+        dims[..rank].copy_from_slice(first.shape.dims());
         let mut c = 0;
         for p in parts {
-            let [pn, pc, ph, pw] = p.shape.as_nchw()?;
-            if (pn, ph, pw) != (n, h, w) {
+            let d = p.shape.dims();
+            let same = d.len() == rank && d.iter().zip(first.shape.dims()).enumerate().all(|(i, (a, b))| i == 1 || a == b);
+            if !same {
                 return Err(TapeError::ShapeMismatch);
             }
-            c += pc;
+            c += d.get(1).copied().unwrap_or(0);
         }
-        self.op(Shape::nchw(n, c, h, w), parts, 0, 0, 0)
+        dims[1] = c;
+        self.op(Shape::new(&dims[..rank])?, parts, 0, 0, 0)
     }
     fn slice_channels(&mut self, x: PlanId, start: usize, len: usize) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
@@ -359,6 +371,12 @@ impl Graph for Planner {
             return Err(TapeError::BadParam);
         }
         self.op(Shape::nchw(n, len, h, w), &[x], 0, 0, 0)
+    }
+    fn reshape(&mut self, x: PlanId, shape: Shape) -> Result<PlanId, TapeError> {
+        if x.shape.numel() != shape.numel() {
+            return Err(TapeError::ShapeMismatch);
+        }
+        self.op(shape, &[x], 0, 0, 0)
     }
     fn corr_pyramid(&mut self, f1: PlanId, f2: PlanId, levels: usize) -> Result<PlanId, TapeError> {
         let [n1, d1, h1, w1] = f1.shape.as_nchw()?;

@@ -198,6 +198,31 @@ impl<Id: Copy> BasicBlock<Id> {
     }
 }
 
+/// The z and r gate weights stacked along the output channels.
+#[derive(Clone, Copy, Debug)]
+pub struct FusedGates<Id> {
+    pub w: Id,
+    pub b: Option<Id>,
+}
+
+/// `[a; b]` along dim 0 (same shapes), through a flat `[1, n]` view.
+fn stack<G: Graph>(g: &mut G, a: G::Id, b: G::Id) -> Result<G::Id, TapeError> {
+    let s = g.shape_of(a)?;
+    if g.shape_of(b)? != s {
+        return Err(TapeError::ShapeMismatch);
+    }
+    let n = s.numel();
+    let fa = g.reshape(a, Shape::matrix(1, n))?;
+    let fb = g.reshape(b, Shape::matrix(1, n))?;
+    let both = g.concat(&[fa, fb])?;
+    let mut dims = [0usize; 4];
+    dims[..s.rank()].copy_from_slice(s.dims());
+    if let Some(d0) = dims.first_mut() {
+        *d0 *= 2;
+    }
+    g.reshape(both, Shape::new(&dims[..s.rank()])?)
+}
+
 /// RAFT's `ConvGRU` (3x3 gates, hidden state first in every concat):
 /// `z = sig(convz[h, x])`, `r = sig(convr[h, x])`,
 /// `q = tanh(convq[r h, x])`, `h' = (1 - z) h + z q`. The input `x` is given
@@ -219,7 +244,20 @@ impl<Id: Copy> ConvGru<Id> {
         })
     }
 
-    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, h: Id, x: &[Id]) -> Result<Id, TapeError> {
+    /// The z and r gates as one convolution of `2 hidden` outputs (their
+    /// weights and biases stacked, made once per forward pass): one im2col
+    /// and one wider GEMM instead of two. Each output channel's sum is the
+    /// same as in its own convolution, so the values are bit-identical.
+    pub fn fuse_gates<G: Graph<Id = Id>>(&self, g: &mut G) -> Result<FusedGates<Id>, TapeError> {
+        let b = match (self.convz.b, self.convr.b) {
+            (Some(bz), Some(br)) => Some(stack(g, bz, br)?),
+            _ => None,
+        };
+        Ok(FusedGates { w: stack(g, self.convz.w, self.convr.w)?, b })
+    }
+
+    /// One GRU step (with the gates from [`ConvGru::fuse_gates`]).
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, gates: &FusedGates<Id>, h: Id, x: &[Id]) -> Result<Id, TapeError> {
         let mut parts = [h; 4];
         let n = x.len() + 1;
         if n > parts.len() {
@@ -229,10 +267,11 @@ impl<Id: Copy> ConvGru<Id> {
             *slot = p;
         }
         let hx = g.concat(&parts[..n])?;
-        let z = self.convz.apply(g, hx)?;
-        let z = g.sigmoid(z)?;
-        let r = self.convr.apply(g, hx)?;
-        let r = g.sigmoid(r)?;
+        let zr = g.conv2d(hx, gates.w, gates.b, self.convz.opt)?;
+        let zr = g.sigmoid(zr)?;
+        let hidden = g.shape_of(h)?.dims().get(1).copied().ok_or(TapeError::ShapeMismatch)?;
+        let z = g.slice_channels(zr, 0, hidden)?;
+        let r = g.slice_channels(zr, hidden, hidden)?;
         parts[0] = g.mul(r, h)?;
         let rhx = g.concat(&parts[..n])?;
         let q = self.convq.apply(g, rhx)?;
