@@ -261,8 +261,27 @@ pub fn unary(kind: UnaryKind, x: &[f32], out: &mut [f32]) -> Result<(), KernelEr
     if x.len() != out.len() {
         return Err(KernelError::LengthMismatch);
     }
-    for (o, &v) in out.iter_mut().zip(x) {
-        *o = unary_one(kind, v);
+    // One loop per kind (the kind is a constant inside each), so the cheap
+    // ones vectorise; every element is still `unary_one(kind, x)`.
+    fn map(out: &mut [f32], x: &[f32], f: impl Fn(f32) -> f32) {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = f(v);
+        }
+    }
+    use UnaryKind as K;
+    match kind {
+        K::Relu => map(out, x, |v| unary_one(K::Relu, v)),
+        K::Elu => map(out, x, |v| unary_one(K::Elu, v)),
+        K::Sigmoid => map(out, x, |v| unary_one(K::Sigmoid, v)),
+        K::Tanh => map(out, x, |v| unary_one(K::Tanh, v)),
+        K::Softplus => map(out, x, |v| unary_one(K::Softplus, v)),
+        K::Exp => map(out, x, |v| unary_one(K::Exp, v)),
+        K::Log => map(out, x, |v| unary_one(K::Log, v)),
+        K::Abs => map(out, x, |v| unary_one(K::Abs, v)),
+        K::Sqrt => map(out, x, |v| unary_one(K::Sqrt, v)),
+        K::Square => map(out, x, |v| unary_one(K::Square, v)),
+        K::AddScalar(c) => map(out, x, |v| unary_one(K::AddScalar(c), v)),
+        K::MulScalar(c) => map(out, x, |v| unary_one(K::MulScalar(c), v)),
     }
     Ok(())
 }
@@ -272,8 +291,26 @@ pub fn unary_grad(kind: UnaryKind, x: &[f32], y: &[f32], g: &[f32], gx: &mut [f3
     if x.len() != y.len() || x.len() != g.len() || x.len() != gx.len() {
         return Err(KernelError::LengthMismatch);
     }
-    for (((d, &xv), &yv), &gv) in gx.iter_mut().zip(x).zip(y).zip(g) {
-        *d += unary_d(kind, xv, yv, gv);
+    // One loop per kind, as in `unary`; every element is still `unary_d`.
+    fn map(gx: &mut [f32], x: &[f32], y: &[f32], g: &[f32], f: impl Fn(f32, f32, f32) -> f32) {
+        for (((d, &xv), &yv), &gv) in gx.iter_mut().zip(x).zip(y).zip(g) {
+            *d += f(xv, yv, gv);
+        }
+    }
+    use UnaryKind as K;
+    match kind {
+        K::Relu => map(gx, x, y, g, |a, b, c| unary_d(K::Relu, a, b, c)),
+        K::Elu => map(gx, x, y, g, |a, b, c| unary_d(K::Elu, a, b, c)),
+        K::Sigmoid => map(gx, x, y, g, |a, b, c| unary_d(K::Sigmoid, a, b, c)),
+        K::Tanh => map(gx, x, y, g, |a, b, c| unary_d(K::Tanh, a, b, c)),
+        K::Softplus => map(gx, x, y, g, |a, b, c| unary_d(K::Softplus, a, b, c)),
+        K::Exp => map(gx, x, y, g, |a, b, c| unary_d(K::Exp, a, b, c)),
+        K::Log => map(gx, x, y, g, |a, b, c| unary_d(K::Log, a, b, c)),
+        K::Abs => map(gx, x, y, g, |a, b, c| unary_d(K::Abs, a, b, c)),
+        K::Sqrt => map(gx, x, y, g, |a, b, c| unary_d(K::Sqrt, a, b, c)),
+        K::Square => map(gx, x, y, g, |a, b, c| unary_d(K::Square, a, b, c)),
+        K::AddScalar(s) => map(gx, x, y, g, |a, b, c| unary_d(K::AddScalar(s), a, b, c)),
+        K::MulScalar(s) => map(gx, x, y, g, |a, b, c| unary_d(K::MulScalar(s), a, b, c)),
     }
     Ok(())
 }
