@@ -308,8 +308,8 @@ impl Graph for Planner {
         let p = Conv2dParams { n, cout, geom };
         p.check()?;
         let work = conv2d_scratch_len(&p) + PACK_LEN;
-        let macs = (n * cout * geom.out_h() * geom.out_w()) as u64 * geom.col_rows() as u64;
-        self.flops = self.flops.saturating_add(2 * macs);
+        let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
+        self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
         self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work)
     }
@@ -330,16 +330,16 @@ impl Graph for Planner {
     }
     fn instance_norm(&mut self, x: PlanId, _eps: f32) -> Result<PlanId, TapeError> {
         let [n, c, _, _] = x.shape.as_nchw()?;
-        self.op(x.shape, &[x], 2 * n * c, 0, 0)
+        self.op(x.shape, &[x], n.saturating_mul(c).saturating_mul(2), 0, 0)
     }
     fn max_pool2d(&mut self, x: PlanId, k: usize, stride: usize, pad: usize) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
-        let o = MaxPoolParams { planes: Planes { count: n * c, h, w }, k, stride, pad }.out()?;
+        let o = MaxPoolParams { planes: Planes { count: n.saturating_mul(c), h, w }, k, stride, pad }.out()?;
         self.op(Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, 0)
     }
     fn upsample_nearest2(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
-        self.op(Shape::nchw(n, c, 2 * h, 2 * w), &[x], 0, 0, 0)
+        self.op(Shape::nchw(n, c, h.saturating_mul(2), w.saturating_mul(2)), &[x], 0, 0, 0)
     }
     fn resize_bilinear(&mut self, x: PlanId, out_h: usize, out_w: usize, _ac: bool) -> Result<PlanId, TapeError> {
         let [n, c, _, _] = x.shape.as_nchw()?;
@@ -360,14 +360,14 @@ impl Graph for Planner {
             if !same {
                 return Err(TapeError::ShapeMismatch);
             }
-            c += d.get(1).copied().unwrap_or(0);
+            c = d.get(1).copied().unwrap_or(0).checked_add(c).ok_or(TapeError::ShapeMismatch)?;
         }
         dims[1] = c;
         self.op(Shape::new(&dims[..rank])?, parts, 0, 0, 0)
     }
     fn slice_channels(&mut self, x: PlanId, start: usize, len: usize) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
-        if len == 0 || start + len > c {
+        if len == 0 || start.checked_add(len).is_none_or(|e| e > c) {
             return Err(TapeError::BadParam);
         }
         self.op(Shape::nchw(n, len, h, w), &[x], 0, 0, 0)
@@ -388,7 +388,8 @@ impl Graph for Planner {
         let p = s.pyramid(levels);
         p.check()?;
         let back = p.len() + corr_volume_scratch_len(&s) + PACK_LEN;
-        self.flops = self.flops.saturating_add(2 * (d1 * h1 * w1) as u64 * (h2 * w2) as u64);
+        let pairs = (h1 as u64 * w1 as u64).saturating_mul(h2 as u64 * w2 as u64);
+        self.flops = self.flops.saturating_add(pairs.saturating_mul(2 * d1 as u64));
         let mut id = self.op(Shape::vector(p.len()), &[f1, f2], 0, PACK_LEN, back)?;
         id.corr = Some((s, levels));
         Ok(id)
