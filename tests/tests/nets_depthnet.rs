@@ -21,9 +21,12 @@ const NODES: usize = 1024;
 /// one element passes gradient differs between float64 and float32. Every
 /// parameter upstream of it (the encoder up to layer4.0) is off by up to
 /// 2e-2 relative; layer4.1, the decoder and the heads agree to ~1e-6 (and
-/// FlowNet, without such a kink, to 4e-6 everywhere). Upstream tensors are
-/// held to 5e-2 here; a fixture regenerated with ReLU margins above 1e-5
-/// would let them be held to 1e-3 as well.
+/// FlowNet, without such a kink, to 4e-6 everywhere). Checked, not assumed:
+/// `tools/reference/check_depthnet_kink.py` recomputes the float64
+/// gradients with that single element's ReLU state flipped, and then every
+/// ovo gradient agrees within 1.3e-5 (run with `OVO_EXPORT_DIR`, see the
+/// script). Upstream tensors are held to 5e-2 here; a fixture regenerated
+/// with ReLU margins above 1e-5 would let them be held to 1e-3 as well.
 fn upstream_of_kink(name: &str) -> bool {
     name.starts_with("encoder.") && !name.starts_with("encoder.layer4.1.")
 }
@@ -95,6 +98,20 @@ fn depthnet_matches_pytorch_forward_and_parameter_gradients() {
                 buffers += 1;
             }
         }
+    }
+    if let Some(dir) = std::env::var_os("OVO_EXPORT_DIR") {
+        // ovo's gradients, for tools/reference/check_depthnet_kink.py.
+        let dir = std::path::Path::new(&dir);
+        std::fs::create_dir_all(dir).unwrap();
+        let grads: Vec<(String, Vec<usize>, Vec<f32>)> = net
+            .registry
+            .entries()
+            .iter()
+            .filter(|e| e.kind == Kind::Param)
+            .map(|e| (format!("grad.{}", e.name), e.shape.dims().to_vec(), tape.grad(e.id).unwrap().to_vec()))
+            .collect();
+        let refs: Vec<(&str, &[usize], &[f32])> = grads.iter().map(|(n, s, d)| (n.as_str(), &s[..], &d[..])).collect();
+        weights::write_f32(&dir.join("depthnet_fixture_ovo_grads.safetensors"), &refs, &[]).unwrap();
     }
     println!("{params} parameter gradients, worst rel err {:.2e} ({}); upstream of the kink worst {kinked_worst:.2e}; {buffers} buffers", worst.0, worst.1);
     assert_eq!((params, buffers), (90, 40));
