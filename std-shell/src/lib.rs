@@ -9,3 +9,4 @@ pub mod geometry_io;
 pub mod imageio;
 pub mod plot;
 pub mod vo_inputs;
+pub mod weights;
