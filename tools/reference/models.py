@@ -113,6 +113,7 @@ metadata; running it twice gives byte-identical files.
 """
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -768,6 +769,230 @@ def finite_difference(model, run, names, seed, count=3, steps=(1e-6, 1e-7, 1e-8)
 
 
 # ---------------------------------------------------------------------------
+# Kinks: choosing fixture inputs that a float32 port cannot round across
+# ---------------------------------------------------------------------------
+
+# The margin rule (module doc, "Kink margins"). Per kink tensor t (a ReLU
+# input, a max-pool input, a softplus input) the margin is
+#     m_t = max(distance * max|t|, noise_factor * noise_t),
+# noise_t = max |t_float32 - t_float64| over t, measured by running the same
+# net in float32 PyTorch (what a float32 port resolves there). An element
+# nearer its kink than m_t is "near"; a draw is kept when the summed flip
+# influence of its near elements (each flipped alone, first order; the
+# triangle inequality bounds whatever subset a port may flip) is below
+# FLIP_BUDGET of every parameter's max |gradient| (1% of the tests' 1e-3).
+# Per net, because what re-drawing can reach depends on how many kinked
+# elements there are (module doc): DepthNet (~90k ReLU inputs) takes the
+# strict rule; FlowNet (~1.5M) the strongest one a few dozen draws reach.
+KINK_RULES = {
+    "depthnet": {"distance": 1e-5, "noise_factor": 10.0},
+    "flownet": {"distance": 0.0, "noise_factor": 1.0},
+}
+FLIP_BUDGET = 1e-5
+F32_GRAD_TOLERANCE = 1e-4  # float32 PyTorch vs float64, every parameter gradient
+MAX_NEAR = 100  # more near elements than this: re-draw without evaluating them
+BILINEAR_DISTANCE = 1e-5  # px from a sampling-cell boundary (float32 noise there ~1e-6 px)
+SOFTPLUS_THRESHOLD = 20.0  # torch's softplus switches to the identity above it
+INPUT_SEED_STEP = 100  # the n-th re-draw uses input seed base + n * step
+INPUT_SEED_TRIES = 100
+FLOWNET_INPUT_SEED, DEPTHNET_INPUT_SEED = 11, 12  # first tries
+FLOWNET_LOSS_SEED, DEPTHNET_LOSS_SEED = 41, 42
+
+
+def kink_meta(name, s):
+    """The kink summary for the io metadata (finite numbers only: JSON)."""
+    rule = dict(KINK_RULES[name], flip_budget=FLIP_BUDGET, bilinear_px=BILINEAR_DISTANCE,
+                f32_grad_tolerance=F32_GRAD_TOLERANCE)
+    return dict(rule, **{k: v for k, v in s.items() if not (isinstance(v, float) and not math.isfinite(v))})
+
+
+class _Probe:
+    """Records the inputs (with their graph) and outputs of every kinked op
+    of a forward pass: F.relu / torch.relu, F.max_pool2d, F.softplus and the
+    correlation lookup's bilinear coordinates, in call order (the same order
+    in a float64 and a float32 run of the same net)."""
+
+    def __init__(self, keep_grad, flip=None):
+        self.records = []
+        self.keep_grad = keep_grad
+        # flip = (record index, element): that one ReLU element's on/off state
+        # inverted, or that one max-pool window (c, l, a, b) reading its
+        # runner-up b instead of its maximum a.
+        self.flip = flip
+
+    def _out(self, y):
+        if self.keep_grad and y.requires_grad:
+            y.retain_grad()
+        return y
+
+    def __enter__(self):
+        self.orig = (F.relu, torch.relu, F.max_pool2d, F.softplus, sys.modules[__name__].pixel_bilinear)
+        relu_f, relu_t, pool, softplus, bilinear = self.orig
+        inside = [False]  # F.relu calls torch.relu: record once
+
+        def relu_of(fn):
+            def relu(x, *a, **k):
+                if inside[0]:
+                    return fn(x, *a, **k)
+                inside[0] = True
+                try:
+                    y = fn(x, *a, **k)
+                finally:
+                    inside[0] = False
+                if self.flip is not None and self.flip[0] == len(self.records):
+                    on = (x > 0).to(x.dtype).reshape(-1).clone()
+                    on[self.flip[1]] = 1.0 - on[self.flip[1]]
+                    y = x * on.view_as(x)
+                self.records.append(("relu", x, self._out(y), None))
+                return y
+            return relu
+
+        def max_pool(x, kernel_size, stride=None, padding=0, **kw):
+            y = pool(x, kernel_size, stride=stride, padding=padding, **kw)
+            if self.flip is not None and self.flip[0] == len(self.records):
+                c, l, a, b = self.flip[1]
+                hot = torch.zeros_like(y)
+                hot[0, c].view(-1)[l] = 1.0
+                flat = x.reshape(-1)
+                y = y + hot * (flat[b] - flat[a])
+            self.records.append(("maxpool", x, self._out(y), (kernel_size, stride, padding)))
+            return y
+
+        def soft(x, *a, **k):
+            y = softplus(x, *a, **k)
+            self.records.append(("softplus", x, y, None))
+            return y
+
+        def sample(img, x, y):
+            self.records.append(("bilinear", x.detach(), y.detach(), None))
+            return bilinear(img, x, y)
+
+        F.relu, torch.relu, F.max_pool2d, F.softplus = relu_of(relu_f), relu_of(relu_t), max_pool, soft
+        sys.modules[__name__].pixel_bilinear = sample
+        return self
+
+    def __exit__(self, *exc):
+        F.relu, torch.relu, F.max_pool2d, F.softplus, sys.modules[__name__].pixel_bilinear = self.orig
+        return False
+
+
+def _pool_top2(x, args):
+    """Per max-pool window of x [1,C,H,W]: the two largest values and their
+    flat indices into x (padding is -inf and never among them: every 3x3
+    window with padding 1 holds >= 4 real values)."""
+    k, s, p = args
+    c = x.shape[1]
+    xp = F.pad(x.detach(), (p, p, p, p), value=-math.inf)
+    ip = F.pad(torch.arange(x.numel(), dtype=torch.float64).view_as(x), (p, p, p, p), value=-1.0)
+    u = F.unfold(xp, k, stride=s).view(c, k * k, -1)
+    ui = F.unfold(ip, k, stride=s).view(c, k * k, -1)
+    top = u.topk(2, dim=1)
+    idx = torch.gather(ui, 1, top.indices).long()
+    return top.values, idx  # [C, 2, L] each; window l of channel c = output (c, l)
+
+
+def kink_report(name, model, run, inputs, loss_seed):
+    """Distances of every kink of one float64 forward pass from its
+    non-smooth point, the flip influence of the elements nearer than the
+    margin (KINK_RULES[name]), and a float32 PyTorch run of the same case
+    against float64. Returns (ok, summary dict)."""
+    rule = KINK_RULES[name]
+    model = model.double()
+    params = [p for _, p in model.named_parameters()]
+    names = [n for n, _ in model.named_parameters()]
+    zero = set(zero_gradient_params(model))
+    # float32: the same weights (exact) and inputs, on a copy (the float64
+    # graph below must keep its own parameter storage).
+    m32 = copy.deepcopy(model).float()
+    with _Probe(keep_grad=False) as probe32:
+        o32 = run(m32, {k: v.float() for k, v in inputs.items()})
+    l32 = weighted_loss(o32, {k: v.float() for k, v in loss_weights(o32, loss_seed).items()})
+    g32 = torch.autograd.grad(l32, list(m32.parameters()))
+    with _Probe(keep_grad=False) as probe:
+        outs = run(model, inputs)
+    loss = weighted_loss(outs, loss_weights(outs, loss_seed))
+    pgrad = torch.autograd.grad(loss, params, allow_unused=True)
+
+    s = {"relu_tensors": 0, "relu_elements": 0, "identity_relus": 0, "maxpool_windows": 0,
+         "min_relu_distance_rel": math.inf, "min_relu_distance_over_f32_noise": math.inf,
+         "min_pool_gap_rel": math.inf, "min_pool_gap_over_f32_noise": math.inf,
+         "min_bilinear_px": math.inf, "max_softplus_input": -math.inf, "near": 0, "flip_influence": 0.0,
+         "f32_grad_rel_err": max(((a.double() - b).abs().max() / b.abs().max()).item()
+                                 for n, a, b in zip(names, g32, pgrad) if n not in zero)}
+    near = []  # (scalar whose gradient is the flip's effect, upstream gradient)
+    for ri, ((kind, x, y, arg), (_, x32, _, _)) in enumerate(zip(probe.records, probe32.records)):
+        if kind == "bilinear":
+            d = torch.minimum((x - x.round()).abs(), (y - y.round()).abs()).min().item()
+            s["min_bilinear_px"] = min(s["min_bilinear_px"], d)
+            continue
+        xd = x.detach()
+        if kind == "softplus":
+            s["max_softplus_input"] = max(s["max_softplus_input"], xd.max().item())
+            continue
+        scale = xd.abs().max().item()
+        noise = max((xd - x32.double()).abs().max().item(), 1e-300)
+        margin = max(rule["distance"] * scale, rule["noise_factor"] * noise)
+        if kind == "relu":
+            if xd.min().item() >= 0:
+                # relu(a + b) of two ReLU outputs (RAFT's identity-shortcut
+                # bottlenecks): non-negative by construction in any
+                # precision, an identity; its zeros are the summands' kinks.
+                s["identity_relus"] += 1
+                continue
+            s["relu_tensors"] += 1
+            d = xd.abs().view(-1)
+            s["relu_elements"] += d.numel()
+            s["min_relu_distance_rel"] = min(s["min_relu_distance_rel"], d.min().item() / scale)
+            s["min_relu_distance_over_f32_noise"] = min(s["min_relu_distance_over_f32_noise"], d.min().item() / noise)
+            near += [(ri, e) for e in torch.nonzero(d < margin).view(-1).tolist()]
+        else:
+            vals, idx = _pool_top2(xd, arg)
+            gap = vals[:, 0] - vals[:, 1]
+            # Windows whose largest value is 0 hold only ReLU zeros (the pool
+            # reads a ReLU output): no gradient passes either candidate.
+            live = vals[:, 0] > 0
+            s["maxpool_windows"] += gap.numel()
+            s["min_pool_gap_rel"] = min(s["min_pool_gap_rel"], gap[live].min().item() / scale)
+            s["min_pool_gap_over_f32_noise"] = min(s["min_pool_gap_over_f32_noise"], gap[live].min().item() / noise)
+            for c, l in torch.nonzero(live & (gap < margin)).tolist():
+                near.append((ri, (c, l, idx[c, 0, l].item(), idx[c, 1, l].item())))
+    s["near"] = len(near)
+    if len(near) > MAX_NEAR:
+        return False, s
+    if near:
+        # Each near element flipped alone in a float64 forward + backward
+        # (so a chained flip, e.g. an identity ReLU whose 0 input becomes
+        # positive with it, is counted too); |changes| summed.
+        infl = [torch.zeros_like(p) for p in params]
+        for flip in near:
+            with _Probe(keep_grad=False, flip=flip):
+                fo = run(model, inputs)
+            fg = torch.autograd.grad(weighted_loss(fo, loss_weights(fo, loss_seed)), params, allow_unused=True)
+            for acc, d, g0 in zip(infl, fg, pgrad):
+                if d is not None:
+                    acc += (d - g0).abs()
+        s["flip_influence"] = max(a.max().item() / p.abs().max().item()
+                                  for n, a, p in zip(names, infl, pgrad) if n not in zero)
+    ok = (s["flip_influence"] < FLIP_BUDGET and s["f32_grad_rel_err"] < F32_GRAD_TOLERANCE
+          and s["min_bilinear_px"] > BILINEAR_DISTANCE and s["max_softplus_input"] < SOFTPLUS_THRESHOLD - 1.0)
+    return ok, s
+
+
+def choose_inputs(name, model, make_inputs, run, loss_seed, base_seed):
+    """The first input seed base + n * INPUT_SEED_STEP (n = 0, 1, ...) whose
+    kinks keep the margin rule (the weights are never re-drawn)."""
+    for n in range(INPUT_SEED_TRIES):
+        seed = base_seed + n * INPUT_SEED_STEP
+        inputs = make_inputs(seed)
+        ok, s = kink_report(name, model, run, inputs, loss_seed)
+        shown = " ".join(f"{k}={v:.2e}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items())
+        print(f"{name} input seed {seed}: {'ok' if ok else 're-draw'}: {shown}", flush=True)
+        if ok:
+            return seed, inputs, s
+    raise CheckFailure(f"{name}: no input seed within {INPUT_SEED_TRIES} tries keeps the kink margins")
+
+
+# ---------------------------------------------------------------------------
 # Fixture writing
 # ---------------------------------------------------------------------------
 
@@ -918,10 +1143,20 @@ def main():
             check(tuple(o["sigma"].shape) == (1, 1, 128, 416) and (o["sigma"] > 0).all().item(), "sigma shape/positivity")
         print("shapes ok: flows/gamma [1,2|1,128,416], flow_low [1,2,16,52], disp at 1/2^s, sigma > 0", flush=True)
 
+        # Fixture inputs: the first input seeds whose kinks keep the margin
+        # rule (module doc, "Kink margins"), for the weights and loss of the
+        # fixture cases below.
+        run_fl = lambda m, i: run_flownet(m, i, FLOWNET_FIXTURE_ITERS)
+        fl_seed, fl_inputs, fl_kinks = choose_inputs(
+            "flownet", seeded_flownet(), lambda sd: flownet_inputs(h, w, sd), run_fl, FLOWNET_LOSS_SEED, FLOWNET_INPUT_SEED)
+        dp_seed, dp_inputs, dp_kinks = choose_inputs(
+            "depthnet", seeded_depthnet(DEPTHNET_FIXTURE_WIDTH), lambda sd: depthnet_inputs(h, w, sd), run_depthnet,
+            DEPTHNET_LOSS_SEED, DEPTHNET_INPUT_SEED)
+
         # Finite differences (float64). FlowNet with 1 iteration: there
         # RAFT's detach of coords1 cuts no path, so autograd = true derivative.
         f64 = seeded_flownet().double()
-        fin = flownet_inputs(h, w)
+        fin = fl_inputs
         flw = None
 
         def flow_loss():
@@ -935,7 +1170,7 @@ def main():
                                                 "update_block.encoder.convc1.weight", "update_block.gru.convq.bias",
                                                 "update_block.flow_head.conv2.weight", "gamma_head.weight"], 31)
         d64 = seeded_depthnet(DEPTHNET_FIXTURE_WIDTH).double()
-        din = depthnet_inputs(h, w)
+        din = dp_inputs
         dlw = None
 
         def depth_loss():
@@ -952,15 +1187,16 @@ def main():
         # The fixture cases.
         cases = []
         fl_model = seeded_flownet()
-        io, meta = export_case("flownet", fl_model, flownet_inputs(h, w),
-                               lambda m, i: run_flownet(m, i, FLOWNET_FIXTURE_ITERS), 41,
+        io, meta = export_case("flownet", fl_model, fl_inputs, run_fl, FLOWNET_LOSS_SEED,
                                {"config": FLOWNET_DEFAULT, "iters": FLOWNET_FIXTURE_ITERS, "image_height": h, "image_width": w,
-                                "note": "coarsest correlation level is 1x1 px (64/64, 96/64)"}, None)
+                                "note": "coarsest correlation level is 1x1 px (64/64, 96/64)",
+                                "input_seed": fl_seed, "kink_margins": kink_meta("flownet", fl_kinks)}, None)
         cases.append(("flownet", fl_model, io, meta))
         dp_model = seeded_depthnet(DEPTHNET_FIXTURE_WIDTH)
-        io, meta = export_case("depthnet", dp_model, depthnet_inputs(h, w), run_depthnet, 42,
+        io, meta = export_case("depthnet", dp_model, dp_inputs, run_depthnet, DEPTHNET_LOSS_SEED,
                                {"config": {"width": DEPTHNET_FIXTURE_WIDTH, "min_depth": 0.1, "max_depth": 100.0},
-                                "image_height": h, "image_width": w, "batch_norm": "eval mode (running statistics)"}, None)
+                                "image_height": h, "image_width": w, "batch_norm": "eval mode (running statistics)",
+                                "input_seed": dp_seed, "kink_margins": kink_meta("depthnet", dp_kinks)}, None)
         cases.append(("depthnet", dp_model, io, meta))
     except CheckFailure as e:
         print(f"SELF-CHECK FAILED, nothing written: {e}", file=sys.stderr)
