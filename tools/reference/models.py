@@ -96,7 +96,8 @@ engine loads the very same numbers):
       float64 rounding noise (<= 2e-13), to be compared with an absolute
       tolerance. Every other gradient tensor has max |g| > 1e-6 of the
       largest (checked).
-      FlowNet inputs: image1, image2 [1,3,64,96] (integers 0..255),
+      FlowNet inputs (drawn under the kink-margin rule below): image1,
+      image2 [1,3,64,96] (integers 0..255),
       flow_init [1,2,8,12]; outputs flows.0..flows.3 [1,2,64,96] (4
       iterations), flow_low [1,2,8,12], gamma [1,1,64,96].
       DepthNet (width 0.125) input: image [1,3,64,96] in [0,1]; outputs
@@ -107,6 +108,48 @@ engine loads the very same numbers):
 Ops a port needs beyond RAFT's: max_pool2d 3x3 stride 2 padding 1 (pad =
 -inf; the ResNet stem), eval-mode BN (a per-channel affine map), reflection
 padding 1 (decoder) and 2 (Sigma head), nearest x2 upsampling, ELU, softplus.
+
+Kink margins (why the fixture inputs are drawn with seeds 2611 and 1512).
+A float32 port computes every activation with an error of about 1e-6 of
+its tensor's scale; an element of a non-smooth op lying closer than that
+to its kink can land on the other side, and one such flip moved ovo's
+DepthNet encoder gradients by 2e-2 (a layer4.0 ReLU input at 2.55e-7 with
+the former input seed 12). So `choose_inputs` re-draws the inputs (never
+the weights: seed base + 100 n, n = 0, 1, ...; first tries FlowNet 11,
+DepthNet 12) until a check pass (`kink_report`, hooks on F.relu /
+torch.relu, F.max_pool2d, F.softplus and the correlation sampler) finds:
+  * per ReLU input and per max-pool window (top two values), with margin
+    m = max(distance * max|tensor|, noise_factor * noise) where noise = max
+    |float32 - float64| over that tensor in a float32 PyTorch run of the
+    same case: every element nearer its kink than m ("near") is flipped
+    alone in a float64 forward+backward, and the |changes| of each parameter
+    gradient, summed over all near elements, stay below 1e-5 of that
+    parameter's max |gradient| (1% of the tests' 1e-3); at most 100 near.
+    DepthNet: distance 1e-5, noise_factor 10 (>= 10x what float32 resolves
+    there, and 1e-5 of the scale); the chosen draw has NO near element:
+    every ReLU input >= 1.5e-5 of its tensor's max (26x the float32 noise),
+    every max-pool top-two gap >= 3.6e-5 (116x). FlowNet: distance 0,
+    noise_factor 1, the strongest rule re-drawing reaches: it has 1.23M ReLU
+    inputs (DepthNet 35k), so every draw has ~50 elements within 1e-5 of
+    their scale and ~5 within the float32 noise, of which single flips move
+    a gradient by up to 1e-1 (measured); no draw out of dozens keeps a
+    multiple of the noise. Seed 2611: one element within the noise (0.36x),
+    whose flip changes no gradient (0); all others beyond the noise.
+  * a float32 PyTorch forward+backward of the case matches every float64
+    parameter gradient within 1e-4 (FlowNet 3.8e-6, DepthNet 2.4e-6).
+  * the bilinear correlation lookup samples >= 1e-5 px from a cell boundary
+    (FlowNet: 1.6e-3 px; float32 coordinates err by ~1e-6 px). Its value and
+    its gradient w.r.t. the volume are continuous there, and coords1 is
+    detached, so this is belt and braces.
+  * softplus (Sigma) inputs < 19, away from torch's threshold 20.
+Not kinks (first derivative continuous): ELU with alpha 1 at 0, instance
+norm, tanh, sigmoid, reflection padding, nearest/bilinear upsampling. Not
+checked as kinks: ReLUs whose input is >= 0 by construction (relu(a + b)
+of two ReLU outputs in RAFT's identity-shortcut bottlenecks; their zeros
+are their summands' kinks, and a flip that chains through them is counted
+by the flip test above), max-pool windows holding only ReLU zeros (no
+gradient passes either candidate). The io metadata `input_seed` and
+`kink_margins` record the rule and the measured margins.
 
 Deterministic: single thread, fixed seeds, safetensors headers with sorted
 metadata; running it twice gives byte-identical files.
@@ -812,18 +855,12 @@ class _Probe:
     correlation lookup's bilinear coordinates, in call order (the same order
     in a float64 and a float32 run of the same net)."""
 
-    def __init__(self, keep_grad, flip=None):
+    def __init__(self, flip=None):
         self.records = []
-        self.keep_grad = keep_grad
         # flip = (record index, element): that one ReLU element's on/off state
         # inverted, or that one max-pool window (c, l, a, b) reading its
         # runner-up b instead of its maximum a.
         self.flip = flip
-
-    def _out(self, y):
-        if self.keep_grad and y.requires_grad:
-            y.retain_grad()
-        return y
 
     def __enter__(self):
         self.orig = (F.relu, torch.relu, F.max_pool2d, F.softplus, sys.modules[__name__].pixel_bilinear)
@@ -843,7 +880,7 @@ class _Probe:
                     on = (x > 0).to(x.dtype).reshape(-1).clone()
                     on[self.flip[1]] = 1.0 - on[self.flip[1]]
                     y = x * on.view_as(x)
-                self.records.append(("relu", x, self._out(y), None))
+                self.records.append(("relu", x, y, None))
                 return y
             return relu
 
@@ -855,7 +892,7 @@ class _Probe:
                 hot[0, c].view(-1)[l] = 1.0
                 flat = x.reshape(-1)
                 y = y + hot * (flat[b] - flat[a])
-            self.records.append(("maxpool", x, self._out(y), (kernel_size, stride, padding)))
+            self.records.append(("maxpool", x, y, (kernel_size, stride, padding)))
             return y
 
         def soft(x, *a, **k):
@@ -904,11 +941,11 @@ def kink_report(name, model, run, inputs, loss_seed):
     # float32: the same weights (exact) and inputs, on a copy (the float64
     # graph below must keep its own parameter storage).
     m32 = copy.deepcopy(model).float()
-    with _Probe(keep_grad=False) as probe32:
+    with _Probe() as probe32:
         o32 = run(m32, {k: v.float() for k, v in inputs.items()})
     l32 = weighted_loss(o32, {k: v.float() for k, v in loss_weights(o32, loss_seed).items()})
     g32 = torch.autograd.grad(l32, list(m32.parameters()))
-    with _Probe(keep_grad=False) as probe:
+    with _Probe() as probe:
         outs = run(model, inputs)
     loss = weighted_loss(outs, loss_weights(outs, loss_seed))
     pgrad = torch.autograd.grad(loss, params, allow_unused=True)
@@ -919,7 +956,7 @@ def kink_report(name, model, run, inputs, loss_seed):
          "min_bilinear_px": math.inf, "max_softplus_input": -math.inf, "near": 0, "flip_influence": 0.0,
          "f32_grad_rel_err": max(((a.double() - b).abs().max() / b.abs().max()).item()
                                  for n, a, b in zip(names, g32, pgrad) if n not in zero)}
-    near = []  # (scalar whose gradient is the flip's effect, upstream gradient)
+    near = []  # (record index, ReLU element or max-pool window (c, l, a, b)) to flip
     for ri, ((kind, x, y, arg), (_, x32, _, _)) in enumerate(zip(probe.records, probe32.records)):
         if kind == "bilinear":
             d = torch.minimum((x - x.round()).abs(), (y - y.round()).abs()).min().item()
@@ -965,7 +1002,7 @@ def kink_report(name, model, run, inputs, loss_seed):
         # positive with it, is counted too); |changes| summed.
         infl = [torch.zeros_like(p) for p in params]
         for flip in near:
-            with _Probe(keep_grad=False, flip=flip):
+            with _Probe(flip=flip):
                 fo = run(model, inputs)
             fg = torch.autograd.grad(weighted_loss(fo, loss_weights(fo, loss_seed)), params, allow_unused=True)
             for acc, d, g0 in zip(infl, fg, pgrad):
