@@ -24,7 +24,7 @@ use std::fmt::Write as _;
 const OPS: &[&str] = &[
     "add", "sub", "mul", "div", "add_scalar", "mul_scalar", "relu", "elu", "sigmoid", "tanh", "softplus", "exp", "log", "abs", "sqrt",
     "square", "conv2d", "instance_norm", "avg_pool2", "upsample_nearest2", "resize_bilinear", "concat", "slice_channels", "grid_sample",
-    "corr_volume", "corr_lookup", "sum", "mean", "weighted_sum", "matmul", "solve", "adam",
+    "corr_volume", "corr_lookup", "sum", "mean", "weighted_sum", "matmul", "solve", "adam", "diff_x", "diff_y",
 ];
 
 /// `(atol, rtol)` per op. f32 arithmetic against float64: the bound is a
@@ -146,6 +146,8 @@ fn build(tape: &mut Tape<'_, MAX_NODES>, op: &str, p: &Value, ids: &[TensorId]) 
         "weighted_sum" => tape.weighted_sum(x, two()?).map_err(e),
         "matmul" => tape.matmul(x, two()?).map_err(e),
         "solve" => tape.solve(x, two()?).map_err(e),
+        "diff_x" => tape.diff_x(x).map_err(e),
+        "diff_y" => tape.diff_y(x).map_err(e),
         _ => Err(format!("op {op} is not wired into the harness")),
     }
 }

@@ -213,6 +213,9 @@ OPS = {
     "weighted_sum": lambda t, p: torch.sum(t["x"] * t["w"]),
     "matmul": lambda t, p: torch.matmul(t["a"], t["b"]),
     "solve": solve_op,
+    # Forward differences (smoothness losses): x[..., 1:] - x[..., :-1].
+    "diff_x": lambda t, p: t["x"][:, :, :, 1:] - t["x"][:, :, :, :-1],
+    "diff_y": lambda t, p: t["x"][:, :, 1:, :] - t["x"][:, :, :-1, :],
 }
 
 
@@ -503,6 +506,7 @@ CASES = {
     "matmul": cases_matmul,
     "solve": cases_solve,
     "adam": cases_adam,
+    **{op: lambda op: cases_shape_only(op, [("n2_c2_5x7", [2, 2, 5, 7]), ("c1_2x2", [1, 1, 2, 2])]) for op in ("diff_x", "diff_y")},
 }
 
 # Order of the files / printout: the order of OPSPEC.md.
@@ -511,7 +515,7 @@ OP_ORDER = [
     "relu", "elu", "sigmoid", "tanh", "softplus", "exp", "log", "abs", "sqrt", "square",
     "conv2d", "instance_norm", "avg_pool2", "upsample_nearest2", "resize_bilinear",
     "concat", "slice_channels", "grid_sample", "corr_volume", "corr_lookup",
-    "sum", "mean", "weighted_sum", "matmul", "solve", "adam",
+    "sum", "mean", "weighted_sum", "matmul", "solve", "adam", "diff_x", "diff_y",
 ]  # fmt: skip
 
 # ---------------------------------------------------------------------------

@@ -5,6 +5,7 @@
 
 pub mod conv;
 pub mod corr;
+pub mod diff;
 pub mod elementwise;
 pub mod gemm;
 pub mod im2col;

@@ -5,6 +5,7 @@ use super::arena::Span;
 use super::TapeError;
 use crate::kernels::conv::Conv2dParams;
 use crate::kernels::corr::{CorrLookup, CorrShape};
+use crate::kernels::diff::DiffAxis;
 use crate::kernels::elementwise::{BinaryKind, Broadcast, UnaryKind};
 use crate::kernels::sample::GridSampleParams;
 use crate::kernels::schur::SchurShape;
@@ -125,6 +126,7 @@ pub enum Op {
     CorrPyramid { f1: TensorId, f2: TensorId, s: CorrShape, levels: usize },
     CorrLookup { pyramid: TensorId, coords: TensorId, lk: CorrLookup },
     Transpose { x: TensorId },
+    Diff { x: TensorId, axis: DiffAxis },
     Select { x: TensorId, mask: TensorId, fill: f32 },
     Se3LeftUpdate { xi: TensorId, pose: TensorId },
     SchurReduce { jac: TensorId, hdd: TensorId, gd: TensorId, s: SchurShape, lambda: f32, epsilon: f32 },
@@ -193,6 +195,8 @@ impl Op {
             Op::CorrPyramid { .. } => "corr_pyramid",
             Op::CorrLookup { .. } => "corr_lookup",
             Op::Transpose { .. } => "transpose",
+            Op::Diff { axis: DiffAxis::X, .. } => "diff_x",
+            Op::Diff { axis: DiffAxis::Y, .. } => "diff_y",
             Op::Select { .. } => "select",
             Op::Se3LeftUpdate { .. } => "se3_left_update",
             Op::SchurReduce { .. } => "schur_reduce",
@@ -221,7 +225,8 @@ impl Op {
             | Op::AvgPool2 { x }
             | Op::UpsampleNearest2 { x }
             | Op::ResizeBilinear { x, .. }
-            | Op::Transpose { x } => Inputs::of(&[x]),
+            | Op::Transpose { x }
+            | Op::Diff { x, .. } => Inputs::of(&[x]),
             Op::Conv2d { x, w, b: Some(b), .. } => Inputs::of(&[x, w, b]),
             Op::Conv2d { x, w, b: None, .. } => Inputs::of(&[x, w]),
             Op::Concat { inputs, count } => Inputs::of(inputs.get(..count as usize).unwrap_or(&[])),

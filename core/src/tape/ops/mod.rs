@@ -4,6 +4,7 @@
 
 pub mod conv;
 pub mod corr;
+pub mod diff;
 pub mod elementwise;
 pub mod linalg;
 pub mod norm;
@@ -43,6 +44,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
         Op::AvgPool2 { .. } | Op::UpsampleNearest2 { .. } | Op::ResizeBilinear { .. } => pool::backward(tape, op, out),
         Op::Transpose { .. } => transpose::backward(tape, op, out),
+        Op::Diff { .. } => diff::backward(tape, op, out),
         Op::Select { .. } => select::backward(tape, op, out),
         Op::Se3LeftUpdate { .. } => se3::backward(tape, op, out),
         Op::SchurReduce { .. } | Op::BackSubstitute { .. } => schur::backward(tape, op, out),
