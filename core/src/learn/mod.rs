@@ -1,3 +1,4 @@
-//! Learning: optimisers (and, later, the losses of online adaptation).
+//! Learning: optimisers and the losses of online adaptation.
 
 pub mod adam;
+pub mod losses;
