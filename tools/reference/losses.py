@@ -256,14 +256,18 @@ def cases():
     fl, ft, fm = redraw("flow_l1_n2", l1_draw, lambda t: bool((t[0] - t[1]).abs().min() > KINK))
     out.append(("flow_l1_n2", "flow_l1", {}, [("flow", fl, True), ("target", ft, False), ("mask", fm, False)]))
 
-    for name, n, c, h, w, with_mask in [("photometric_n2_rgb_mask", 2, 3, 12, 16, True), ("photometric_n1_gray", 1, 1, 9, 11, False)]:
+    for name, n, c, h, w, with_mask, cg in [
+        ("photometric_n2_rgb_mask", 2, 3, 12, 16, True, 1),
+        ("photometric_n1_gray", 1, 1, 9, 11, False, 1),
+        ("photometric_n1_rgb_gamma_per_channel", 1, 3, 9, 11, True, 3),
+    ]:
 
-        def ph_draw(d, n=n, c=c, h=h, w=w):
+        def ph_draw(d, n=n, c=c, h=h, w=w, cg=cg):
             ik = d.uniform([n, c, h, w], 0.0, 1.0)
             it = d.uniform([n, c, h, w], 0.0, 1.0)
             # Up to ~2.5 px: some pixels leave the image (masked).
             flow = d.non_integer([n, 2, h, w], -2.5, 2.5)
-            gamma = d.uniform([n, 1, h, w], 0.2, 1.0)
+            gamma = d.uniform([n, cg, h, w], 0.2, 1.0)
             mask = d.mask([n, 1, h, w], 0.8)
             return ik, it, flow, gamma, mask
 
