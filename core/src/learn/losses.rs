@@ -424,7 +424,7 @@ impl<'m> Losses<'m> {
         if extra_mask.map(|m| nchw(tape, m)).transpose()?.is_some_and(|s| s != [n, 1, h, w]) {
             return Err(LossError::ShapeMismatch);
         }
-        if c > MAX_CONCAT {
+        if c == 0 || c > MAX_CONCAT {
             return Err(LossError::ShapeMismatch);
         }
         self.fits(n, h, w)?;
