@@ -2,9 +2,10 @@
 //! (`ovo_core::vo::FrameInputs`): flow between keyframe and frame, and the
 //! keyframe's depth prior with its uncertainty.
 //!
-//! Only ORACLE sources exist so far, built from a sequence's ground truth,
-//! to test the geometric back end on its own; FlowNet and DepthNet will add
-//! `net` sources behind the same functions' outputs.
+//! ORACLE sources, built from a sequence's ground truth, test the geometric
+//! back end on its own. The `net` sources (FlowNet, DepthNet, online
+//! adaptation) live in `ovo_core::vo::adapt::NetFrontEnd`; this module
+//! gives them their inputs ([`planar_rgb`], [`relative_pose_f32`]).
 //!
 //! Flow (`gt`): the *rigid* flow of the static scene, computed from the
 //! ground-truth depth of the source frame and the ground-truth poses:
@@ -204,6 +205,41 @@ pub fn depth_prior(gt: &DepthMap, source: DepthSource, range: DepthRange, frame:
         }
     }
     Ok((depth, sigma))
+}
+
+/// A frame's image (interleaved HWC in [0, 1], 1 or 3 channels) as the
+/// networks take it: planar `[3, H, W]`, gray replicated to three
+/// channels, written into `out` (`3 W H` values, reused every frame).
+pub fn planar_rgb(img: &crate::imageio::Image<f32>, out: &mut [f32]) -> Result<()> {
+    let hw = img.width * img.height;
+    if out.len() != 3 * hw || img.data.len() != hw * img.channels || !(img.channels == 1 || img.channels == 3) {
+        bail!("image of {}x{}x{} does not fit a planar RGB buffer of {} values", img.width, img.height, img.channels, out.len());
+    }
+    for c in 0..3 {
+        let src = c.min(img.channels - 1);
+        for (k, o) in out[c * hw..(c + 1) * hw].iter_mut().enumerate() {
+            *o = img.data[k * img.channels + src];
+        }
+    }
+    if let Some(i) = out.iter().position(|v| !v.is_finite()) {
+        bail!("image has a non-finite value at element {i}");
+    }
+    Ok(())
+}
+
+/// `T_t_k` (keyframe to frame, `X_t = R X_k + t`) from the world poses
+/// `T_w_t` and `T_w_k`, as the row-major `[R | t]` f32 array of
+/// `ovo_core::refine::photometric::Pose`.
+pub fn relative_pose_f32(t_w_t: &ovo_core::geometry::se3::Se3, t_w_k: &ovo_core::geometry::se3::Se3) -> [f32; 12] {
+    let rel = t_w_t.inverse().compose(t_w_k);
+    let mut out = [0.0f32; 12];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[4 * i + j] = rel.r[i][j] as f32;
+        }
+        out[4 * i + 3] = rel.t[i] as f32;
+    }
+    out
 }
 
 /// Core SE(3) from a shell pose.

@@ -40,6 +40,7 @@
 // let through.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod adapt;
 mod config;
 mod odometry;
 mod pose;

@@ -1,7 +1,8 @@
-//! `ovo run`: the odometry over a sequence, with ORACLE inputs for now
+//! `ovo run`: the odometry over a sequence, with network inputs and online
+//! adaptation (`--flow net --depth net`, [`run_net`]) or ORACLE inputs
 //! (flow and depth derived from the sequence's ground truth, see
-//! `vo_inputs`), the trajectory written in KITTI or TUM format and, with
-//! `--eval`, the metrics of `ovo eval` against ground truth.
+//! `vo_inputs`, [`run_oracle`]), the trajectory written in KITTI or TUM
+//! format and, with `--eval`, the metrics of `ovo eval` against ground truth.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -23,6 +24,8 @@ use crate::vo_inputs::{depth_prior, from_core, rigid_flow, DepthRange, DepthSour
 pub enum FlowArg {
     /// ORACLE: rigid flow from ground-truth depth and poses (static scenes)
     Gt,
+    /// FlowNet (RAFT-small + Gamma), F(k,t) warm started and F(t,k)
+    Net,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
@@ -31,6 +34,24 @@ pub enum DepthArg {
     Gt,
     /// ORACLE: ground truth x global scale x smooth seeded random field
     GtNoisy,
+    /// DepthNet (Monodepth2 + Sigma) on each new keyframe
+    Net,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum OnOff {
+    On,
+    Off,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum SceneArg {
+    /// Outdoor if frame 0's ground-truth depth reaches beyond 20 m, else indoor; outdoor without ground truth
+    Auto,
+    /// disp_to_depth range 0.1 .. 100 m
+    Outdoor,
+    /// disp_to_depth range 0.1 .. 10 m
+    Indoor,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
@@ -39,15 +60,20 @@ pub enum FormatArg {
     Tum,
 }
 
-/// Runs the geometric odometry (correspondences, essential/PnP, scale,
-/// depth filter, keyframes) over a sequence.
+/// Runs the odometry (correspondences, essential/PnP, scale, depth filter,
+/// keyframes) over a sequence.
 ///
-/// ORACLE MODE: the only flow and depth sources so far come from the
-/// sequence's ground truth (ovo-synth output or any sequence with depth and
-/// poses). They test the back end, not the method: the networks (FlowNet,
-/// DepthNet) are not used yet. Flow `gt` is the rigid flow from
-/// ground-truth depth and poses; depth `gt-noisy` multiplies ground truth by
-/// a global scale and a smooth random field.
+/// NET MODE (`--flow net --depth net`): FlowNet and DepthNet at `--size`
+/// produce the inputs and, with `--adapt on`, learn online after every
+/// tracked frame (2 Adam steps, lr 1e-4, betas 0.9/0.99). Without
+/// `--flow-weights`/`--depth-weights` the networks are UNTRAINED (seeded
+/// init) and the poses are poor.
+///
+/// ORACLE MODE (default): flow and depth from the sequence's ground truth
+/// (ovo-synth output or any sequence with depth and poses); they test the
+/// back end, not the method. Flow `gt` is the rigid flow from ground-truth
+/// depth and poses; depth `gt-noisy` multiplies ground truth by a global
+/// scale and a smooth random field.
 #[derive(Parser, Debug)]
 #[command(name = "run", bin_name = "ovo run")]
 struct RunArgs {
@@ -90,6 +116,42 @@ struct RunArgs {
     /// Print JSON instead of text
     #[arg(long)]
     json: bool,
+    /// FlowNet weights (safetensors, strict); none = untrained seeded init
+    #[arg(long)]
+    flow_weights: Option<PathBuf>,
+    /// DepthNet weights (safetensors, strict); none = untrained seeded init
+    #[arg(long)]
+    depth_weights: Option<PathBuf>,
+    /// Online adaptation of both networks after each tracked frame
+    #[arg(long, value_enum, default_value = "on")]
+    adapt: OnOff,
+    /// Adam steps per frame
+    #[arg(long, default_value_t = 2)]
+    adapt_steps: usize,
+    /// Adam learning rate
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f32,
+    /// Network input size HxW (height, width multiples of 32)
+    #[arg(long, default_value = "128x416")]
+    size: String,
+    /// FlowNet GRU iterations
+    #[arg(long, default_value_t = 8)]
+    iters: usize,
+    /// DepthNet channel multiplier
+    #[arg(long, default_value_t = 0.5)]
+    depth_width: f32,
+    /// DepthNet depth range (Monodepth2 disp_to_depth)
+    #[arg(long, value_enum, default_value = "auto")]
+    scene: SceneArg,
+    /// Ablation w/o RDS: no refined-depth supervision
+    #[arg(long)]
+    no_refined_depth_supervision: bool,
+    /// Ablation w/o PU: Gamma fixed to 1 in the photometric loss
+    #[arg(long)]
+    no_photometric_uncertainty: bool,
+    /// No RAFT warm start of F(k,t) from F(k,t-1)
+    #[arg(long)]
+    no_warm_start: bool,
 }
 
 /// Options of [`run_oracle`].
@@ -247,8 +309,14 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.plot.is_some() && !a.eval {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }
+    match (a.flow, a.depth) {
+        (FlowArg::Net, DepthArg::Net) => return run_net_cli(&a),
+        (FlowArg::Net, _) | (_, DepthArg::Net) => bail!("--flow net and --depth net go together (mixing network and ORACLE inputs is not supported)"),
+        _ => {}
+    }
     let seq = datasets::open(&a.sequence)?;
     let depth = match a.depth {
+        DepthArg::Net => bail!("--depth net needs --flow net"),
         DepthArg::Gt => DepthSource::Gt,
         DepthArg::GtNoisy => DepthSource::GtNoisy { amplitude: a.noise, global_scale: a.depth_scale, seed: a.seed },
     };
@@ -270,6 +338,7 @@ pub fn run(args: &[String]) -> Result<()> {
     let rotation_only = out.tracks.iter().filter(|t| t.rotation_only).count();
     let flow_name = "gt (ORACLE: rigid flow from ground-truth depth and poses)";
     let depth_name = match a.depth {
+        DepthArg::Net => String::new(),
         DepthArg::Gt => "gt (ORACLE: ground-truth depth)".to_string(),
         DepthArg::GtNoisy => format!("gt-noisy (ORACLE: ground truth x {} x (1 + {} field), seed {})", a.depth_scale, a.noise, a.seed),
     };
@@ -330,3 +399,437 @@ pub fn run(args: &[String]) -> Result<()> {
     Ok(())
 }
 
+
+// ---------------------------------------------------------------------------
+// NET MODE: FlowNet + DepthNet with online adaptation.
+// ---------------------------------------------------------------------------
+
+/// Tape nodes of the network front end (FlowNet at up to 32 iterations,
+/// DepthNet and the online loss fit; `NetFrontEnd::new` checks).
+pub const NET_NODES: usize = 8192;
+
+/// Options of [`run_net`].
+#[derive(Clone, Debug)]
+pub struct NetOptions {
+    pub frames: Option<usize>,
+    /// Network size (height, width): multiples of 32.
+    pub size: (usize, usize),
+    pub iters: usize,
+    pub depth_width: f32,
+    pub scene: SceneArg,
+    pub flow_weights: Option<PathBuf>,
+    pub depth_weights: Option<PathBuf>,
+    /// 0 = adaptation off.
+    pub adapt_steps: usize,
+    pub lr: f32,
+    pub refined_depth_supervision: bool,
+    pub photometric_uncertainty: bool,
+    pub warm_start: bool,
+    pub seed: u64,
+    pub force_pnp: bool,
+}
+
+impl NetOptions {
+    /// The paper's settings at `size` with untrained networks.
+    pub fn new(size: (usize, usize), iters: usize) -> NetOptions {
+        NetOptions {
+            frames: None,
+            size,
+            iters,
+            depth_width: 0.5,
+            scene: SceneArg::Auto,
+            flow_weights: None,
+            depth_weights: None,
+            adapt_steps: 2,
+            lr: 1e-4,
+            refined_depth_supervision: true,
+            photometric_uncertainty: true,
+            warm_start: true,
+            seed: 0,
+            force_pnp: false,
+        }
+    }
+}
+
+/// Seconds per stage of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// FlowNet F(k,t) and F(t,k).
+    pub flow: f64,
+    /// DepthNet on a new keyframe (0 on other frames).
+    pub depth: f64,
+    /// `Odometry::track`.
+    pub track: f64,
+    /// Refinement targets (filter MAP depth, rigid flow).
+    pub refine: f64,
+    /// Adaptation steps (forward, loss, backward, Adam) x steps.
+    pub adapt: f64,
+}
+
+/// What adaptation did on one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AdaptOutcome {
+    /// Adaptation is off (or the first frame).
+    Off,
+    /// No measured pose (fallback or rotation-only): no targets, no step.
+    NoPose,
+    Ran(ovo_core::vo::adapt::AdaptReport),
+}
+
+/// What [`run_net`] returns.
+pub struct NetRunOutput {
+    pub run: RunOutput,
+    pub times: Vec<StageTimes>,
+    pub adapt: Vec<AdaptOutcome>,
+    /// Non-finite flow values per frame (the odometry never selects them).
+    pub flow_non_finite: Vec<usize>,
+    /// Keyframe depth/sigma pixels that were replaced for not being finite.
+    pub depth_replaced: usize,
+    pub weights_hash_start: u64,
+    pub weights_hash_end: u64,
+    pub memory: ovo_core::vo::adapt::MemoryPlan,
+    /// (scratch budget, nodes needed, scratch high-water) in f32 / nodes.
+    pub budget: (usize, usize, usize),
+    pub flow_trained: bool,
+    pub depth_trained: bool,
+    pub size: (usize, usize),
+    pub setup_seconds: f64,
+}
+
+/// `HxW` into (height, width).
+pub fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s.split_once(['x', 'X']).with_context(|| format!("--size {s}: expected HxW, e.g. 128x416"))?;
+    let h: usize = h.trim().parse().with_context(|| format!("--size {s}: bad height"))?;
+    let w: usize = w.trim().parse().with_context(|| format!("--size {s}: bad width"))?;
+    if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+        bail!("--size {s}: height and width must be positive multiples of 32 (DepthNet's encoder)");
+    }
+    Ok((h, w))
+}
+
+fn range_for(seq: &dyn Sequence, scene: SceneArg) -> Result<DepthRange> {
+    let outdoor = DepthRange { min_depth: 0.1, max_depth: 100.0 };
+    let indoor = DepthRange { min_depth: 0.1, max_depth: 10.0 };
+    Ok(match scene {
+        SceneArg::Outdoor => outdoor,
+        SceneArg::Indoor => indoor,
+        SceneArg::Auto => match seq.gt_depth(0)? {
+            Some(d) if d.data.iter().copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max) <= 20.0 => indoor,
+            _ => outdoor,
+        },
+    })
+}
+
+/// The odometry over `seq` with FlowNet and DepthNet inputs and online
+/// adaptation (`ovo_core::vo::adapt`). One allocation at setup holds the
+/// networks, their tape, Adam and every frame buffer; per frame only the
+/// image decoding allocates. Runs on a thread of its own with a large
+/// stack: the front end keeps its [`NET_NODES`] tape nodes inline (a few
+/// MB) and is built on the stack before it is boxed.
+pub fn run_net(sequence: &Path, opts: &NetOptions) -> Result<NetRunOutput> {
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .name("ovo-net".into())
+            .stack_size(NET_STACK_BYTES)
+            .spawn_scoped(s, || {
+                let seq = datasets::open(sequence)?;
+                run_net_here(seq.as_ref(), opts)
+            })
+            .context("cannot start the network thread")?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the network thread panicked (a bug)"))?
+    })
+}
+
+/// Stack of the network thread (virtual memory; only the touched part is resident).
+const NET_STACK_BYTES: usize = 256 << 20;
+
+fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
+    use crate::datasets::ColorMode;
+    use crate::vo_inputs::{planar_rgb, relative_pose_f32};
+    use ovo_core::nn::depthnet::DepthNetConfig;
+    use ovo_core::nn::flownet::FlowNetConfig;
+    use ovo_core::refine::photometric::Camera;
+    use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd};
+
+    let t_setup = Instant::now();
+    let n = opts.frames.unwrap_or(seq.len()).min(seq.len());
+    if n < 2 {
+        bail!("{}: need at least 2 frames, have {n}", seq.name());
+    }
+    let (h, w) = opts.size;
+    if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+        bail!("network size {h}x{w}: height and width must be positive multiples of 32");
+    }
+    let range = range_for(seq, opts.scene)?;
+    let k = seq.intrinsics().resized(seq.native_size(), (w, h));
+    let camera = Pinhole::new(k.fx, k.fy, k.cx, k.cy).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
+    let mut depth_cfg = DepthNetConfig::new(h, w, opts.depth_width);
+    depth_cfg.min_depth = range.min_depth;
+    depth_cfg.max_depth = range.max_depth;
+    let cam32 = Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 };
+    let mut acfg = AdaptConfig::new(FlowNetConfig::small(h, w, opts.iters), depth_cfg, cam32);
+    acfg.steps = opts.adapt_steps;
+    acfg.lr = opts.lr;
+    acfg.refined_depth_supervision = opts.refined_depth_supervision;
+    acfg.photometric_uncertainty = opts.photometric_uncertainty;
+    acfg.warm_start = opts.warm_start;
+    let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
+    let plan = NetFrontEnd::<NET_NODES>::plan(&acfg).map_err(ferr)?;
+    let mut net_mem = vec![0.0f32; plan.total()];
+    let mut fe = Box::new(NetFrontEnd::<NET_NODES>::new(&acfg, &mut net_mem, opts.seed).map_err(ferr)?);
+    {
+        let (tape, freg, dreg) = fe.tape_and_registries();
+        if let Some(p) = &opts.flow_weights {
+            crate::weights::load(p, freg, tape).with_context(|| format!("loading FlowNet weights {}", p.display()))?;
+        }
+        if let Some(p) = &opts.depth_weights {
+            crate::weights::load(p, dreg, tape).with_context(|| format!("loading DepthNet weights {}", p.display()))?;
+        }
+    }
+    let weights_hash_start = fe.weights_hash();
+
+    let mut cfg = OdometryConfig::new(w, h, camera);
+    cfg.seed = opts.seed;
+    cfg.force_pnp = opts.force_pnp;
+    let len = Odometry::memory_len(&cfg).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
+    let mut memory = vec![0.0f32; len];
+    let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
+    let mut image = vec![0.0f32; 3 * w * h];
+    let setup_seconds = t_setup.elapsed().as_secs_f64();
+
+    let load = |i: usize, buf: &mut [f32]| -> Result<()> {
+        let f = seq.frame(i, ColorMode::Rgb, Some((w, h)))?;
+        planar_rgb(&f.image, buf).with_context(|| format!("{}: frame {i}", seq.name()))
+    };
+    load(0, &mut image)?;
+    let t0 = Instant::now();
+    let kd = fe.set_keyframe(&image).map_err(ferr)?;
+    let mut depth_replaced = kd.replaced;
+    let first_depth = t0.elapsed().as_secs_f64();
+    let first = odo
+        .start(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, ovo_core::geometry::se3::Se3::IDENTITY)
+        .map_err(|e| anyhow::anyhow!("{}: frame 0: {e}", seq.name()))?;
+    let mut keyframe_pose = first.pose;
+    let mut out = NetRunOutput {
+        run: RunOutput {
+            poses: vec![from_core(&first.pose)],
+            tracks: vec![first],
+            stamps: vec![seq.timestamp(0)?],
+            track_seconds: vec![0.0],
+            input_seconds: 0.0,
+            range,
+        },
+        times: vec![StageTimes { depth: first_depth, ..StageTimes::default() }],
+        adapt: vec![AdaptOutcome::Off],
+        flow_non_finite: vec![0],
+        depth_replaced: 0,
+        weights_hash_start,
+        weights_hash_end: weights_hash_start,
+        memory: plan,
+        budget: (0, 0, 0),
+        flow_trained: opts.flow_weights.is_some(),
+        depth_trained: opts.depth_weights.is_some(),
+        size: (h, w),
+        setup_seconds,
+    };
+    for t in 1..n {
+        let mut times = StageTimes::default();
+        load(t, &mut image)?;
+        let c = Instant::now();
+        let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+        times.flow = c.elapsed().as_secs_f64();
+        let c = Instant::now();
+        let track = odo
+            .track(&FrameInputs { flow_fwd: fe.flow_fwd(), flow_bwd: fe.flow_bwd(), depth_prior: None })
+            .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+        times.track = c.elapsed().as_secs_f64();
+        let measured = matches!(track.solver, Solver::Essential | Solver::Pnp);
+        let outcome = if opts.adapt_steps == 0 {
+            AdaptOutcome::Off
+        } else if !measured {
+            AdaptOutcome::NoPose
+        } else {
+            let c = Instant::now();
+            let pose = relative_pose_f32(&track.pose, &keyframe_pose);
+            let inv = odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            fe.set_targets(inv, &pose).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            times.refine = c.elapsed().as_secs_f64();
+            let c = Instant::now();
+            let rep = fe.adapt(opts.adapt_steps).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            times.adapt = c.elapsed().as_secs_f64();
+            AdaptOutcome::Ran(rep)
+        };
+        if track.keyframe {
+            let c = Instant::now();
+            let kd = fe.set_keyframe(&image).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            depth_replaced += kd.replaced;
+            odo.set_keyframe_prior(DepthPrior { depth: fe.depth(), sigma: fe.sigma() })
+                .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            times.depth = c.elapsed().as_secs_f64();
+            keyframe_pose = track.pose;
+        }
+        let pose = from_core(&track.pose);
+        if !pose.is_finite() {
+            bail!("{}: frame {t}: the odometry returned a non-finite pose (a bug)", seq.name());
+        }
+        out.run.poses.push(pose);
+        out.run.tracks.push(track);
+        out.run.stamps.push(seq.timestamp(t)?);
+        out.run.track_seconds.push(times.track);
+        out.times.push(times);
+        out.adapt.push(outcome);
+        out.flow_non_finite.push(fr.non_finite);
+    }
+    out.depth_replaced = depth_replaced;
+    out.weights_hash_end = fe.weights_hash();
+    out.budget = fe.budget();
+    Ok(out)
+}
+
+fn run_net_cli(a: &RunArgs) -> Result<()> {
+    let seq = datasets::open(&a.sequence)?;
+    let size = parse_size(&a.size)?;
+    if a.adapt_steps > ovo_core::vo::adapt::MAX_STEPS {
+        bail!("--adapt-steps {}: at most {}", a.adapt_steps, ovo_core::vo::adapt::MAX_STEPS);
+    }
+    let opts = NetOptions {
+        frames: a.frames,
+        size,
+        iters: a.iters,
+        depth_width: a.depth_width,
+        scene: a.scene,
+        flow_weights: a.flow_weights.clone(),
+        depth_weights: a.depth_weights.clone(),
+        adapt_steps: if a.adapt == OnOff::On { a.adapt_steps } else { 0 },
+        lr: a.lr,
+        refined_depth_supervision: !a.no_refined_depth_supervision,
+        photometric_uncertainty: !a.no_photometric_uncertainty,
+        warm_start: !a.no_warm_start,
+        seed: a.seed,
+        force_pnp: a.force_pnp,
+    };
+    let out = run_net(&a.sequence, &opts)?;
+    let (gt, est) = trajectories(seq.as_ref(), &out.run)?;
+    if let Some(p) = &a.out {
+        write_out(p, a.format, &est)?;
+    }
+    // Untrained networks often leave every frame on the fallback pose, a
+    // trajectory that no sim3 alignment fits: say so instead of failing.
+    let (report, eval_note) = if a.eval {
+        match evaluate(&gt, &est, &EvalOptions::default()) {
+            Ok(r) => (Some(r), None),
+            Err(e) => (None, Some(format!("not computed: {e}"))),
+        }
+    } else {
+        (None, None)
+    };
+    if let (Some(p), Some(r)) = (&a.plot, &report) {
+        let plane = if a.format == FormatArg::Kitti { Some((0, 2)) } else { None };
+        plot_top_view(p, &r.gt_poses, &r.est_aligned, 800, plane)?;
+    }
+    let untrained: Vec<&str> = [("FlowNet", out.flow_trained), ("DepthNet", out.depth_trained)].iter().filter(|(_, t)| !t).map(|(n, _)| *n).collect();
+    let skipped = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(r) if r.skipped.is_some())).count();
+    let no_pose = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::NoPose)).count();
+    let adapted = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(_))).count();
+    let mb = |f: usize| f as f64 * 4.0 / 1e6;
+    let frames = out.times.len().saturating_sub(1).max(1) as f64;
+    let tm = |f: fn(&StageTimes) -> f64| 1e3 * out.times.iter().skip(1).map(f).sum::<f64>() / frames;
+    let keyframes = out.run.tracks.iter().filter(|t| t.keyframe).count();
+    if a.json {
+        let per_frame: Vec<_> = out
+            .run
+            .tracks
+            .iter()
+            .zip(&out.times)
+            .zip(&out.adapt)
+            .zip(&out.flow_non_finite)
+            .map(|(((t, s), ad), nf)| {
+                let adapt = match ad {
+                    AdaptOutcome::Off => json!("off"),
+                    AdaptOutcome::NoPose => json!("skipped: no measured pose"),
+                    AdaptOutcome::Ran(r) => json!({
+                        "steps": r.steps, "attempted": r.attempted,
+                        "loss": r.loss[..r.attempted].iter().map(|v| if v.is_finite() { json!(v) } else { json!(null) }).collect::<Vec<_>>(),
+                        "skipped": r.skipped.map(|s| format!("{s:?}")),
+                    }),
+                };
+                json!({
+                    "frame": t.frame, "keyframe": t.keyframe, "solver": t.solver.name(),
+                    "correspondences": t.correspondences, "inliers": t.inliers, "mean_flow_px": t.mean_flow_px,
+                    "flow_non_finite": nf, "adapt": adapt,
+                    "ms": {"flow": 1e3 * s.flow, "depth": 1e3 * s.depth, "track": 1e3 * s.track, "refine": 1e3 * s.refine, "adapt": 1e3 * s.adapt},
+                })
+            })
+            .collect();
+        let v = json!({
+            "oracle": false, "sequence": seq.name(), "size": [out.size.0, out.size.1], "iters": a.iters,
+            "untrained": untrained, "adapt_steps": opts.adapt_steps, "lr": a.lr,
+            "refined_depth_supervision": opts.refined_depth_supervision, "photometric_uncertainty": opts.photometric_uncertainty,
+            "frames": out.run.tracks.len(), "keyframes": keyframes,
+            "solvers": solver_counts(&out.run.tracks).into_iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "adapted_frames": adapted, "adapt_skipped_frames": skipped, "no_pose_frames": no_pose,
+            "depth_replaced": out.depth_replaced,
+            "weights_changed": out.weights_hash_start != out.weights_hash_end,
+            "memory_f32": {"total": out.memory.total(), "tape_persistent": out.memory.tape.persistent_len, "tape_scratch": out.memory.tape.scratch_len,
+                           "scratch_high_water": out.budget.2, "adam": out.memory.adam, "losses": out.memory.losses, "buffers": out.memory.buffers, "nodes": out.budget.1},
+            "ms_mean": {"flow": tm(|s| s.flow), "depth": tm(|s| s.depth), "track": tm(|s| s.track), "refine": tm(|s| s.refine), "adapt": tm(|s| s.adapt)},
+            "setup_seconds": out.setup_seconds,
+            "eval": report.as_ref().map(serde_json::to_value).transpose()?,
+            "eval_note": eval_note,
+            "per_frame": per_frame,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    if !untrained.is_empty() {
+        println!("WARNING: UNTRAINED NETWORKS ({}: seeded init, no weights file given): expect poor poses", untrained.join(", "));
+    }
+    println!("NET MODE: FlowNet + DepthNet at {}x{}, {} GRU iterations", out.size.0, out.size.1, a.iters);
+    println!("sequence   {} ({} frames, native {}x{})", seq.name(), out.run.tracks.len(), seq.native_size().0, seq.native_size().1);
+    println!("depth      DepthNet x{}, range ({}, {}) m", a.depth_width, out.run.range.min_depth, out.run.range.max_depth);
+    if opts.adapt_steps > 0 {
+        println!(
+            "adaptation {} Adam steps/frame, lr {}{}{}: {adapted} frames adapted, {skipped} with a skipped step (non-finite), {no_pose} without a measured pose",
+            opts.adapt_steps,
+            a.lr,
+            if opts.refined_depth_supervision { "" } else { ", w/o RDS" },
+            if opts.photometric_uncertainty { "" } else { ", w/o PU" }
+        );
+    } else {
+        println!("adaptation off (weights unchanged: {})", out.weights_hash_start == out.weights_hash_end);
+    }
+    let counts: Vec<String> = solver_counts(&out.run.tracks).iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("solvers    {}", counts.join(", "));
+    println!("keyframes  {keyframes}");
+    println!(
+        "memory     {:.1} MB in one setup allocation (tape {:.1} MB: weights+grads {:.1}, scratch {:.1}, high-water {:.1}; Adam {:.1}; buffers {:.1}); nothing per frame",
+        mb(out.memory.total()),
+        mb(out.memory.tape.persistent_len + out.memory.tape.scratch_len),
+        mb(out.memory.tape.persistent_len),
+        mb(out.memory.tape.scratch_len),
+        mb(out.budget.2),
+        mb(out.memory.adam),
+        mb(out.memory.buffers + out.memory.losses)
+    );
+    println!(
+        "timing     ms/frame: flow nets {:.1}, depth net {:.1}, tracking {:.1}, refinement {:.2}, adaptation {:.1} (setup {:.2} s)",
+        tm(|s| s.flow),
+        tm(|s| s.depth),
+        tm(|s| s.track),
+        tm(|s| s.refine),
+        tm(|s| s.adapt),
+        out.setup_seconds
+    );
+    if let Some(p) = &a.out {
+        println!("trajectory {}", p.display());
+    }
+    if let Some(r) = &report {
+        println!("ATE        rmse {:.6} m (sim3, scale {:.4}), mean {:.6}, max {:.6}", r.ate.rmse, r.scale, r.ate.mean, r.ate.max);
+        println!("RPE/frame  trans rmse {:.6} m, rot rmse {:.6} deg", r.rpe_frame.trans.rmse, r.rpe_frame.rot_deg.rmse);
+    }
+    if let Some(n) = &eval_note {
+        println!("ATE        {n}");
+    }
+    Ok(())
+}

@@ -1,0 +1,784 @@
+//! The network front end of the odometry and its online adaptation
+//! (METHOD.md steps 1, 2 and 13): FlowNet and DepthNet on one tape turn
+//! images into [`super::FrameInputs`], and after each tracked frame both
+//! networks take a few Adam steps on the online loss
+//! `L = L_pho + L_d + L_flow` with the refined depth and the rigid flow of
+//! the tracked pose as targets.
+//!
+//! # What runs per frame (in this order, each its own call so the caller can time it)
+//!
+//! 1. [`NetFrontEnd::flow`]: FlowNet (no gradients) gives F(k,t), warm
+//!    started from the previous frame's 1/8-resolution F(k,t-1), and
+//!    F(t,k) (cold start), both interleaved `[u, v]` for the odometry, plus
+//!    Gamma_t. Warm start: the source image of F(k,t-1) and F(k,t) is the
+//!    same keyframe, so F(k,t-1) is already defined on F(k,t)'s pixel grid
+//!    and is used as RAFT's `flow_init` as it is (RAFT forward-splats only
+//!    because its source frame moves on; here it does not). A new keyframe
+//!    resets it.
+//! 2. [`NetFrontEnd::set_keyframe`] (a frame that became a keyframe, and
+//!    the first frame): DepthNet (no gradients) gives D0_k and Sigma_k,
+//!    sanitised so the depth filter accepts them (non-finite values are
+//!    replaced and counted in [`KeyframeDepth::replaced`]).
+//! 3. [`NetFrontEnd::set_targets`] (the "refinement" the loss uses): the
+//!    keyframe's refined inverse depth `1 / D'_k` is the depth filter's MAP
+//!    estimate after this frame's triangulations (the Gauss-Newton layer is
+//!    not run here: see below), the pose is the tracked `T_t_k`; the flow
+//!    target `F'` is their rigid flow (`learn::losses::rigid_flow`).
+//! 4. [`NetFrontEnd::adapt`]: `steps` times: forward both networks with
+//!    gradients (F(k,t) with the same warm start, DepthNet on I_k), the
+//!    online loss, backward, one Adam step over every parameter of both
+//!    networks. L_pho warps I_t into the keyframe with the rigid flow of
+//!    the network's own depth and the tracked pose, so it trains DepthNet
+//!    (self-supervised) and Gamma; L_d = depth NLL against `1 / D'_k` +
+//!    smoothness of the normalised inverse depth; L_flow = L1 to `F'` +
+//!    flow smoothness (weights: `learn::losses::OnlineWeights`).
+//!
+//! Ablations: `refined_depth_supervision = false` (w/o RDS) drops the depth
+//! NLL and builds `F'` from the network's own depth instead of the refined
+//! one; `photometric_uncertainty = false` (w/o PU) fixes Gamma to 1 in
+//! L_pho (it becomes a plain L1).
+//!
+//! Not run: the differentiable Gauss-Newton layer (`refine::gauss_newton`).
+//! It would refine pose and depth jointly over the <= 4 frames since the
+//! keyframe and let L_pho reach Gamma through the layer; here the refined
+//! depth is the filter's and the pose the analytic solver's, which is what
+//! the odometry itself uses.
+//!
+//! # Never a NaN pose, never poisoned weights
+//!
+//! Network outputs go to the odometry as they are: a NaN flow pixel is
+//! never selected, and NaN flow everywhere gives the odometry's flagged
+//! fallback pose. An adaptation step whose loss is not finite, or whose
+//! gradients are not all finite, is skipped before Adam touches anything
+//! ([`Skip`]); the frame's [`AdaptReport`] says so.
+//!
+//! # Memory
+//!
+//! One caller slice ([`NetFrontEnd::memory_len`]): the tape (both networks'
+//! parameters and gradients, and a scratch region sized by the planner for
+//! one training step of both networks plus [`LOSS_SCRATCH_PER_PIXEL`] f32
+//! per pixel for the loss), Adam's moments, the losses' workspace and the
+//! frame buffers. `new` rehearses one adaptation step (forward, loss,
+//! backward, no update) on constant inputs and fails if the scratch or the
+//! node budget is too small, so the per-frame path cannot run out of
+//! memory: shapes, not values, decide what it uses.
+
+// `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use crate::learn::adam::{Adam, AdamConfig, AdamError};
+use crate::learn::losses::{rigid_flow, LossConfig, LossError, Losses, OnlineWeights};
+use crate::nn::depthnet::{DepthNet, DepthNetConfig};
+use crate::nn::flownet::{FlowNet, FlowNetConfig};
+use crate::nn::graph::{Graph, Planner};
+use crate::nn::registry::Registry;
+use crate::nn::NnError;
+use crate::refine::photometric::{Camera, Pose};
+use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
+
+/// Most adaptation steps per frame.
+pub const MAX_STEPS: usize = 8;
+
+/// Scratch f32 per pixel reserved for the online loss on top of the
+/// networks' planned training step (constants, masks, rigid flow, the
+/// photometric warp, smoothness maps and their gradients). The losses'
+/// bench measured about 313 per pixel for the RGB online loss; `new`
+/// checks the whole budget by rehearsal.
+pub const LOSS_SCRATCH_PER_PIXEL: usize = 512;
+
+/// Tape nodes reserved for the online loss (the losses' bench: 163).
+pub const LOSS_NODES: usize = 512;
+
+/// What the front end and its adaptation are.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdaptConfig {
+    /// FlowNet at the network size (`height`, `width` multiples of 8).
+    pub flow: FlowNetConfig,
+    /// DepthNet at the same size (multiples of 32) and its depth range.
+    pub depth: DepthNetConfig,
+    /// Intrinsics at the network size.
+    pub camera: Camera,
+    /// Adam steps per frame (0 = no adaptation; at most [`MAX_STEPS`]).
+    pub steps: usize,
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    pub weights: OnlineWeights,
+    /// `false` = the w/o RDS ablation (module docs).
+    pub refined_depth_supervision: bool,
+    /// `false` = the w/o PU ablation (Gamma fixed to 1 in L_pho).
+    pub photometric_uncertainty: bool,
+    /// RAFT warm start of F(k,t) from F(k,t-1).
+    pub warm_start: bool,
+}
+
+impl AdaptConfig {
+    /// The paper's adaptation: 2 Adam steps, lr 1e-4, betas (0.9, 0.99).
+    pub fn new(flow: FlowNetConfig, depth: DepthNetConfig, camera: Camera) -> AdaptConfig {
+        AdaptConfig {
+            flow,
+            depth,
+            camera,
+            steps: 2,
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.99,
+            eps: 1e-8,
+            weights: OnlineWeights::default(),
+            refined_depth_supervision: true,
+            photometric_uncertainty: true,
+            warm_start: true,
+        }
+    }
+
+    fn check(&self) -> Result<(), AdaptError> {
+        if self.flow.height != self.depth.height || self.flow.width != self.depth.width {
+            return Err(AdaptError::BadConfig("FlowNet and DepthNet must have the same size"));
+        }
+        if self.steps > MAX_STEPS {
+            return Err(AdaptError::BadConfig("at most 8 adaptation steps per frame"));
+        }
+        let ok = |v: f32| v.is_finite() && v > 0.0;
+        if !(ok(self.lr) && ok(self.eps) && self.beta1 >= 0.0 && self.beta1 < 1.0 && self.beta2 >= 0.0 && self.beta2 < 1.0) {
+            return Err(AdaptError::BadConfig("Adam needs lr, eps > 0 and betas in [0, 1)"));
+        }
+        let c = &self.camera;
+        if !(ok(c.fx) && ok(c.fy) && c.cx.is_finite() && c.cy.is_finite()) {
+            return Err(AdaptError::BadConfig("intrinsics must be finite with positive focal lengths"));
+        }
+        Ok(())
+    }
+
+    fn pixels(&self) -> usize {
+        self.flow.height * self.flow.width
+    }
+}
+
+/// Why the front end refused.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AdaptError {
+    BadConfig(&'static str),
+    /// The caller's slice is shorter than `memory_len`.
+    MemoryTooSmall { needed: usize, got: usize },
+    /// The tape's `MAX_NODES` is below what one adaptation step records.
+    TooFewNodes { needed: usize, max: usize },
+    /// An image or target slice has the wrong length.
+    LengthMismatch { expected: usize, got: usize },
+    /// `flow` or `adapt` before `set_keyframe`, or `adapt` before `set_targets`.
+    NotReady,
+    Nn(NnError),
+    Tape(TapeError),
+    Loss(LossError),
+    Adam(AdamError),
+}
+
+impl From<NnError> for AdaptError {
+    fn from(e: NnError) -> Self {
+        AdaptError::Nn(e)
+    }
+}
+impl From<TapeError> for AdaptError {
+    fn from(e: TapeError) -> Self {
+        AdaptError::Tape(e)
+    }
+}
+impl From<LossError> for AdaptError {
+    fn from(e: LossError) -> Self {
+        AdaptError::Loss(e)
+    }
+}
+impl From<AdamError> for AdaptError {
+    fn from(e: AdamError) -> Self {
+        AdaptError::Adam(e)
+    }
+}
+
+impl core::fmt::Display for AdaptError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            AdaptError::BadConfig(s) => write!(f, "network front end: {s}"),
+            AdaptError::MemoryTooSmall { needed, got } => write!(f, "network front end memory too small: needs {needed} f32, got {got}"),
+            AdaptError::TooFewNodes { needed, max } => write!(f, "tape MAX_NODES {max} below the {needed} nodes of one adaptation step"),
+            AdaptError::LengthMismatch { expected, got } => write!(f, "input has {got} values, expected {expected}"),
+            AdaptError::NotReady => f.write_str("network front end used out of order (keyframe or targets missing)"),
+            AdaptError::Nn(e) => write!(f, "network: {e:?}"),
+            AdaptError::Tape(e) => write!(f, "tape: {e:?}"),
+            AdaptError::Loss(e) => write!(f, "online loss: {e:?}"),
+            AdaptError::Adam(e) => write!(f, "Adam: {e:?}"),
+        }
+    }
+}
+
+/// Why an adaptation step was skipped (nothing was updated).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Skip {
+    /// The loss came out NaN or infinite.
+    NonFiniteLoss,
+    /// Some parameter gradient came out NaN or infinite.
+    NonFiniteGradient,
+    /// The loss had no valid pixel (e.g. every warped pixel left the image).
+    NoValidPixels,
+}
+
+/// What [`NetFrontEnd::adapt`] did on one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdaptReport {
+    /// Adam steps taken.
+    pub steps: usize,
+    /// The total loss before each step (`loss[i]` for `i < attempted`).
+    pub loss: [f32; MAX_STEPS],
+    /// Steps attempted (taken or skipped at the loss / gradient check).
+    pub attempted: usize,
+    /// The first reason a step was skipped; adaptation stops there.
+    pub skipped: Option<Skip>,
+}
+
+/// The terms of the online loss, evaluated (see [`NetFrontEnd::loss`]).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct LossValues {
+    pub total: f32,
+    pub photometric: f32,
+    /// 0 without refined depth supervision.
+    pub depth_nll: f32,
+    pub depth_smoothness: f32,
+    pub flow_l1: f32,
+    pub flow_smoothness: f32,
+}
+
+/// DepthNet's keyframe output, ready for `vo::DepthPrior`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KeyframeDepth {
+    /// Pixels whose depth or sigma was not finite and positive and was
+    /// replaced (depth by `max_depth`, sigma by `1 / min_depth`).
+    pub replaced: usize,
+}
+
+/// What [`NetFrontEnd::flow`] produced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FlowReport {
+    /// F(k,t) was warm started from F(k,t-1).
+    pub warm_started: bool,
+    /// Flow values (both directions) that are not finite.
+    pub non_finite: usize,
+}
+
+/// FlowNet + DepthNet on one tape, their optimiser, the loss and the
+/// frame buffers (module docs). `N` is the tape's `MAX_NODES`.
+pub struct NetFrontEnd<'m, const N: usize> {
+    cfg: AdaptConfig,
+    tape: Tape<'m, N>,
+    flownet: FlowNet<TensorId>,
+    depthnet: DepthNet<TensorId>,
+    adam: Adam<'m>,
+    losses: Losses<'m>,
+    /// Planar `[3, H, W]` in [0, 1].
+    image_k: &'m mut [f32],
+    image_t: &'m mut [f32],
+    /// Interleaved `[u, v]` for the odometry.
+    flow_fwd: &'m mut [f32],
+    flow_bwd: &'m mut [f32],
+    gamma: &'m mut [f32],
+    depth: &'m mut [f32],
+    sigma: &'m mut [f32],
+    /// `[2, H/8, W/8]`: the warm start of this frame and the one produced.
+    warm: &'m mut [f32],
+    warm_next: &'m mut [f32],
+    target_inv: &'m mut [f32],
+    target_mask: &'m mut [f32],
+    target_flow: &'m mut [f32],
+    target_flow_mask: &'m mut [f32],
+    pose: Pose,
+    have_keyframe: bool,
+    have_frame: bool,
+    have_targets: bool,
+    warm_valid: bool,
+    warm_pending: bool,
+    scratch_budget: usize,
+    nodes_needed: usize,
+    rehearsal_high_water: usize,
+}
+
+/// The sizes of everything `new` carves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryPlan {
+    pub tape: TapeConfig,
+    /// Nodes one adaptation step records (`MAX_NODES` must be at least this).
+    pub nodes: usize,
+    /// Parameter elements of both networks (Adam covers twice that).
+    pub param_len: usize,
+    pub adam: usize,
+    pub losses: usize,
+    pub buffers: usize,
+}
+
+impl MemoryPlan {
+    /// Every f32 of the one setup allocation.
+    pub fn total(&self) -> usize {
+        Tape::<1>::memory_len(&self.tape).saturating_add(self.adam).saturating_add(self.losses).saturating_add(self.buffers)
+    }
+}
+
+fn carve<'m>(rest: &mut &'m mut [f32], n: usize) -> Result<&'m mut [f32], AdaptError> {
+    let all = core::mem::take(rest);
+    if all.len() < n {
+        return Err(AdaptError::BadConfig("memory plan inconsistent"));
+    }
+    let (a, b) = all.split_at_mut(n);
+    *rest = b;
+    Ok(a)
+}
+
+fn nn_step<G: Graph>(g: &mut G, cfg: &AdaptConfig) -> Result<(), NnError> {
+    let f = FlowNet::build(g, &cfg.flow)?;
+    let d = DepthNet::build(g, &cfg.depth)?;
+    let (h, w) = (cfg.flow.height, cfg.flow.width);
+    let img = Shape::nchw(1, 3, h, w);
+    let i1 = g.input_with(img, |_| {})?;
+    let i2 = g.input_with(img, |_| {})?;
+    let fi = g.input_with(Shape::nchw(1, 2, h / 8, w / 8), |_| {})?;
+    let fo = f.forward(g, i1, i2, Some(fi))?;
+    let dout = d.forward(g, i1)?;
+    let last = fo.flows.last().copied().ok_or(NnError::InputShape)?;
+    let mut loss = None;
+    for x in [last, fo.gamma, dout.disp[0], dout.sigma] {
+        let wgt = g.input_with(g.shape_of(x)?, |_| {})?;
+        let term = g.weighted_sum(x, wgt)?;
+        loss = Some(match loss {
+            Some(l) => g.add(l, term)?,
+            None => term,
+        });
+    }
+    g.backward(loss.ok_or(NnError::InputShape)?)?;
+    Ok(())
+}
+
+impl<'m, const N: usize> NetFrontEnd<'m, N> {
+    /// The sizes `new` will carve (module docs: Memory).
+    pub fn plan(cfg: &AdaptConfig) -> Result<MemoryPlan, AdaptError> {
+        cfg.check()?;
+        let mut p = Planner::new(true);
+        nn_step(&mut p, cfg)?;
+        let hw = cfg.pixels();
+        let loss_scratch = hw.checked_mul(LOSS_SCRATCH_PER_PIXEL).ok_or(AdaptError::BadConfig("image too large"))?;
+        let tape = TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len().saturating_add(loss_scratch) };
+        let param_len = p.param_len();
+        let adam = Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len));
+        let losses = Losses::memory_len(&loss_config(cfg))?;
+        let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
+        // images k, t (3 each), flows (2 + 2), gamma, depth, sigma, targets (1 + 1 + 2 + 1).
+        let buffers = hw * (3 + 3 + 2 + 2 + 1 + 1 + 1 + 1 + 1 + 2 + 1) + 2 * low;
+        Ok(MemoryPlan { tape, nodes: p.nodes().saturating_add(LOSS_NODES), param_len, adam, losses, buffers })
+    }
+
+    /// f32 `new` needs.
+    pub fn memory_len(cfg: &AdaptConfig) -> Result<usize, AdaptError> {
+        Ok(Self::plan(cfg)?.total())
+    }
+
+    /// Builds both networks with seeded weights (FlowNet from `seed`,
+    /// DepthNet from `seed + 1`; load trained ones through
+    /// [`Self::tape_and_registries`]), carves every buffer, and rehearses
+    /// one adaptation step to prove the budget (module docs).
+    pub fn new(cfg: &AdaptConfig, memory: &'m mut [f32], seed: u64) -> Result<Self, AdaptError> {
+        let plan = Self::plan(cfg)?;
+        let needed = plan.total();
+        if memory.len() < needed {
+            return Err(AdaptError::MemoryTooSmall { needed, got: memory.len() });
+        }
+        if plan.nodes > N {
+            return Err(AdaptError::TooFewNodes { needed: plan.nodes, max: N });
+        }
+        let mut rest: &'m mut [f32] = memory;
+        let tape_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.tape))?;
+        let adam_mem = carve(&mut rest, plan.adam)?;
+        let loss_mem = carve(&mut rest, plan.losses)?;
+        let hw = cfg.pixels();
+        let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
+        let mut tape = Tape::<N>::new(&plan.tape, tape_mem)?;
+        let flownet = FlowNet::build(&mut tape, &cfg.flow)?;
+        let depthnet = DepthNet::build(&mut tape, &cfg.depth)?;
+        flownet.registry.initialise(&mut tape, seed)?;
+        depthnet.registry.initialise(&mut tape, seed.wrapping_add(1))?;
+        let adam_cfg = AdamConfig { lr: cfg.lr, beta1: cfg.beta1, beta2: cfg.beta2, eps: cfg.eps, param_len: plan.param_len };
+        let adam = Adam::new(&adam_cfg, adam_mem)?;
+        let losses = Losses::new(&loss_config(cfg), loss_mem)?;
+        let mut fe = NetFrontEnd {
+            cfg: *cfg,
+            tape,
+            flownet,
+            depthnet,
+            adam,
+            losses,
+            image_k: carve(&mut rest, 3 * hw)?,
+            image_t: carve(&mut rest, 3 * hw)?,
+            flow_fwd: carve(&mut rest, 2 * hw)?,
+            flow_bwd: carve(&mut rest, 2 * hw)?,
+            gamma: carve(&mut rest, hw)?,
+            depth: carve(&mut rest, hw)?,
+            sigma: carve(&mut rest, hw)?,
+            warm: carve(&mut rest, low)?,
+            warm_next: carve(&mut rest, low)?,
+            target_inv: carve(&mut rest, hw)?,
+            target_mask: carve(&mut rest, hw)?,
+            target_flow: carve(&mut rest, 2 * hw)?,
+            target_flow_mask: carve(&mut rest, hw)?,
+            pose: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            have_keyframe: false,
+            have_frame: false,
+            have_targets: false,
+            warm_valid: false,
+            warm_pending: false,
+            scratch_budget: plan.tape.scratch_len,
+            nodes_needed: plan.nodes,
+            rehearsal_high_water: 0,
+        };
+        fe.rehearse()?;
+        Ok(fe)
+    }
+
+    /// One adaptation step's forward, loss and backward on constant inputs
+    /// (a textured image, a small forward motion): the same shapes as every
+    /// frame, so the same memory. No parameter changes; the state is reset.
+    fn rehearse(&mut self) -> Result<(), AdaptError> {
+        let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
+        let hw = h * w;
+        for (i, v) in self.image_k.iter_mut().enumerate() {
+            let p = i % hw;
+            *v = if ((p % w) / 4 + (p / w) / 4) % 2 == 0 { 0.25 } else { 0.75 };
+        }
+        self.image_t.copy_from_slice(self.image_k);
+        self.target_inv.fill(0.2);
+        self.pose = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, -0.1];
+        let pose = self.pose;
+        let n = rigid_flow(&self.cfg.camera, &pose, h, w, self.cfg.depth.min_depth, self.target_inv, self.target_flow, self.target_flow_mask)?;
+        if n == 0 {
+            return Err(AdaptError::BadConfig("rehearsal motion leaves no valid pixel"));
+        }
+        self.target_mask.fill(1.0);
+        self.warm.fill(0.0);
+        self.warm_valid = self.cfg.warm_start;
+        self.tape.set_grad_enabled(true);
+        let terms = self.record_loss()?;
+        self.tape.backward(terms.total)?;
+        self.rehearsal_high_water = self.tape.scratch_high_water();
+        self.tape.reset();
+        self.warm_valid = false;
+        self.have_targets = false;
+        Ok(())
+    }
+
+    pub fn config(&self) -> &AdaptConfig {
+        &self.cfg
+    }
+
+    /// Scratch f32 reserved for one step, nodes one step needs, and the
+    /// scratch high-water mark of the rehearsal (and of every step since).
+    pub fn budget(&self) -> (usize, usize, usize) {
+        (self.scratch_budget, self.nodes_needed, self.tape.scratch_high_water().max(self.rehearsal_high_water))
+    }
+
+    /// The tape and both registries, to load or save weights.
+    pub fn tape_and_registries(&mut self) -> (&mut Tape<'m, N>, &Registry<TensorId>, &Registry<TensorId>) {
+        (&mut self.tape, &self.flownet.registry, &self.depthnet.registry)
+    }
+
+    /// Every parameter value of both networks, in order, folded into
+    /// FNV-1a-64 over their bits (to prove they did or did not change).
+    pub fn weights_hash(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for k in 0..self.tape.param_count() {
+            let Some(id) = self.tape.param_id(k) else { continue };
+            let Ok(v) = self.tape.value(id) else { continue };
+            for x in v {
+                for b in x.to_bits().to_le_bytes() {
+                    h ^= b as u64;
+                    h = h.wrapping_mul(0x0000_0100_0000_01b3);
+                }
+            }
+        }
+        h
+    }
+
+    fn check_image(&self, image: &[f32]) -> Result<(), AdaptError> {
+        let expected = 3 * self.cfg.pixels();
+        if image.len() != expected {
+            return Err(AdaptError::LengthMismatch { expected, got: image.len() });
+        }
+        Ok(())
+    }
+
+    /// DepthNet on the new keyframe `image` (planar `[3, H, W]` in [0, 1]);
+    /// the result is in [`Self::depth`] / [`Self::sigma`]. Resets the warm start.
+    pub fn set_keyframe(&mut self, image: &[f32]) -> Result<KeyframeDepth, AdaptError> {
+        self.check_image(image)?;
+        self.image_k.copy_from_slice(image);
+        self.tape.reset();
+        self.tape.set_grad_enabled(false);
+        let (h, w) = (self.cfg.depth.height, self.cfg.depth.width);
+        let img = self.tape.input(Shape::nchw(1, 3, h, w), self.image_k)?;
+        let out = self.depthnet.forward(&mut self.tape, img)?;
+        self.depth.copy_from_slice(self.tape.value(out.depth)?);
+        self.sigma.copy_from_slice(self.tape.value(out.sigma)?);
+        self.tape.reset();
+        let (dmin, dmax) = (self.cfg.depth.min_depth, self.cfg.depth.max_depth);
+        let mut replaced = 0;
+        for (d, s) in self.depth.iter_mut().zip(self.sigma.iter_mut()) {
+            let good = d.is_finite() && *d > 0.0 && s.is_finite() && *s > 0.0;
+            if !good {
+                replaced += 1;
+                *d = dmax;
+                *s = 1.0 / dmin;
+            } else {
+                *d = d.clamp(dmin, dmax);
+            }
+        }
+        self.have_keyframe = true;
+        self.have_frame = false;
+        self.have_targets = false;
+        self.warm_valid = false;
+        self.warm_pending = false;
+        Ok(KeyframeDepth { replaced })
+    }
+
+    /// FlowNet between the keyframe and `image` (planar `[3, H, W]` in
+    /// [0, 1]), both directions; results in [`Self::flow_fwd`],
+    /// [`Self::flow_bwd`] and [`Self::gamma`].
+    pub fn flow(&mut self, image: &[f32]) -> Result<FlowReport, AdaptError> {
+        if !self.have_keyframe {
+            return Err(AdaptError::NotReady);
+        }
+        self.check_image(image)?;
+        self.image_t.copy_from_slice(image);
+        if self.warm_pending && self.cfg.warm_start {
+            self.warm.copy_from_slice(self.warm_next);
+            self.warm_valid = true;
+        }
+        let warm_started = self.warm_valid;
+        let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
+        let hw = h * w;
+        let img = Shape::nchw(1, 3, h, w);
+        let mut non_finite = 0;
+        for forward in [true, false] {
+            self.tape.reset();
+            self.tape.set_grad_enabled(false);
+            let (a, b) = if forward { (&*self.image_k, &*self.image_t) } else { (&*self.image_t, &*self.image_k) };
+            let ia = self.tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
+            let ib = self.tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
+            let init = if forward && warm_started { Some(self.tape.input(Shape::nchw(1, 2, h / 8, w / 8), self.warm)?) } else { None };
+            let out = self.flownet.forward(&mut self.tape, ia, ib, init)?;
+            let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
+            let planar = self.tape.value(last)?;
+            let dst: &mut [f32] = if forward { &mut *self.flow_fwd } else { &mut *self.flow_bwd };
+            let (pu, pv) = planar.split_at(hw.min(planar.len()));
+            for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
+                if let Some(o) = dst.get_mut(2 * k..2 * k + 2) {
+                    o[0] = *u;
+                    o[1] = *v;
+                }
+                non_finite += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
+            }
+            if forward {
+                self.gamma.copy_from_slice(self.tape.value(out.gamma)?);
+                self.warm_next.copy_from_slice(self.tape.value(out.flow_low)?);
+            }
+        }
+        self.tape.reset();
+        self.warm_pending = true;
+        self.have_frame = true;
+        self.have_targets = false;
+        Ok(FlowReport { warm_started, non_finite })
+    }
+
+    /// F(k,t), interleaved `[u, v]` (after [`Self::flow`]).
+    pub fn flow_fwd(&self) -> &[f32] {
+        self.flow_fwd
+    }
+    /// F(t,k), interleaved.
+    pub fn flow_bwd(&self) -> &[f32] {
+        self.flow_bwd
+    }
+    /// Gamma_t at the keyframe pixels.
+    pub fn gamma(&self) -> &[f32] {
+        self.gamma
+    }
+    /// The keyframe's depth (sanitised, clamped to the range).
+    pub fn depth(&self) -> &[f32] {
+        self.depth
+    }
+    /// The keyframe's inverse-depth uncertainty (sanitised).
+    pub fn sigma(&self) -> &[f32] {
+        self.sigma
+    }
+
+    /// The targets of this frame's adaptation: the keyframe's refined
+    /// inverse depth (`H W`, e.g. the depth filter's MAP) and the tracked
+    /// pose `T_t_k` (`X_t = R X_k + t`). Returns the pixels where the rigid
+    /// flow target is defined.
+    pub fn set_targets(&mut self, refined_inv_depth: &[f32], pose: &Pose) -> Result<usize, AdaptError> {
+        if !self.have_frame {
+            return Err(AdaptError::NotReady);
+        }
+        let hw = self.cfg.pixels();
+        if refined_inv_depth.len() != hw {
+            return Err(AdaptError::LengthMismatch { expected: hw, got: refined_inv_depth.len() });
+        }
+        if !pose.iter().all(|v| v.is_finite()) {
+            return Err(AdaptError::BadConfig("pose not finite"));
+        }
+        for ((t, m), r) in self.target_inv.iter_mut().zip(self.target_mask.iter_mut()).zip(refined_inv_depth) {
+            let ok = r.is_finite() && *r > 0.0;
+            *t = if ok { *r } else { 0.0 };
+            *m = if ok { 1.0 } else { 0.0 };
+        }
+        self.pose = *pose;
+        // w/o RDS: the rigid flow of the network's own depth.
+        if !self.cfg.refined_depth_supervision {
+            for (t, d) in self.target_inv.iter_mut().zip(self.depth.iter()) {
+                *t = 1.0 / d;
+            }
+        }
+        let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
+        let n = rigid_flow(&self.cfg.camera, pose, h, w, self.cfg.depth.min_depth, self.target_inv, self.target_flow, self.target_flow_mask)?;
+        if !self.cfg.refined_depth_supervision {
+            // Restore the refined target buffer's meaning: unused without RDS.
+            self.target_mask.fill(0.0);
+        }
+        self.have_targets = true;
+        Ok(n)
+    }
+
+    /// Records the forward passes with gradients and the online loss.
+    fn record_loss(&mut self) -> Result<Terms, AdaptError> {
+        let c = self.cfg;
+        let (h, w) = (c.flow.height, c.flow.width);
+        let img = Shape::nchw(1, 3, h, w);
+        let map = Shape::nchw(1, 1, h, w);
+        self.tape.reset();
+        self.tape.set_grad_enabled(true);
+        let t = &mut self.tape;
+        let ik = t.input(img, self.image_k)?;
+        let it = t.input(img, self.image_t)?;
+        let ik255 = t.mul_scalar(ik, 255.0)?;
+        let it255 = t.mul_scalar(it, 255.0)?;
+        let init = if self.warm_valid { Some(t.input(Shape::nchw(1, 2, h / 8, w / 8), self.warm)?) } else { None };
+        let fo = self.flownet.forward(t, ik255, it255, init)?;
+        let flow = fo.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
+        let gamma = if c.photometric_uncertainty { fo.gamma } else { t.input_with(map, |v| v.fill(1.0))? };
+        let dout = self.depthnet.forward(t, ik)?;
+        let (min_disp, max_disp) = (1.0 / c.depth.max_depth, 1.0 / c.depth.min_depth);
+        let rho = t.mul_scalar(dout.disp[0], max_disp - min_disp)?;
+        let rho = t.add_scalar(rho, min_disp)?;
+        let pose = t.input(Shape::matrix(1, 12), &self.pose)?;
+        let warp = self.losses.rigid_flow(t, &c.camera, rho, pose, c.depth.min_depth)?;
+        let wts = c.weights;
+        let photometric = self.losses.photometric_nll(t, ik, it, warp.flow, gamma, Some(warp.mask))?;
+        let mut total = t.mul_scalar(photometric, wts.photometric)?;
+        let depth_nll = if c.refined_depth_supervision {
+            let target = t.input(map, self.target_inv)?;
+            let mask = t.input(map, self.target_mask)?;
+            let nll = self.losses.depth_nll(t, rho, dout.sigma, target, mask)?;
+            let term = t.mul_scalar(nll, wts.depth)?;
+            total = t.add(total, term)?;
+            Some(nll)
+        } else {
+            None
+        };
+        let depth_smoothness = self.losses.smoothness(t, rho, ik, true)?;
+        let term = t.mul_scalar(depth_smoothness, wts.depth * wts.depth_smoothness)?;
+        total = t.add(total, term)?;
+        let target_flow = t.input(Shape::nchw(1, 2, h, w), self.target_flow)?;
+        let flow_mask = t.input(map, self.target_flow_mask)?;
+        let flow_l1 = self.losses.flow_l1(t, flow, target_flow, flow_mask)?;
+        let term = t.mul_scalar(flow_l1, wts.flow)?;
+        total = t.add(total, term)?;
+        let flow_smoothness = self.losses.smoothness(t, flow, ik, false)?;
+        let term = t.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
+        total = t.add(total, term)?;
+        Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
+    }
+
+    fn values(&self, terms: &Terms) -> Result<LossValues, AdaptError> {
+        let s = |id: TensorId| -> Result<f32, AdaptError> { Ok(self.tape.value(id)?.first().copied().unwrap_or(f32::NAN)) };
+        Ok(LossValues {
+            total: s(terms.total)?,
+            photometric: s(terms.photometric)?,
+            depth_nll: match terms.depth_nll {
+                Some(id) => s(id)?,
+                None => 0.0,
+            },
+            depth_smoothness: s(terms.depth_smoothness)?,
+            flow_l1: s(terms.flow_l1)?,
+            flow_smoothness: s(terms.flow_smoothness)?,
+        })
+    }
+
+    /// The online loss of the current frame and targets with the current
+    /// weights, without updating anything.
+    pub fn loss(&mut self) -> Result<LossValues, AdaptError> {
+        if !self.have_targets {
+            return Err(AdaptError::NotReady);
+        }
+        let terms = self.record_loss()?;
+        let v = self.values(&terms)?;
+        self.tape.reset();
+        Ok(v)
+    }
+
+    /// `steps` Adam steps on the online loss of the current frame (module
+    /// docs). A step whose loss or gradients are not finite, or whose loss
+    /// has no valid pixel, is skipped and ends the frame's adaptation.
+    pub fn adapt(&mut self, steps: usize) -> Result<AdaptReport, AdaptError> {
+        if !self.have_targets {
+            return Err(AdaptError::NotReady);
+        }
+        let mut report = AdaptReport { steps: 0, loss: [f32::NAN; MAX_STEPS], attempted: 0, skipped: None };
+        for i in 0..steps.min(MAX_STEPS) {
+            report.attempted = i + 1;
+            let terms = match self.record_loss() {
+                Ok(t) => t,
+                Err(AdaptError::Loss(LossError::NoValidPixels)) => {
+                    report.skipped = Some(Skip::NoValidPixels);
+                    break;
+                }
+                Err(e) => return Err(e),
+            };
+            let total = self.tape.value(terms.total)?.first().copied().unwrap_or(f32::NAN);
+            report.loss[i] = total;
+            if !total.is_finite() {
+                report.skipped = Some(Skip::NonFiniteLoss);
+                break;
+            }
+            self.tape.backward(terms.total)?;
+            let mut finite = true;
+            for k in 0..self.tape.param_count() {
+                if let Some((_, g)) = self.tape.param_value_grad_mut(k) {
+                    finite &= g.iter().all(|v| v.is_finite());
+                }
+            }
+            if !finite {
+                report.skipped = Some(Skip::NonFiniteGradient);
+                break;
+            }
+            self.adam.step(&mut self.tape)?;
+            report.steps += 1;
+        }
+        self.tape.reset();
+        Ok(report)
+    }
+}
+
+/// The loss tensors of one recorded step.
+#[derive(Clone, Copy, Debug)]
+struct Terms {
+    total: TensorId,
+    photometric: TensorId,
+    depth_nll: Option<TensorId>,
+    depth_smoothness: TensorId,
+    flow_l1: TensorId,
+    flow_smoothness: TensorId,
+}
+
+fn loss_config(cfg: &AdaptConfig) -> LossConfig {
+    LossConfig { batch: 1, channels: 3, height: cfg.flow.height, width: cfg.flow.width }
+}
