@@ -27,15 +27,20 @@
 //! 4. [`NetFrontEnd::adapt`]: `steps` times: forward both networks with
 //!    gradients (F(k,t) with the same warm start, DepthNet on I_k), the
 //!    online loss, backward, one Adam step over every parameter of both
-//!    networks. L_pho warps I_t into the keyframe with the rigid flow of
-//!    the network's own depth and the tracked pose, so it trains DepthNet
-//!    (self-supervised) and Gamma; L_d = depth NLL against `1 / D'_k` +
-//!    smoothness of the normalised inverse depth; L_flow = L1 to `F'` +
-//!    flow smoothness (weights: `learn::losses::OnlineWeights`).
+//!    networks. L_pho is the Gamma-weighted Laplacian NLL of I_t warped
+//!    into the keyframe by FlowNet's own F(k,t), so it trains FlowNet and
+//!    Gamma; L_d = depth NLL of DepthNet's inverse depth and Sigma against
+//!    `1 / D'_k` + smoothness of the normalised inverse depth; L_flow = L1
+//!    to `F'` + flow smoothness (weights: `learn::losses::OnlineWeights`).
+//!    The paper's L_pho is the residual of the Gauss-Newton layer, warped
+//!    by the optimised depth and pose; without that layer, warping with the
+//!    rigid flow of DepthNet's depth was tried first and fails on untrained
+//!    networks (a depth of 0.2 m sends every pixel out of the image, so the
+//!    loss has no valid pixel), while FlowNet's flow keeps it defined.
 //!
 //! Ablations: `refined_depth_supervision = false` (w/o RDS) drops the depth
-//! NLL and builds `F'` from the network's own depth instead of the refined
-//! one; `photometric_uncertainty = false` (w/o PU) fixes Gamma to 1 in
+//! NLL (DepthNet then only sees its smoothness term) and builds `F'` from
+//! the network's own depth instead of the refined one; `photometric_uncertainty = false` (w/o PU) fixes Gamma to 1 in
 //! L_pho (it becomes a plain L1).
 //!
 //! Not run: the differentiable Gauss-Newton layer (`refine::gauss_newton`).
@@ -669,10 +674,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let (min_disp, max_disp) = (1.0 / c.depth.max_depth, 1.0 / c.depth.min_depth);
         let rho = t.mul_scalar(dout.disp[0], max_disp - min_disp)?;
         let rho = t.add_scalar(rho, min_disp)?;
-        let pose = t.input(Shape::matrix(1, 12), &self.pose)?;
-        let warp = self.losses.rigid_flow(t, &c.camera, rho, pose, c.depth.min_depth)?;
         let wts = c.weights;
-        let photometric = self.losses.photometric_nll(t, ik, it, warp.flow, gamma, Some(warp.mask))?;
+        let photometric = self.losses.photometric_nll(t, ik, it, flow, gamma, None)?;
         let mut total = t.mul_scalar(photometric, wts.photometric)?;
         let depth_nll = if c.refined_depth_supervision {
             let target = t.input(map, self.target_inv)?;
