@@ -501,7 +501,7 @@ pub fn parse_size(s: &str) -> Result<(usize, usize)> {
     let (h, w) = s.split_once(['x', 'X']).with_context(|| format!("--size {s}: expected HxW, e.g. 128x416"))?;
     let h: usize = h.trim().parse().with_context(|| format!("--size {s}: bad height"))?;
     let w: usize = w.trim().parse().with_context(|| format!("--size {s}: bad width"))?;
-    if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+    if h == 0 || w == 0 || !h.is_multiple_of(32) || !w.is_multiple_of(32) {
         bail!("--size {s}: height and width must be positive multiples of 32 (DepthNet's encoder)");
     }
     Ok((h, w))
@@ -558,7 +558,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         bail!("{}: need at least 2 frames, have {n}", seq.name());
     }
     let (h, w) = opts.size;
-    if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+    if h == 0 || w == 0 || !h.is_multiple_of(32) || !w.is_multiple_of(32) {
         bail!("network size {h}x{w}: height and width must be positive multiples of 32");
     }
     let range = range_for(seq, opts.scene)?;
