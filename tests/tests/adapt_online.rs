@@ -61,9 +61,10 @@ fn gt_inv_depth(seq: &dyn Sequence, i: usize) -> Vec<f32> {
 /// Front end on frames (0, 4) of the indoor sequence with ground-truth
 /// targets; returns the loss before, the adaptation report, the loss after
 /// and the weights hash before and after.
-fn adapt_fixed_pair(steps: usize) -> (f32, ovo_core::vo::adapt::AdaptReport, f32, u64, u64) {
+fn adapt_fixed_pair(steps: usize, gn_iterations: usize) -> (f32, ovo_core::vo::adapt::AdaptReport, f32, u64, u64) {
     let seq = datasets::open(&indoor()).unwrap();
-    let cfg = config(seq.as_ref(), 3);
+    let mut cfg = config(seq.as_ref(), 3);
+    cfg.gn_iterations = gn_iterations;
     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
     let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 7).unwrap());
     let (b, n, high) = fe.budget();
@@ -72,8 +73,9 @@ fn adapt_fixed_pair(steps: usize) -> (f32, ovo_core::vo::adapt::AdaptReport, f32
     fe.flow(&image(seq.as_ref(), 4)).unwrap();
     let (p0, p4) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(4).unwrap().unwrap());
     let pose = relative_pose_f32(&to_core(&p4), &to_core(&p0));
-    let valid = fe.set_targets(&gt_inv_depth(seq.as_ref(), 0), &pose).unwrap();
-    assert!(valid > W * H / 2, "rigid flow defined on {valid} pixels");
+    let tr = fe.set_targets(&gt_inv_depth(seq.as_ref(), 0), &pose).unwrap();
+    assert!(tr.flow_valid > W * H / 2, "rigid flow defined on {} pixels", tr.flow_valid);
+    assert_eq!(tr.gauss_newton, gn_iterations > 0, "{tr:?}");
     let before = fe.loss().unwrap();
     let h0 = fe.weights_hash();
     let rep = fe.adapt(steps).unwrap();
@@ -83,7 +85,7 @@ fn adapt_fixed_pair(steps: usize) -> (f32, ovo_core::vo::adapt::AdaptReport, f32
 
 #[test]
 fn online_loss_on_a_fixed_pair_decreases_after_adaptation_steps_and_is_reproducible() {
-    let (before, rep, after, h0, h1) = big_stack(|| adapt_fixed_pair(4));
+    let (before, rep, after, h0, h1) = big_stack(|| adapt_fixed_pair(4, 0));
     assert_eq!((rep.steps, rep.attempted, rep.skipped), (4, 4, None));
     assert!(before.is_finite() && after.is_finite());
     // The first step's loss is the loss of the untouched weights, bit for bit.
@@ -92,9 +94,17 @@ fn online_loss_on_a_fixed_pair_decreases_after_adaptation_steps_and_is_reproduci
     assert!(after < before, "online loss {before} -> {after} after 4 Adam steps");
     assert_ne!(h0, h1, "Adam changed no weight");
     // Same seed, same inputs: the same bits again.
-    let (b2, rep2, a2, h0b, h1b) = big_stack(|| adapt_fixed_pair(4));
+    let (b2, rep2, a2, h0b, h1b) = big_stack(|| adapt_fixed_pair(4, 0));
     assert_eq!((b2.to_bits(), a2.to_bits(), h0b, h1b), (before.to_bits(), after.to_bits(), h0, h1));
     assert_eq!(rep2.loss.map(f32::to_bits), rep.loss.map(f32::to_bits));
+}
+
+#[test]
+fn gauss_newton_refined_targets_are_finite_and_the_loss_still_decreases() {
+    let (before, rep, after, _, _) = big_stack(|| adapt_fixed_pair(3, 3));
+    eprintln!("with 3 Gauss-Newton iterations: online loss {before} -> {after} ({:?})", &rep.loss[..3]);
+    assert_eq!((rep.steps, rep.skipped), (3, None));
+    assert!(after < before, "online loss {before} -> {after}");
 }
 
 #[test]
@@ -163,7 +173,7 @@ fn net_run_completes_with_finite_poses_and_adapt_off_leaves_weights_bit_identica
     assert_eq!(a.weights_hash_end, b.weights_hash_end);
     assert_eq!(a.weights_hash_start, off.weights_hash_start, "same seed, same initial weights");
     // Weights change exactly when a step was taken.
-    let stepped = a.adapt.iter().any(|o| matches!(o, AdaptOutcome::Ran(r) if r.steps > 0));
+    let stepped = a.adapt.iter().any(|o| matches!(o, AdaptOutcome::Ran(r, _) if r.steps > 0));
     assert_eq!(stepped, a.weights_hash_start != a.weights_hash_end);
 }
 

@@ -43,11 +43,18 @@
 //! the network's own depth instead of the refined one; `photometric_uncertainty = false` (w/o PU) fixes Gamma to 1 in
 //! L_pho (it becomes a plain L1).
 //!
-//! Not run: the differentiable Gauss-Newton layer (`refine::gauss_newton`).
-//! It would refine pose and depth jointly over the <= 4 frames since the
-//! keyframe and let L_pho reach Gamma through the layer; here the refined
-//! depth is the filter's and the pose the analytic solver's, which is what
-//! the odometry itself uses.
+//! The Gauss-Newton layer (`refine::gauss_newton`) is optional
+//! (`gn_iterations`, default 0): when on, it runs without gradients over
+//! the current frame only (F = 1, not all <= 4 frames since the keyframe),
+//! on grey images with Gamma_t and an inverse-depth prior `1 / Sigma_k^2`,
+//! from the filter's depth and the solver's pose, and its result becomes
+//! the targets (rejected, keeping the inputs, if not finite). It is not
+//! differentiated through, so L_pho does not reach Gamma through the layer
+//! as in the paper. Off by default because, measured on the indoor
+//! fixture at 64x96 with untrained networks (frames 0 and 4, ground-truth
+//! depth, translation started 20% long), 3 iterations moved the
+//! translation error from 0.0054 to 0.0069 m (|t| = 0.027 m): with an
+//! untrained Gamma and Sigma it does not refine yet.
 //!
 //! # Never a NaN pose, never poisoned weights
 //!
@@ -78,6 +85,7 @@ use crate::nn::flownet::{FlowNet, FlowNetConfig};
 use crate::nn::graph::{Graph, Planner};
 use crate::nn::registry::Registry;
 use crate::nn::NnError;
+use crate::refine::gauss_newton::{GaussNewton, GaussNewtonConfig, GaussNewtonError, GaussNewtonInputs};
 use crate::refine::photometric::{Camera, Pose};
 use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
 
@@ -116,6 +124,10 @@ pub struct AdaptConfig {
     pub photometric_uncertainty: bool,
     /// RAFT warm start of F(k,t) from F(k,t-1).
     pub warm_start: bool,
+    /// Gauss-Newton iterations that refine the filter's depth and the
+    /// tracked pose before they become targets (0 = the filter's depth and
+    /// the solver's pose as they are; module docs).
+    pub gn_iterations: usize,
 }
 
 impl AdaptConfig {
@@ -134,12 +146,16 @@ impl AdaptConfig {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
+            gn_iterations: 0,
         }
     }
 
     fn check(&self) -> Result<(), AdaptError> {
         if self.flow.height != self.depth.height || self.flow.width != self.depth.width {
             return Err(AdaptError::BadConfig("FlowNet and DepthNet must have the same size"));
+        }
+        if self.gn_iterations > crate::refine::gauss_newton::MAX_ITERATIONS {
+            return Err(AdaptError::BadConfig("at most 8 Gauss-Newton iterations"));
         }
         if self.steps > MAX_STEPS {
             return Err(AdaptError::BadConfig("at most 8 adaptation steps per frame"));
@@ -176,6 +192,7 @@ pub enum AdaptError {
     Tape(TapeError),
     Loss(LossError),
     Adam(AdamError),
+    GaussNewton(GaussNewtonError),
 }
 
 impl From<NnError> for AdaptError {
@@ -191,6 +208,11 @@ impl From<TapeError> for AdaptError {
 impl From<LossError> for AdaptError {
     fn from(e: LossError) -> Self {
         AdaptError::Loss(e)
+    }
+}
+impl From<GaussNewtonError> for AdaptError {
+    fn from(e: GaussNewtonError) -> Self {
+        AdaptError::GaussNewton(e)
     }
 }
 impl From<AdamError> for AdaptError {
@@ -211,6 +233,7 @@ impl core::fmt::Display for AdaptError {
             AdaptError::Tape(e) => write!(f, "tape: {e:?}"),
             AdaptError::Loss(e) => write!(f, "online loss: {e:?}"),
             AdaptError::Adam(e) => write!(f, "Adam: {e:?}"),
+            AdaptError::GaussNewton(e) => write!(f, "Gauss-Newton layer: {e:?}"),
         }
     }
 }
@@ -259,6 +282,18 @@ pub struct KeyframeDepth {
     pub replaced: usize,
 }
 
+/// What [`NetFrontEnd::set_targets`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TargetReport {
+    /// Pixels where the rigid-flow target is defined.
+    pub flow_valid: usize,
+    /// The Gauss-Newton layer ran and its result became the targets.
+    pub gauss_newton: bool,
+    /// The layer ran but gave a non-finite pose or depth (or a singular
+    /// system): the filter's depth and the solver's pose were kept.
+    pub gauss_newton_rejected: bool,
+}
+
 /// What [`NetFrontEnd::flow`] produced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FlowReport {
@@ -277,6 +312,7 @@ pub struct NetFrontEnd<'m, const N: usize> {
     depthnet: DepthNet<TensorId>,
     adam: Adam<'m>,
     losses: Losses<'m>,
+    gn: Option<GaussNewton<'m>>,
     /// Planar `[3, H, W]` in [0, 1].
     image_k: &'m mut [f32],
     image_t: &'m mut [f32],
@@ -314,13 +350,15 @@ pub struct MemoryPlan {
     pub param_len: usize,
     pub adam: usize,
     pub losses: usize,
+    /// The Gauss-Newton layer's workspace (0 without it).
+    pub gauss_newton: usize,
     pub buffers: usize,
 }
 
 impl MemoryPlan {
     /// Every f32 of the one setup allocation.
     pub fn total(&self) -> usize {
-        Tape::<1>::memory_len(&self.tape).saturating_add(self.adam).saturating_add(self.losses).saturating_add(self.buffers)
+        Tape::<1>::memory_len(&self.tape).saturating_add(self.adam).saturating_add(self.losses).saturating_add(self.gauss_newton).saturating_add(self.buffers)
     }
 }
 
@@ -373,7 +411,11 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         // images k, t (3 each), flows (2 + 2), gamma, depth, sigma, targets (1 + 1 + 2 + 1).
         let buffers = hw * (3 + 3 + 2 + 2 + 1 + 1 + 1 + 1 + 1 + 2 + 1) + 2 * low;
-        Ok(MemoryPlan { tape, nodes: p.nodes().saturating_add(LOSS_NODES), param_len, adam, losses, buffers })
+        let gauss_newton = match gn_config(cfg) {
+            Some(g) => GaussNewton::memory_len(&g)?,
+            None => 0,
+        };
+        Ok(MemoryPlan { tape, nodes: p.nodes().saturating_add(LOSS_NODES), param_len, adam, losses, gauss_newton, buffers })
     }
 
     /// f32 `new` needs.
@@ -398,6 +440,10 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let tape_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.tape))?;
         let adam_mem = carve(&mut rest, plan.adam)?;
         let loss_mem = carve(&mut rest, plan.losses)?;
+        let gn = match gn_config(cfg) {
+            Some(g) => Some(GaussNewton::new(&g, carve(&mut rest, plan.gauss_newton)?)?),
+            None => None,
+        };
         let hw = cfg.pixels();
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         let mut tape = Tape::<N>::new(&plan.tape, tape_mem)?;
@@ -415,6 +461,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             depthnet,
             adam,
             losses,
+            gn,
             image_k: carve(&mut rest, 3 * hw)?,
             image_t: carve(&mut rest, 3 * hw)?,
             flow_fwd: carve(&mut rest, 2 * hw)?,
@@ -466,6 +513,11 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         self.tape.set_grad_enabled(true);
         let terms = self.record_loss()?;
         self.tape.backward(terms.total)?;
+        if self.gn.is_some() {
+            self.gamma.fill(0.5);
+            self.sigma.fill(0.5);
+            self.refine_gn()?;
+        }
         self.rehearsal_high_water = self.tape.scratch_high_water();
         self.tape.reset();
         self.warm_valid = false;
@@ -618,9 +670,10 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
 
     /// The targets of this frame's adaptation: the keyframe's refined
     /// inverse depth (`H W`, e.g. the depth filter's MAP) and the tracked
-    /// pose `T_t_k` (`X_t = R X_k + t`). Returns the pixels where the rigid
-    /// flow target is defined.
-    pub fn set_targets(&mut self, refined_inv_depth: &[f32], pose: &Pose) -> Result<usize, AdaptError> {
+    /// pose `T_t_k` (`X_t = R X_k + t`), refined further by the
+    /// Gauss-Newton layer when `gn_iterations > 0` (kept as given if the
+    /// layer's result is not finite).
+    pub fn set_targets(&mut self, refined_inv_depth: &[f32], pose: &Pose) -> Result<TargetReport, AdaptError> {
         if !self.have_frame {
             return Err(AdaptError::NotReady);
         }
@@ -633,10 +686,30 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         }
         for ((t, m), r) in self.target_inv.iter_mut().zip(self.target_mask.iter_mut()).zip(refined_inv_depth) {
             let ok = r.is_finite() && *r > 0.0;
+            // Unusable pixels start the layer from the network's depth.
             *t = if ok { *r } else { 0.0 };
             *m = if ok { 1.0 } else { 0.0 };
         }
         self.pose = *pose;
+        let mut report = TargetReport { flow_valid: 0, gauss_newton: false, gauss_newton_rejected: false };
+        if self.gn.is_some() {
+            for ((t, m), d) in self.target_inv.iter_mut().zip(self.target_mask.iter()).zip(self.depth.iter()) {
+                if *m == 0.0 {
+                    *t = 1.0 / d;
+                }
+            }
+            match self.refine_gn() {
+                Ok(true) => report.gauss_newton = true,
+                Ok(false) | Err(AdaptError::GaussNewton(GaussNewtonError::Tape(TapeError::Kernel(crate::kernels::KernelError::Singular)))) => {
+                    report.gauss_newton_rejected = true;
+                    for ((t, m), r) in self.target_inv.iter_mut().zip(self.target_mask.iter()).zip(refined_inv_depth) {
+                        *t = if *m != 0.0 { *r } else { 0.0 };
+                    }
+                    self.pose = *pose;
+                }
+                Err(e) => return Err(e),
+            }
+        }
         // w/o RDS: the rigid flow of the network's own depth.
         if !self.cfg.refined_depth_supervision {
             for (t, d) in self.target_inv.iter_mut().zip(self.depth.iter()) {
@@ -644,13 +717,69 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             }
         }
         let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
-        let n = rigid_flow(&self.cfg.camera, pose, h, w, self.cfg.depth.min_depth, self.target_inv, self.target_flow, self.target_flow_mask)?;
+        let pose = self.pose;
+        report.flow_valid = rigid_flow(&self.cfg.camera, &pose, h, w, self.cfg.depth.min_depth, self.target_inv, self.target_flow, self.target_flow_mask)?;
         if !self.cfg.refined_depth_supervision {
-            // Restore the refined target buffer's meaning: unused without RDS.
+            // Without RDS the depth NLL is not built; nothing reads the mask.
             self.target_mask.fill(0.0);
         }
         self.have_targets = true;
-        Ok(n)
+        Ok(report)
+    }
+
+    /// The Gauss-Newton layer (no gradients) from `target_inv` and `pose`
+    /// over this frame (F = 1), on the grey images, with this frame's
+    /// Gamma (1 without PU) and an inverse-depth prior of weight
+    /// `1 / Sigma_k^2` around the start. Writes the result into
+    /// `target_inv` / `pose` and returns `true` when it is finite and
+    /// positive; leaves them and returns `false` otherwise.
+    fn refine_gn(&mut self) -> Result<bool, AdaptError> {
+        let Some(gn) = self.gn.as_mut() else { return Ok(false) };
+        let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
+        let hw = h * w;
+        let t = &mut self.tape;
+        t.reset();
+        t.set_grad_enabled(false);
+        let grey = |src: &[f32], v: &mut [f32]| {
+            for (k, o) in v.iter_mut().enumerate() {
+                let at = |c: usize| src.get(c * hw + k).copied().unwrap_or(0.0);
+                *o = (at(0) + at(1) + at(2)) / 3.0;
+            }
+        };
+        let (ik, it) = (&*self.image_k, &*self.image_t);
+        let image_k = t.input_with(Shape::vector(hw), |v| grey(ik, v))?;
+        let frames = t.input_with(Shape::nchw(1, 1, h, w), |v| grey(it, v))?;
+        let pu = self.cfg.photometric_uncertainty;
+        let gm = &*self.gamma;
+        let gamma = t.input_with(Shape::vector(hw), |v| {
+            for (o, g) in v.iter_mut().zip(gm) {
+                *o = if pu { *g } else { 1.0 };
+            }
+        })?;
+        let inv_depth = t.input(Shape::vector(hw), self.target_inv)?;
+        let pose = t.input(Shape::matrix(1, 12), &self.pose)?;
+        let sg = &*self.sigma;
+        let prior = t.input_with(Shape::vector(hw), |v| {
+            for (o, s) in v.iter_mut().zip(sg) {
+                *o = 1.0 / (s * s);
+            }
+        })?;
+        let out = gn.run(t, &self.cfg.camera, &GaussNewtonInputs { image_k, frames, gamma, inv_depth, pose, prior_weight: Some(prior) })?;
+        let last = out.last().ok_or(AdaptError::GaussNewton(GaussNewtonError::BadIterations))?;
+        let (rho, p) = (t.value(last.inv_depth)?, t.value(last.pose)?);
+        let good = rho.iter().all(|r| r.is_finite() && *r > 0.0) && p.iter().all(|v| v.is_finite()) && p.len() == 12;
+        if good {
+            self.target_inv.copy_from_slice(rho);
+            self.pose.copy_from_slice(p);
+        }
+        t.reset();
+        Ok(good)
+    }
+
+    /// The targets in use: refined inverse depth and pose `T_t_k` (after
+    /// [`Self::set_targets`], Gauss-Newton refinement included).
+    pub fn targets(&self) -> (&[f32], &Pose) {
+        (self.target_inv, &self.pose)
     }
 
     /// Records the forward passes with gradients and the online loss.
@@ -780,6 +909,16 @@ struct Terms {
     depth_smoothness: TensorId,
     flow_l1: TensorId,
     flow_smoothness: TensorId,
+}
+
+fn gn_config(cfg: &AdaptConfig) -> Option<GaussNewtonConfig> {
+    if cfg.gn_iterations == 0 {
+        return None;
+    }
+    let mut g = GaussNewtonConfig::new(1, cfg.flow.height, cfg.flow.width);
+    g.iterations = cfg.gn_iterations;
+    g.min_depth = cfg.depth.min_depth;
+    Some(g)
 }
 
 fn loss_config(cfg: &AdaptConfig) -> LossConfig {

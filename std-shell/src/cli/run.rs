@@ -152,6 +152,9 @@ struct RunArgs {
     /// No RAFT warm start of F(k,t) from F(k,t-1)
     #[arg(long)]
     no_warm_start: bool,
+    /// Gauss-Newton iterations refining the filter depth and pose before they supervise (0 = filter and solver as they are)
+    #[arg(long, default_value_t = 0)]
+    gn_iters: usize,
 }
 
 /// Options of [`run_oracle`].
@@ -425,6 +428,8 @@ pub struct NetOptions {
     pub refined_depth_supervision: bool,
     pub photometric_uncertainty: bool,
     pub warm_start: bool,
+    /// Gauss-Newton refinement of the targets (0 = off).
+    pub gn_iterations: usize,
     pub seed: u64,
     pub force_pnp: bool,
 }
@@ -445,6 +450,7 @@ impl NetOptions {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
+            gn_iterations: 0,
             seed: 0,
             force_pnp: false,
         }
@@ -473,7 +479,7 @@ pub enum AdaptOutcome {
     Off,
     /// No measured pose (fallback or rotation-only): no targets, no step.
     NoPose,
-    Ran(ovo_core::vo::adapt::AdaptReport),
+    Ran(ovo_core::vo::adapt::AdaptReport, ovo_core::vo::adapt::TargetReport),
 }
 
 /// What [`run_net`] returns.
@@ -574,6 +580,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
     acfg.refined_depth_supervision = opts.refined_depth_supervision;
     acfg.photometric_uncertainty = opts.photometric_uncertainty;
     acfg.warm_start = opts.warm_start;
+    acfg.gn_iterations = opts.gn_iterations;
     let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
     let plan = NetFrontEnd::<NET_NODES>::plan(&acfg).map_err(ferr)?;
     let mut net_mem = vec![0.0f32; plan.total()];
@@ -653,12 +660,12 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
             let c = Instant::now();
             let pose = relative_pose_f32(&track.pose, &keyframe_pose);
             let inv = odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            fe.set_targets(inv, &pose).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+            let tr = fe.set_targets(inv, &pose).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
             times.refine = c.elapsed().as_secs_f64();
             let c = Instant::now();
             let rep = fe.adapt(opts.adapt_steps).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
             times.adapt = c.elapsed().as_secs_f64();
-            AdaptOutcome::Ran(rep)
+            AdaptOutcome::Ran(rep, tr)
         };
         if track.keyframe {
             let c = Instant::now();
@@ -690,6 +697,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
 fn run_net_cli(a: &RunArgs) -> Result<()> {
     let seq = datasets::open(&a.sequence)?;
     let size = parse_size(&a.size)?;
+    if a.gn_iters > ovo_core::refine::gauss_newton::MAX_ITERATIONS {
+        bail!("--gn-iters {}: at most {}", a.gn_iters, ovo_core::refine::gauss_newton::MAX_ITERATIONS);
+    }
     if a.adapt_steps > ovo_core::vo::adapt::MAX_STEPS {
         bail!("--adapt-steps {}: at most {}", a.adapt_steps, ovo_core::vo::adapt::MAX_STEPS);
     }
@@ -706,6 +716,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         refined_depth_supervision: !a.no_refined_depth_supervision,
         photometric_uncertainty: !a.no_photometric_uncertainty,
         warm_start: !a.no_warm_start,
+        gn_iterations: a.gn_iters,
         seed: a.seed,
         force_pnp: a.force_pnp,
     };
@@ -729,9 +740,9 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         plot_top_view(p, &r.gt_poses, &r.est_aligned, 800, plane)?;
     }
     let untrained: Vec<&str> = [("FlowNet", out.flow_trained), ("DepthNet", out.depth_trained)].iter().filter(|(_, t)| !t).map(|(n, _)| *n).collect();
-    let skipped = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(r) if r.skipped.is_some())).count();
+    let skipped = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(r, _) if r.skipped.is_some())).count();
     let no_pose = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::NoPose)).count();
-    let adapted = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(_))).count();
+    let adapted = out.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(..))).count();
     let mb = |f: usize| f as f64 * 4.0 / 1e6;
     let frames = out.times.len().saturating_sub(1).max(1) as f64;
     let tm = |f: fn(&StageTimes) -> f64| 1e3 * out.times.iter().skip(1).map(f).sum::<f64>() / frames;
@@ -748,8 +759,9 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
                 let adapt = match ad {
                     AdaptOutcome::Off => json!("off"),
                     AdaptOutcome::NoPose => json!("skipped: no measured pose"),
-                    AdaptOutcome::Ran(r) => json!({
+                    AdaptOutcome::Ran(r, tr) => json!({
                         "steps": r.steps, "attempted": r.attempted,
+                        "flow_target_pixels": tr.flow_valid, "gauss_newton": tr.gauss_newton, "gauss_newton_rejected": tr.gauss_newton_rejected,
                         "loss": r.loss[..r.attempted].iter().map(|v| if v.is_finite() { json!(v) } else { json!(null) }).collect::<Vec<_>>(),
                         "skipped": r.skipped.map(|s| format!("{s:?}")),
                     }),
@@ -766,13 +778,14 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             "oracle": false, "sequence": seq.name(), "size": [out.size.0, out.size.1], "iters": a.iters,
             "untrained": untrained, "adapt_steps": opts.adapt_steps, "lr": a.lr,
             "refined_depth_supervision": opts.refined_depth_supervision, "photometric_uncertainty": opts.photometric_uncertainty,
+            "gauss_newton_iterations": opts.gn_iterations, "warm_start": opts.warm_start,
             "frames": out.run.tracks.len(), "keyframes": keyframes,
             "solvers": solver_counts(&out.run.tracks).into_iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "adapted_frames": adapted, "adapt_skipped_frames": skipped, "no_pose_frames": no_pose,
             "depth_replaced": out.depth_replaced,
             "weights_changed": out.weights_hash_start != out.weights_hash_end,
             "memory_f32": {"total": out.memory.total(), "tape_persistent": out.memory.tape.persistent_len, "tape_scratch": out.memory.tape.scratch_len,
-                           "scratch_high_water": out.budget.2, "adam": out.memory.adam, "losses": out.memory.losses, "buffers": out.memory.buffers, "nodes": out.budget.1},
+                           "scratch_high_water": out.budget.2, "adam": out.memory.adam, "losses": out.memory.losses, "gauss_newton": out.memory.gauss_newton, "buffers": out.memory.buffers, "nodes": out.budget.1},
             "ms_mean": {"flow": tm(|s| s.flow), "depth": tm(|s| s.depth), "track": tm(|s| s.track), "refine": tm(|s| s.refine), "adapt": tm(|s| s.adapt)},
             "setup_seconds": out.setup_seconds,
             "eval": report.as_ref().map(serde_json::to_value).transpose()?,
@@ -790,11 +803,12 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     println!("depth      DepthNet x{}, range ({}, {}) m", a.depth_width, out.run.range.min_depth, out.run.range.max_depth);
     if opts.adapt_steps > 0 {
         println!(
-            "adaptation {} Adam steps/frame, lr {}{}{}: {adapted} frames adapted, {skipped} with a skipped step (non-finite), {no_pose} without a measured pose",
+            "adaptation {} Adam steps/frame, lr {}{}{}{}: {adapted} frames adapted, {skipped} with a skipped step (non-finite), {no_pose} without a measured pose",
             opts.adapt_steps,
             a.lr,
             if opts.refined_depth_supervision { "" } else { ", w/o RDS" },
-            if opts.photometric_uncertainty { "" } else { ", w/o PU" }
+            if opts.photometric_uncertainty { "" } else { ", w/o PU" },
+            if opts.gn_iterations > 0 { format!(", targets refined by {} Gauss-Newton iterations", opts.gn_iterations) } else { ", targets = filter depth + solver pose".to_string() }
         );
     } else {
         println!("adaptation off (weights unchanged: {})", out.weights_hash_start == out.weights_hash_end);
@@ -810,7 +824,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         mb(out.memory.tape.scratch_len),
         mb(out.budget.2),
         mb(out.memory.adam),
-        mb(out.memory.buffers + out.memory.losses)
+        mb(out.memory.buffers + out.memory.losses + out.memory.gauss_newton)
     );
     println!(
         "timing     ms/frame: flow nets {:.1}, depth net {:.1}, tracking {:.1}, refinement {:.2}, adaptation {:.1} (setup {:.2} s)",
