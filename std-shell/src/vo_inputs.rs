@@ -242,6 +242,23 @@ pub fn relative_pose_f32(t_w_t: &ovo_core::geometry::se3::Se3, t_w_k: &ovo_core:
     out
 }
 
+/// A depth map resized to `width x height` by nearest sampling on pixel
+/// centres (depth must not be interpolated across edges; 0 stays invalid).
+pub fn resize_depth_nearest(d: &DepthMap, width: usize, height: usize) -> Result<DepthMap> {
+    if d.channels != 1 || d.data.len() != d.width * d.height || d.width == 0 || d.height == 0 || width == 0 || height == 0 {
+        bail!("depth map must have one channel and width*height values, and the target size must be positive");
+    }
+    let mut data = Vec::with_capacity(width * height);
+    for y in 0..height {
+        let sy = (((y as f64 + 0.5) * d.height as f64 / height as f64) as usize).min(d.height - 1);
+        for x in 0..width {
+            let sx = (((x as f64 + 0.5) * d.width as f64 / width as f64) as usize).min(d.width - 1);
+            data.push(d.data[sy * d.width + sx]);
+        }
+    }
+    Ok(crate::imageio::Image { width, height, channels: 1, data })
+}
+
 /// Core SE(3) from a shell pose.
 pub fn to_core(p: &Pose) -> ovo_core::geometry::se3::Se3 {
     ovo_core::geometry::se3::Se3 { r: p.r, t: p.t }

@@ -313,8 +313,8 @@ pub fn run(args: &[String]) -> Result<()> {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }
     match (a.flow, a.depth) {
-        (FlowArg::Net, DepthArg::Net) => return run_net_cli(&a),
-        (FlowArg::Net, _) | (_, DepthArg::Net) => bail!("--flow net and --depth net go together (mixing network and ORACLE inputs is not supported)"),
+        (FlowArg::Net | FlowArg::Gt, DepthArg::Net) => return run_net_cli(&a),
+        (FlowArg::Net, _) => bail!("--flow net needs --depth net (network flow with an ORACLE depth prior is not supported)"),
         _ => {}
     }
     let seq = datasets::open(&a.sequence)?;
@@ -430,6 +430,10 @@ pub struct NetOptions {
     pub warm_start: bool,
     /// Gauss-Newton refinement of the targets (0 = off).
     pub gn_iterations: usize,
+    /// ORACLE flow for tracking (rigid flow from ground truth, `--flow gt
+    /// --depth net`): the odometry gets measured poses even with untrained
+    /// networks, so the adaptation loop runs; FlowNet still runs and adapts.
+    pub oracle_flow: bool,
     pub seed: u64,
     pub force_pnp: bool,
 }
@@ -451,6 +455,7 @@ impl NetOptions {
             photometric_uncertainty: true,
             warm_start: true,
             gn_iterations: 0,
+            oracle_flow: false,
             seed: 0,
             force_pnp: false,
         }
@@ -489,6 +494,10 @@ pub struct NetRunOutput {
     pub adapt: Vec<AdaptOutcome>,
     /// Non-finite flow values per frame (the odometry never selects them).
     pub flow_non_finite: Vec<usize>,
+    /// With ORACLE flow: FlowNet's F(k,t) end-point error against the
+    /// oracle rigid flow (mean over pixels where the oracle is defined),
+    /// per frame (NaN on frame 0), measured before that frame's adaptation.
+    pub flow_epe: Vec<f64>,
     /// Keyframe depth/sigma pixels that were replaced for not being finite.
     pub depth_replaced: usize,
     pub weights_hash_start: u64,
@@ -500,6 +509,24 @@ pub struct NetRunOutput {
     pub depth_trained: bool,
     pub size: (usize, usize),
     pub setup_seconds: f64,
+}
+
+/// Mean end-point error of interleaved `flow` against `reference` over
+/// the pixels where both are finite (NaN when there is none).
+fn flow_epe(flow: &[f32], reference: &[f32]) -> f64 {
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for (a, b) in flow.chunks_exact(2).zip(reference.chunks_exact(2)) {
+        let (du, dv) = ((a[0] - b[0]) as f64, (a[1] - b[1]) as f64);
+        if du.is_finite() && dv.is_finite() {
+            sum += (du * du + dv * dv).sqrt();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        sum / n as f64
+    }
 }
 
 /// `HxW` into (height, width).
@@ -618,6 +645,13 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         .start(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, ovo_core::geometry::se3::Se3::IDENTITY)
         .map_err(|e| anyhow::anyhow!("{}: frame 0: {e}", seq.name()))?;
     let mut keyframe_pose = first.pose;
+    // ORACLE flow: the keyframe's ground-truth depth (network size) and pose.
+    let oracle_at = |i: usize| -> Result<(DepthMap, Pose)> {
+        let d = crate::vo_inputs::resize_depth_nearest(&gt_depth(seq, i)?, w, h)?;
+        Ok((d, gt_pose(seq, i)?))
+    };
+    let mut oracle_k = if opts.oracle_flow { Some(oracle_at(0)?) } else { None };
+    let mut oracle_flows: (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let mut out = NetRunOutput {
         run: RunOutput {
             poses: vec![from_core(&first.pose)],
@@ -630,6 +664,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         times: vec![StageTimes { depth: first_depth, ..StageTimes::default() }],
         adapt: vec![AdaptOutcome::Off],
         flow_non_finite: vec![0],
+        flow_epe: vec![f64::NAN],
         depth_replaced: 0,
         weights_hash_start,
         weights_hash_end: weights_hash_start,
@@ -646,9 +681,20 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         let c = Instant::now();
         let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
         times.flow = c.elapsed().as_secs_f64();
+        let mut oracle_t = None;
+        if let Some((depth_k, pose_k)) = &oracle_k {
+            let c = Instant::now();
+            let (depth_t, pose_t) = oracle_at(t)?;
+            let t_t_k = pose_t.inverse().compose(pose_k);
+            oracle_flows = (rigid_flow(depth_k, &k, &t_t_k)?, rigid_flow(&depth_t, &k, &t_t_k.inverse())?);
+            out.run.input_seconds += c.elapsed().as_secs_f64();
+            oracle_t = Some((depth_t, pose_t));
+        }
+        let epe = if opts.oracle_flow { flow_epe(fe.flow_fwd(), &oracle_flows.0) } else { f64::NAN };
+        let (flow_fwd, flow_bwd) = if opts.oracle_flow { (&oracle_flows.0[..], &oracle_flows.1[..]) } else { (fe.flow_fwd(), fe.flow_bwd()) };
         let c = Instant::now();
         let track = odo
-            .track(&FrameInputs { flow_fwd: fe.flow_fwd(), flow_bwd: fe.flow_bwd(), depth_prior: None })
+            .track(&FrameInputs { flow_fwd, flow_bwd, depth_prior: None })
             .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
         times.track = c.elapsed().as_secs_f64();
         let measured = matches!(track.solver, Solver::Essential | Solver::Pnp);
@@ -675,6 +721,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
                 .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
             times.depth = c.elapsed().as_secs_f64();
             keyframe_pose = track.pose;
+            if oracle_t.is_some() {
+                oracle_k = oracle_t;
+            }
         }
         let pose = from_core(&track.pose);
         if !pose.is_finite() {
@@ -687,6 +736,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         out.times.push(times);
         out.adapt.push(outcome);
         out.flow_non_finite.push(fr.non_finite);
+        out.flow_epe.push(epe);
     }
     out.depth_replaced = depth_replaced;
     out.weights_hash_end = fe.weights_hash();
@@ -717,6 +767,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         photometric_uncertainty: !a.no_photometric_uncertainty,
         warm_start: !a.no_warm_start,
         gn_iterations: a.gn_iters,
+        oracle_flow: a.flow == FlowArg::Gt,
         seed: a.seed,
         force_pnp: a.force_pnp,
     };
@@ -755,7 +806,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             .zip(&out.times)
             .zip(&out.adapt)
             .zip(&out.flow_non_finite)
-            .map(|(((t, s), ad), nf)| {
+            .zip(&out.flow_epe)
+            .map(|((((t, s), ad), nf), epe)| {
                 let adapt = match ad {
                     AdaptOutcome::Off => json!("off"),
                     AdaptOutcome::NoPose => json!("skipped: no measured pose"),
@@ -769,13 +821,13 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
                 json!({
                     "frame": t.frame, "keyframe": t.keyframe, "solver": t.solver.name(),
                     "correspondences": t.correspondences, "inliers": t.inliers, "mean_flow_px": t.mean_flow_px,
-                    "flow_non_finite": nf, "adapt": adapt,
+                    "flow_non_finite": nf, "flow_epe_vs_oracle": if epe.is_finite() { json!(epe) } else { json!(null) }, "adapt": adapt,
                     "ms": {"flow": 1e3 * s.flow, "depth": 1e3 * s.depth, "track": 1e3 * s.track, "refine": 1e3 * s.refine, "adapt": 1e3 * s.adapt},
                 })
             })
             .collect();
         let v = json!({
-            "oracle": false, "sequence": seq.name(), "size": [out.size.0, out.size.1], "iters": a.iters,
+            "oracle": opts.oracle_flow, "oracle_flow_for_tracking": opts.oracle_flow, "sequence": seq.name(), "size": [out.size.0, out.size.1], "iters": a.iters,
             "untrained": untrained, "adapt_steps": opts.adapt_steps, "lr": a.lr,
             "refined_depth_supervision": opts.refined_depth_supervision, "photometric_uncertainty": opts.photometric_uncertainty,
             "gauss_newton_iterations": opts.gn_iterations, "warm_start": opts.warm_start,
@@ -799,6 +851,9 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         println!("WARNING: UNTRAINED NETWORKS ({}: seeded init, no weights file given): expect poor poses", untrained.join(", "));
     }
     println!("NET MODE: FlowNet + DepthNet at {}x{}, {} GRU iterations", out.size.0, out.size.1, a.iters);
+    if opts.oracle_flow {
+        println!("ORACLE FLOW FOR TRACKING: the odometry gets rigid flow from ground truth; FlowNet still runs and adapts");
+    }
     println!("sequence   {} ({} frames, native {}x{})", seq.name(), out.run.tracks.len(), seq.native_size().0, seq.native_size().1);
     println!("depth      DepthNet x{}, range ({}, {}) m", a.depth_width, out.run.range.min_depth, out.run.range.max_depth);
     if opts.adapt_steps > 0 {
@@ -835,6 +890,18 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         tm(|s| s.adapt),
         out.setup_seconds
     );
+    if opts.oracle_flow {
+        let e: Vec<f64> = out.flow_epe.iter().copied().filter(|v| v.is_finite()).collect();
+        if let (Some(first), Some(last)) = (e.first(), e.last()) {
+            let q = (e.len() / 4).max(1);
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+            println!(
+                "FlowNet    EPE vs oracle flow: frame 1 {first:.3} px, last {last:.3} px; mean of first {q} frames {:.3}, of last {q} {:.3}",
+                mean(&e[..q]),
+                mean(&e[e.len() - q..])
+            );
+        }
+    }
     if let Some(p) = &a.out {
         println!("trajectory {}", p.display());
     }
