@@ -227,3 +227,30 @@ fn net_cli_flags_are_checked() {
     let e = run(&args(&["run", "--sequence", s, "--flow", "net", "--depth", "net", "--adapt-steps", "9"])).unwrap_err().to_string();
     assert!(e.contains("at most 8"), "{e}");
 }
+
+/// With ORACLE flow for tracking (`--flow gt --depth net`) the odometry
+/// measures a pose on every frame, so the whole loop runs in `ovo run`:
+/// targets, adaptation, Adam. FlowNet's error against the oracle flow over
+/// the second half of the run must then be below that of the same run
+/// without adaptation (untrained start, no warm start: an untrained
+/// network's warm start runs away, see the report).
+#[test]
+fn online_adaptation_in_the_run_lowers_flownet_error_against_oracle_flow() {
+    let opts = |steps: usize| {
+        let mut o = net_opts(steps);
+        o.frames = Some(12);
+        o.oracle_flow = true;
+        o.warm_start = false;
+        o
+    };
+    let on = run_net(&indoor(), &opts(2)).unwrap();
+    let off = run_net(&indoor(), &opts(0)).unwrap();
+    assert!(on.run.poses.iter().all(|p| p.is_finite()));
+    let ran = on.adapt.iter().filter(|o| matches!(o, AdaptOutcome::Ran(r, _) if r.steps == 2 && r.loss[..2].iter().all(|l| l.is_finite()))).count();
+    assert_eq!(ran, 11, "every tracked frame adapted: {:?}", on.adapt);
+    assert_ne!(on.weights_hash_start, on.weights_hash_end);
+    let late = |o: &ovo::cli::run::NetRunOutput| o.flow_epe[6..].iter().sum::<f64>() / 6.0;
+    let (e_on, e_off) = (late(&on), late(&off));
+    eprintln!("FlowNet EPE vs oracle, frames 6..12: adapted {e_on:.3} px, not adapted {e_off:.3} px");
+    assert!(e_on.is_finite() && e_on < e_off, "adapted {e_on} px, not adapted {e_off} px");
+}
