@@ -102,6 +102,11 @@ pub const LOSS_SCRATCH_PER_PIXEL: usize = 512;
 /// Tape nodes reserved for the online loss (the losses' bench: 163).
 pub const LOSS_NODES: usize = 512;
 
+/// Range DepthNet's Sigma is clamped to before it seeds the depth filter
+/// (whose seeds need a finite, normal `sigma^2`).
+pub const SIGMA_MIN: f32 = 1e-6;
+pub const SIGMA_MAX: f32 = 1e6;
+
 /// What the front end and its adaptation are.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AdaptConfig {
@@ -278,7 +283,8 @@ pub struct LossValues {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct KeyframeDepth {
     /// Pixels whose depth or sigma was not finite and positive and was
-    /// replaced (depth by `max_depth`, sigma by `1 / min_depth`).
+    /// replaced (depth by `max_depth`, sigma by `1 / min_depth`); other
+    /// depths are clamped to the range, sigmas to [`SIGMA_MIN`, `SIGMA_MAX`].
     pub replaced: usize,
 }
 
@@ -588,6 +594,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
                 *s = 1.0 / dmin;
             } else {
                 *d = d.clamp(dmin, dmax);
+                // The filter needs sigma^2 finite and normal in f32.
+                *s = s.clamp(SIGMA_MIN, SIGMA_MAX);
             }
         }
         self.have_keyframe = true;

@@ -67,7 +67,14 @@ pub enum FormatArg {
 /// produce the inputs and, with `--adapt on`, learn online after every
 /// tracked frame (2 Adam steps, lr 1e-4, betas 0.9/0.99). Without
 /// `--flow-weights`/`--depth-weights` the networks are UNTRAINED (seeded
-/// init) and the poses are poor.
+/// init) and the poses are poor: untrained flow passes no correspondence
+/// check, every frame takes the fallback pose, and adaptation (which needs
+/// a measured pose) never starts.
+///
+/// ORACLE FLOW, NETWORK DEPTH (`--flow gt --depth net`): the odometry
+/// tracks on ground-truth rigid flow while both networks run and adapt on
+/// its poses (FlowNet's error against the oracle flow is reported); this
+/// exercises the online-learning loop before trained weights exist.
 ///
 /// ORACLE MODE (default): flow and depth from the sequence's ground truth
 /// (ovo-synth output or any sequence with depth and poses); they test the
