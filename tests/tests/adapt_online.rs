@@ -254,3 +254,36 @@ fn online_adaptation_in_the_run_lowers_flownet_error_against_oracle_flow() {
     eprintln!("FlowNet EPE vs oracle, frames 6..12: adapted {e_on:.3} px, not adapted {e_off:.3} px");
     assert!(e_on.is_finite() && e_on < e_off, "adapted {e_on} px, not adapted {e_off} px");
 }
+
+/// The ablation switches change exactly their terms: w/o PU only L_pho
+/// (Gamma fixed to 1), w/o RDS the depth NLL (gone) and the flow target
+/// (rigid flow of the network's own depth), nothing else.
+#[test]
+fn ablation_switches_change_only_their_terms() {
+    let losses = big_stack(|| {
+        let seq = datasets::open(&indoor()).unwrap();
+        let mut out = Vec::new();
+        for (rds, pu) in [(true, true), (true, false), (false, true)] {
+            let mut cfg = config(seq.as_ref(), 2);
+            cfg.refined_depth_supervision = rds;
+            cfg.photometric_uncertainty = pu;
+            let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
+            let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 5).unwrap());
+            fe.set_keyframe(&image(seq.as_ref(), 0)).unwrap();
+            fe.flow(&image(seq.as_ref(), 3)).unwrap();
+            let (p0, p3) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(3).unwrap().unwrap());
+            fe.set_targets(&gt_inv_depth(seq.as_ref(), 0), &relative_pose_f32(&to_core(&p3), &to_core(&p0))).unwrap();
+            out.push(fe.loss().unwrap());
+        }
+        out
+    });
+    let (full, no_pu, no_rds) = (losses[0], losses[1], losses[2]);
+    let b = |v: f32| v.to_bits();
+    assert_ne!(b(no_pu.photometric), b(full.photometric));
+    assert_eq!([b(no_pu.depth_nll), b(no_pu.depth_smoothness), b(no_pu.flow_l1), b(no_pu.flow_smoothness)], [b(full.depth_nll), b(full.depth_smoothness), b(full.flow_l1), b(full.flow_smoothness)]);
+    assert!(full.depth_nll != 0.0 && no_rds.depth_nll == 0.0);
+    assert_ne!(b(no_rds.flow_l1), b(full.flow_l1));
+    assert_eq!([b(no_rds.photometric), b(no_rds.depth_smoothness), b(no_rds.flow_smoothness)], [b(full.photometric), b(full.depth_smoothness), b(full.flow_smoothness)]);
+    // Without PU, L_pho is a plain mean absolute difference: non-negative.
+    assert!(no_pu.photometric >= 0.0);
+}
