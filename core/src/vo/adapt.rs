@@ -73,7 +73,11 @@
 //! frame buffers. `new` rehearses one adaptation step (forward, loss,
 //! backward, no update) on constant inputs and fails if the scratch or the
 //! node budget is too small, so the per-frame path cannot run out of
-//! memory: shapes, not values, decide what it uses.
+//! memory: shapes, not values, decide what it uses. Measured at 128x416
+//! (FlowNet-S 8 iterations, DepthNet-0.5): 737 MB in all (weights and
+//! gradients 37, Adam 37, scratch budget 659 of which the rehearsal used
+//! 597, frame buffers 5); FlowNet's training step alone plans 471 MB of
+//! scratch, DepthNet's 90. At 64x96: 150 MB.
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
