@@ -8,12 +8,13 @@ ovo: open-world visual odometry
 usage: ovo <command> [options]     (ovo <command> --help for its options)
 
 commands:
-  bench        benchmarks (gemm, ...), optionally as JSON
+  bench        benchmarks (gemm, nets), optionally as JSON
   pose2        relative pose of two views from pixel correspondences
   pnp          pose from 3D-2D correspondences
   eval         trajectory metrics (ATE, RPE, KITTI t_err/r_err)
   eval-depth   depth metrics against ground truth
-  run          visual odometry over a sequence (ORACLE flow/depth from ground truth for now)
+  run          visual odometry over a sequence: networks with online adaptation
+               (--flow net --depth net) or ORACLE inputs from ground truth
 ";
 
 fn main() -> ExitCode {
