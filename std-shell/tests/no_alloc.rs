@@ -8,57 +8,13 @@
 use ovo_core::learn::adam::{Adam, AdamConfig};
 use ovo_core::tape::check_net::{self, CheckNet};
 use ovo_core::tape::Tape;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
-struct Counting;
-
-thread_local! {
-    // const-initialised and without a destructor, so reading it from inside
-    // the allocator never allocates itself. Both the flag and the count are
-    // per thread: tests run in parallel, and one test's deliberate
-    // allocation must not show up in another's window.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNTED: Cell<usize> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.with(|c| c.get()) {
-        COUNTED.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the
-// wrapper only bumps a counter.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+#[path = "../../tests/src/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{allocations_during, CountingAllocator};
 
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-/// Allocations made by `f` on this thread.
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = COUNTED.with(|n| n.get());
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    COUNTED.with(|n| n.get()) - before
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn training_steps_allocate_nothing() {

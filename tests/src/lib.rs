@@ -22,3 +22,5 @@ pub fn shared_data() -> PathBuf {
     );
     dir
 }
+
+pub mod counting_alloc;

@@ -10,52 +10,11 @@ use ovo_core::nn::depthnet::DepthNetConfig;
 use ovo_core::nn::flownet::FlowNetConfig;
 use ovo_core::refine::photometric::Camera;
 use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNTED: Cell<usize> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNTING.with(|c| c.get()) {
-        COUNTED.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the
-// wrapper only bumps a per-thread counter.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = COUNTED.with(|n| n.get());
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    COUNTED.with(|n| n.get()) - before
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn per_frame_network_and_adaptation_path_allocates_nothing() {
@@ -99,4 +58,10 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
             .join()
             .unwrap()
     });
+}
+
+#[test]
+fn the_allocation_counter_sees_an_allocation() {
+    // Guards the zero count above: a counter that never counts would pass it.
+    assert_eq!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 16]))), 1);
 }

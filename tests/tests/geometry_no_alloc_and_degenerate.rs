@@ -14,33 +14,11 @@ use ovo_core::geometry::triangulation::triangulate_pair;
 use ovo_core::geometry::two_view::{self, TwoViewConfig};
 use ovo_core::geometry::GeometryError;
 use ovo_core::rng::Pcg32;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
+use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = COUNT.with(|c| c.get());
-    f();
-    COUNT.with(|c| c.get()) - before
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 fn scene(n: usize, outliers: usize) -> (Vec<[f64; 3]>, Vec<[f64; 2]>, Vec<[f64; 2]>, Se3) {
     let mut rng = Pcg32::new(21, 3);
@@ -179,4 +157,10 @@ fn same_input_gives_the_same_bits() {
     cfg2.essential.seed = 99;
     let e = two_view::estimate(&x0, &x1, &cfg2, &mut m).unwrap();
     assert!(ovo_core::geometry::se3::rotation_angle_deg(&e.pose.r, &a.pose.r) < 1e-3);
+}
+
+#[test]
+fn the_allocation_counter_sees_an_allocation() {
+    // Guards the zero counts above: a counter that never counts would pass them.
+    assert_eq!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 16]))), 1);
 }
