@@ -8,5 +8,6 @@ pub mod eval;
 pub mod geometry_io;
 pub mod imageio;
 pub mod plot;
+pub mod pretrain;
 pub mod vo_inputs;
 pub mod weights;

@@ -13,6 +13,7 @@ commands:
   pnp          pose from 3D-2D correspondences
   eval         trajectory metrics (ATE, RPE, KITTI t_err/r_err)
   eval-depth   depth metrics against ground truth
+  pretrain     pretrain FlowNet or DepthNet on sequences with ground truth
   run          visual odometry over a sequence (ORACLE flow/depth from ground truth for now)
 ";
 
@@ -28,6 +29,7 @@ fn main() -> ExitCode {
         "pnp" => ovo::cli::pose::run_pnp(&args),
         "eval" => ovo::cli::eval::run_eval(&args),
         "eval-depth" => ovo::cli::eval::run_eval_depth(&args),
+        "pretrain" => ovo::cli::pretrain::run(&args),
         "run" => ovo::cli::run::run(&args),
         "-h" | "--help" | "help" => {
             print!("{USAGE}");

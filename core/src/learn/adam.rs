@@ -66,9 +66,28 @@ impl<'a> Adam<'a> {
         Ok(Adam { config: *config, m, v, steps: 0 })
     }
 
+    /// Continues from saved state: the moments already in `memory` (as
+    /// [`Adam::moments`] gave them, `m` then `v`) and `steps` updates taken,
+    /// so that the next `step` gives the bits an uninterrupted run would.
+    pub fn resume(config: &AdamConfig, memory: &'a mut [f32], steps: u32) -> Result<Self, AdamError> {
+        let needed = Self::memory_len(config);
+        if memory.len() < needed {
+            return Err(AdamError::MemoryTooSmall { needed, got: memory.len() });
+        }
+        let (used, _) = memory.split_at_mut(needed);
+        let (m, v) = used.split_at_mut(config.param_len);
+        Ok(Adam { config: *config, m, v, steps })
+    }
+
     /// Steps taken so far.
     pub fn steps(&self) -> u32 {
         self.steps
+    }
+
+    /// The first and second moments, parameter after parameter (what a
+    /// checkpoint saves for [`Adam::resume`]).
+    pub fn moments(&self) -> (&[f32], &[f32]) {
+        (self.m, self.v)
     }
 
     /// One update of every trainable parameter of `tape` from the

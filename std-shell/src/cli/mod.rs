@@ -4,4 +4,5 @@
 pub mod bench;
 pub mod eval;
 pub mod pose;
+pub mod pretrain;
 pub mod run;

@@ -1,0 +1,108 @@
+//! `ovo pretrain`: supervised pretraining of FlowNet or DepthNet on
+//! sequences with ground truth (see `ovo::pretrain` and docs/pretrain.md).
+
+use std::path::PathBuf;
+
+use clap::Parser;
+
+use crate::pretrain::{self, NetKind, Options};
+
+#[derive(Parser, Debug)]
+#[command(name = "ovo pretrain", bin_name = "ovo pretrain", about = "Pretrain FlowNet or DepthNet on sequences with ground-truth flow / depth (ovo-synth output)")]
+struct Args {
+    /// Training sequence folder (repeatable): ovo-synth output with gt flow (flow) or gt depth (depth).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
+    /// Which network: flow or depth.
+    #[arg(long, value_parser = ["flow", "depth"])]
+    net: String,
+    /// Final weights file (safetensors, PyTorch state_dict names).
+    #[arg(long)]
+    out: PathBuf,
+    /// Total training steps (a resumed run continues up to this count).
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f32,
+    /// Training size HxW (FlowNet: multiples of 8; DepthNet: of 32).
+    #[arg(long, default_value = "128x416")]
+    size: String,
+    /// FlowNet GRU iterations.
+    #[arg(long, default_value_t = 8)]
+    iters: usize,
+    /// DepthNet width multiplier.
+    #[arg(long, default_value_t = 0.5)]
+    width: f32,
+    /// Seed of the initial weights, the sampling and the augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue from a checkpoint (OUT.ckpt.safetensors of an earlier run with the same settings).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Write the checkpoint OUT.ckpt.safetensors every N steps (0: only at the end).
+    #[arg(long, default_value_t = 0)]
+    checkpoint_every: u64,
+    /// Held-out validation sequence (repeatable): EPE (flow) or abs_rel (depth).
+    #[arg(long)]
+    val: Vec<PathBuf>,
+    /// Validate every N steps (0: only at the start and the end).
+    #[arg(long, default_value_t = 100)]
+    val_every: u64,
+    /// Use at most N validation samples, evenly spread (0: all).
+    #[arg(long, default_value_t = 0)]
+    val_samples: usize,
+    /// JSON-lines log (appended to when resuming).
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Turn augmentation (jitter, flip) off.
+    #[arg(long)]
+    no_augment: bool,
+    /// Train on this one sample every step (overfitting check).
+    #[arg(long)]
+    overfit: Option<usize>,
+    /// No progress on stderr.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Parses `args` (`args[0]` is `pretrain`) and runs the training.
+pub fn run(args: &[String]) -> anyhow::Result<()> {
+    let a = match Args::try_parse_from(args) {
+        Ok(a) => a,
+        Err(e) if !e.use_stderr() => {
+            e.print()?;
+            return Ok(());
+        }
+        Err(e) => return Err(anyhow::anyhow!("{e}")),
+    };
+    let net = if a.net == "flow" { NetKind::Flow } else { NetKind::Depth };
+    let (height, width) = pretrain::parse_size(&a.size)?;
+    let mut o = Options::new(a.data, net, a.out);
+    o.steps = a.steps;
+    o.lr = a.lr;
+    o.height = height;
+    o.width = width;
+    o.iters = a.iters;
+    o.width_mult = a.width;
+    o.seed = a.seed;
+    o.resume = a.resume;
+    o.checkpoint_every = a.checkpoint_every;
+    o.val = a.val;
+    o.val_every = a.val_every;
+    o.val_samples = a.val_samples;
+    o.log = a.log;
+    o.augment = !a.no_augment;
+    o.fixed_sample = a.overfit;
+    o.verbose = !a.quiet;
+    let r = pretrain::run(&o)?;
+    println!(
+        "steps {}..{}: {:.3} s/step; final loss {:.4}; validation {}",
+        r.start_step,
+        o.steps,
+        r.seconds_per_step,
+        r.losses.last().map_or(f32::NAN, |l| l.total),
+        r.val.iter().map(|(s, v)| format!("{s}:{v:.4}")).collect::<Vec<_>>().join(" ")
+    );
+    Ok(())
+}

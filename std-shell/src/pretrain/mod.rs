@@ -1,0 +1,451 @@
+//! Supervised pretraining of FlowNet or DepthNet on sequences with exact
+//! ground truth (ovo-synth's street domain), before online adaptation.
+//!
+//! - [`data`]: sequences read once through `datasets::open`, kept at the
+//!   training size with their ground-truth flow / depth;
+//! - [`augment`]: seeded brightness/contrast jitter and horizontal flip;
+//! - [`nets`]: the loss of one step per network and the validation metric;
+//! - [`checkpoint`]: weights (PyTorch names) + Adam moments + step, enough
+//!   for `--resume` to continue bit for bit.
+//!
+//! Determinism: step `k` (0-based) draws its sample and augmentation from
+//! `Pcg32::new(seed, k + 1)` only, the network starts from
+//! `registry::initialise(seed)`, and every kernel is deterministic; so a run
+//! of N steps equals a run of N/2 steps, a checkpoint, and a resumed run to
+//! N, bit for bit. Setup allocates the tape, the loss workspace, Adam's
+//! moments and the batch buffers once; a step writes only into them.
+//!
+//! A non-finite loss or gradient stops the run before Adam touches the
+//! weights, with a checkpoint of the last good state saved and an error
+//! that says where it is.
+
+pub mod augment;
+pub mod checkpoint;
+pub mod data;
+pub mod nets;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context, Result};
+use ovo_core::learn::adam::{Adam, AdamConfig};
+use ovo_core::learn::losses::{LossConfig, Losses};
+use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
+use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
+use ovo_core::nn::NetPlan;
+use ovo_core::rng::Pcg32;
+use ovo_core::tape::{Tape, TapeConfig};
+
+use crate::weights;
+use augment::Augment;
+use data::{Need, SampleSet};
+use nets::{Batch, Built, StepLoss, NODES};
+
+/// Which network to pretrain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NetKind {
+    Flow,
+    Depth,
+}
+
+impl NetKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            NetKind::Flow => "flow",
+            NetKind::Depth => "depth",
+        }
+    }
+}
+
+/// Everything a run is given (the CLI's options).
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub data: Vec<PathBuf>,
+    pub net: NetKind,
+    /// Final weights (safetensors, PyTorch names).
+    pub out: PathBuf,
+    /// Total steps (a resumed run continues up to this count).
+    pub steps: u64,
+    pub lr: f32,
+    pub height: usize,
+    pub width: usize,
+    /// FlowNet GRU iterations.
+    pub iters: usize,
+    /// DepthNet width multiplier.
+    pub width_mult: f32,
+    pub seed: u64,
+    pub resume: Option<PathBuf>,
+    /// Save a checkpoint every N steps (0: only at the end and on failure).
+    pub checkpoint_every: u64,
+    pub val: Vec<PathBuf>,
+    /// Validate every N steps (0: only before the first and after the last step).
+    pub val_every: u64,
+    /// At most this many validation samples (evenly spread), 0 = all.
+    pub val_samples: usize,
+    /// JSON lines: one per step and one per validation.
+    pub log: Option<PathBuf>,
+    pub augment: bool,
+    /// Train on this one sample every step (overfitting checks).
+    pub fixed_sample: Option<usize>,
+    /// Print progress to stderr.
+    pub verbose: bool,
+}
+
+impl Options {
+    /// Defaults for everything but the data, network and output.
+    pub fn new(data: Vec<PathBuf>, net: NetKind, out: PathBuf) -> Options {
+        Options {
+            data,
+            net,
+            out,
+            steps: 1000,
+            lr: 1e-4,
+            height: 128,
+            width: 416,
+            iters: 8,
+            width_mult: 0.5,
+            seed: 0,
+            resume: None,
+            checkpoint_every: 0,
+            val: Vec::new(),
+            val_every: 100,
+            val_samples: 0,
+            log: None,
+            augment: true,
+            fixed_sample: None,
+            verbose: false,
+        }
+    }
+
+    /// The checkpoint this run writes: `OUT` with extension `.ckpt.safetensors`.
+    pub fn checkpoint_path(&self) -> PathBuf {
+        self.out.with_extension("ckpt.safetensors")
+    }
+
+    /// What must not change between a checkpoint and its resumption.
+    fn settings(&self) -> Vec<(String, String)> {
+        let data: Vec<String> = self.data.iter().map(|p| p.display().to_string()).collect();
+        let mut s = vec![
+            ("net", self.net.name().to_string()),
+            ("size", format!("{}x{}", self.height, self.width)),
+            ("lr", format!("{:e}", self.lr)),
+            ("seed", self.seed.to_string()),
+            ("augment", self.augment.to_string()),
+            ("data", data.join(";")),
+            ("fixed_sample", self.fixed_sample.map_or("none".to_string(), |k| k.to_string())),
+        ];
+        match self.net {
+            NetKind::Flow => s.push(("iters", self.iters.to_string())),
+            NetKind::Depth => s.push(("width", format!("{}", self.width_mult))),
+        }
+        s.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.data.is_empty() {
+            bail!("no --data folder given");
+        }
+        if self.steps == 0 {
+            bail!("--steps must be at least 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            bail!("--lr must be a positive number, got {}", self.lr);
+        }
+        match self.net {
+            NetKind::Flow => {
+                if self.height < 8 || self.width < 8 || self.height % 8 != 0 || self.width % 8 != 0 {
+                    bail!("--size {}x{}: FlowNet needs H and W multiples of 8 (e.g. 64x208, 128x416)", self.height, self.width);
+                }
+                if self.iters == 0 || self.iters > flownet::MAX_ITERS {
+                    bail!("--iters must be 1..={}", flownet::MAX_ITERS);
+                }
+            }
+            NetKind::Depth => {
+                if self.height < 32 || self.width < 32 || self.height % 32 != 0 || self.width % 32 != 0 {
+                    bail!("--size {}x{}: DepthNet needs H and W multiples of 32 (e.g. 64x192, 128x416)", self.height, self.width);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Default)]
+pub struct Report {
+    /// The step the run started from (0, or the checkpoint's).
+    pub start_step: u64,
+    /// Loss terms of every step this run took, in order.
+    pub losses: Vec<StepLoss>,
+    /// (step, metric) of every validation: EPE (px) or abs_rel.
+    pub val: Vec<(u64, f64)>,
+    /// Mean wall time of a training step (seconds).
+    pub seconds_per_step: f64,
+    /// The tape's measured scratch high-water mark and its capacity (f32).
+    pub scratch_used: usize,
+    pub scratch_len: usize,
+}
+
+/// Parses `HxW`.
+pub fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s.split_once(['x', 'X']).ok_or_else(|| anyhow!("size `{s}` is not HxW (e.g. 128x416)"))?;
+    let h: usize = h.trim().parse().map_err(|_| anyhow!("size `{s}`: bad height"))?;
+    let w: usize = w.trim().parse().map_err(|_| anyhow!("size `{s}`: bad width"))?;
+    Ok((h, w))
+}
+
+/// A JSON-lines log (or none).
+struct Log(Option<std::io::BufWriter<std::fs::File>>);
+
+impl Log {
+    fn open(path: Option<&Path>, append: bool) -> Result<Log> {
+        match path {
+            None => Ok(Log(None)),
+            Some(p) => {
+                let f = std::fs::OpenOptions::new().create(true).append(append).write(true).truncate(!append).open(p).with_context(|| format!("cannot open log file {}", p.display()))?;
+                Ok(Log(Some(std::io::BufWriter::new(f))))
+            }
+        }
+    }
+    fn line(&mut self, v: serde_json::Value) -> Result<()> {
+        if let Some(w) = &mut self.0 {
+            writeln!(w, "{v}").context("cannot write the log")?;
+            w.flush().context("cannot write the log")?;
+        }
+        Ok(())
+    }
+}
+
+/// Extra scratch the losses need on top of the network's plan (f32): a
+/// generous bound of their tensors and gradients (sequence loss ~10
+/// two-channel maps per iteration, photometric loss a few dozen maps);
+/// the measured high-water mark is reported.
+fn loss_scratch(net: NetKind, h: usize, w: usize, iters: usize) -> usize {
+    let hw = h * w;
+    match net {
+        NetKind::Flow => (40 * iters + 200) * hw,
+        NetKind::Depth => 200 * hw,
+    }
+}
+
+fn plan_for(o: &Options) -> Result<NetPlan> {
+    match o.net {
+        NetKind::Flow => flownet::plan(&FlowNetConfig::small(o.height, o.width, o.iters), true),
+        NetKind::Depth => depthnet::plan(&DepthNetConfig::new(o.height, o.width, o.width_mult), true),
+    }
+    .map_err(|e| anyhow!("network configuration: {e:?}"))
+}
+
+/// Runs the pretraining described by `o` (in a thread with a large stack:
+/// the tape's node list lives inline).
+pub fn run(o: &Options) -> Result<Report> {
+    o.check()?;
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .name("ovo-pretrain".into())
+            .stack_size(256 << 20)
+            .spawn_scoped(s, || run_inner(o))
+            .context("cannot start the training thread")?
+            .join()
+            .map_err(|_| anyhow!("the training thread panicked"))?
+    })
+}
+
+fn registry(b: &Built) -> &ovo_core::nn::registry::Registry<ovo_core::tape::TensorId> {
+    match b {
+        Built::Flow(n) => &n.registry,
+        Built::Depth(n) => &n.registry,
+    }
+}
+
+/// Copies sample `idx` of `set` into the batch.
+fn fill(set: &SampleSet, idx: usize, need: Need, b: &mut Batch) -> Result<()> {
+    let &(s, i) = set.samples.get(idx).ok_or_else(|| anyhow!("sample {idx} out of range ({} samples)", set.samples.len()))?;
+    let seq = &set.sequences[s];
+    let f = &seq.frames[i];
+    b.img1.copy_from_slice(&f.image);
+    match need {
+        Need::Flow => {
+            b.img2.copy_from_slice(&seq.frames[i + 1].image);
+            b.flow.copy_from_slice(&f.flow);
+            b.valid.copy_from_slice(&f.flow_valid);
+        }
+        Need::Depth => b.depth.copy_from_slice(&f.depth),
+    }
+    Ok(())
+}
+
+fn save_checkpoint<const N: usize>(o: &Options, built: &Built, tape: &Tape<'_, N>, adam: &Adam<'_>, step: u64) -> Result<PathBuf> {
+    let p = o.checkpoint_path();
+    let (m, v) = adam.moments();
+    checkpoint::write_adam(&p, step, adam.steps(), m, v)?;
+    let md = checkpoint::metadata(step, &o.settings());
+    let md: Vec<(&str, &str)> = md.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+    weights::save(&p, registry(built), tape, &md)?;
+    Ok(p)
+}
+
+fn run_inner(o: &Options) -> Result<Report> {
+    let (h, w) = (o.height, o.width);
+    let need = match o.net {
+        NetKind::Flow => Need::Flow,
+        NetKind::Depth => Need::Depth,
+    };
+    let t_load = Instant::now();
+    let train = data::load_set(&o.data, need, w, h)?;
+    if train.samples.is_empty() {
+        bail!("the training data holds no sample");
+    }
+    if let Some(k) = o.fixed_sample {
+        if k >= train.samples.len() {
+            bail!("fixed sample {k} out of range ({} samples)", train.samples.len());
+        }
+    }
+    let val = if o.val.is_empty() { None } else { Some(data::load_set(&o.val, need, w, h)?) };
+    let val_idx: Vec<usize> = match &val {
+        None => Vec::new(),
+        Some(v) => {
+            let n = v.samples.len();
+            let k = if o.val_samples == 0 { n } else { o.val_samples.min(n) };
+            (0..k).map(|j| j * n / k).collect()
+        }
+    };
+    if o.verbose {
+        eprintln!(
+            "ovo pretrain: {} training samples from {} sequence(s), {} validation samples, loaded in {:.1} s",
+            train.samples.len(),
+            train.sequences.len(),
+            val_idx.len(),
+            t_load.elapsed().as_secs_f64()
+        );
+    }
+
+    // Setup: every buffer a step uses.
+    let plan = plan_for(o)?;
+    let loss_nodes = 64 * o.iters + 256;
+    if plan.nodes + loss_nodes > NODES {
+        bail!("the network needs {} tape nodes plus about {loss_nodes} for the loss; the trainer has {NODES} (fewer --iters)", plan.nodes);
+    }
+    let cfg = TapeConfig { persistent_len: plan.tape.persistent_len, scratch_len: plan.tape.scratch_len + loss_scratch(o.net, h, w, o.iters) };
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
+    let mut tape = Tape::<NODES>::new(&cfg, &mut mem).map_err(|e| anyhow!("tape: {e:?}"))?;
+    let built = match o.net {
+        NetKind::Flow => Built::Flow(FlowNet::new(&mut tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?),
+        NetKind::Depth => Built::Depth(DepthNet::new(&mut tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?),
+    };
+    let lcfg = LossConfig { batch: 1, channels: 3, height: h, width: w };
+    let mut lmem = vec![0.0f32; Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?];
+    let mut losses = Losses::new(&lcfg, &mut lmem).map_err(|e| anyhow!("losses: {e:?}"))?;
+    let acfg = AdamConfig::with_lr(o.lr, plan.param_len);
+    let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
+
+    let settings = o.settings();
+    let (start, mut adam) = match &o.resume {
+        None => (0, Adam::new(&acfg, &mut amem).map_err(|e| anyhow!("Adam: {e:?}"))?),
+        Some(p) => {
+            let st = checkpoint::read_state(p, &settings, plan.param_len)?;
+            weights::load(p, registry(&built), &mut tape)?;
+            if st.step > o.steps {
+                bail!("{}: checkpoint is at step {}, beyond --steps {}", p.display(), st.step, o.steps);
+            }
+            amem[..plan.param_len].copy_from_slice(&st.m);
+            amem[plan.param_len..2 * plan.param_len].copy_from_slice(&st.v);
+            (st.step, Adam::resume(&acfg, &mut amem, st.adam_steps).map_err(|e| anyhow!("Adam: {e:?}"))?)
+        }
+    };
+    let mut log = Log::open(o.log.as_deref(), o.resume.is_some())?;
+    let mut batch = Batch::new(h, w);
+    let aug = Augment { enabled: o.augment };
+    let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, ..Report::default() };
+    report.losses.reserve((o.steps - start) as usize);
+    let metric = match o.net {
+        NetKind::Flow => "epe",
+        NetKind::Depth => "abs_rel",
+    };
+
+    let validate = |tape: &mut Tape<'_, NODES>, batch: &mut Batch, step: u64, report: &mut Report, log: &mut Log| -> Result<()> {
+        let Some(v) = &val else { return Ok(()) };
+        let t0 = Instant::now();
+        let mut sum = 0.0;
+        for &k in &val_idx {
+            fill(v, k, need, batch)?;
+            sum += built.validate(tape, batch, h, w)?.0;
+        }
+        let m = sum / val_idx.len() as f64;
+        report.val.push((step, m));
+        log.line(serde_json::json!({"step": step, "val": metric, "value": m, "samples": val_idx.len(), "seconds": t0.elapsed().as_secs_f64()}))?;
+        if o.verbose {
+            eprintln!("ovo pretrain: step {step}: validation {metric} {m:.4} ({} samples)", val_idx.len());
+        }
+        Ok(())
+    };
+
+    if start == 0 {
+        validate(&mut tape, &mut batch, 0, &mut report, &mut log)?;
+    }
+    let t_train = Instant::now();
+    for step in start..o.steps {
+        let t0 = Instant::now();
+        let mut rng = Pcg32::new(o.seed, step + 1);
+        let idx = match o.fixed_sample {
+            Some(k) => k,
+            None => rng.below(train.samples.len() as u32) as usize,
+        };
+        fill(&train, idx, need, &mut batch)?;
+        match need {
+            Need::Flow => aug.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
+            Need::Depth => aug.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
+        }
+        tape.reset();
+        let l = built.train_step(&mut tape, &mut losses, &mut batch, h, w);
+        let finite_grads = (0..tape.param_count()).all(|k| tape.param_value_grad_mut(k).is_none_or(|(_, g)| g.iter().all(|x| x.is_finite())));
+        let l = match l {
+            Ok(l) if l.total.is_finite() && finite_grads => l,
+            other => {
+                // A non-finite loss or gradient, or a loss that cannot be
+                // formed (e.g. a NaN Gamma leaves no valid pixel): stop
+                // before Adam touches the weights, keep the last good state.
+                let p = save_checkpoint(o, &built, &tape, &adam, step)?;
+                let what = match other {
+                    Ok(l) => format!("the loss is {} or a gradient is not finite", l.total),
+                    Err(e) => format!("the loss could not be computed ({e:#}; a network output is probably not finite)"),
+                };
+                bail!(
+                    "step {step} (sample {idx}): {what}; stopped before updating the weights. The last good state (step {step}) is saved in {} (resume with --resume {0} after lowering --lr)",
+                    p.display()
+                );
+            }
+        };
+        adam.step(&mut tape).map_err(|e| anyhow!("Adam: {e:?}"))?;
+        let dt = t0.elapsed().as_secs_f64();
+        report.losses.push(l);
+        report.scratch_used = report.scratch_used.max(tape.scratch_high_water());
+        let s = step + 1;
+        log.line(serde_json::json!({"step": s, "sample": idx, "loss": l.total, "main": l.main, "aux": l.aux, "seconds": dt}))?;
+        if o.verbose && (s % 10 == 0 || s == o.steps) {
+            eprintln!("ovo pretrain: step {s}/{}: loss {:.4} (main {:.4}, aux {:.4}), {:.2} s/step", o.steps, l.total, l.main, l.aux, dt);
+        }
+        if o.checkpoint_every > 0 && s % o.checkpoint_every == 0 && s < o.steps {
+            save_checkpoint(o, &built, &tape, &adam, s)?;
+        }
+        if o.val_every > 0 && s % o.val_every == 0 && s < o.steps {
+            validate(&mut tape, &mut batch, s, &mut report, &mut log)?;
+        }
+    }
+    let ran = o.steps - start;
+    if ran > 0 {
+        report.seconds_per_step = t_train.elapsed().as_secs_f64() / ran as f64;
+        validate(&mut tape, &mut batch, o.steps, &mut report, &mut log)?;
+    }
+    save_checkpoint(o, &built, &tape, &adam, o.steps)?;
+    let md = [("format", "pytorch state_dict"), ("net", o.net.name()), ("producer", "ovo pretrain")];
+    let steps = o.steps.to_string();
+    let mut md: Vec<(&str, &str)> = md.to_vec();
+    md.push(("step", &steps));
+    weights::save(&o.out, registry(&built), &tape, &md)?;
+    if o.verbose {
+        eprintln!("ovo pretrain: wrote {} and checkpoint {}", o.out.display(), o.checkpoint_path().display());
+    }
+    Ok(report)
+}

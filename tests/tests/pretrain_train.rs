@@ -1,0 +1,158 @@
+//! `ovo pretrain` on the bundled street sequence (64x208): training lowers
+//! the loss, resuming equals an uninterrupted run bit for bit, checkpoints
+//! load back strictly.
+
+use std::path::{Path, PathBuf};
+
+use ovo::pretrain::{self, checkpoint, NetKind, Options};
+use ovo::weights;
+use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
+use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
+use ovo_core::tape::Tape;
+
+fn street() -> PathBuf {
+    ovo_tests::fixtures().join("sequences/street-kitti")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ovo-pretrain-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn flow_options(dir: &Path, out: &str) -> Options {
+    let mut o = Options::new(vec![street()], NetKind::Flow, dir.join(out));
+    o.height = 64;
+    o.width = 208;
+    o.iters = 3;
+    o.seed = 5;
+    o
+}
+
+fn depth_options(dir: &Path, out: &str) -> Options {
+    let mut o = Options::new(vec![street()], NetKind::Depth, dir.join(out));
+    o.height = 64;
+    o.width = 192;
+    o.width_mult = 0.25;
+    o.seed = 6;
+    o
+}
+
+#[test]
+fn flownet_overfits_a_single_pair() {
+    let dir = tmp("overfit-flow");
+    let mut o = flow_options(&dir, "f.safetensors");
+    o.steps = 12;
+    o.lr = 1e-3;
+    o.augment = false;
+    o.fixed_sample = Some(3);
+    let r = pretrain::run(&o).unwrap();
+    assert_eq!(r.losses.len(), 12);
+    let first = r.losses[0].main;
+    let last = r.losses[11].main;
+    assert!(last < 0.7 * first, "sequence loss on one pair: {first} -> {last}");
+    let (p0, p1) = (r.losses[0].aux, r.losses[11].aux);
+    assert!(p1 < p0, "photometric NLL (trains Gamma) on one pair: {p0} -> {p1}");
+    assert!(r.scratch_used <= r.scratch_len);
+}
+
+#[test]
+fn depthnet_overfits_a_single_frame() {
+    let dir = tmp("overfit-depth");
+    let mut o = depth_options(&dir, "d.safetensors");
+    o.steps = 12;
+    o.lr = 1e-3;
+    o.augment = false;
+    o.fixed_sample = Some(0);
+    o.val = vec![street()];
+    o.val_samples = 2;
+    o.val_every = 0;
+    let r = pretrain::run(&o).unwrap();
+    let (first, last) = (r.losses[0].main, r.losses[11].main);
+    assert!(last < first - 0.5, "depth NLL on one frame: {first} -> {last}");
+    // abs_rel before and after (validation on frames 0 and 10).
+    assert_eq!(r.val.len(), 2);
+    assert!(r.val[1].1 < r.val[0].1, "abs_rel {:?}", r.val);
+}
+
+/// Every tensor of a safetensors file as bit patterns, by name (the
+/// files' metadata is a hash map, so their bytes may be ordered differently).
+fn bits(p: &Path) -> Vec<(String, Vec<usize>, Vec<u32>)> {
+    let t = weights::read_f32(p).unwrap_or_else(|e| panic!("{}: {e:#}", p.display()));
+    t.into_iter().map(|(k, v)| (k, v.shape, v.data.iter().map(|x| x.to_bits()).collect())).collect()
+}
+
+/// Uninterrupted N steps vs N/2 + checkpoint + resume to N: same weights,
+/// moments and per-step losses, bit for bit (augmentation on, random sampling).
+fn resume_equals_uninterrupted(mk: fn(&Path, &str) -> Options, name: &str) {
+    let dir = tmp(name);
+    let mut a = mk(&dir, "a.safetensors");
+    a.steps = 6;
+    let ra = pretrain::run(&a).unwrap();
+
+    let mut b = mk(&dir, "b.safetensors");
+    b.steps = 3;
+    pretrain::run(&b).unwrap();
+    let ck = b.checkpoint_path();
+    let mut c = mk(&dir, "c.safetensors");
+    c.steps = 6;
+    c.resume = Some(ck);
+    let rc = pretrain::run(&c).unwrap();
+    assert_eq!(rc.start_step, 3);
+    assert_eq!(rc.losses.len(), 3);
+    for (k, (x, y)) in ra.losses[3..].iter().zip(&rc.losses).enumerate() {
+        assert_eq!(x.total.to_bits(), y.total.to_bits(), "loss of step {}", k + 4);
+    }
+    assert!(bits(&a.out) == bits(&c.out), "final weights differ");
+    let (ma, mc) = (bits(&checkpoint::adam_path(&a.checkpoint_path())), bits(&checkpoint::adam_path(&c.checkpoint_path())));
+    assert_eq!(ma.len(), 2);
+    assert!(ma == mc, "Adam moments differ");
+    // And the run did change the weights (the comparison is not vacuous).
+    assert!(bits(&a.out) != bits(&b.out), "3 and 6 steps gave the same weights");
+}
+
+#[test]
+fn flownet_resume_equals_uninterrupted_bit_for_bit() {
+    resume_equals_uninterrupted(flow_options, "resume-flow");
+}
+
+#[test]
+fn depthnet_resume_equals_uninterrupted_bit_for_bit() {
+    resume_equals_uninterrupted(depth_options, "resume-depth");
+}
+
+#[test]
+fn checkpoints_and_weights_load_back_strictly() {
+    let dir = tmp("load");
+    let mut o = flow_options(&dir, "f.safetensors");
+    o.steps = 2;
+    o.checkpoint_every = 1;
+    pretrain::run(&o).unwrap();
+    let cfg = FlowNetConfig::small(64, 208, 3);
+    let plan = flownet::plan(&cfg, false).unwrap();
+    let mut mem = vec![0.0f32; Tape::<2048>::memory_len(&plan.tape)];
+    let mut tape = Tape::<2048>::new(&plan.tape, &mut mem).unwrap();
+    let net = FlowNet::new(&mut tape, &cfg, 99).unwrap();
+    for p in [o.out.clone(), o.checkpoint_path()] {
+        weights::load(&p, &net.registry, &mut tape).unwrap_or_else(|e| panic!("{}: {e:#}", p.display()));
+    }
+    // Same values as the file, tensor by tensor, under the registry's names.
+    let file = weights::read_f32(&o.out).unwrap();
+    assert_eq!(file.len(), net.registry.entries().len());
+    for e in net.registry.entries() {
+        assert_eq!(tape.value(e.id).unwrap(), &file[e.name.as_str()].data[..], "{}", e.name);
+    }
+    let md = weights::read_metadata(&o.checkpoint_path()).unwrap();
+    assert_eq!(md.get("step").map(String::as_str), Some("2"));
+    assert_eq!(md.get("format").map(String::as_str), Some(checkpoint::FORMAT));
+
+    // A FlowNet file is not a DepthNet file: strict loading refuses it.
+    let dcfg = DepthNetConfig::new(64, 192, 0.25);
+    let dplan = depthnet::plan(&dcfg, false).unwrap();
+    let mut dmem = vec![0.0f32; Tape::<2048>::memory_len(&dplan.tape)];
+    let mut dtape = Tape::<2048>::new(&dplan.tape, &mut dmem).unwrap();
+    let dnet = DepthNet::new(&mut dtape, &dcfg, 1).unwrap();
+    let err = weights::load(&o.out, &dnet.registry, &mut dtape).unwrap_err();
+    assert!(format!("{err:#}").contains("missing"), "{err:#}");
+}
