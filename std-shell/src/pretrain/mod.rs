@@ -237,6 +237,82 @@ fn plan_for(o: &Options) -> Result<NetPlan> {
     .map_err(|e| anyhow!("network configuration: {e:?}"))
 }
 
+/// The training tape's sizes: the network's plan plus the losses' scratch
+/// (and a check that the nodes fit [`NODES`]).
+pub fn tape_config(o: &Options) -> Result<TapeConfig> {
+    let plan = plan_for(o)?;
+    let loss_nodes = 64 * o.iters + 256;
+    if plan.nodes + loss_nodes > NODES {
+        bail!("the network needs {} tape nodes plus about {loss_nodes} for the loss; the trainer has {NODES} (fewer --iters)", plan.nodes);
+    }
+    Ok(TapeConfig { persistent_len: plan.tape.persistent_len, scratch_len: plan.tape.scratch_len + loss_scratch(o.net, o.height, o.width, o.iters) })
+}
+
+/// Adam's configuration for `o`'s network.
+pub fn adam_config(o: &Options) -> Result<AdamConfig> {
+    Ok(AdamConfig::with_lr(o.lr, plan_for(o)?.param_len))
+}
+
+/// The network on `tape`, freshly initialised from `o.seed`.
+pub fn build<const N: usize>(o: &Options, tape: &mut Tape<'_, N>) -> Result<Built> {
+    let (h, w) = (o.height, o.width);
+    Ok(match o.net {
+        NetKind::Flow => Built::Flow(FlowNet::new(tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?),
+        NetKind::Depth => Built::Depth(DepthNet::new(tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?),
+    })
+}
+
+/// What a step needs besides the network's state.
+pub struct StepContext<'s> {
+    pub seed: u64,
+    pub fixed_sample: Option<usize>,
+    pub width: usize,
+    pub height: usize,
+    pub need: Need,
+    pub augment: Augment,
+    pub train: &'s SampleSet,
+}
+
+/// Why a step did not update the weights.
+#[derive(Debug)]
+pub enum StepFailure {
+    /// Non-finite loss or gradient, or a loss that cannot be formed
+    /// (`what` says which); nothing was updated.
+    NonFinite { sample: usize, what: String },
+    /// Anything else (shapes, tape capacity, ...).
+    Other(anyhow::Error),
+}
+
+/// Training step `step` (0-based): draws its sample and augmentation from
+/// `Pcg32::new(seed, step + 1)`, fills `batch`, records forward, loss and
+/// backward on `tape` (reset first) and lets Adam update the weights.
+/// Allocates nothing (on success). Returns the sample index and the loss terms.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, adam: &mut Adam<'_>, batch: &mut Batch, step: u64) -> Result<(usize, StepLoss), StepFailure> {
+    let (h, w) = (cx.height, cx.width);
+    let mut rng = Pcg32::new(cx.seed, step + 1);
+    let idx = match cx.fixed_sample {
+        Some(k) => k,
+        None => rng.below(cx.train.samples.len() as u32) as usize,
+    };
+    fill(cx.train, idx, cx.need, batch).map_err(StepFailure::Other)?;
+    match cx.need {
+        Need::Flow => cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
+        Need::Depth => cx.augment.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
+    }
+    tape.reset();
+    let l = built.train_step(tape, losses, batch, h, w);
+    let finite_grads = (0..tape.param_count()).all(|k| tape.param_value_grad_mut(k).is_none_or(|(_, g)| g.iter().all(|x| x.is_finite())));
+    let l = match l {
+        Ok(l) if l.total.is_finite() && finite_grads => l,
+        Ok(l) => return Err(StepFailure::NonFinite { sample: idx, what: format!("the loss is {} or a gradient is not finite", l.total) }),
+        // A NaN Gamma or depth leaves no valid pixel: the loss cannot be formed.
+        Err(e) => return Err(StepFailure::NonFinite { sample: idx, what: format!("the loss could not be computed ({e:#}; a network output is probably not finite)") }),
+    };
+    adam.step(tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
+    Ok((idx, l))
+}
+
 /// Runs the pretraining described by `o` (in a thread with a large stack:
 /// the tape's node list lives inline).
 pub fn run(o: &Options) -> Result<Report> {
@@ -323,21 +399,14 @@ fn run_inner(o: &Options) -> Result<Report> {
 
     // Setup: every buffer a step uses.
     let plan = plan_for(o)?;
-    let loss_nodes = 64 * o.iters + 256;
-    if plan.nodes + loss_nodes > NODES {
-        bail!("the network needs {} tape nodes plus about {loss_nodes} for the loss; the trainer has {NODES} (fewer --iters)", plan.nodes);
-    }
-    let cfg = TapeConfig { persistent_len: plan.tape.persistent_len, scratch_len: plan.tape.scratch_len + loss_scratch(o.net, h, w, o.iters) };
+    let cfg = tape_config(o)?;
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
     let mut tape = Tape::<NODES>::new(&cfg, &mut mem).map_err(|e| anyhow!("tape: {e:?}"))?;
-    let built = match o.net {
-        NetKind::Flow => Built::Flow(FlowNet::new(&mut tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?),
-        NetKind::Depth => Built::Depth(DepthNet::new(&mut tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?),
-    };
+    let built = build(o, &mut tape)?;
     let lcfg = LossConfig { batch: 1, channels: 3, height: h, width: w };
     let mut lmem = vec![0.0f32; Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?];
     let mut losses = Losses::new(&lcfg, &mut lmem).map_err(|e| anyhow!("losses: {e:?}"))?;
-    let acfg = AdamConfig::with_lr(o.lr, plan.param_len);
+    let acfg = adam_config(o)?;
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
 
     let settings = o.settings();
@@ -384,40 +453,21 @@ fn run_inner(o: &Options) -> Result<Report> {
     if start == 0 {
         validate(&mut tape, &mut batch, 0, &mut report, &mut log)?;
     }
+    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train };
     let t_train = Instant::now();
     for step in start..o.steps {
         let t0 = Instant::now();
-        let mut rng = Pcg32::new(o.seed, step + 1);
-        let idx = match o.fixed_sample {
-            Some(k) => k,
-            None => rng.below(train.samples.len() as u32) as usize,
-        };
-        fill(&train, idx, need, &mut batch)?;
-        match need {
-            Need::Flow => aug.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
-            Need::Depth => aug.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
-        }
-        tape.reset();
-        let l = built.train_step(&mut tape, &mut losses, &mut batch, h, w);
-        let finite_grads = (0..tape.param_count()).all(|k| tape.param_value_grad_mut(k).is_none_or(|(_, g)| g.iter().all(|x| x.is_finite())));
-        let l = match l {
-            Ok(l) if l.total.is_finite() && finite_grads => l,
-            other => {
-                // A non-finite loss or gradient, or a loss that cannot be
-                // formed (e.g. a NaN Gamma leaves no valid pixel): stop
-                // before Adam touches the weights, keep the last good state.
+        let (idx, l) = match train_step(&cx, &built, &mut tape, &mut losses, &mut adam, &mut batch, step) {
+            Ok(r) => r,
+            Err(StepFailure::Other(e)) => return Err(e.context(format!("step {step}"))),
+            Err(StepFailure::NonFinite { sample, what }) => {
                 let p = save_checkpoint(o, &built, &tape, &adam, step)?;
-                let what = match other {
-                    Ok(l) => format!("the loss is {} or a gradient is not finite", l.total),
-                    Err(e) => format!("the loss could not be computed ({e:#}; a network output is probably not finite)"),
-                };
                 bail!(
-                    "step {step} (sample {idx}): {what}; stopped before updating the weights. The last good state (step {step}) is saved in {} (resume with --resume {0} after lowering --lr)",
+                    "step {step} (sample {sample}): {what}; stopped before updating the weights. The last good state (step {step}) is saved in {} (resume with --resume {0} after lowering --lr)",
                     p.display()
                 );
             }
         };
-        adam.step(&mut tape).map_err(|e| anyhow!("Adam: {e:?}"))?;
         let dt = t0.elapsed().as_secs_f64();
         report.losses.push(l);
         report.scratch_used = report.scratch_used.max(tape.scratch_high_water());
