@@ -156,3 +156,29 @@ fn checkpoints_and_weights_load_back_strictly() {
     let err = weights::load(&o.out, &dnet.registry, &mut dtape).unwrap_err();
     assert!(format!("{err:#}").contains("missing"), "{err:#}");
 }
+
+#[test]
+fn init_starts_from_the_given_weights() {
+    let dir = tmp("init");
+    let mut a = flow_options(&dir, "a.safetensors");
+    a.steps = 2;
+    a.val = vec![street()];
+    a.val_samples = 2;
+    let ra = pretrain::run(&a).unwrap();
+    let mut b = flow_options(&dir, "b.safetensors");
+    b.steps = 1;
+    b.lr = 5e-5;
+    b.val = a.val.clone();
+    b.val_samples = 2;
+    b.init = Some(a.out.clone());
+    let rb = pretrain::run(&b).unwrap();
+    // B's validation before its first step is A's after its last.
+    assert_eq!(rb.val[0].1.to_bits(), ra.val.last().unwrap().1.to_bits(), "{:?} vs {:?}", rb.val, ra.val);
+    // A file of another network is refused, naming the option.
+    let mut d = depth_options(&dir, "d.safetensors");
+    d.steps = 1;
+    pretrain::run(&d).unwrap();
+    b.init = Some(d.out.clone());
+    let m = format!("{:#}", pretrain::run(&b).unwrap_err());
+    assert!(m.contains("--init") && m.contains("missing"), "{m}");
+}

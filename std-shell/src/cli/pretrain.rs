@@ -37,6 +37,9 @@ struct Args {
     /// Seed of the initial weights, the sampling and the augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Start from these weights (fresh optimiser, step 0) instead of a seeded initialisation.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Continue from a checkpoint (OUT.ckpt.safetensors of an earlier run with the same settings).
     #[arg(long)]
     resume: Option<PathBuf>,
@@ -86,6 +89,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.iters = a.iters;
     o.width_mult = a.width;
     o.seed = a.seed;
+    o.init = a.init;
     o.resume = a.resume;
     o.checkpoint_every = a.checkpoint_every;
     o.val = a.val;

@@ -75,6 +75,9 @@ pub struct Options {
     /// DepthNet width multiplier.
     pub width_mult: f32,
     pub seed: u64,
+    /// Start from these weights instead of the seeded initialisation
+    /// (fresh Adam, step 0): fine-tuning, e.g. a second stage at a lower rate.
+    pub init: Option<PathBuf>,
     pub resume: Option<PathBuf>,
     /// Save a checkpoint every N steps (0: only at the end and on failure).
     pub checkpoint_every: u64,
@@ -106,6 +109,7 @@ impl Options {
             iters: 8,
             width_mult: 0.5,
             seed: 0,
+            init: None,
             resume: None,
             checkpoint_every: 0,
             val: Vec::new(),
@@ -134,6 +138,7 @@ impl Options {
             ("augment", self.augment.to_string()),
             ("data", data.join(";")),
             ("fixed_sample", self.fixed_sample.map_or("none".to_string(), |k| k.to_string())),
+            ("init", self.init.as_ref().map_or("none".to_string(), |p| p.display().to_string())),
         ];
         match self.net {
             NetKind::Flow => s.push(("iters", self.iters.to_string())),
@@ -403,6 +408,9 @@ fn run_inner(o: &Options) -> Result<Report> {
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
     let mut tape = Tape::<NODES>::new(&cfg, &mut mem).map_err(|e| anyhow!("tape: {e:?}"))?;
     let built = build(o, &mut tape)?;
+    if let Some(p) = &o.init {
+        weights::load(p, registry(&built), &mut tape).with_context(|| format!("--init {}", p.display()))?;
+    }
     let lcfg = LossConfig { batch: 1, channels: 3, height: h, width: w };
     let mut lmem = vec![0.0f32; Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?];
     let mut losses = Losses::new(&lcfg, &mut lmem).map_err(|e| anyhow!("losses: {e:?}"))?;
