@@ -182,3 +182,40 @@ fn init_starts_from_the_given_weights() {
     let m = format!("{:#}", pretrain::run(&b).unwrap_err());
     assert!(m.contains("--init") && m.contains("missing"), "{m}");
 }
+
+/// The shipped street FlowNet (fixtures/weights) loads strictly and, on
+/// the bundled street sequence (a seed it never saw, upsampled from 64x208
+/// to its 128x416 training size), predicts flow far better than zero flow.
+/// (At 64x208 itself it does not: it was trained at 128x416 only.)
+#[test]
+fn shipped_street_flownet_beats_zero_flow_on_the_bundled_sequence() {
+    let dir = tmp("shipped");
+    let mut o = flow_options(&dir, "x.safetensors");
+    o.iters = 8;
+    o.height = 128;
+    o.width = 416;
+    o.steps = 1;
+    o.lr = 1e-12;
+    o.init = Some(ovo_tests::fixtures().join("weights/flownet-street.safetensors"));
+    o.val = vec![street()];
+    o.val_every = 0;
+    let r = pretrain::run(&o).unwrap();
+    let epe = r.val[0].1;
+    let set = ovo::pretrain::data::load_set(&[street()], ovo::pretrain::data::Need::Flow, 416, 128).unwrap();
+    let hw = 128 * 416;
+    let mut zero = 0.0;
+    for &(s, i) in &set.samples {
+        let f = &set.sequences[s].frames[i];
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for p in 0..hw {
+            if f.flow_valid[p] != 0.0 {
+                sum += (f.flow[p] as f64).hypot(f.flow[hw + p] as f64);
+                n += 1;
+            }
+        }
+        zero += sum / n as f64;
+    }
+    zero /= set.samples.len() as f64;
+    eprintln!("shipped FlowNet EPE {epe:.3} px, zero flow {zero:.3} px");
+    assert!(epe < 0.5 * zero, "shipped FlowNet EPE {epe:.3} px vs zero flow {zero:.3} px");
+}
