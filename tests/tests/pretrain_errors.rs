@@ -136,6 +136,6 @@ fn non_finite_loss_stops_with_a_checkpoint() {
     let ck = o.checkpoint_path();
     let md = ovo::weights::read_metadata(&ck).unwrap();
     let step: u64 = md["step"].parse().unwrap();
-    assert!(step >= 1 && step < 5, "stopped at step {step}");
+    assert!((1..5).contains(&step), "stopped at step {step}");
     assert!(!o.out.exists(), "no final weights after a failed run");
 }

@@ -159,7 +159,7 @@ impl Options {
         }
         match self.net {
             NetKind::Flow => {
-                if self.height < 8 || self.width < 8 || self.height % 8 != 0 || self.width % 8 != 0 {
+                if self.height < 8 || self.width < 8 || !self.height.is_multiple_of(8) || !self.width.is_multiple_of(8) {
                     bail!("--size {}x{}: FlowNet needs H and W multiples of 8 (e.g. 64x208, 128x416)", self.height, self.width);
                 }
                 if self.iters == 0 || self.iters > flownet::MAX_ITERS {
@@ -167,7 +167,7 @@ impl Options {
                 }
             }
             NetKind::Depth => {
-                if self.height < 32 || self.width < 32 || self.height % 32 != 0 || self.width % 32 != 0 {
+                if self.height < 32 || self.width < 32 || !self.height.is_multiple_of(32) || !self.width.is_multiple_of(32) {
                     bail!("--size {}x{}: DepthNet needs H and W multiples of 32 (e.g. 64x192, 128x416)", self.height, self.width);
                 }
             }
@@ -262,8 +262,8 @@ pub fn adam_config(o: &Options) -> Result<AdamConfig> {
 pub fn build<const N: usize>(o: &Options, tape: &mut Tape<'_, N>) -> Result<Built> {
     let (h, w) = (o.height, o.width);
     Ok(match o.net {
-        NetKind::Flow => Built::Flow(FlowNet::new(tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?),
-        NetKind::Depth => Built::Depth(DepthNet::new(tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?),
+        NetKind::Flow => Built::Flow(Box::new(FlowNet::new(tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?)),
+        NetKind::Depth => Built::Depth(Box::new(DepthNet::new(tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?)),
     })
 }
 

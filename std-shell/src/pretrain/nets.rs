@@ -31,10 +31,10 @@ pub const NODES: usize = 4096;
 /// Weight of the inverse-depth smoothness (Monodepth2's `disparity_smoothness`).
 pub const DEPTH_SMOOTHNESS: f32 = 1e-3;
 
-/// The network being trained.
+/// The network being trained (boxed: the layer handles are large).
 pub enum Built {
-    Flow(FlowNet<TensorId>),
-    Depth(DepthNet<TensorId>),
+    Flow(Box<FlowNet<TensorId>>),
+    Depth(Box<DepthNet<TensorId>>),
 }
 
 /// The scalar terms of one step.
