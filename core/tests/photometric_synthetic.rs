@@ -4,6 +4,11 @@
 
 use ovo_core::refine::photometric::*;
 
+#[path = "common/rigid_f64.rs"]
+#[allow(dead_code)]
+mod rigid;
+use rigid::{compose, exp_se3};
+
 const H: usize = 48;
 const W: usize = 64;
 const CAM: [f64; 4] = [50.0, 52.0, 31.5, 23.5];
@@ -19,48 +24,6 @@ fn texture(x: f64, y: f64) -> [f64; 3] {
         0.5 + 0.2 * (4.5 * x - 6.5 * y).sin(),
         0.4 + 0.2 * (8.5 * y + 0.5).sin() + 0.1 * (3.5 * x).cos(),
     ]
-}
-
-/// `exp(xi^)` as a 3x4 row-major `[R | t]` by the power series, `xi = (v, w)`.
-fn exp_se3(xi: &[f64; 6]) -> [f64; 12] {
-    let (v, w) = (&xi[..3], &xi[3..]);
-    let hat = [[0.0, -w[2], w[1], v[0]], [w[2], 0.0, -w[0], v[1]], [-w[1], w[0], 0.0, v[2]], [0.0; 4]];
-    let mut out = [[0.0f64; 4]; 4];
-    let mut term = out;
-    for i in 0..4 {
-        out[i][i] = 1.0;
-        term[i][i] = 1.0;
-    }
-    for n in 1..30 {
-        let mut next = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in 0..4 {
-                next[i][j] = (0..4).map(|m| term[i][m] * hat[m][j]).sum::<f64>() / n as f64;
-            }
-        }
-        term = next;
-        for i in 0..4 {
-            for j in 0..4 {
-                out[i][j] += term[i][j];
-            }
-        }
-    }
-    let mut t = [0.0; 12];
-    for i in 0..3 {
-        t[4 * i..4 * i + 4].copy_from_slice(&out[i]);
-    }
-    t
-}
-
-/// `a * b` for 3x4 rigid transforms.
-fn compose(a: &[f64; 12], b: &[f64; 12]) -> [f64; 12] {
-    let mut out = [0.0; 12];
-    for i in 0..3 {
-        for j in 0..4 {
-            out[4 * i + j] = (0..3).map(|m| a[4 * i + m] * b[4 * m + j]).sum::<f64>() + if j == 3 { a[4 * i + 3] } else { 0.0 };
-        }
-    }
-    out
 }
 
 fn ray(u: f64, v: f64) -> [f64; 3] {

@@ -537,47 +537,16 @@ mod tests {
     use std::vec;
     use std::vec::Vec;
 
-    /// `exp` of a 4x4 matrix by its power series (f64; tiny arguments only).
-    fn expm4(a: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-        let mut out = [[0.0; 4]; 4];
-        let mut term = [[0.0; 4]; 4];
-        for i in 0..4 {
-            out[i][i] = 1.0;
-            term[i][i] = 1.0;
-        }
-        for n in 1..30 {
-            let mut next = [[0.0; 4]; 4];
-            for i in 0..4 {
-                for j in 0..4 {
-                    next[i][j] = (0..4).map(|m| term[i][m] * a[m][j]).sum::<f64>() / n as f64;
-                }
-            }
-            term = next;
-            for i in 0..4 {
-                for j in 0..4 {
-                    out[i][j] += term[i][j];
-                }
-            }
-        }
-        out
+    #[allow(dead_code)]
+    mod rigid {
+        include!("../../tests/common/rigid_f64.rs");
     }
 
     /// `exp(xi^) T` in f64, `xi = (v, w)`.
     pub(crate) fn left_increment(xi: &[f64], pose: &[f64; 12]) -> [f64; 12] {
-        let (v, w) = ((xi[0], xi[1], xi[2]), (xi[3], xi[4], xi[5]));
-        let hat = [[0.0, -w.2, w.1, v.0], [w.2, 0.0, -w.0, v.1], [-w.1, w.0, 0.0, v.2], [0.0; 4]];
-        let e = expm4(&hat);
-        let mut out = [0.0; 12];
-        for i in 0..3 {
-            for j in 0..4 {
-                let mut acc = (0..3).map(|m| e[i][m] * pose[4 * m + j]).sum::<f64>();
-                if j == 3 {
-                    acc += e[i][3];
-                }
-                out[4 * i + j] = acc;
-            }
-        }
-        out
+        let mut x = [0.0; 6];
+        x.copy_from_slice(&xi[..6]);
+        rigid::compose(&rigid::exp_se3(&x), pose)
     }
 
     /// Everything of one problem in f64.

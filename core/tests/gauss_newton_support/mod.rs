@@ -7,6 +7,11 @@ use ovo_core::refine::gauss_newton::*;
 use ovo_core::refine::photometric::Camera;
 use ovo_core::tape::{Shape, Tape, TapeConfig};
 
+#[path = "../common/rigid_f64.rs"]
+#[allow(dead_code)]
+mod rigid;
+pub use rigid::{compose, exp_se3};
+
 /// Plane `n . X = D` in keyframe coordinates.
 const N: [f64; 3] = [0.08, -0.12, 1.0];
 const D: f64 = 2.0;
@@ -15,48 +20,6 @@ const D: f64 = 2.0;
 /// 10 to 30 pixels at the test focal length and depth.
 pub fn texture(x: f64, y: f64) -> f64 {
     0.5 + 0.18 * (9.0 * x + 0.7).sin() * (7.0 * y - 0.3).cos() + 0.12 * (5.0 * x - 8.0 * y).sin() + 0.08 * (13.0 * y + 2.0 * x).cos()
-}
-
-/// `exp(xi^)` as row-major `[R | t]` by the power series (f64), `xi = (v, w)`.
-pub fn exp_se3(xi: &[f64; 6]) -> [f64; 12] {
-    let (v, w) = (&xi[..3], &xi[3..]);
-    let hat = [[0.0, -w[2], w[1], v[0]], [w[2], 0.0, -w[0], v[1]], [-w[1], w[0], 0.0, v[2]], [0.0; 4]];
-    let mut out = [[0.0f64; 4]; 4];
-    let mut term = out;
-    for i in 0..4 {
-        out[i][i] = 1.0;
-        term[i][i] = 1.0;
-    }
-    for n in 1..30 {
-        let mut next = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in 0..4 {
-                next[i][j] = (0..4).map(|m| term[i][m] * hat[m][j]).sum::<f64>() / n as f64;
-            }
-        }
-        term = next;
-        for i in 0..4 {
-            for j in 0..4 {
-                out[i][j] += term[i][j];
-            }
-        }
-    }
-    let mut t = [0.0; 12];
-    for i in 0..3 {
-        t[4 * i..4 * i + 4].copy_from_slice(&out[i]);
-    }
-    t
-}
-
-/// `a * b` for 3x4 rigid transforms.
-pub fn compose(a: &[f64; 12], b: &[f64; 12]) -> [f64; 12] {
-    let mut out = [0.0; 12];
-    for i in 0..3 {
-        for j in 0..4 {
-            out[4 * i + j] = (0..3).map(|m| a[4 * i + m] * b[4 * m + j]).sum::<f64>() + if j == 3 { a[4 * i + 3] } else { 0.0 };
-        }
-    }
-    out
 }
 
 /// Rotation angle (degrees) and translation distance between two poses.
