@@ -93,14 +93,65 @@ pub fn write_f32(path: &Path, tensors: &[(&str, &[usize], &[f32])], metadata: &[
         }
         bufs.push((name.to_string(), shape.to_vec(), data.iter().flat_map(|v| v.to_le_bytes()).collect()));
     }
-    let mut views = Vec::with_capacity(bufs.len());
+    let blob = serialize_f32(&bufs, metadata).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    // What was written must read back as the same tensors (the format is
+    // assembled here, so it is checked by the crate's own parser).
+    let st = SafeTensors::deserialize(&blob).map_err(|e| anyhow!("{}: cannot serialise: {e}", path.display()))?;
     for (name, shape, bytes) in &bufs {
-        let v = TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(|e| anyhow!("{}: tensor `{name}`: {e}", path.display()))?;
-        views.push((name.as_str(), v));
+        let v = st.tensor(name).map_err(|e| anyhow!("{}: cannot serialise tensor `{name}`: {e}", path.display()))?;
+        if v.shape() != shape.as_slice() || v.data() != bytes.as_slice() {
+            bail!("{}: cannot serialise tensor `{name}`: read-back differs", path.display());
+        }
     }
-    let meta = if metadata.is_empty() { None } else { Some(metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect()) };
-    let blob = safetensors::serialize(views, meta).map_err(|e| anyhow!("{}: cannot serialise: {e}", path.display()))?;
     std::fs::write(path, blob).with_context(|| format!("cannot write weights file {}", path.display()))
+}
+
+/// The safetensors bytes of F32 tensors in the given order, with the
+/// metadata keys sorted: the same tensors always give the same file bytes
+/// (the crate's `serialize` writes metadata in `HashMap` order, so two runs
+/// of the same training produced files that differed in the header).
+/// Layout: u64 little-endian header length, the JSON header padded with
+/// spaces to a multiple of 8 bytes, then the tensors back to back.
+fn serialize_f32(tensors: &[(String, Vec<usize>, Vec<u8>)], metadata: &[(&str, &str)]) -> Result<Vec<u8>> {
+    let mut seen = std::collections::BTreeSet::new();
+    for (name, _, _) in tensors {
+        if name == "__metadata__" || !seen.insert(name.as_str()) {
+            bail!("duplicate or reserved tensor name `{name}`");
+        }
+    }
+    let mut header = String::from("{");
+    if !metadata.is_empty() {
+        let sorted: BTreeMap<&str, &str> = metadata.iter().copied().collect();
+        if sorted.len() != metadata.len() {
+            bail!("duplicate metadata key");
+        }
+        header.push_str("\"__metadata__\":");
+        header.push_str(&serde_json::to_string(&sorted)?);
+    }
+    let mut offset = 0usize;
+    for (name, shape, bytes) in tensors {
+        if header.len() > 1 {
+            header.push(',');
+        }
+        let end = offset + bytes.len();
+        header.push_str(&format!(
+            "{}:{{\"dtype\":\"F32\",\"shape\":{},\"data_offsets\":[{offset},{end}]}}",
+            serde_json::to_string(name)?,
+            serde_json::to_string(shape)?
+        ));
+        offset = end;
+    }
+    header.push('}');
+    while header.len() % 8 != 0 {
+        header.push(' ');
+    }
+    let mut blob = Vec::with_capacity(8 + header.len() + offset);
+    blob.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    blob.extend_from_slice(header.as_bytes());
+    for (_, _, bytes) in tensors {
+        blob.extend_from_slice(bytes);
+    }
+    Ok(blob)
 }
 
 /// Loads every tensor of `registry` from `path` into `tape` (strict; see

@@ -122,6 +122,34 @@ fn malformed_weights_files_are_refused_naming_the_tensor() {
     assert!(weights::write_f32(&tmp("bad.safetensors"), &[("x", &[2], &[1.0, f32::INFINITY])], &[]).is_err());
 }
 
+/// The same tensors and metadata written twice gave different bytes when
+/// the metadata went through the safetensors crate's `HashMap`; now the
+/// header is assembled in a fixed order and the bytes repeat.
+#[test]
+fn same_weights_and_metadata_give_identical_file_bytes() {
+    let a: Vec<f32> = (0..12).map(|i| i as f32 * 0.25 - 1.0).collect();
+    let b = [3.5f32, -2.0];
+    let meta: Vec<(String, String)> = (0..16).map(|i| (format!("key{i:02}"), format!("value \"{i}\""))).collect();
+    let meta_refs: Vec<(&str, &str)> = meta.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+    let mut files = Vec::new();
+    for round in 0..4 {
+        let p = tmp(&format!("repeat-{round}.safetensors"));
+        weights::write_f32(&p, &[("conv.weight", &[3, 4], &a), ("conv.bias", &[2], &b)], &meta_refs).unwrap();
+        files.push(std::fs::read(&p).unwrap());
+    }
+    assert!(files.iter().all(|f| f == &files[0]), "file bytes differ between identical writes");
+    let p = tmp("repeat-0.safetensors");
+    let back = weights::read_metadata(&p).unwrap();
+    assert_eq!(back.len(), 16);
+    assert_eq!(back["key07"], "value \"7\"");
+    let t = weights::read_f32(&p).unwrap();
+    assert_eq!(t["conv.weight"].shape, vec![3, 4]);
+    assert_eq!(t["conv.weight"].data, a);
+    assert_eq!(t["conv.bias"].data, b.to_vec());
+    let dup = weights::write_f32(&tmp("dup.safetensors"), &[("x", &[1], &[1.0]), ("x", &[1], &[2.0])], &[]);
+    assert!(dup.unwrap_err().to_string().contains("duplicate"));
+}
+
 /// With `OVO_EXPORT_DIR`: ovo-initialised weights of both nets, saved by
 /// ovo, with inputs and ovo's outputs, for check_ovo_weights.py.
 #[test]
