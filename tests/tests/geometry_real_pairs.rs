@@ -9,6 +9,10 @@
 //! estimator (ovo, OpenCV RANSAC, OpenCV MAGSAC) is off by tens of degrees
 //! on 14 of 15 pairs, so their medians compare noise; they are printed,
 //! and asserted only on the pairs where OpenCV's own answer is usable.
+//! docs/real-pairs.md measures that noise (20 reordered draws per pair):
+//! the ground truth explains 0-2 of the SIFT matches within 1 px on 14 of
+//! the 15 ScanNet pairs, and ovo's median is no worse than OpenCV's in
+//! about half of the draws, while on KITTI it is better in all of them.
 
 use ovo_core::geometry::camera::Pinhole;
 use ovo_core::geometry::linalg::{self, Mat3};
