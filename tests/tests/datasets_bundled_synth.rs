@@ -1,8 +1,9 @@
 //! The sequences `ovo-synth` rendered into `fixtures/sequences/` load
 //! through the ordinary KITTI and TUM loaders unchanged (`datasets::open`
 //! detects the layout), with the intrinsics the renderer wrote, a pose,
-//! depth and flow for every frame, and ground truth that explains the
-//! images: warping with depth + pose, or with the flow, beats no warp.
+//! depth and flow (forward and backward) for every frame, and ground truth
+//! that explains the images: warping with depth + pose, or with either
+//! flow, beats no warp.
 
 use ovo::datasets::consistency::{depth_pose_warp_error, flow_warp_error};
 use ovo::datasets::{self, ColorMode, Intrinsics, Sequence};
@@ -30,6 +31,8 @@ fn check_ground_truth(s: &dyn Sequence) {
         assert_eq!((d.width, d.height), s.native_size());
         let flow = s.gt_flow(i).unwrap();
         assert_eq!(flow.is_some(), i + 1 < s.len(), "frame {i}: flow presence");
+        let back = s.gt_flow_back(i).unwrap();
+        assert_eq!(back.is_some(), i > 0, "frame {i}: backward flow presence");
     }
     for i in [0, 9, 18] {
         let a = s.frame(i, ColorMode::Gray, None).unwrap().image;
@@ -37,6 +40,15 @@ fn check_ground_truth(s: &dyn Sequence) {
         let flow = s.gt_flow(i).unwrap().unwrap();
         let e = flow_warp_error(&a, &b, &flow).unwrap();
         assert!(e.warped < 0.6 * e.identity, "{} frame {i}: flow warp {e:?}", s.name());
+        // The backward flow of frame i + 1 explains frame i from it, and the
+        // forward flow read as backward does not.
+        let back = s.gt_flow_back(i + 1).unwrap().unwrap();
+        let e = flow_warp_error(&b, &a, &back).unwrap();
+        assert!(e.warped < 0.6 * e.identity, "{} frame {}: backward flow warp {e:?}", s.name(), i + 1);
+        let swapped = s.gt_flow(i + 1).map(|f| f.map(|f| flow_warp_error(&b, &a, &f).unwrap().warped)).unwrap();
+        if let Some(w) = swapped {
+            assert!(e.warped < w, "{} frame {}: backward flow no better than the forward one", s.name(), i + 1);
+        }
         let d = s.gt_depth(i).unwrap().unwrap();
         let (pa, pb) = (s.gt_pose(i).unwrap().unwrap(), s.gt_pose(i + 1).unwrap().unwrap());
         let t_b_a = pb.inverse().compose(&pa);

@@ -53,6 +53,8 @@ struct Seq {
     rgb: Vec<Img>,
     depth: Vec<Vec<f64>>,
     flow: Vec<Vec<(f64, f64, bool)>>,
+    /// `flow_back[i]`: flow from frame i + 1 to frame i.
+    flow_back: Vec<Vec<(f64, f64, bool)>>,
 }
 
 fn decode_depth(img: &Img, per_metre: f64) -> Vec<f64> {
@@ -96,7 +98,9 @@ fn read_kitti(dir: &Path, frames: usize) -> Seq {
     let depth = (0..frames).map(|i| decode_depth(&read_png(&dir.join("depth_2").join(name(i))), 256.0)).collect();
     let flow = (0..frames - 1).map(|i| decode_flow(&read_png(&dir.join("flow_2").join(name(i))))).collect();
     assert!(!dir.join("flow_2").join(name(frames - 1)).exists(), "the last frame has no flow");
-    Seq { k: [p2[0], p2[5], p2[2], p2[6]], poses, rgb, depth, flow }
+    let flow_back = (1..frames).map(|i| decode_flow(&read_png(&dir.join("flow_2_back").join(name(i))))).collect();
+    assert!(!dir.join("flow_2_back").join(name(0)).exists(), "the first frame has no backward flow");
+    Seq { k: [p2[0], p2[5], p2[2], p2[6]], poses, rgb, depth, flow, flow_back }
 }
 
 fn quat_pose(v: &[f64]) -> Pose {
@@ -144,7 +148,11 @@ fn read_tum(dir: &Path, frames: usize) -> Seq {
         .iter()
         .map(|(t, _)| decode_flow(&read_png(&dir.join("flow").join(format!("{t}.png")))))
         .collect();
-    Seq { k: [k[0], k[1], k[2], k[3]], poses, rgb, depth, flow }
+    let flow_back = rgb_list[1..frames]
+        .iter()
+        .map(|(t, _)| decode_flow(&read_png(&dir.join("flow_back").join(format!("{t}.png")))))
+        .collect();
+    Seq { k: [k[0], k[1], k[2], k[3]], poses, rgb, depth, flow, flow_back }
 }
 
 fn apply(p: &Pose, x: [f64; 3]) -> [f64; 3] {
@@ -156,29 +164,37 @@ fn apply_inv(p: &Pose, x: [f64; 3]) -> [f64; 3] {
     [0, 1, 2].map(|c| p[c] * d[0] + p[4 + c] * d[1] + p[8 + c] * d[2])
 }
 
-/// Flow of pixel `(x, y)` induced by its depth and the camera motion.
-fn induced_flow(s: &Seq, i: usize, x: usize, y: usize, z: f64) -> (f64, f64) {
+/// Flow of pixel `(x, y)` of frame `i` to frame `j`, induced by its depth
+/// and the camera motion.
+fn induced_flow(s: &Seq, i: usize, j: usize, x: usize, y: usize, z: f64) -> (f64, f64) {
     let [fx, fy, cx, cy] = s.k;
     let pc = [(x as f64 - cx) / fx * z, (y as f64 - cy) / fy * z, z];
-    let q = apply_inv(&s.poses[i + 1], apply(&s.poses[i], pc));
+    let q = apply_inv(&s.poses[j], apply(&s.poses[i], pc));
     (fx * q[0] / q[2] + cx - x as f64, fy * q[1] / q[2] + cy - y as f64)
 }
 
 /// Per pair: (pixels with valid flow and depth, max |gt - induced| over them,
-/// count with |gt - induced| > 0.05 px).
+/// count with |gt - induced| > 0.05 px), for the forward flows i -> i + 1.
 fn flow_vs_depth_pose(s: &Seq) -> Vec<(usize, f64, usize)> {
+    flow_vs_depth_pose_dir(s, false)
+}
+
+/// `flow_vs_depth_pose` for the forward flows or, with `back`, for the
+/// backward flows i + 1 -> i.
+fn flow_vs_depth_pose_dir(s: &Seq, back: bool) -> Vec<(usize, f64, usize)> {
     let (w, h) = (s.rgb[0].w, s.rgb[0].h);
     (0..s.flow.len())
         .map(|i| {
             let (mut n, mut worst, mut off) = (0, 0.0f64, 0);
+            let (from, to, field) = if back { (i + 1, i, &s.flow_back[i]) } else { (i, i + 1, &s.flow[i]) };
             for y in 0..h {
                 for x in 0..w {
-                    let (u, v, ok) = s.flow[i][y * w + x];
-                    let z = s.depth[i][y * w + x];
+                    let (u, v, ok) = field[y * w + x];
+                    let z = s.depth[from][y * w + x];
                     if !ok || z <= 0.0 {
                         continue;
                     }
-                    let (iu, iv) = induced_flow(s, i, x, y, z);
+                    let (iu, iv) = induced_flow(s, from, to, x, y, z);
                     let e = (u - iu).abs().max((v - iv).abs());
                     n += 1;
                     if e > 0.05 {
@@ -191,6 +207,36 @@ fn flow_vs_depth_pose(s: &Seq) -> Vec<(usize, f64, usize)> {
             (n, worst, off)
         })
         .collect()
+}
+
+/// Where both are valid, the backward flow at the forward flow's end point
+/// (its nearest pixel) brings the point back: median round trip under
+/// 0.1 px on every pair.
+fn assert_forward_backward_consistent(s: &Seq) {
+    let (w, h) = (s.rgb[0].w, s.rgb[0].h);
+    for i in 0..s.flow.len() {
+        let mut trips = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v, ok) = s.flow[i][y * w + x];
+                let (xe, ye) = ((x as f64 + u).round(), (y as f64 + v).round());
+                if !ok || xe < 0.0 || ye < 0.0 || xe >= w as f64 || ye >= h as f64 {
+                    continue;
+                }
+                let (ub, vb, okb) = s.flow_back[i][ye as usize * w + xe as usize];
+                if okb {
+                    // Taking the nearest pixel instead of the end point
+                    // costs (its offset) x (the backward field's gradient).
+                    let (rx, ry) = (u + ub, v + vb);
+                    trips.push((rx * rx + ry * ry).sqrt());
+                }
+            }
+        }
+        assert!(trips.len() > 1000, "pair {i}: {} pixels valid both ways", trips.len());
+        trips.sort_by(f64::total_cmp);
+        let median = trips[trips.len() / 2];
+        assert!(median < 0.1, "pair {i}: median forward-backward round trip {median:.3} px");
+    }
 }
 
 fn grey(img: &Img, x: usize, y: usize) -> f64 {
@@ -272,7 +318,7 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
     let single = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     single.install(|| generate(&c, Format::Kitti, &b)).unwrap();
     let (fa, fb) = (all_files(&a), all_files(&b));
-    assert_eq!(fa.len(), 3 + 3 + 3 + 2, "images, depths, flows and the three text files");
+    assert_eq!(fa.len(), 3 + 3 + 2 + 2 + 3, "images, depths, forward and backward flows and the three text files");
     assert!(fa == fb, "same arguments must give the same bytes");
     let other = tmp("det-c");
     generate(&Config { seed: 8, ..c }, Format::Kitti, &other).unwrap();
@@ -297,6 +343,11 @@ fn street_kitti_flow_equals_depth_pose_flow_and_warps_images() {
         // Quantisation: depth 1/256 m, flow 1/64 px.
         assert!(off == 0, "pair {i}: static scene flow off by more than 0.05 px at {off} pixels");
     }
+    for (i, &(n, _, off)) in flow_vs_depth_pose_dir(&s, true).iter().enumerate() {
+        assert!(n > 1000, "backward pair {} -> {i}: {n} valid pixels", i + 1);
+        assert!(off == 0, "backward pair {} -> {i}: static scene flow off by more than 0.05 px at {off} pixels", i + 1);
+    }
+    assert_forward_backward_consistent(&s);
     for i in 0..frames - 1 {
         let (warped, median, unwarped) = warp_errors(&s, i);
         assert!(median < 1.5 && warped < 0.3 * unwarped, "pair {i}: warped {warped:.2} (median {median:.2}) vs unwarped {unwarped:.2}");
@@ -314,6 +365,11 @@ fn indoor_tum_flow_equals_depth_pose_flow_and_warps_images() {
         assert!(n > 2000, "pair {i}: {n} valid pixels");
         assert!(off == 0, "pair {i}: static scene flow off by more than 0.05 px at {off} pixels");
     }
+    for (i, &(n, _, off)) in flow_vs_depth_pose_dir(&s, true).iter().enumerate() {
+        assert!(n > 2000, "backward pair {} -> {i}: {n} valid pixels", i + 1);
+        assert!(off == 0, "backward pair {} -> {i}: static scene flow off by more than 0.05 px at {off} pixels", i + 1);
+    }
+    assert_forward_backward_consistent(&s);
     for i in 0..frames - 1 {
         let (warped, median, unwarped) = warp_errors(&s, i);
         assert!(median < 1.0 && warped < 0.6 * unwarped, "pair {i}: warped {warped:.2} (median {median:.2}) vs unwarped {unwarped:.2}");

@@ -221,21 +221,26 @@ impl Sequence for Kitti {
         if !self.has_flow || i + 1 >= self.len() {
             return Ok(None);
         }
-        let p = self
-            .dir
-            .join(format!("flow_{}", self.camera))
-            .join(format!("{i:06}.png"));
+        self.read_flow(&format!("flow_{}", self.camera), i).map(Some)
+    }
+    fn gt_flow_back(&self, i: usize) -> Result<Option<FlowField>> {
+        check_index(i, self.len(), &self.name())?;
+        let dir = format!("flow_{}_back", self.camera);
+        if i == 0 || !self.dir.join(&dir).is_dir() {
+            return Ok(None);
+        }
+        self.read_flow(&dir, i).map(Some)
+    }
+}
+
+impl Kitti {
+    /// `DIR/<sub>/%06d.png` as a flow field of the sequence's size.
+    fn read_flow(&self, sub: &str, i: usize) -> Result<FlowField> {
+        let p = self.dir.join(sub).join(format!("{i:06}.png"));
         let f = imageio::read_flow_png(&p)?;
         if (f.width, f.height) != self.size {
-            bail!(
-                "{}: flow is {}x{}, the images are {}x{}",
-                p.display(),
-                f.width,
-                f.height,
-                self.size.0,
-                self.size.1
-            );
+            bail!("{}: flow is {}x{}, the images are {}x{}", p.display(), f.width, f.height, self.size.0, self.size.1);
         }
-        Ok(Some(f))
+        Ok(f)
     }
 }

@@ -91,6 +91,12 @@ pub trait Sequence {
     /// Flow from frame `i` to `i + 1`; `None` without flow ground truth
     /// (and for the last frame).
     fn gt_flow(&self, i: usize) -> Result<Option<FlowField>>;
+    /// Flow from frame `i` to `i - 1` (ovo-synth writes it); `None` without
+    /// it (and for frame 0).
+    fn gt_flow_back(&self, i: usize) -> Result<Option<FlowField>> {
+        let _ = i;
+        Ok(None)
+    }
 
     /// The image at native size (`size = None`) or resized to `size` =
     /// (w, h), with matching intrinsics. Fails if the file is missing,

@@ -260,29 +260,30 @@ impl Sequence for Tum {
         if i + 1 >= self.len() {
             return Ok(None);
         }
-        let stem = self.rgb[i]
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        // Named like the colour image, or by the 6-decimal timestamp.
-        let flow_dir = self.dir.join("flow");
-        let candidates = [
-            flow_dir.join(format!("{stem}.png")),
-            flow_dir.join(format!("{:.6}.png", self.stamps[i])),
-        ];
+        self.read_flow("flow", i)
+    }
+    fn gt_flow_back(&self, i: usize) -> Result<Option<FlowField>> {
+        check_index(i, self.len(), &self.name())?;
+        if i == 0 {
+            return Ok(None);
+        }
+        self.read_flow("flow_back", i)
+    }
+}
+
+impl Tum {
+    /// Frame `i`'s flow in `DIR/<sub>/`, named like the colour image or by
+    /// the 6-decimal timestamp; `None` when neither file exists.
+    fn read_flow(&self, sub: &str, i: usize) -> Result<Option<FlowField>> {
+        let stem = self.rgb[i].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let flow_dir = self.dir.join(sub);
+        let candidates = [flow_dir.join(format!("{stem}.png")), flow_dir.join(format!("{:.6}.png", self.stamps[i]))];
         let Some(p) = candidates.into_iter().find(|p| p.is_file()) else {
             return Ok(None);
         };
         let f = imageio::read_flow_png(&p)?;
         if (f.width, f.height) != self.size {
-            bail!(
-                "{}: flow is {}x{}, the images are {}x{}",
-                p.display(),
-                f.width,
-                f.height,
-                self.size.0,
-                self.size.1
-            );
+            bail!("{}: flow is {}x{}, the images are {}x{}", p.display(), f.width, f.height, self.size.0, self.size.1);
         }
         Ok(Some(f))
     }

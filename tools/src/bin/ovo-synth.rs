@@ -31,13 +31,15 @@ enum FormatArg {
 /// DIR/depth_2/%06d.png (uint16, metres*256, 0 = invalid),
 /// DIR/flow_2/%06d.png (flow from frame i to i+1, KITTI flow PNG: uint16 RGB,
 /// R = u*64+2^15, G = v*64+2^15, B = 1 valid / 0 invalid; none for the last
-/// frame), DIR/calib.txt (P0..P3, 12 numbers each, P2 = [K | 0]),
+/// frame), DIR/flow_2_back/%06d.png (flow from frame i to i-1, same
+/// encoding; none for frame 0), DIR/calib.txt (P0..P3, 12 numbers each, P2 = [K | 0]),
 /// DIR/times.txt (seconds), DIR/poses.txt (camera-to-world 3x4 row-major per
 /// line, first pose identity).
 ///
 /// TUM layout (--format tum): DIR/rgb/<t>.png, DIR/depth/<t>.png (uint16,
 /// 5000 per metre, z-depth, 0 = invalid), DIR/flow/<t>.png (KITTI flow PNG,
-/// to the next frame), DIR/rgb.txt and DIR/depth.txt ('#' header lines, then
+/// to the next frame), DIR/flow_back/<t>.png (to the previous frame),
+/// DIR/rgb.txt and DIR/depth.txt ('#' header lines, then
 /// `timestamp filename`), DIR/groundtruth.txt (`timestamp tx ty tz qx qy qz
 /// qw`, camera-to-world in a z-up world), DIR/intrinsics.txt (one line
 /// `fx fy cx cy`).

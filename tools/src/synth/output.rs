@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 use super::math::{Pose, M3};
-use super::render::FrameOut;
+use super::render::{FlowPx, FrameOut};
 use super::scene::Intrinsics;
 
 /// PNG pixel layouts written here.
@@ -55,9 +55,9 @@ pub fn encode_depth(depth: &[f32], per_metre: f64) -> Vec<u16> {
 }
 
 /// KITTI flow PNG channels: u*64 + 2^15, v*64 + 2^15, valid.
-pub fn encode_flow(frame: &FrameOut) -> Vec<u16> {
-    let mut out = Vec::with_capacity(frame.width * frame.height * 3);
-    for f in frame.flow.iter().flatten() {
+pub fn encode_flow(flow: &[FlowPx]) -> Vec<u16> {
+    let mut out = Vec::with_capacity(flow.len() * 3);
+    for f in flow {
         if f.valid {
             out.push(((f.u as f64) * 64.0 + 32768.0).round().clamp(0.0, 65535.0) as u16);
             out.push(((f.v as f64) * 64.0 + 32768.0).round().clamp(0.0, 65535.0) as u16);
@@ -97,7 +97,7 @@ pub struct KittiWriter;
 
 impl KittiWriter {
     pub fn prepare(out: &Path) -> Result<()> {
-        create_dirs(out, &["image_2", "depth_2", "flow_2"])
+        create_dirs(out, &["image_2", "depth_2", "flow_2", "flow_2_back"])
     }
 
     /// calib.txt (P0..P3), times.txt and poses.txt (relative to frame 0).
@@ -127,8 +127,12 @@ impl KittiWriter {
         let name = format!("{i:06}.png");
         write_png(&out.join("image_2").join(&name), f.width, f.height, PngKind::Rgb8, &f.rgb, &[])?;
         write_png(&out.join("depth_2").join(&name), f.width, f.height, PngKind::Gray16, &[], &encode_depth(&f.depth, 256.0))?;
-        if f.flow.is_some() {
-            write_png(&out.join("flow_2").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(f))?;
+        if let Some(flow) = &f.flow {
+            write_png(&out.join("flow_2").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(flow))?;
+        }
+        // Flow from frame i to i - 1, named after frame i.
+        if let Some(flow) = &f.flow_back {
+            write_png(&out.join("flow_2_back").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(flow))?;
         }
         Ok(())
     }
@@ -150,7 +154,7 @@ impl TumWriter {
     }
 
     pub fn prepare(out: &Path) -> Result<()> {
-        create_dirs(out, &["rgb", "depth", "flow"])
+        create_dirs(out, &["rgb", "depth", "flow", "flow_back"])
     }
 
     pub fn write_meta(out: &Path, k: &Intrinsics, camera: &[Pose], dt: f64, label: &str) -> Result<()> {
@@ -179,8 +183,11 @@ impl TumWriter {
         let name = format!("{}.png", Self::timestamp(i, dt));
         write_png(&out.join("rgb").join(&name), f.width, f.height, PngKind::Rgb8, &f.rgb, &[])?;
         write_png(&out.join("depth").join(&name), f.width, f.height, PngKind::Gray16, &[], &encode_depth(&f.depth, 5000.0))?;
-        if f.flow.is_some() {
-            write_png(&out.join("flow").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(f))?;
+        if let Some(flow) = &f.flow {
+            write_png(&out.join("flow").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(flow))?;
+        }
+        if let Some(flow) = &f.flow_back {
+            write_png(&out.join("flow_back").join(&name), f.width, f.height, PngKind::Rgb16, &[], &encode_flow(flow))?;
         }
         Ok(())
     }

@@ -1,5 +1,8 @@
 //! Renders one frame: supersampled colour, z-depth of the pixel centre, and
-//! the ground-truth optical flow to the next frame (with occlusion test).
+//! the ground-truth optical flow to the next and to the previous frame
+//! (with occlusion test). The backward flow is there because a flow network
+//! is asked for both directions (forward-backward consistency), and one
+//! trained on forward pairs alone fails on the reversed motion.
 
 use rayon::prelude::*;
 
@@ -27,6 +30,8 @@ pub struct FrameOut {
     pub depth: Vec<f32>,
     /// Flow to frame + 1 (None for the last frame).
     pub flow: Option<Vec<FlowPx>>,
+    /// Flow to frame - 1 (None for frame 0).
+    pub flow_back: Option<Vec<FlowPx>>,
 }
 
 /// Ray of camera `frame` through pixel coordinates `(px, py)`; its direction
@@ -42,12 +47,13 @@ struct PixelOut {
     rgb: [u8; 3],
     depth: f32,
     flow: FlowPx,
+    flow_back: FlowPx,
 }
 
 const NO_FLOW: FlowPx = FlowPx { u: 0.0, v: 0.0, valid: false };
 
-fn flow_at(scene: &Scene, frame: usize, px: f64, py: f64, hit: &super::scene::SceneHit) -> FlowPx {
-    let next = frame + 1;
+/// Flow of the surface point `hit` (seen at `(px, py)` in `frame`) to frame `next`.
+fn flow_at(scene: &Scene, next: usize, px: f64, py: f64, hit: &super::scene::SceneHit) -> FlowPx {
     let k = &scene.intrinsics;
     let world = scene.object_pose(hit.object, next).apply(hit.p_object);
     let pc = scene.camera[next].inverse().apply(world);
@@ -74,7 +80,11 @@ fn pixel(scene: &Scene, frame: usize, x: usize, y: usize, ss: usize, seed: u64) 
     let centre = scene.trace(frame, &centre_ray);
     let depth = centre.map(|h| h.t as f32).unwrap_or(0.0);
     let flow = match (&centre, frame + 1 < scene.frames()) {
-        (Some(h), true) => flow_at(scene, frame, px, py, h),
+        (Some(h), true) => flow_at(scene, frame + 1, px, py, h),
+        _ => NO_FLOW,
+    };
+    let flow_back = match (&centre, frame > 0) {
+        (Some(h), true) => flow_at(scene, frame - 1, px, py, h),
         _ => NO_FLOW,
     };
     // Stratified, seeded jitter: ss x ss cells over the pixel footprint; for
@@ -103,7 +113,7 @@ fn pixel(scene: &Scene, frame: usize, x: usize, y: usize, ss: usize, seed: u64) 
         let lin = (sum[c] * gain * scene.white_balance[c]).clamp(0.0, 1.0);
         (libm::pow(lin, 1.0 / 2.2) * 255.0).round() as u8
     });
-    PixelOut { rgb, depth, flow }
+    PixelOut { rgb, depth, flow, flow_back }
 }
 
 /// Renders frame `frame` with `ss x ss` samples per pixel; rows run in
@@ -116,11 +126,13 @@ pub fn render_frame(scene: &Scene, frame: usize, ss: usize, seed: u64) -> FrameO
     let mut rgb = Vec::with_capacity(w * h * 3);
     let mut depth = Vec::with_capacity(w * h);
     let mut flow = Vec::with_capacity(w * h);
+    let mut flow_back = Vec::with_capacity(w * h);
     for p in rows.iter().flatten() {
         rgb.extend_from_slice(&p.rgb);
         depth.push(p.depth);
         flow.push(p.flow);
+        flow_back.push(p.flow_back);
     }
     let has_flow = frame + 1 < scene.frames();
-    FrameOut { width: w, height: h, rgb, depth, flow: has_flow.then_some(flow) }
+    FrameOut { width: w, height: h, rgb, depth, flow: has_flow.then_some(flow), flow_back: (frame > 0).then_some(flow_back) }
 }
