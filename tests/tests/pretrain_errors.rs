@@ -75,6 +75,24 @@ fn sequence_without_ground_truth_flow_or_depth_is_refused() {
 }
 
 #[test]
+fn backward_pairs_without_backward_flow_or_for_depthnet_are_refused() {
+    let dir = tmp("noback");
+    let noback = dir.join("noback");
+    copy_dir(&street(), &noback, "flow_2_back");
+    let mut o = opts(&dir);
+    o.data = vec![noback];
+    o.backward_pairs = true;
+    let m = err(&o);
+    assert!(m.contains("no ground-truth backward flow") && m.contains("frame 1"), "{m}");
+    let mut o = opts(&dir);
+    o.net = NetKind::Depth;
+    o.height = 64;
+    o.width = 192;
+    o.backward_pairs = true;
+    assert!(err(&o).contains("--backward-pairs is for FlowNet"));
+}
+
+#[test]
 fn bad_sizes_are_refused() {
     let dir = tmp("sizes");
     let mut o = opts(&dir);

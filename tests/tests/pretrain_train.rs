@@ -57,6 +57,61 @@ fn flownet_overfits_a_single_pair() {
     assert!(r.scratch_used <= r.scratch_len);
 }
 
+/// Backward pairs: every forward pair of a sequence, then every pair
+/// reversed (frame i -> i-1 with the renderer's backward flow), and a
+/// backward sample trains like a forward one.
+#[test]
+fn backward_pairs_reverse_every_pair_and_train() {
+    use ovo::pretrain::data::{self, Need};
+    let fwd = data::load_set(&[street()], Need::Flow, 208, 64).unwrap();
+    let both = data::load_set_with(&[street()], Need::Flow, 208, 64, true).unwrap();
+    let n = both.sequences[0].frames.len();
+    assert_eq!(fwd.samples.len(), n - 1);
+    assert_eq!(both.samples.len(), 2 * (n - 1));
+    assert!(both.samples[..n - 1].iter().zip(&fwd.samples).all(|(a, b)| a == b), "forward pairs first, unchanged");
+    for (k, s) in both.samples[n - 1..].iter().enumerate() {
+        assert!(s.backward && s.frame == k + 1, "backward sample {k}: {s:?}");
+    }
+    // The backward flow of frame i + 1, read at the end point of frame i's
+    // forward flow, brings the pixel back (median round trip), and it is
+    // not the forward flow of frame i + 1 (which does not).
+    let frames = &both.sequences[0].frames;
+    let (w, h) = (208usize, 64usize);
+    let trip = |fwd: &[f32], fv: &[f32], back: &[f32], bv: &[f32]| {
+        let mut t = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let p = y * w + x;
+                let (xe, ye) = ((x as f32 + fwd[p]).round(), (y as f32 + fwd[w * h + p]).round());
+                if fv[p] == 0.0 || xe < 0.0 || ye < 0.0 || xe >= w as f32 || ye >= h as f32 {
+                    continue;
+                }
+                let q = ye as usize * w + xe as usize;
+                if bv[q] != 0.0 {
+                    t.push((fwd[p] + back[q]).hypot(fwd[w * h + p] + back[w * h + q]));
+                }
+            }
+        }
+        t.sort_by(f32::total_cmp);
+        (t.len(), t[t.len() / 2])
+    };
+    let (count, median) = trip(&frames[4].flow, &frames[4].flow_valid, &frames[5].flow_back, &frames[5].flow_back_valid);
+    assert!(count > 2000 && median < 0.25, "round trip with the backward flow: {count} pixels, median {median:.3} px");
+    let (_, wrong) = trip(&frames[4].flow, &frames[4].flow_valid, &frames[5].flow, &frames[5].flow_valid);
+    assert!(wrong > 4.0 * median, "round trip with the next forward flow: median {wrong:.3} px");
+
+    let dir = tmp("overfit-backward");
+    let mut o = flow_options(&dir, "b.safetensors");
+    o.steps = 12;
+    o.lr = 1e-3;
+    o.augment = false;
+    o.backward_pairs = true;
+    o.fixed_sample = Some(n - 1 + 3);
+    let r = pretrain::run(&o).unwrap();
+    let (first, last) = (r.losses[0].main, r.losses[11].main);
+    assert!(last < 0.7 * first, "sequence loss on one backward pair: {first} -> {last}");
+}
+
 #[test]
 fn depthnet_overfits_a_single_frame() {
     let dir = tmp("overfit-depth");
@@ -204,8 +259,8 @@ fn shipped_street_flownet_beats_zero_flow_on_the_bundled_sequence() {
     let set = ovo::pretrain::data::load_set(&[street()], ovo::pretrain::data::Need::Flow, 416, 128).unwrap();
     let hw = 128 * 416;
     let mut zero = 0.0;
-    for &(s, i) in &set.samples {
-        let f = &set.sequences[s].frames[i];
+    for sample in &set.samples {
+        let f = &set.sequences[sample.sequence].frames[sample.frame];
         let (mut sum, mut n) = (0.0f64, 0usize);
         for p in 0..hw {
             if f.flow_valid[p] != 0.0 {

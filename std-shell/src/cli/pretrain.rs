@@ -64,6 +64,11 @@ struct Args {
     /// Train on this one sample every step (overfitting check).
     #[arg(long)]
     overfit: Option<usize>,
+    /// FlowNet: also train and validate on every pair reversed (frame i ->
+    /// i-1), with the backward flow ovo-synth writes; the odometry runs the
+    /// network both ways for its forward-backward check.
+    #[arg(long)]
+    backward_pairs: bool,
     /// No progress on stderr.
     #[arg(long)]
     quiet: bool,
@@ -98,6 +103,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.log = a.log;
     o.augment = !a.no_augment;
     o.fixed_sample = a.overfit;
+    o.backward_pairs = a.backward_pairs;
     o.verbose = !a.quiet;
     let r = pretrain::run(&o)?;
     println!(

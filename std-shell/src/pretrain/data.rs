@@ -1,6 +1,7 @@
 //! The pretraining samples, read once through `datasets::open` and kept in
 //! memory at the training size: images planar `[3, H, W]` in [0, 1], the
-//! ground-truth flow `i -> i+1` planar `[2, H, W]` with its validity, the
+//! ground-truth flow `i -> i+1` planar `[2, H, W]` with its validity (and,
+//! when backward pairs are asked for, the flow `i -> i-1`), the
 //! ground-truth depth `[H, W]` in metres (0 = invalid).
 //!
 //! Resizing ground truth: images go through `Sequence::frame` (bilinear on
@@ -40,6 +41,10 @@ pub struct FrameData {
     pub flow: Vec<f32>,
     /// `[H, W]`, 1 where the flow is valid, 0 elsewhere (empty like `flow`).
     pub flow_valid: Vec<f32>,
+    /// `[2, H, W]` flow to the previous frame and its validity; empty for
+    /// frame 0 or unless backward pairs are loaded.
+    pub flow_back: Vec<f32>,
+    pub flow_back_valid: Vec<f32>,
     /// `[H, W]` z-depth in metres, 0 invalid (empty when not loaded).
     pub depth: Vec<f32>,
 }
@@ -51,14 +56,23 @@ pub struct SequenceData {
     pub frames: Vec<FrameData>,
 }
 
-/// Every sequence of a set, and the list of samples: `(sequence, frame)`
-/// (for flow the pair `frame -> frame + 1`).
+/// One training or validation sample: a frame of a sequence (DepthNet), or
+/// the pair `frame -> frame + 1` (FlowNet), or with `backward` the reversed
+/// pair `frame -> frame - 1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sample {
+    pub sequence: usize,
+    pub frame: usize,
+    pub backward: bool,
+}
+
+/// Every sequence of a set, and the list of samples.
 #[derive(Clone, Debug)]
 pub struct SampleSet {
     pub height: usize,
     pub width: usize,
     pub sequences: Vec<SequenceData>,
-    pub samples: Vec<(usize, usize)>,
+    pub samples: Vec<Sample>,
 }
 
 /// Nearest source index of output index `i` under the pixel-centre map.
@@ -129,6 +143,12 @@ fn planar(img: &crate::imageio::Image<f32>) -> Result<Vec<f32>> {
 
 /// Reads one sequence folder at `(w, h)` with the ground truth `need` asks for.
 pub fn load_sequence(dir: &Path, need: Need, w: usize, h: usize) -> Result<SequenceData> {
+    load_sequence_with(dir, need, w, h, false)
+}
+
+/// `load_sequence`, with `backward` also the flow `i -> i-1` of every frame
+/// but the first (an error when the sequence has none: FlowNet only).
+pub fn load_sequence_with(dir: &Path, need: Need, w: usize, h: usize, backward: bool) -> Result<SequenceData> {
     if !dir.is_dir() {
         bail!("{}: no such data folder", dir.display());
     }
@@ -146,6 +166,14 @@ pub fn load_sequence(dir: &Path, need: Need, w: usize, h: usize) -> Result<Seque
         let f = seq.frame(i, ColorMode::Rgb, Some((w, h)))?;
         let image = planar(&f.image).with_context(|| format!("{name}: frame {i}"))?;
         let (mut flow, mut flow_valid, mut depth) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut flow_back, mut flow_back_valid) = (Vec::new(), Vec::new());
+        if need == Need::Flow && backward && i > 0 {
+            let gt = seq.gt_flow_back(i)?.with_context(|| format!("{name}: no ground-truth backward flow for frame {i} -> {} (backward pairs need ovo-synth output with flow_2_back/ or flow_back/)", i - 1))?;
+            (flow_back, flow_back_valid) = resize_flow(&gt, w, h, &name, i)?;
+            if !flow_back_valid.iter().any(|&v| v != 0.0) {
+                bail!("{name}: ground-truth backward flow of frame {i} has no valid pixel");
+            }
+        }
         match need {
             Need::Flow if i + 1 < n => {
                 let gt = seq.gt_flow(i)?.with_context(|| format!("{name}: no ground-truth flow for frame {i} -> {} (FlowNet pretraining needs ovo-synth output with flow_2/ or flow/)", i + 1))?;
@@ -163,25 +191,41 @@ pub fn load_sequence(dir: &Path, need: Need, w: usize, h: usize) -> Result<Seque
             }
             Need::Flow => {}
         }
-        frames.push(FrameData { image, flow, flow_valid, depth });
+        frames.push(FrameData { image, flow, flow_valid, flow_back, flow_back_valid, depth });
     }
     Ok(SequenceData { name, frames })
 }
 
 /// Reads every folder; the samples are listed sequence by sequence, in order.
 pub fn load_set(dirs: &[PathBuf], need: Need, w: usize, h: usize) -> Result<SampleSet> {
+    load_set_with(dirs, need, w, h, false)
+}
+
+/// `load_set`; with `backward` (FlowNet), every pair also reversed: a
+/// sequence's forward pairs `i -> i+1` are followed by its backward pairs
+/// `i -> i-1`. A flow network is run both ways for the forward-backward
+/// check, and one that saw only forward-in-time pairs of a forward-driving
+/// camera fails on the reversed motion (measured: EPE 13 px backward
+/// against 2.6 px forward).
+pub fn load_set_with(dirs: &[PathBuf], need: Need, w: usize, h: usize, backward: bool) -> Result<SampleSet> {
     if dirs.is_empty() {
         bail!("no data folder given");
     }
     let mut sequences = Vec::with_capacity(dirs.len());
     let mut samples = Vec::new();
     for (s, dir) in dirs.iter().enumerate() {
-        let seq = load_sequence(dir, need, w, h)?;
-        let count = match need {
-            Need::Flow => seq.frames.len() - 1,
-            Need::Depth => seq.frames.len(),
-        };
-        samples.extend((0..count).map(|i| (s, i)));
+        let seq = load_sequence_with(dir, need, w, h, backward)?;
+        let n = seq.frames.len();
+        let sample = |frame, backward| Sample { sequence: s, frame, backward };
+        match need {
+            Need::Flow => {
+                samples.extend((0..n - 1).map(|i| sample(i, false)));
+                if backward {
+                    samples.extend((1..n).map(|i| sample(i, true)));
+                }
+            }
+            Need::Depth => samples.extend((0..n).map(|i| sample(i, false))),
+        }
         sequences.push(seq);
     }
     Ok(SampleSet { height: h, width: w, sequences, samples })

@@ -91,6 +91,9 @@ pub struct Options {
     pub augment: bool,
     /// Train on this one sample every step (overfitting checks).
     pub fixed_sample: Option<usize>,
+    /// FlowNet: also train (and validate) on every pair reversed, `i -> i-1`
+    /// (needs the backward flow ovo-synth writes).
+    pub backward_pairs: bool,
     /// Print progress to stderr.
     pub verbose: bool,
 }
@@ -118,6 +121,7 @@ impl Options {
             log: None,
             augment: true,
             fixed_sample: None,
+            backward_pairs: false,
             verbose: false,
         }
     }
@@ -140,6 +144,9 @@ impl Options {
             ("fixed_sample", self.fixed_sample.map_or("none".to_string(), |k| k.to_string())),
             ("init", self.init.as_ref().map_or("none".to_string(), |p| p.display().to_string())),
         ];
+        if self.backward_pairs {
+            s.push(("backward_pairs", "true".to_string()));
+        }
         match self.net {
             NetKind::Flow => s.push(("iters", self.iters.to_string())),
             NetKind::Depth => s.push(("width", format!("{}", self.width_mult))),
@@ -167,6 +174,9 @@ impl Options {
                 }
             }
             NetKind::Depth => {
+                if self.backward_pairs {
+                    bail!("--backward-pairs is for FlowNet (--net flow)");
+                }
                 if self.height < 32 || self.width < 32 || !self.height.is_multiple_of(32) || !self.width.is_multiple_of(32) {
                     bail!("--size {}x{}: DepthNet needs H and W multiples of 32 (e.g. 64x192, 128x416)", self.height, self.width);
                 }
@@ -342,11 +352,17 @@ fn registry(b: &Built) -> &ovo_core::nn::registry::Registry<ovo_core::tape::Tens
 
 /// Copies sample `idx` of `set` into the batch.
 fn fill(set: &SampleSet, idx: usize, need: Need, b: &mut Batch) -> Result<()> {
-    let &(s, i) = set.samples.get(idx).ok_or_else(|| anyhow!("sample {idx} out of range ({} samples)", set.samples.len()))?;
-    let seq = &set.sequences[s];
+    let sample = *set.samples.get(idx).ok_or_else(|| anyhow!("sample {idx} out of range ({} samples)", set.samples.len()))?;
+    let seq = &set.sequences[sample.sequence];
+    let i = sample.frame;
     let f = &seq.frames[i];
     b.img1.copy_from_slice(&f.image);
     match need {
+        Need::Flow if sample.backward => {
+            b.img2.copy_from_slice(&seq.frames[i - 1].image);
+            b.flow.copy_from_slice(&f.flow_back);
+            b.valid.copy_from_slice(&f.flow_back_valid);
+        }
         Need::Flow => {
             b.img2.copy_from_slice(&seq.frames[i + 1].image);
             b.flow.copy_from_slice(&f.flow);
@@ -374,7 +390,7 @@ fn run_inner(o: &Options) -> Result<Report> {
         NetKind::Depth => Need::Depth,
     };
     let t_load = Instant::now();
-    let train = data::load_set(&o.data, need, w, h)?;
+    let train = data::load_set_with(&o.data, need, w, h, o.backward_pairs)?;
     if train.samples.is_empty() {
         bail!("the training data holds no sample");
     }
@@ -383,7 +399,7 @@ fn run_inner(o: &Options) -> Result<Report> {
             bail!("fixed sample {k} out of range ({} samples)", train.samples.len());
         }
     }
-    let val = if o.val.is_empty() { None } else { Some(data::load_set(&o.val, need, w, h)?) };
+    let val = if o.val.is_empty() { None } else { Some(data::load_set_with(&o.val, need, w, h, o.backward_pairs)?) };
     let val_idx: Vec<usize> = match &val {
         None => Vec::new(),
         Some(v) => {
