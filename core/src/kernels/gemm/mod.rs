@@ -169,6 +169,8 @@ pub fn gemm_on(
     pack: &mut [f32],
 ) -> Result<(), GemmError> {
     check(&a, &b, c, ldc)?;
+    // Always false where PACK_LEN is 0 (targets without the blocked path).
+    #[allow(clippy::absurd_extreme_comparisons)]
     if pack.len() < PACK_LEN {
         return Err(GemmError::PackTooSmall);
     }
