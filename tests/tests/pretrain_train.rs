@@ -240,10 +240,12 @@ fn init_starts_from_the_given_weights() {
 
 /// The shipped street FlowNet (fixtures/weights) loads strictly and, on
 /// the bundled street sequence (a seed it never saw, upsampled from 64x208
-/// to its 128x416 training size), predicts flow far better than zero flow.
-/// (At 64x208 itself it does not: it was trained at 128x416 only.)
+/// to its 128x416 training size), predicts flow far better than zero flow,
+/// in both directions (it was trained on reversed pairs too; the first
+/// shipped file, trained forward only, had 13 px EPE backward). (At 64x208
+/// itself it does not: it was trained at 128x416 only.)
 #[test]
-fn shipped_street_flownet_beats_zero_flow_on_the_bundled_sequence() {
+fn shipped_street_flownet_beats_zero_flow_both_ways_on_the_bundled_sequence() {
     let dir = tmp("shipped");
     let mut o = flow_options(&dir, "x.safetensors");
     o.iters = 8;
@@ -254,23 +256,57 @@ fn shipped_street_flownet_beats_zero_flow_on_the_bundled_sequence() {
     o.init = Some(ovo_tests::fixtures().join("weights/flownet-street.safetensors"));
     o.val = vec![street()];
     o.val_every = 0;
+    o.backward_pairs = true;
     let r = pretrain::run(&o).unwrap();
     let epe = r.val[0].1;
-    let set = ovo::pretrain::data::load_set(&[street()], ovo::pretrain::data::Need::Flow, 416, 128).unwrap();
+    let set = ovo::pretrain::data::load_set_with(&[street()], ovo::pretrain::data::Need::Flow, 416, 128, true).unwrap();
     let hw = 128 * 416;
     let mut zero = 0.0;
     for sample in &set.samples {
         let f = &set.sequences[sample.sequence].frames[sample.frame];
+        let (flow, valid) = if sample.backward { (&f.flow_back, &f.flow_back_valid) } else { (&f.flow, &f.flow_valid) };
         let (mut sum, mut n) = (0.0f64, 0usize);
         for p in 0..hw {
-            if f.flow_valid[p] != 0.0 {
-                sum += (f.flow[p] as f64).hypot(f.flow[hw + p] as f64);
+            if valid[p] != 0.0 {
+                sum += (flow[p] as f64).hypot(flow[hw + p] as f64);
                 n += 1;
             }
         }
         zero += sum / n as f64;
     }
     zero /= set.samples.len() as f64;
-    eprintln!("shipped FlowNet EPE {epe:.3} px, zero flow {zero:.3} px");
+    eprintln!("shipped FlowNet EPE {epe:.3} px (both directions), zero flow {zero:.3} px");
     assert!(epe < 0.5 * zero, "shipped FlowNet EPE {epe:.3} px vs zero flow {zero:.3} px");
+}
+
+/// The shipped street DepthNet (fixtures/weights) loads strictly and, on
+/// the bundled street sequence (upsampled to its 128x416 training size),
+/// predicts metric depth far better than the best constant per frame (the
+/// median ground-truth depth).
+#[test]
+fn shipped_street_depthnet_beats_a_constant_depth_on_the_bundled_sequence() {
+    let dir = tmp("shipped-depth");
+    let mut o = depth_options(&dir, "x.safetensors");
+    o.height = 128;
+    o.width = 416;
+    o.width_mult = 0.5;
+    o.steps = 1;
+    o.lr = 1e-12;
+    o.init = Some(ovo_tests::fixtures().join("weights/depthnet-street.safetensors"));
+    o.val = vec![street()];
+    o.val_every = 0;
+    let r = pretrain::run(&o).unwrap();
+    let abs_rel = r.val[0].1;
+    let set = ovo::pretrain::data::load_set(&[street()], ovo::pretrain::data::Need::Depth, 416, 128).unwrap();
+    let mut constant = 0.0;
+    for sample in &set.samples {
+        let d: Vec<f64> = set.sequences[sample.sequence].frames[sample.frame].depth.iter().map(|&v| v as f64).filter(|&v| v > 0.1 && v < 100.0).collect();
+        let mut sorted = d.clone();
+        sorted.sort_by(f64::total_cmp);
+        let med = sorted[sorted.len() / 2];
+        constant += d.iter().map(|v| (med - v).abs() / v).sum::<f64>() / d.len() as f64;
+    }
+    constant /= set.samples.len() as f64;
+    eprintln!("shipped DepthNet abs_rel {abs_rel:.4}, median-depth constant {constant:.4}");
+    assert!(abs_rel < 0.5 * constant, "shipped DepthNet abs_rel {abs_rel:.4} vs constant {constant:.4}");
 }

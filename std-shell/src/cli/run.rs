@@ -120,6 +120,14 @@ struct RunArgs {
     /// Skip the 2D-2D solver (every frame through PnP)
     #[arg(long)]
     force_pnp: bool,
+    /// Forward-backward consistency a correspondence must meet, in pixels
+    /// of the network input (the paper's delta_1 = 0.1). The best 2000 by
+    /// consistency are taken either way; the threshold decides which
+    /// pixels may be taken and when tracking fails (under 200). A small
+    /// FlowNet at 128x416 (1-1.5 px median error each way) leaves only
+    /// about 0.5% of the pixels under 0.1 px.
+    #[arg(long, default_value_t = 0.1)]
+    fb_threshold: f32,
     /// Print JSON instead of text
     #[arg(long)]
     json: bool,
@@ -174,6 +182,8 @@ pub struct RunOptions {
     pub range: Option<DepthRange>,
     pub seed: u64,
     pub force_pnp: bool,
+    /// Forward-backward consistency threshold of the correspondences (px).
+    pub fb_threshold: f32,
 }
 
 /// What [`run_oracle`] returns: one track per frame and timings.
@@ -217,6 +227,7 @@ pub fn run_oracle(seq: &dyn Sequence, opts: &RunOptions) -> Result<RunOutput> {
     let mut cfg = OdometryConfig::new(w, h, camera);
     cfg.seed = opts.seed;
     cfg.force_pnp = opts.force_pnp;
+    cfg.selection.max_inconsistency = opts.fb_threshold;
     let len = Odometry::memory_len(&cfg).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
     let mut memory = vec![0.0f32; len];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
@@ -319,6 +330,9 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.plot.is_some() && !a.eval {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }
+    if !(a.fb_threshold.is_finite() && a.fb_threshold > 0.0) {
+        bail!("--fb-threshold must be a positive number of pixels, got {}", a.fb_threshold);
+    }
     match (a.flow, a.depth) {
         (FlowArg::Net | FlowArg::Gt, DepthArg::Net) => return run_net_cli(&a),
         (FlowArg::Net, _) => bail!("--flow net needs --depth net (network flow with an ORACLE depth prior is not supported)"),
@@ -330,7 +344,7 @@ pub fn run(args: &[String]) -> Result<()> {
         DepthArg::Gt => DepthSource::Gt,
         DepthArg::GtNoisy => DepthSource::GtNoisy { amplitude: a.noise, global_scale: a.depth_scale, seed: a.seed },
     };
-    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp };
+    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold };
     let out = run_oracle(seq.as_ref(), &opts)?;
     let (gt, est) = trajectories(seq.as_ref(), &out)?;
     if let Some(p) = &a.out {
@@ -443,6 +457,8 @@ pub struct NetOptions {
     pub oracle_flow: bool,
     pub seed: u64,
     pub force_pnp: bool,
+    /// Forward-backward consistency threshold of the correspondences (px).
+    pub fb_threshold: f32,
 }
 
 impl NetOptions {
@@ -465,6 +481,7 @@ impl NetOptions {
             oracle_flow: false,
             seed: 0,
             force_pnp: false,
+            fb_threshold: 0.1,
         }
     }
 }
@@ -633,6 +650,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
     let mut cfg = OdometryConfig::new(w, h, camera);
     cfg.seed = opts.seed;
     cfg.force_pnp = opts.force_pnp;
+    cfg.selection.max_inconsistency = opts.fb_threshold;
     let len = Odometry::memory_len(&cfg).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
     let mut memory = vec![0.0f32; len];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
@@ -777,6 +795,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         oracle_flow: a.flow == FlowArg::Gt,
         seed: a.seed,
         force_pnp: a.force_pnp,
+        fb_threshold: a.fb_threshold,
     };
     let out = run_net(&a.sequence, &opts)?;
     let (gt, est) = trajectories(seq.as_ref(), &out.run)?;
