@@ -69,6 +69,10 @@ struct Args {
     /// network both ways for its forward-backward check.
     #[arg(long)]
     backward_pairs: bool,
+    /// FlowNet: also pairs 2..=K frames apart (ground truth chained from the
+    /// one-frame flows), as the odometry's keyframe pairs are.
+    #[arg(long, default_value_t = 1)]
+    max_gap: usize,
     /// No progress on stderr.
     #[arg(long)]
     quiet: bool,
@@ -104,6 +108,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.augment = !a.no_augment;
     o.fixed_sample = a.overfit;
     o.backward_pairs = a.backward_pairs;
+    o.max_gap = a.max_gap;
     o.verbose = !a.quiet;
     let r = pretrain::run(&o)?;
     println!(

@@ -57,13 +57,105 @@ pub struct SequenceData {
 }
 
 /// One training or validation sample: a frame of a sequence (DepthNet), or
-/// the pair `frame -> frame + 1` (FlowNet), or with `backward` the reversed
-/// pair `frame -> frame - 1`.
+/// the pair `frame -> frame + gap` (FlowNet), or with `backward` the
+/// reversed pair `frame -> frame - gap`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Sample {
     pub sequence: usize,
     pub frame: usize,
     pub backward: bool,
+    /// Frames between the two images of a flow pair (1: consecutive).
+    pub gap: usize,
+}
+
+impl Sample {
+    /// The frame of the pair's second image.
+    pub fn other_frame(&self) -> usize {
+        if self.backward {
+            self.frame - self.gap
+        } else {
+            self.frame + self.gap
+        }
+    }
+}
+
+/// Largest `--max-gap` accepted.
+pub const MAX_GAP: usize = 8;
+
+/// The ground-truth flow of a FlowNet sample into `flow` (`[2, H, W]`) and
+/// `valid` (`[H, W]`, 1/0). Gap 1 is the stored one-frame flow. A longer gap
+/// chains the one-frame flows along each pixel's path, `f(p) = f_1(p) +
+/// f_2(p + f_1(p)) + ...`, every later hop sampled bilinearly; a pixel stays
+/// valid only where every hop is valid at all four bilinear corners and
+/// those corners agree within 1 px, so a chain never blends the flows of two
+/// surfaces across a depth edge. Allocates nothing.
+pub fn sample_flow(seq: &SequenceData, s: &Sample, w: usize, h: usize, flow: &mut [f32], valid: &mut [f32]) {
+    let hw = w * h;
+    let hop = |j: usize| -> (&[f32], &[f32]) {
+        let f = &seq.frames[j];
+        if s.backward {
+            (&f.flow_back, &f.flow_back_valid)
+        } else {
+            (&f.flow, &f.flow_valid)
+        }
+    };
+    let (f0, v0) = hop(s.frame);
+    flow.copy_from_slice(f0);
+    valid.copy_from_slice(v0);
+    for k in 1..s.gap {
+        let j = if s.backward { s.frame - k } else { s.frame + k };
+        let (fk, vk) = hop(j);
+        for p in 0..hw {
+            if valid[p] == 0.0 {
+                continue;
+            }
+            let (x, y) = ((p % w) as f32 + flow[p], (p / w) as f32 + flow[hw + p]);
+            match bilinear_flow(fk, vk, w, h, x, y) {
+                Some((du, dv)) => {
+                    flow[p] += du;
+                    flow[hw + p] += dv;
+                }
+                None => {
+                    valid[p] = 0.0;
+                    flow[p] = 0.0;
+                    flow[hw + p] = 0.0;
+                }
+            }
+        }
+    }
+}
+
+/// The flow at `(x, y)` by bilinear interpolation of its four corners, or
+/// `None` outside the image, at an invalid corner, or where the corners
+/// differ by more than 1 px (a motion boundary).
+fn bilinear_flow(f: &[f32], v: &[f32], w: usize, h: usize, x: f32, y: f32) -> Option<(f32, f32)> {
+    if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f32 && y <= (h - 1) as f32) {
+        return None;
+    }
+    let (x0, y0) = ((x as usize).min(w.saturating_sub(2)), (y as usize).min(h.saturating_sub(2)));
+    let (ax, ay) = (x - x0 as f32, y - y0 as f32);
+    let hw = w * h;
+    let idx = [y0 * w + x0, y0 * w + x0 + 1, (y0 + 1) * w + x0, (y0 + 1) * w + x0 + 1];
+    if idx.iter().any(|&i| i >= hw || v[i] == 0.0) {
+        return None;
+    }
+    let (mut lo_u, mut hi_u, mut lo_v, mut hi_v) = (f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY);
+    for &i in &idx {
+        lo_u = lo_u.min(f[i]);
+        hi_u = hi_u.max(f[i]);
+        lo_v = lo_v.min(f[hw + i]);
+        hi_v = hi_v.max(f[hw + i]);
+    }
+    if hi_u - lo_u > 1.0 || hi_v - lo_v > 1.0 {
+        return None;
+    }
+    let wts = [(1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay];
+    let (mut u, mut vv) = (0.0f32, 0.0f32);
+    for (&i, &wt) in idx.iter().zip(&wts) {
+        u += wt * f[i];
+        vv += wt * f[hw + i];
+    }
+    Some((u, vv))
 }
 
 /// Every sequence of a set, and the list of samples.
@@ -208,23 +300,39 @@ pub fn load_set(dirs: &[PathBuf], need: Need, w: usize, h: usize) -> Result<Samp
 /// camera fails on the reversed motion (measured: EPE 13 px backward
 /// against 2.6 px forward).
 pub fn load_set_with(dirs: &[PathBuf], need: Need, w: usize, h: usize, backward: bool) -> Result<SampleSet> {
+    load_set_gaps(dirs, need, w, h, backward, 1)
+}
+
+/// `load_set_with`, with FlowNet pairs at every gap `1..=max_gap` (frames
+/// apart): the keyframe pairs the odometry asks the network for are several
+/// frames apart (its keyframe rule is a mean flow of 30 px), so a network
+/// trained on consecutive frames only (median flow 7 px on the street
+/// domain) fails there. A sequence lists its gap-1 pairs first (forward,
+/// then backward), then gap 2, and so on. Longer gaps chain the one-frame
+/// ground truth ([`sample_flow`]); nothing more is stored.
+pub fn load_set_gaps(dirs: &[PathBuf], need: Need, w: usize, h: usize, backward: bool, max_gap: usize) -> Result<SampleSet> {
     if dirs.is_empty() {
         bail!("no data folder given");
+    }
+    if max_gap == 0 || max_gap > MAX_GAP {
+        bail!("the frame gap must be 1..={MAX_GAP}, got {max_gap}");
     }
     let mut sequences = Vec::with_capacity(dirs.len());
     let mut samples = Vec::new();
     for (s, dir) in dirs.iter().enumerate() {
         let seq = load_sequence_with(dir, need, w, h, backward)?;
         let n = seq.frames.len();
-        let sample = |frame, backward| Sample { sequence: s, frame, backward };
+        let sample = |frame, backward, gap| Sample { sequence: s, frame, backward, gap };
         match need {
             Need::Flow => {
-                samples.extend((0..n - 1).map(|i| sample(i, false)));
-                if backward {
-                    samples.extend((1..n).map(|i| sample(i, true)));
+                for gap in (1..=max_gap).filter(|&g| g < n) {
+                    samples.extend((0..n - gap).map(|i| sample(i, false, gap)));
+                    if backward {
+                        samples.extend((gap..n).map(|i| sample(i, true, gap)));
+                    }
                 }
             }
-            Need::Depth => samples.extend((0..n).map(|i| sample(i, false))),
+            Need::Depth => samples.extend((0..n).map(|i| sample(i, false, 1))),
         }
         sequences.push(seq);
     }

@@ -94,6 +94,8 @@ pub struct Options {
     /// FlowNet: also train (and validate) on every pair reversed, `i -> i-1`
     /// (needs the backward flow ovo-synth writes).
     pub backward_pairs: bool,
+    /// FlowNet: pairs at every gap 1..=max_gap frames (1: consecutive only).
+    pub max_gap: usize,
     /// Print progress to stderr.
     pub verbose: bool,
 }
@@ -122,6 +124,7 @@ impl Options {
             augment: true,
             fixed_sample: None,
             backward_pairs: false,
+            max_gap: 1,
             verbose: false,
         }
     }
@@ -146,6 +149,9 @@ impl Options {
         ];
         if self.backward_pairs {
             s.push(("backward_pairs", "true".to_string()));
+        }
+        if self.max_gap != 1 {
+            s.push(("max_gap", self.max_gap.to_string()));
         }
         match self.net {
             NetKind::Flow => s.push(("iters", self.iters.to_string())),
@@ -174,8 +180,8 @@ impl Options {
                 }
             }
             NetKind::Depth => {
-                if self.backward_pairs {
-                    bail!("--backward-pairs is for FlowNet (--net flow)");
+                if self.backward_pairs || self.max_gap != 1 {
+                    bail!("--backward-pairs and --max-gap are for FlowNet (--net flow)");
                 }
                 if self.height < 32 || self.width < 32 || !self.height.is_multiple_of(32) || !self.width.is_multiple_of(32) {
                     bail!("--size {}x{}: DepthNet needs H and W multiples of 32 (e.g. 64x192, 128x416)", self.height, self.width);
@@ -358,15 +364,9 @@ fn fill(set: &SampleSet, idx: usize, need: Need, b: &mut Batch) -> Result<()> {
     let f = &seq.frames[i];
     b.img1.copy_from_slice(&f.image);
     match need {
-        Need::Flow if sample.backward => {
-            b.img2.copy_from_slice(&seq.frames[i - 1].image);
-            b.flow.copy_from_slice(&f.flow_back);
-            b.valid.copy_from_slice(&f.flow_back_valid);
-        }
         Need::Flow => {
-            b.img2.copy_from_slice(&seq.frames[i + 1].image);
-            b.flow.copy_from_slice(&f.flow);
-            b.valid.copy_from_slice(&f.flow_valid);
+            b.img2.copy_from_slice(&seq.frames[sample.other_frame()].image);
+            data::sample_flow(seq, &sample, set.width, set.height, &mut b.flow, &mut b.valid);
         }
         Need::Depth => b.depth.copy_from_slice(&f.depth),
     }
@@ -390,7 +390,7 @@ fn run_inner(o: &Options) -> Result<Report> {
         NetKind::Depth => Need::Depth,
     };
     let t_load = Instant::now();
-    let train = data::load_set_with(&o.data, need, w, h, o.backward_pairs)?;
+    let train = data::load_set_gaps(&o.data, need, w, h, o.backward_pairs, o.max_gap)?;
     if train.samples.is_empty() {
         bail!("the training data holds no sample");
     }
@@ -399,7 +399,7 @@ fn run_inner(o: &Options) -> Result<Report> {
             bail!("fixed sample {k} out of range ({} samples)", train.samples.len());
         }
     }
-    let val = if o.val.is_empty() { None } else { Some(data::load_set_with(&o.val, need, w, h, o.backward_pairs)?) };
+    let val = if o.val.is_empty() { None } else { Some(data::load_set_gaps(&o.val, need, w, h, o.backward_pairs, o.max_gap)?) };
     let val_idx: Vec<usize> = match &val {
         None => Vec::new(),
         Some(v) => {
