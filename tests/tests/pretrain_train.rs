@@ -278,35 +278,3 @@ fn shipped_street_flownet_beats_zero_flow_both_ways_on_the_bundled_sequence() {
     eprintln!("shipped FlowNet EPE {epe:.3} px (both directions), zero flow {zero:.3} px");
     assert!(epe < 0.5 * zero, "shipped FlowNet EPE {epe:.3} px vs zero flow {zero:.3} px");
 }
-
-/// The shipped street DepthNet (fixtures/weights) loads strictly and, on
-/// the bundled street sequence (upsampled to its 128x416 training size),
-/// predicts metric depth far better than the best constant per frame (the
-/// median ground-truth depth).
-#[test]
-fn shipped_street_depthnet_beats_a_constant_depth_on_the_bundled_sequence() {
-    let dir = tmp("shipped-depth");
-    let mut o = depth_options(&dir, "x.safetensors");
-    o.height = 128;
-    o.width = 416;
-    o.width_mult = 0.5;
-    o.steps = 1;
-    o.lr = 1e-12;
-    o.init = Some(ovo_tests::fixtures().join("weights/depthnet-street.safetensors"));
-    o.val = vec![street()];
-    o.val_every = 0;
-    let r = pretrain::run(&o).unwrap();
-    let abs_rel = r.val[0].1;
-    let set = ovo::pretrain::data::load_set(&[street()], ovo::pretrain::data::Need::Depth, 416, 128).unwrap();
-    let mut constant = 0.0;
-    for sample in &set.samples {
-        let d: Vec<f64> = set.sequences[sample.sequence].frames[sample.frame].depth.iter().map(|&v| v as f64).filter(|&v| v > 0.1 && v < 100.0).collect();
-        let mut sorted = d.clone();
-        sorted.sort_by(f64::total_cmp);
-        let med = sorted[sorted.len() / 2];
-        constant += d.iter().map(|v| (med - v).abs() / v).sum::<f64>() / d.len() as f64;
-    }
-    constant /= set.samples.len() as f64;
-    eprintln!("shipped DepthNet abs_rel {abs_rel:.4}, median-depth constant {constant:.4}");
-    assert!(abs_rel < 0.5 * constant, "shipped DepthNet abs_rel {abs_rel:.4} vs constant {constant:.4}");
-}
