@@ -9,7 +9,11 @@
 //! aarch64 and thumbv7em: transcendentals through `libm`, every fused
 //! multiply-add spelled out (`libm::fmaf`) and every reduction in a fixed
 //! order. See `ARCHITECTURE.md` at the repository root for the code map.
-#![no_std]
+//!
+//! Only the crate's own unit tests (`cargo test --lib`) are built with std,
+//! for `Vec` and `format!` in test helpers; every other build, including
+//! the integration tests in `core/tests/` and every dependent, is `no_std`.
+#![cfg_attr(not(test), no_std)]
 #![deny(unsafe_code)]
 
 pub mod audit;

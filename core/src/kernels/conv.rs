@@ -315,13 +315,10 @@ fn backward_with(
 // The packing buffer is a Vec on purpose: PACK_LEN may grow past what fits on a stack.
 #[allow(clippy::useless_vec)]
 mod tests {
-    extern crate std;
     use super::super::gemm::PACK_LEN;
     use super::super::im2col::testutil::*;
     use super::super::im2col::Padding;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     /// Direct convolution in f64 over an explicitly padded input (independent of im2col).
     fn naive(p: &Conv2dParams, x: &[f64], w: &[f64], b: Option<&[f64]>) -> Vec<f64> {
@@ -401,7 +398,7 @@ mod tests {
             conv2d_forward(&p, &x, &w, bias.then_some(&b[..]), &mut y, &mut scratch, &mut pack).unwrap();
             let wb = wide(&b);
             let want = naive(&p, &wide(&x), &wide(&w), bias.then_some(&wb[..]));
-            assert_close(&std::format!("case {i} {p:?}"), &y, &want, 1e-5, 1e-5);
+            assert_close(&format!("case {i} {p:?}"), &y, &want, 1e-5, 1e-5);
         }
     }
 
@@ -423,12 +420,12 @@ mod tests {
             let bo = bias.then_some(&bd[..]);
             let shift = |v: Vec<f64>| v.into_iter().map(|d| d + 0.25).collect::<Vec<_>>();
             let fx = central_diff(&xd, 1e-3, |xv| dot(&naive(&p, xv, &wd, bo), &gd));
-            assert_close(&std::format!("dx case {i}"), &dx, &shift(fx), 1e-4, 1e-4);
+            assert_close(&format!("dx case {i}"), &dx, &shift(fx), 1e-4, 1e-4);
             let fw = central_diff(&wd, 1e-3, |wv| dot(&naive(&p, &xd, wv, bo), &gd));
-            assert_close(&std::format!("dw case {i}"), &dw, &shift(fw), 1e-4, 1e-4);
+            assert_close(&format!("dw case {i}"), &dw, &shift(fw), 1e-4, 1e-4);
             if bias {
                 let fb = central_diff(&bd, 1e-3, |bv| dot(&naive(&p, &xd, &wd, Some(bv)), &gd));
-                assert_close(&std::format!("db case {i}"), &db, &shift(fb), 1e-4, 1e-4);
+                assert_close(&format!("db case {i}"), &db, &shift(fb), 1e-4, 1e-4);
             }
         }
     }

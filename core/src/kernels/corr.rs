@@ -506,12 +506,9 @@ pub fn corr_lookup_backward(
 // The packing buffer is a Vec on purpose: PACK_LEN may grow past what fits on a stack.
 #[allow(clippy::useless_vec)]
 mod tests {
-    extern crate std;
     use super::super::gemm::PACK_LEN;
     use super::super::im2col::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     /// RAFT's CorrBlock in f64, written independently (explicit loops).
     fn naive_block(s: &CorrShape, levels: usize, r: usize, f1: &[f64], f2: &[f64], coords: &[f64]) -> Vec<f64> {

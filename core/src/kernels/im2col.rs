@@ -270,9 +270,7 @@ pub fn col2im(g: &ConvGeom, cols: &[f32], dx: &mut [f32]) -> Result<(), Im2colEr
 /// Test-only helpers shared by the kernel tests: seeded data and f64 central differences.
 #[cfg(test)]
 pub(crate) mod testutil {
-    extern crate std;
     use crate::rng::Pcg32;
-    use std::vec::Vec;
 
     /// `n` values uniform in `[lo, hi)` (exact in f32) from a seeded generator.
     pub fn random(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
@@ -318,11 +316,8 @@ pub(crate) mod testutil {
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     fn geom(cin: usize, h: usize, w: usize, k: usize, stride: usize, pad: usize, padding: Padding) -> ConvGeom {
         ConvGeom { cin, h, w, kh: k, kw: k, stride, pad, padding }

@@ -110,11 +110,8 @@ pub fn instance_norm_backward(shape: Planes, y: &[f32], stats: &[f32], dy: &[f32
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::super::im2col::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     fn naive(s: Planes, eps: f64, x: &[f64]) -> Vec<f64> {
         let len = s.h * s.w;

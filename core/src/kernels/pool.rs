@@ -143,11 +143,8 @@ pub fn upsample_nearest2_backward(x_shape: Planes, dy: &[f32], dx: &mut [f32]) -
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::super::im2col::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     fn naive_pool(s: Planes, x: &[f64]) -> Vec<f64> {
         let mut y = Vec::new();

@@ -136,11 +136,8 @@ pub fn resize_bilinear_backward(x_shape: Planes, out_h: usize, out_w: usize, ali
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::super::im2col::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     /// PyTorch's formulas, in f64 and written out per axis.
     fn taps64(input: usize, output: usize, align: bool, d: usize) -> (usize, usize, f64) {
@@ -208,7 +205,7 @@ mod tests {
         for (oh, ow) in [(9, 13), (3, 4), (5, 7), (1, 2)] {
             for align in [true, false] {
                 let y = run(s, oh, ow, align, &x);
-                let name = std::format!("{oh}x{ow} align {align}");
+                let name = format!("{oh}x{ow} align {align}");
                 assert_close(&name, &y, &naive(s, oh, ow, align, &wide(&x)), 1e-6, 1e-5);
                 let g = random(y.len(), 22, -1.0, 1.0);
                 let mut dx = vec![0.0; x.len()];

@@ -272,11 +272,8 @@ pub fn grid_sample_backward(
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::super::im2col::testutil::*;
     use super::*;
-    use std::vec;
-    use std::vec::Vec;
 
     /// Bilinear sampling in f64 written independently (clamped edge reads, explicit weights).
     fn naive(p: &GridSampleParams, x: &[f64], coords: &[f64]) -> Vec<f64> {
@@ -331,16 +328,16 @@ mod tests {
                 let co = coords(&p, 42);
                 let mut y = vec![0.0; yl];
                 grid_sample_forward(&p, &x, &co, &mut y).unwrap();
-                let name = std::format!("{p:?}");
+                let name = format!("{p:?}");
                 assert_close(&name, &y, &naive(&p, &wide(&x), &wide(&co)), 1e-6, 1e-5);
                 let g = random(yl, 43, -1.0, 1.0);
                 let mut dx = vec![0.0; xl];
                 let mut dc = vec![0.0; cl];
                 grid_sample_backward(&p, &x, &co, &g, Some(&mut dx), Some(&mut dc)).unwrap();
                 let fx = central_diff(&wide(&x), 1e-3, |xv| dot(&naive(&p, xv, &wide(&co)), &wide(&g)));
-                assert_close(&std::format!("dx {name}"), &dx, &fx, 1e-5, 1e-5);
+                assert_close(&format!("dx {name}"), &dx, &fx, 1e-5, 1e-5);
                 let fc = central_diff(&wide(&co), 1e-4, |cv| dot(&naive(&p, &wide(&x), cv), &wide(&g)));
-                assert_close(&std::format!("dcoords {name}"), &dc, &fc, 1e-4, 1e-4);
+                assert_close(&format!("dcoords {name}"), &dc, &fc, 1e-4, 1e-4);
             }
         }
     }

@@ -327,11 +327,8 @@ pub fn back_substitute_backward(
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::*;
     use crate::rng::Pcg32;
-    use std::vec;
-    use std::vec::Vec;
 
     const S: SchurShape = SchurShape { frames: 2, pixels: 5 };
 
@@ -379,11 +376,11 @@ mod tests {
                 if a == b {
                     want += 1e-3;
                 }
-                close(&std::format!("S[{a},{b}]"), out[a * (n + 1) + b], want);
+                close(&format!("S[{a},{b}]"), out[a * (n + 1) + b], want);
                 assert_eq!(out[a * (n + 1) + b], out[b * (n + 1) + a], "S symmetric");
             }
             let want: f64 = (0..hw).map(|p| at(a / f, a % f, p) * at(7, a % f, p) - at(a / f, a % f, p) * at(6, a % f, p) * gd[p] as f64 / hdd[p] as f64).sum();
-            close(&std::format!("g[{a}]"), out[a * (n + 1) + n], want);
+            close(&format!("g[{a}]"), out[a * (n + 1) + n], want);
         }
     }
 
@@ -409,11 +406,11 @@ mod tests {
             schur_reduce_backward(&S, lam, &jac, &hdd, &gd, &w, grads).unwrap();
         }
         for i in 0..jac.len() {
-            close(&std::format!("d jac[{i}]"), dj[i], fd(&jac, i, &|x| loss(x, &hdd, &gd)));
+            close(&format!("d jac[{i}]"), dj[i], fd(&jac, i, &|x| loss(x, &hdd, &gd)));
         }
         for i in 0..hdd.len() {
-            close(&std::format!("d hdd[{i}]"), dh[i], fd(&hdd, i, &|x| loss(&jac, x, &gd)));
-            close(&std::format!("d gd[{i}]"), dg[i], fd(&gd, i, &|x| loss(&jac, &hdd, x)));
+            close(&format!("d hdd[{i}]"), dh[i], fd(&hdd, i, &|x| loss(&jac, x, &gd)));
+            close(&format!("d gd[{i}]"), dg[i], fd(&gd, i, &|x| loss(&jac, &hdd, x)));
         }
     }
 
@@ -433,14 +430,14 @@ mod tests {
         let grads = BackGrads { jac: Some(&mut dj), hdd: Some(&mut dh), gd: Some(&mut dg), dx: Some(&mut ddx) };
         back_substitute_backward(&S, &jac, &hdd, &gd, &dx, &drho, &w, grads).unwrap();
         for i in 0..jac.len() {
-            close(&std::format!("d jac[{i}]"), dj[i], fd(&jac, i, &|x| loss(x, &hdd, &gd, &dx)));
+            close(&format!("d jac[{i}]"), dj[i], fd(&jac, i, &|x| loss(x, &hdd, &gd, &dx)));
         }
         for i in 0..hdd.len() {
-            close(&std::format!("d hdd[{i}]"), dh[i], fd(&hdd, i, &|x| loss(&jac, x, &gd, &dx)));
-            close(&std::format!("d gd[{i}]"), dg[i], fd(&gd, i, &|x| loss(&jac, &hdd, x, &dx)));
+            close(&format!("d hdd[{i}]"), dh[i], fd(&hdd, i, &|x| loss(&jac, x, &gd, &dx)));
+            close(&format!("d gd[{i}]"), dg[i], fd(&gd, i, &|x| loss(&jac, &hdd, x, &dx)));
         }
         for i in 0..dx.len() {
-            close(&std::format!("d dx[{i}]"), ddx[i], fd(&dx, i, &|x| loss(&jac, &hdd, &gd, x)));
+            close(&format!("d dx[{i}]"), ddx[i], fd(&dx, i, &|x| loss(&jac, &hdd, &gd, x)));
         }
     }
 

@@ -531,11 +531,8 @@ pub fn laplacian_nll_backward(
 // Negated comparisons keep NaN out as in the kernels; index loops mirror the formulas.
 #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 mod tests {
-    extern crate std;
     use super::*;
     use crate::kernels::im2col::testutil::*;
-    use std::vec;
-    use std::vec::Vec;
 
     #[allow(dead_code)]
     mod rigid {
@@ -697,7 +694,7 @@ mod tests {
                 compared += kinkless as usize;
                 for ch in 0..c {
                     let i = ch * l.pixels + k;
-                    assert_close(&std::format!("residual {i}"), &res[i..i + 1], &want[i..i + 1], 1e-5, 1e-5);
+                    assert_close(&format!("residual {i}"), &res[i..i + 1], &want[i..i + 1], 1e-5, 1e-5);
                     if !kinkless {
                         continue;
                     }
@@ -708,7 +705,7 @@ mod tests {
                         reference(&pr, &[0.0; 6], &rho, &pr.it, &pr.gamma).0[i]
                     }));
                     let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                    assert_close(&std::format!("jacobian of residual {i} (C={c})"), &jac[i * 7..i * 7 + 7], &fd, 1e-4 * scale + 1e-5, 1e-3);
+                    assert_close(&format!("jacobian of residual {i} (C={c})"), &jac[i * 7..i * 7 + 7], &fd, 1e-4 * scale + 1e-5, 1e-3);
                 }
             }
             assert!(compared * 10 >= valid * 8, "too few pixels away from kinks: {compared} of {valid}");

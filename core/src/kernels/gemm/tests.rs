@@ -2,9 +2,6 @@
 //!
 //! Compiled only under #[cfg(test)] (declared `#[cfg(test)] mod tests;` in mod.rs).
 
-extern crate std;
-use std::vec;
-use std::vec::Vec;
 
 use super::*;
 use crate::rng::Pcg32;
