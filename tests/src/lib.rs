@@ -24,3 +24,4 @@ pub fn shared_data() -> PathBuf {
 }
 
 pub mod counting_alloc;
+pub mod faults;

@@ -469,12 +469,13 @@ fn decoded(dir: &Path) -> Vec<(PathBuf, Vec<u16>)> {
 fn bundled_sequences_match_the_renderer() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fixtures/sequences");
     let cases = [
-        ("street-kitti", Domain::Street, 1, Format::Kitti, (64, 208)),
-        ("indoor-tum", Domain::Indoor, 7, Format::Tum, (96, 128)),
+        ("street-kitti", Domain::Street, 1, Format::Kitti, (64, 208), 20),
+        ("indoor-tum", Domain::Indoor, 7, Format::Tum, (96, 128), 20),
+        ("street-heldout-901", Domain::Street, 901, Format::Kitti, (128, 416), 30),
     ];
-    for (name, domain, seed, format, (height, width)) in cases {
+    for (name, domain, seed, format, (height, width), frames) in cases {
         let out = tmp(name);
-        let c = Config { domain, frames: 20, seed, height, width, moving_objects: false, supersampling: 3 };
+        let c = Config { domain, frames, seed, height, width, moving_objects: false, supersampling: 3 };
         generate(&c, format, &out).unwrap();
         let (fresh, bundled) = (decoded(&out), decoded(&root.join(name)));
         assert_eq!(fresh.len(), bundled.len(), "{name}: file count");

@@ -47,5 +47,5 @@ mod pose;
 mod track;
 
 pub use config::{OdometryConfig, MAX_POINTS};
-pub use odometry::{DepthPrior, FrameInputs, Odometry};
+pub use odometry::{DepthPrior, FrameInputs, KeyframeStart, Odometry};
 pub use track::{Failure, Solver, Track, VoError};

@@ -33,6 +33,16 @@ pub struct FrameInputs<'a> {
     pub depth_prior: Option<DepthPrior<'a>>,
 }
 
+/// Where [`Odometry::start_at`] (re)starts: a keyframe's frame index and
+/// pose `T_w_k`, and the pose of the frame before it (`None` at the start
+/// of a sequence), which the constant-velocity fallback extrapolates from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyframeStart {
+    pub frame: u64,
+    pub pose: Se3,
+    pub previous_pose: Option<Se3>,
+}
+
 /// The geometric odometry. See the `vo` module docs.
 pub struct Odometry<'m> {
     cfg: OdometryConfig,
@@ -97,25 +107,71 @@ impl<'m> Odometry<'m> {
     /// The first frame: it is the first keyframe, at pose `start_pose`
     /// (`T_w_c`, e.g. identity). Restarts the odometry if called again.
     pub fn start(&mut self, prior: DepthPrior<'_>, start_pose: Se3) -> Result<Track, VoError> {
-        if !finite_pose(&start_pose) {
+        self.start_at(prior, &KeyframeStart { frame: 0, pose: start_pose, previous_pose: None })
+    }
+
+    /// Starts (or restarts) the odometry at a keyframe taken at frame
+    /// `at.frame`: what the state was right after that keyframe received its
+    /// depth prior. The filter is re-initialised from `prior` exactly as a
+    /// keyframe's is, the frame counter (which seeds the RANSACs) continues
+    /// from `at.frame`, and `at.previous_pose` restores the constant-velocity
+    /// history, so a run resumed from one of its own keyframes computes the
+    /// same bits as the uninterrupted run (given the same prior). Errors
+    /// (nothing changes): a non-finite pose, a prior of the wrong size or
+    /// with unusable values.
+    pub fn start_at(&mut self, prior: DepthPrior<'_>, at: &KeyframeStart) -> Result<Track, VoError> {
+        if !finite_pose(&at.pose) || at.previous_pose.is_some_and(|p| !finite_pose(&p)) {
             return Err(VoError::BadConfig);
         }
         self.check_prior(&prior)?;
         self.filter.init_from_prior(prior.depth, prior.sigma).map_err(VoError::Filter)?;
         self.started = true;
         self.pending_prior = false;
-        self.frame = 0;
-        self.keyframe_frame = 0;
-        self.keyframe_pose = start_pose;
-        self.last_pose = start_pose;
-        self.prev_pose = None;
+        self.frame = at.frame;
+        self.keyframe_frame = at.frame;
+        self.keyframe_pose = at.pose;
+        self.last_pose = at.pose;
+        self.prev_pose = at.previous_pose;
         self.consecutive_failures = 0;
-        Ok(Track {
-            frame: 0,
-            pose: start_pose,
-            keyframe: true,
-            reference_keyframe: 0,
-            solver: Solver::Initial,
+        let mut track = self.empty_track(at.frame, Solver::Initial);
+        track.keyframe = true;
+        Ok(track)
+    }
+
+    /// A frame without inputs: the caller could not read its image (or its
+    /// sensor data). The frame gets the constant-velocity pose, flagged as
+    /// [`Solver::Fallback`] with [`Failure::NoInput`]; the keyframe and its
+    /// filter are kept, so tracking resumes against them when inputs return.
+    /// The frame counts as a failure for re-keying, but a skipped frame
+    /// never becomes a keyframe itself (it has no depth prior). Errors
+    /// (nothing changes): not started, a keyframe still waiting for its prior.
+    pub fn skip(&mut self) -> Result<Track, VoError> {
+        if !self.started {
+            return Err(VoError::NotStarted);
+        }
+        if self.pending_prior {
+            return Err(VoError::KeyframePriorMissing);
+        }
+        let frame = self.frame + 1;
+        let mut track = self.empty_track(frame, Solver::Fallback);
+        track.two_view_failure = Some(Failure::NoInput);
+        track.pnp_failure = Some(Failure::NoInput);
+        track.pose = self.constant_velocity();
+        self.consecutive_failures = self.consecutive_failures.saturating_add(1);
+        self.prev_pose = Some(self.last_pose);
+        self.last_pose = track.pose;
+        self.frame = frame;
+        Ok(track)
+    }
+
+    /// A track at the current pose that measured nothing.
+    fn empty_track(&self, frame: u64, solver: Solver) -> Track {
+        Track {
+            frame,
+            pose: self.last_pose,
+            keyframe: false,
+            reference_keyframe: self.keyframe_frame,
+            solver,
             rotation_only: false,
             two_view_failure: None,
             pnp_failure: None,
@@ -127,7 +183,7 @@ impl<'m> Odometry<'m> {
             gric_essential: f64::INFINITY,
             gric_homography: f64::INFINITY,
             filter: UpdateStats::default(),
-        })
+        }
     }
 
     /// The depth prior of the frame the last track made a keyframe, when it
@@ -165,24 +221,7 @@ impl<'m> Odometry<'m> {
         }
         let frame = self.frame + 1;
         let seed = self.cfg.seed ^ frame.wrapping_mul(0x2545_f491_4f6c_dd1d);
-        let mut track = Track {
-            frame,
-            pose: self.last_pose,
-            keyframe: false,
-            reference_keyframe: self.keyframe_frame,
-            solver: Solver::Fallback,
-            rotation_only: false,
-            two_view_failure: None,
-            pnp_failure: None,
-            correspondences: 0,
-            inliers: 0,
-            mean_flow_px: 0.0,
-            scale: 0.0,
-            scale_inliers: 0,
-            gric_essential: f64::INFINITY,
-            gric_homography: f64::INFINITY,
-            filter: UpdateStats::default(),
-        };
+        let mut track = self.empty_track(frame, Solver::Fallback);
         let inv_depth = self.filter.inv_depth().map_err(VoError::Filter)?;
         let cfg = self.cfg;
         let s = &mut self.scratch;

@@ -50,6 +50,9 @@ pub enum Failure {
     Disabled,
     /// A solver returned a pose with a non-finite entry.
     NonFinitePose,
+    /// The caller had no inputs for this frame (unreadable or missing
+    /// image, see [`crate::vo::Odometry::skip`]): nothing was measured.
+    NoInput,
 }
 
 /// The result of one frame.

@@ -6,3 +6,4 @@ pub mod eval;
 pub mod pose;
 pub mod pretrain;
 pub mod run;
+pub mod run_log;

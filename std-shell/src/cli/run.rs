@@ -10,13 +10,14 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, ValueEnum};
 use ovo_core::geometry::camera::Pinhole;
-use ovo_core::vo::{DepthPrior, FrameInputs, Odometry, OdometryConfig, Solver, Track};
+use ovo_core::vo::{DepthPrior, FrameInputs, KeyframeStart, Odometry, OdometryConfig, Solver, Track};
 use serde_json::json;
 
+use super::run_log::{FrameRow, FrameStatus, RunLog, TrajectoryFormat};
 use crate::datasets::{self, DepthMap, Sequence};
 use crate::eval::report::{evaluate, EvalOptions, EvalReport};
 use crate::eval::se3::Pose;
-use crate::eval::trajectory::{write_kitti, write_tum, Trajectory};
+use crate::eval::trajectory::Trajectory;
 use crate::plot::plot_top_view;
 use crate::vo_inputs::{depth_prior, from_core, rigid_flow, DepthRange, DepthSource};
 
@@ -170,6 +171,18 @@ struct RunArgs {
     /// Gauss-Newton iterations refining the filter depth and pose before they supervise (0 = filter and solver as they are)
     #[arg(long, default_value_t = 0)]
     gn_iters: usize,
+    /// Stop at the first frame that cannot be read or computed (default:
+    /// skip it with the constant-velocity pose, say why in the report and
+    /// in the status column of OUT.frames.tsv, and go on)
+    #[arg(long)]
+    strict: bool,
+    /// Continue the run whose --out is given (after a kill or a crash) from
+    /// the last keyframe in OUT.frames.tsv; the frames up to it are kept
+    /// as they are. Same bits as an uninterrupted run, except in net mode
+    /// with adaptation on (the adapted weights are not saved: the resumed
+    /// frames start again from the weights files)
+    #[arg(long, requires = "out")]
+    resume: bool,
 }
 
 /// Options of [`run_oracle`].
@@ -184,6 +197,9 @@ pub struct RunOptions {
     pub force_pnp: bool,
     /// Forward-backward consistency threshold of the correspondences (px).
     pub fb_threshold: f32,
+    /// Stop at the first frame whose inputs cannot be read (instead of
+    /// skipping it with the constant-velocity pose).
+    pub strict: bool,
 }
 
 /// What [`run_oracle`] returns: one track per frame and timings.
@@ -193,9 +209,141 @@ pub struct RunOutput {
     pub stamps: Vec<f64>,
     /// Seconds spent in `Odometry::track` per frame (0 for the first).
     pub track_seconds: Vec<f64>,
+    /// Per frame: why it was skipped or what else went wrong ("" if nothing).
+    pub notes: Vec<String>,
+    pub statuses: Vec<FrameStatus>,
     /// Seconds spent building the oracle inputs in total.
     pub input_seconds: f64,
     pub range: DepthRange,
+}
+
+impl RunOutput {
+    fn push(&mut self, row: FrameRow, track: Track, seconds: f64) {
+        self.poses.push(row.pose);
+        self.stamps.push(row.stamp);
+        self.statuses.push(row.status);
+        self.notes.push(row.note);
+        self.tracks.push(track);
+        self.track_seconds.push(seconds);
+    }
+
+    /// Frames skipped for unreadable inputs.
+    pub fn skipped(&self) -> usize {
+        self.statuses.iter().filter(|s| **s == FrameStatus::Skipped).count()
+    }
+}
+
+/// An earlier run's frames up to and including the keyframe a resumed run
+/// continues from (see `ovo run --resume`).
+#[derive(Clone, Debug)]
+pub struct ResumeFrom {
+    pub rows: Vec<FrameRow>,
+}
+
+impl ResumeFrom {
+    /// The rows of an earlier run cut after its last keyframe that was
+    /// tracked (not skipped): the state right after a keyframe is the
+    /// keyframe's pose, its fresh filter and the previous pose, all of which
+    /// the rows hold (in net mode with adaptation on, the adapted weights
+    /// are not kept: the resumed run continues from the weights given).
+    pub fn from_rows(mut rows: Vec<FrameRow>, path: &Path) -> Result<ResumeFrom> {
+        let Some(k) = rows.iter().rposition(|r| r.keyframe && r.status != FrameStatus::Skipped) else {
+            bail!("{}: no keyframe to resume from", path.display());
+        };
+        rows.truncate(k + 1);
+        Ok(ResumeFrom { rows })
+    }
+
+    fn keyframe(&self) -> &FrameRow {
+        &self.rows[self.rows.len() - 1]
+    }
+
+    fn previous_pose(&self) -> Option<Pose> {
+        let n = self.rows.len();
+        (n >= 2).then(|| self.rows[n - 2].pose)
+    }
+}
+
+fn status_of(track: &Track) -> FrameStatus {
+    match track.solver {
+        Solver::Initial | Solver::Essential | Solver::Pnp => FrameStatus::Tracked,
+        Solver::RotationOnly => FrameStatus::RotationOnly,
+        Solver::Fallback if track.two_view_failure == Some(ovo_core::vo::Failure::NoInput) => FrameStatus::Skipped,
+        Solver::Fallback => FrameStatus::Fallback,
+    }
+}
+
+fn row_of(frame: usize, stamp: f64, track: &Track, note: String) -> FrameRow {
+    FrameRow {
+        frame,
+        stamp,
+        status: status_of(track),
+        solver: track.solver.name().to_string(),
+        keyframe: track.keyframe,
+        reference_keyframe: track.reference_keyframe,
+        correspondences: track.correspondences,
+        inliers: track.inliers,
+        pose: from_core(&track.pose),
+        note,
+    }
+}
+
+/// A frame before the odometry could start (no readable frame yet).
+fn skipped_row(frame: usize, stamp: f64, pose: &Pose, note: String) -> FrameRow {
+    FrameRow {
+        frame,
+        stamp,
+        status: FrameStatus::Skipped,
+        solver: Solver::Fallback.name().to_string(),
+        keyframe: false,
+        reference_keyframe: 0,
+        correspondences: 0,
+        inliers: 0,
+        pose: *pose,
+        note,
+    }
+}
+
+/// The track a row stands for (frames taken from an earlier run, or
+/// skipped before the start): what the row holds, nothing measured.
+fn track_from_row(row: &FrameRow) -> Track {
+    let solver = [Solver::Initial, Solver::Essential, Solver::Pnp, Solver::RotationOnly, Solver::Fallback]
+        .into_iter()
+        .find(|s| s.name() == row.solver)
+        .unwrap_or(Solver::Fallback);
+    let no_input = (row.status == FrameStatus::Skipped).then_some(ovo_core::vo::Failure::NoInput);
+    Track {
+        frame: row.frame as u64,
+        pose: to_core(&row.pose),
+        keyframe: row.keyframe,
+        reference_keyframe: row.reference_keyframe,
+        solver,
+        rotation_only: row.status == FrameStatus::RotationOnly,
+        two_view_failure: no_input,
+        pnp_failure: no_input,
+        correspondences: row.correspondences,
+        inliers: row.inliers,
+        mean_flow_px: 0.0,
+        scale: 0.0,
+        scale_inliers: 0,
+        gric_essential: f64::INFINITY,
+        gric_homography: f64::INFINITY,
+        filter: Default::default(),
+    }
+}
+
+fn to_core(p: &Pose) -> ovo_core::geometry::se3::Se3 {
+    ovo_core::geometry::se3::Se3 { r: p.r, t: p.t }
+}
+
+/// Adds "timestamp does not increase" to `note` when `stamp` is not after
+/// the last finite one (a sensor fault: the frame is processed all the same).
+fn stamp_note(stamps: &[f64], stamp: f64, note: &mut String) {
+    let last = stamps.iter().copied().filter(|s| s.is_finite()).fold(f64::NEG_INFINITY, f64::max);
+    if !(stamp > last) && !stamps.is_empty() {
+        let msg = format!("timestamp {stamp} does not increase (latest {last}); left out of the evaluation");
+        *note = if note.is_empty() { msg } else { format!("{note}; {msg}") };
+    }
 }
 
 fn gt_depth(seq: &dyn Sequence, i: usize) -> Result<DepthMap> {
@@ -217,6 +365,32 @@ fn gt_pose(seq: &dyn Sequence, i: usize) -> Result<Pose> {
 /// first keyframe at the identity; depth priors are handed over lazily
 /// (`set_keyframe_prior`) when a track says `keyframe`.
 pub fn run_oracle(seq: &dyn Sequence, opts: &RunOptions) -> Result<RunOutput> {
+    run_oracle_logged(seq, opts, None, None)
+}
+
+/// The oracle depth range: `opts.range`, or Monodepth2's outdoor setting
+/// when the first frame whose ground-truth depth reads reaches beyond 20 m.
+fn oracle_range(seq: &dyn Sequence, opts: &RunOptions, n: usize) -> DepthRange {
+    opts.range.unwrap_or_else(|| {
+        let far = (0..n).find_map(|i| gt_depth(seq, i).ok()).map(|d| d.data.iter().copied().filter(|d| d.is_finite()).fold(0.0f32, f32::max));
+        if far.is_none_or(|f| f > 20.0) {
+            DepthRange { min_depth: 0.1, max_depth: 100.0 }
+        } else {
+            DepthRange { min_depth: 0.1, max_depth: 10.0 }
+        }
+    })
+}
+
+/// [`run_oracle`], each frame also appended to `log` as soon as it is
+/// done, and, with `resume`, continuing an earlier run from its last
+/// keyframe (the frames up to it are taken from the earlier run's rows).
+///
+/// A frame whose inputs cannot be read (missing or corrupt ground truth)
+/// is skipped: it gets the constant-velocity pose ([`Odometry::skip`]),
+/// its row says why, and the run goes on; with `opts.strict` the first such
+/// frame ends the run with its error instead. Frames before the first
+/// readable one get the identity pose.
+pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<RunOutput> {
     let n = opts.frames.unwrap_or(seq.len()).min(seq.len());
     if n < 2 {
         bail!("{}: need at least 2 frames, have {n}", seq.name());
@@ -231,70 +405,138 @@ pub fn run_oracle(seq: &dyn Sequence, opts: &RunOptions) -> Result<RunOutput> {
     let len = Odometry::memory_len(&cfg).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
     let mut memory = vec![0.0f32; len];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
-
-    let t_in = Instant::now();
-    let mut depth_k = gt_depth(seq, 0)?;
-    let range = opts.range.unwrap_or_else(|| {
-        let far = depth_k.data.iter().copied().filter(|d| d.is_finite()).fold(0.0f32, f32::max);
-        if far > 20.0 {
-            DepthRange { min_depth: 0.1, max_depth: 100.0 }
-        } else {
-            DepthRange { min_depth: 0.1, max_depth: 10.0 }
+    let range = oracle_range(seq, opts, n);
+    let mut out = RunOutput { tracks: Vec::new(), poses: Vec::new(), stamps: Vec::new(), track_seconds: Vec::new(), notes: Vec::new(), statuses: Vec::new(), input_seconds: 0.0, range };
+    let mut emit = |out: &mut RunOutput, row: FrameRow, track: Track, seconds: f64| -> Result<()> {
+        if let Some(l) = log.as_deref_mut() {
+            l.write(&row)?;
         }
-    });
-    let (d0, s0) = depth_prior(&depth_k, opts.depth, range, 0)?;
-    let mut input_seconds = t_in.elapsed().as_secs_f64();
-    let mut pose_k = gt_pose(seq, 0)?;
-    let first = odo
-        .start(DepthPrior { depth: &d0, sigma: &s0 }, ovo_core::geometry::se3::Se3::IDENTITY)
-        .map_err(|e| anyhow::anyhow!("{}: frame 0: {e}", seq.name()))?;
-    let mut out = RunOutput {
-        poses: vec![from_core(&first.pose)],
-        tracks: vec![first],
-        stamps: vec![seq.timestamp(0)?],
-        track_seconds: vec![0.0],
-        input_seconds: 0.0,
-        range,
+        out.push(row, track, seconds);
+        Ok(())
     };
-    for t in 1..n {
+
+    // The first keyframe: the resumed one, or the first readable frame.
+    let t_in = Instant::now();
+    let keyframe_inputs = |i: usize| -> Result<(DepthMap, Pose, (Vec<f32>, Vec<f32>))> {
+        let d = gt_depth(seq, i)?;
+        let p = gt_pose(seq, i)?;
+        let prior = depth_prior(&d, opts.depth, range, i)?;
+        Ok((d, p, prior))
+    };
+    let (start, mut depth_k, mut pose_k, mut prior_k, start_at) = match resume {
+        Some(r) => {
+            let kf = r.keyframe();
+            let (d, p, prior) = keyframe_inputs(kf.frame).with_context(|| format!("resuming from keyframe {}", kf.frame))?;
+            for row in &r.rows {
+                emit(&mut out, row.clone(), track_from_row(row), 0.0)?;
+            }
+            let at = KeyframeStart { frame: kf.frame as u64, pose: to_core(&kf.pose), previous_pose: r.previous_pose().map(|p| to_core(&p)) };
+            (kf.frame, d, p, prior, at)
+        }
+        None => {
+            let mut first = None;
+            for i in 0..n {
+                match keyframe_inputs(i) {
+                    Ok(v) => {
+                        first = Some((i, v));
+                        break;
+                    }
+                    Err(e) if opts.strict => return Err(e),
+                    Err(e) => {
+                        let row = skipped_row(i, seq.timestamp(i)?, &Pose::IDENTITY, format!("{e:#}"));
+                        emit(&mut out, row.clone(), track_from_row(&row), 0.0)?;
+                    }
+                }
+            }
+            let Some((i, (d, p, prior))) = first else { bail!("{}: no frame has readable ground truth (the oracle sources need depth and pose)", seq.name()) };
+            (i, d, p, prior, KeyframeStart { frame: i as u64, pose: ovo_core::geometry::se3::Se3::IDENTITY, previous_pose: None })
+        }
+    };
+    let mut input_seconds = t_in.elapsed().as_secs_f64();
+    let first = odo
+        .start_at(DepthPrior { depth: &prior_k.0, sigma: &prior_k.1 }, &start_at)
+        .map_err(|e| anyhow::anyhow!("{}: frame {start}: {e}", seq.name()))?;
+    if resume.is_none() {
+        let row = row_of(start, seq.timestamp(start)?, &first, String::new());
+        emit(&mut out, row, first, 0.0)?;
+    }
+    for t in start + 1..n {
+        let stamp = seq.timestamp(t)?;
         let t_in = Instant::now();
-        let depth_t = gt_depth(seq, t)?;
-        let pose_t = gt_pose(seq, t)?;
-        let t_t_k = pose_t.inverse().compose(&pose_k);
-        let fwd = rigid_flow(&depth_k, &k, &t_t_k)?;
-        let bwd = rigid_flow(&depth_t, &k, &t_t_k.inverse())?;
+        let inputs = (|| -> Result<_> {
+            let depth_t = gt_depth(seq, t)?;
+            let pose_t = gt_pose(seq, t)?;
+            let t_t_k = pose_t.inverse().compose(&pose_k);
+            let fwd = rigid_flow(&depth_k, &k, &t_t_k)?;
+            let bwd = rigid_flow(&depth_t, &k, &t_t_k.inverse())?;
+            Ok((depth_t, pose_t, fwd, bwd))
+        })();
         input_seconds += t_in.elapsed().as_secs_f64();
         let t_track = Instant::now();
-        let track = odo
-            .track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: None })
-            .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-        out.track_seconds.push(t_track.elapsed().as_secs_f64());
-        if track.keyframe {
-            let t_in = Instant::now();
-            let (d, s) = depth_prior(&depth_t, opts.depth, range, t)?;
-            input_seconds += t_in.elapsed().as_secs_f64();
-            odo.set_keyframe_prior(DepthPrior { depth: &d, sigma: &s })
+        let tracked = inputs.and_then(|(depth_t, pose_t, fwd, bwd)| {
+            let track = odo
+                .track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: None })
                 .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            depth_k = depth_t;
-            pose_k = pose_t;
-        }
-        let pose = from_core(&track.pose);
-        if !pose.is_finite() {
+            Ok((track, depth_t, pose_t))
+        });
+        let (track, mut note) = match tracked {
+            Err(e) if opts.strict => return Err(e),
+            Err(e) => (odo.skip().map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?, format!("{e:#}")),
+            Ok((track, depth_t, pose_t)) => {
+                let mut note = String::new();
+                if track.keyframe {
+                    let t_in = Instant::now();
+                    match depth_prior(&depth_t, opts.depth, range, t) {
+                        Ok(p) => prior_k = p,
+                        Err(e) if opts.strict => return Err(e.context(format!("{}: frame {t}", seq.name()))),
+                        Err(e) => note = format!("depth prior: {e:#}; the previous keyframe's prior is used"),
+                    }
+                    input_seconds += t_in.elapsed().as_secs_f64();
+                    odo.set_keyframe_prior(DepthPrior { depth: &prior_k.0, sigma: &prior_k.1 })
+                        .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+                    depth_k = depth_t;
+                    pose_k = pose_t;
+                }
+                (track, note)
+            }
+        };
+        let seconds = t_track.elapsed().as_secs_f64();
+        if !from_core(&track.pose).is_finite() {
             bail!("{}: frame {t}: the odometry returned a non-finite pose (a bug)", seq.name());
         }
-        out.poses.push(pose);
-        out.tracks.push(track);
-        out.stamps.push(seq.timestamp(t)?);
+        stamp_note(&out.stamps, stamp, &mut note);
+        let row = row_of(t, stamp, &track, note);
+        emit(&mut out, row, track, seconds)?;
     }
     out.input_seconds = input_seconds;
     Ok(out)
 }
 
-/// The estimate and the ground truth of the run as timestamped trajectories.
+/// The estimate and the ground truth of the run as timestamped
+/// trajectories, over the frames that have a finite ground-truth pose.
 pub fn trajectories(seq: &dyn Sequence, out: &RunOutput) -> Result<(Trajectory, Trajectory)> {
-    let gt = (0..out.poses.len()).map(|i| gt_pose(seq, i)).collect::<Result<Vec<_>>>()?;
-    let est = Trajectory { stamps: Some(out.stamps.clone()), poses: out.poses.clone() };
-    let gt = Trajectory { stamps: Some(out.stamps.clone()), poses: gt };
+    let mut gt = Trajectory { stamps: Some(Vec::new()), poses: Vec::new() };
+    let mut est = Trajectory { stamps: Some(Vec::new()), poses: Vec::new() };
+    let mut last = f64::NEG_INFINITY;
+    for (i, (p, s)) in out.poses.iter().zip(&out.stamps).enumerate() {
+        // Association needs increasing stamps: frames whose stamp does not
+        // increase are left out of the evaluation (the sidecar has them).
+        let Ok(g) = gt_pose(seq, i) else { continue };
+        if !(*s > last) {
+            continue;
+        }
+        last = *s;
+        gt.poses.push(g);
+        est.poses.push(*p);
+        for t in [&mut gt, &mut est] {
+            if let Some(v) = t.stamps.as_mut() {
+                v.push(*s);
+            }
+        }
+    }
+    if gt.poses.is_empty() {
+        bail!("{}: no frame of the run has a ground-truth pose", seq.name());
+    }
     Ok((gt, est))
 }
 
@@ -311,10 +553,68 @@ fn solver_counts(tracks: &[Track]) -> Vec<(&'static str, usize)> {
         .collect()
 }
 
-fn write_out(path: &Path, format: FormatArg, est: &Trajectory) -> Result<()> {
-    match format {
-        FormatArg::Kitti => write_kitti(path, &Trajectory { stamps: None, poses: est.poses.clone() }),
-        FormatArg::Tum => write_tum(path, est),
+/// The sidecar's metadata line: what `--resume` checks before continuing
+/// (the same sequence, mode and frame sources).
+fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
+    format!(
+        "ovo run: sequence={} flow={:?} depth={:?} size={} seed={} format={:?}",
+        seq.name(),
+        a.flow,
+        a.depth,
+        if a.depth == DepthArg::Net { a.size.as_str() } else { "native" },
+        a.seed,
+        a.format
+    )
+}
+
+/// The streaming outputs of `--out` (none without it) and, with
+/// `--resume`, the earlier run's frames up to its last keyframe.
+fn open_log(a: &RunArgs, meta: &str) -> Result<(Option<RunLog>, Option<ResumeFrom>)> {
+    let Some(out) = &a.out else { return Ok((None, None)) };
+    let format = match a.format {
+        FormatArg::Kitti => TrajectoryFormat::Kitti,
+        FormatArg::Tum => TrajectoryFormat::Tum,
+    };
+    let resume = if a.resume {
+        let path = super::run_log::sidecar_path(out);
+        let (old_meta, rows) = super::run_log::read_sidecar(&path)?;
+        if old_meta != meta {
+            bail!("{}: written by a different run ({old_meta:?}); this one is {meta:?}. --resume continues only the same command", path.display());
+        }
+        Some(ResumeFrom::from_rows(rows, &path)?)
+    } else {
+        None
+    };
+    Ok((Some(RunLog::create(out, format, meta, &[])?), resume))
+}
+
+/// `ovo eval`'s metrics of the run, or why there are none (a degenerate
+/// estimate, too few frames with ground truth): a run's report never fails
+/// for its evaluation.
+fn eval_or_note(seq: &dyn Sequence, out: &RunOutput) -> (Option<EvalReport>, Option<String>) {
+    match trajectories(seq, out).and_then(|(gt, est)| evaluate(&gt, &est, &EvalOptions::default())) {
+        Ok(r) => (Some(r), None),
+        Err(e) => (None, Some(format!("not computed: {e:#}"))),
+    }
+}
+
+fn filter_json(f: &ovo_core::refine::filter::UpdateStats) -> serde_json::Value {
+    json!({"points_outside": f.points_outside, "measured": f.measured, "updated": f.updated, "settled": f.settled, "numerical": f.numerical})
+}
+
+/// The frames that were skipped or had a problem, one line each.
+fn print_problems(out: &RunOutput, resume: Option<&ResumeFrom>) {
+    if let Some(r) = resume {
+        println!("resumed    from keyframe {} (frames 0..={} from the earlier run)", r.keyframe().frame, r.keyframe().frame);
+    }
+    let skipped = out.skipped();
+    if skipped > 0 {
+        println!("SKIPPED    {skipped} frames (constant-velocity pose, keyframe kept):");
+    }
+    for (i, (st, note)) in out.statuses.iter().zip(&out.notes).enumerate() {
+        if !note.is_empty() {
+            println!("  frame {i:>5} {:<13} {note}", st.name());
+        }
     }
 }
 
@@ -344,13 +644,12 @@ pub fn run(args: &[String]) -> Result<()> {
         DepthArg::Gt => DepthSource::Gt,
         DepthArg::GtNoisy => DepthSource::GtNoisy { amplitude: a.noise, global_scale: a.depth_scale, seed: a.seed },
     };
-    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold };
-    let out = run_oracle(seq.as_ref(), &opts)?;
-    let (gt, est) = trajectories(seq.as_ref(), &out)?;
-    if let Some(p) = &a.out {
-        write_out(p, a.format, &est)?;
-    }
-    let report = if a.eval { Some(evaluate(&gt, &est, &EvalOptions::default())?) } else { None };
+    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold, strict: a.strict };
+    let meta = run_meta(seq.as_ref(), &a);
+    let (mut log, resume) = open_log(&a, &meta)?;
+    let out = run_oracle_logged(seq.as_ref(), &opts, log.as_mut(), resume.as_ref())?;
+    let skipped = out.skipped();
+    let (report, eval_note) = if a.eval { eval_or_note(seq.as_ref(), &out) } else { (None, None) };
     if let (Some(p), Some(r)) = (&a.plot, &report) {
         let plane = if a.format == FormatArg::Kitti { Some((0, 2)) } else { None };
         plot_top_view(p, &r.gt_poses, &r.est_aligned, 800, plane)?;
@@ -371,7 +670,8 @@ pub fn run(args: &[String]) -> Result<()> {
             .tracks
             .iter()
             .zip(&out.track_seconds)
-            .map(|(t, s)| {
+            .zip(out.statuses.iter().zip(&out.notes))
+            .map(|((t, s), (st, note))| {
                 json!({
                     "frame": t.frame, "keyframe": t.keyframe, "reference_keyframe": t.reference_keyframe,
                     "solver": t.solver.name(), "rotation_only": t.rotation_only,
@@ -379,7 +679,8 @@ pub fn run(args: &[String]) -> Result<()> {
                     "pnp_failure": t.pnp_failure.map(|f| format!("{f:?}")),
                     "correspondences": t.correspondences, "inliers": t.inliers,
                     "mean_flow_px": t.mean_flow_px, "scale": t.scale, "scale_inliers": t.scale_inliers,
-                    "filter_updated": t.filter.updated, "filter": format!("{:?}", t.filter), "track_ms": 1e3 * s,
+                    "filter_updated": t.filter.updated, "filter": filter_json(&t.filter), "track_ms": 1e3 * s,
+                    "status": st.name(), "note": if note.is_empty() { json!(null) } else { json!(note) },
                 })
             })
             .collect();
@@ -388,7 +689,9 @@ pub fn run(args: &[String]) -> Result<()> {
             "frames": out.tracks.len(), "keyframes": keyframes, "rotation_only_frames": rotation_only,
             "solvers": solver_counts(&out.tracks).into_iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "track_ms_mean": mean_ms, "track_ms_max": max_ms, "input_seconds": out.input_seconds,
+            "skipped_frames": skipped, "resumed_from_keyframe": resume.as_ref().map(|r| r.keyframe().frame),
             "eval": report.as_ref().map(serde_json::to_value).transpose()?,
+            "eval_note": eval_note,
             "per_frame": frames,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -401,9 +704,13 @@ pub fn run(args: &[String]) -> Result<()> {
     let counts: Vec<String> = solver_counts(&out.tracks).iter().map(|(k, v)| format!("{k} {v}")).collect();
     println!("solvers    {}", counts.join(", "));
     println!("keyframes  {keyframes}; rotation-only flagged on {rotation_only} frames");
+    print_problems(&out, resume.as_ref());
     println!("timing     track {mean_ms:.2} ms/frame mean, {max_ms:.2} max; oracle inputs {:.2} s total", out.input_seconds);
     if let Some(p) = &a.out {
-        println!("trajectory {}", p.display());
+        println!("trajectory {} (per frame: {})", p.display(), super::run_log::sidecar_path(p).display());
+    }
+    if let Some(n) = &eval_note {
+        println!("ATE        {n}");
     }
     if let Some(r) = &report {
         println!("ATE        rmse {:.6} m (sim3, scale {:.4}), mean {:.6}, max {:.6}", r.ate.rmse, r.scale, r.ate.mean, r.ate.max);
@@ -459,6 +766,8 @@ pub struct NetOptions {
     pub force_pnp: bool,
     /// Forward-backward consistency threshold of the correspondences (px).
     pub fb_threshold: f32,
+    /// Stop at the first frame that cannot be read or computed.
+    pub strict: bool,
 }
 
 impl NetOptions {
@@ -482,6 +791,7 @@ impl NetOptions {
             seed: 0,
             force_pnp: false,
             fb_threshold: 0.1,
+            strict: false,
         }
     }
 }
@@ -570,7 +880,8 @@ fn range_for(seq: &dyn Sequence, scene: SceneArg) -> Result<DepthRange> {
     Ok(match scene {
         SceneArg::Outdoor => outdoor,
         SceneArg::Indoor => indoor,
-        SceneArg::Auto => match seq.gt_depth(0)? {
+        // A corrupt or missing frame-0 depth decides nothing: outdoor.
+        SceneArg::Auto => match seq.gt_depth(0).ok().flatten() {
             Some(d) if d.data.iter().copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max) <= 20.0 => indoor,
             _ => outdoor,
         },
@@ -584,13 +895,20 @@ fn range_for(seq: &dyn Sequence, scene: SceneArg) -> Result<DepthRange> {
 /// stack: the front end keeps its [`NET_NODES`] tape nodes inline (a few
 /// MB) and is built on the stack before it is boxed.
 pub fn run_net(sequence: &Path, opts: &NetOptions) -> Result<NetRunOutput> {
+    run_net_logged(sequence, opts, None, None)
+}
+
+/// [`run_net`], each frame appended to `log` when it is done and, with
+/// `resume`, continuing an earlier run from its last keyframe; unreadable
+/// frames are skipped unless `opts.strict` (as [`run_oracle_logged`]).
+pub fn run_net_logged(sequence: &Path, opts: &NetOptions, log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
     std::thread::scope(|s| {
         std::thread::Builder::new()
             .name("ovo-net".into())
             .stack_size(NET_STACK_BYTES)
             .spawn_scoped(s, || {
                 let seq = datasets::open(sequence)?;
-                run_net_here(seq.as_ref(), opts)
+                run_net_here(seq.as_ref(), opts, log, resume)
             })
             .context("cannot start the network thread")?
             .join()
@@ -601,7 +919,7 @@ pub fn run_net(sequence: &Path, opts: &NetOptions) -> Result<NetRunOutput> {
 /// Stack of the network thread (virtual memory; only the touched part is resident).
 const NET_STACK_BYTES: usize = 256 << 20;
 
-fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
+fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
     use crate::datasets::ColorMode;
     use crate::vo_inputs::{planar_rgb, relative_pose_f32};
     use ovo_core::nn::depthnet::DepthNetConfig;
@@ -661,35 +979,17 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         let f = seq.frame(i, ColorMode::Rgb, Some((w, h)))?;
         planar_rgb(&f.image, buf).with_context(|| format!("{}: frame {i}", seq.name()))
     };
-    load(0, &mut image)?;
-    let t0 = Instant::now();
-    let kd = fe.set_keyframe(&image).map_err(ferr)?;
-    let mut depth_replaced = kd.replaced;
-    let first_depth = t0.elapsed().as_secs_f64();
-    let first = odo
-        .start(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, ovo_core::geometry::se3::Se3::IDENTITY)
-        .map_err(|e| anyhow::anyhow!("{}: frame 0: {e}", seq.name()))?;
-    let mut keyframe_pose = first.pose;
     // ORACLE flow: the keyframe's ground-truth depth (network size) and pose.
     let oracle_at = |i: usize| -> Result<(DepthMap, Pose)> {
         let d = crate::vo_inputs::resize_depth_nearest(&gt_depth(seq, i)?, w, h)?;
         Ok((d, gt_pose(seq, i)?))
     };
-    let mut oracle_k = if opts.oracle_flow { Some(oracle_at(0)?) } else { None };
-    let mut oracle_flows: (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let mut out = NetRunOutput {
-        run: RunOutput {
-            poses: vec![from_core(&first.pose)],
-            tracks: vec![first],
-            stamps: vec![seq.timestamp(0)?],
-            track_seconds: vec![0.0],
-            input_seconds: 0.0,
-            range,
-        },
-        times: vec![StageTimes { depth: first_depth, ..StageTimes::default() }],
-        adapt: vec![AdaptOutcome::Off],
-        flow_non_finite: vec![0],
-        flow_epe: vec![f64::NAN],
+        run: RunOutput { tracks: Vec::new(), poses: Vec::new(), stamps: Vec::new(), track_seconds: Vec::new(), notes: Vec::new(), statuses: Vec::new(), input_seconds: 0.0, range },
+        times: Vec::new(),
+        adapt: Vec::new(),
+        flow_non_finite: Vec::new(),
+        flow_epe: Vec::new(),
         depth_replaced: 0,
         weights_hash_start,
         weights_hash_end: weights_hash_start,
@@ -700,68 +1000,164 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
         size: (h, w),
         setup_seconds,
     };
-    for t in 1..n {
-        let mut times = StageTimes::default();
-        load(t, &mut image)?;
-        let c = Instant::now();
-        let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-        times.flow = c.elapsed().as_secs_f64();
-        let mut oracle_t = None;
-        if let Some((depth_k, pose_k)) = &oracle_k {
-            let c = Instant::now();
-            let (depth_t, pose_t) = oracle_at(t)?;
-            let t_t_k = pose_t.inverse().compose(pose_k);
-            oracle_flows = (rigid_flow(depth_k, &k, &t_t_k)?, rigid_flow(&depth_t, &k, &t_t_k.inverse())?);
-            out.run.input_seconds += c.elapsed().as_secs_f64();
-            oracle_t = Some((depth_t, pose_t));
+    let mut emit = |out: &mut NetRunOutput, row: FrameRow, track: Track, times: StageTimes, adapt: AdaptOutcome, non_finite: usize, epe: f64| -> Result<()> {
+        if let Some(l) = log.as_deref_mut() {
+            l.write(&row)?;
         }
-        let epe = if opts.oracle_flow { flow_epe(fe.flow_fwd(), &oracle_flows.0) } else { f64::NAN };
-        let (flow_fwd, flow_bwd) = if opts.oracle_flow { (&oracle_flows.0[..], &oracle_flows.1[..]) } else { (fe.flow_fwd(), fe.flow_bwd()) };
-        let c = Instant::now();
-        let track = odo
-            .track(&FrameInputs { flow_fwd, flow_bwd, depth_prior: None })
-            .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-        times.track = c.elapsed().as_secs_f64();
-        let measured = matches!(track.solver, Solver::Essential | Solver::Pnp);
-        let outcome = if opts.adapt_steps == 0 {
-            AdaptOutcome::Off
-        } else if !measured {
-            AdaptOutcome::NoPose
+        out.run.push(row, track, times.track);
+        out.times.push(times);
+        out.adapt.push(adapt);
+        out.flow_non_finite.push(non_finite);
+        out.flow_epe.push(epe);
+        Ok(())
+    };
+
+    // The first keyframe: the resumed one, or the first frame whose image
+    // (and, with ORACLE flow, ground truth) reads.
+    let keyframe_inputs = |i: usize, image: &mut [f32]| -> Result<Option<(DepthMap, Pose)>> {
+        load(i, image)?;
+        if opts.oracle_flow {
+            Ok(Some(oracle_at(i)?))
         } else {
-            let c = Instant::now();
-            let pose = relative_pose_f32(&track.pose, &keyframe_pose);
-            let inv = odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            let tr = fe.set_targets(inv, &pose).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            times.refine = c.elapsed().as_secs_f64();
-            let c = Instant::now();
-            let rep = fe.adapt(opts.adapt_steps).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            times.adapt = c.elapsed().as_secs_f64();
-            AdaptOutcome::Ran(rep, tr)
-        };
-        if track.keyframe {
-            let c = Instant::now();
-            let kd = fe.set_keyframe(&image).map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            depth_replaced += kd.replaced;
-            odo.set_keyframe_prior(DepthPrior { depth: fe.depth(), sigma: fe.sigma() })
-                .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
-            times.depth = c.elapsed().as_secs_f64();
-            keyframe_pose = track.pose;
-            if oracle_t.is_some() {
-                oracle_k = oracle_t;
-            }
+            Ok(None)
         }
-        let pose = from_core(&track.pose);
-        if !pose.is_finite() {
+    };
+    let (start, at, mut oracle_k) = match resume {
+        Some(r) => {
+            let kf = r.keyframe();
+            let o = keyframe_inputs(kf.frame, &mut image).with_context(|| format!("resuming from keyframe {}", kf.frame))?;
+            for row in &r.rows {
+                emit(&mut out, row.clone(), track_from_row(row), StageTimes::default(), AdaptOutcome::Off, 0, f64::NAN)?;
+            }
+            (kf.frame, KeyframeStart { frame: kf.frame as u64, pose: to_core(&kf.pose), previous_pose: r.previous_pose().map(|p| to_core(&p)) }, o)
+        }
+        None => {
+            let mut first = None;
+            for i in 0..n {
+                match keyframe_inputs(i, &mut image) {
+                    Ok(o) => {
+                        first = Some((i, o));
+                        break;
+                    }
+                    Err(e) if opts.strict => return Err(e),
+                    Err(e) => {
+                        let row = skipped_row(i, seq.timestamp(i)?, &Pose::IDENTITY, format!("{e:#}"));
+                        emit(&mut out, row.clone(), track_from_row(&row), StageTimes::default(), AdaptOutcome::Off, 0, f64::NAN)?;
+                    }
+                }
+            }
+            let Some((i, o)) = first else { bail!("{}: no frame could be read", seq.name()) };
+            (i, KeyframeStart { frame: i as u64, pose: ovo_core::geometry::se3::Se3::IDENTITY, previous_pose: None }, o)
+        }
+    };
+    let t0 = Instant::now();
+    let kd = fe.set_keyframe(&image).map_err(ferr)?;
+    let mut depth_replaced = kd.replaced;
+    let first_depth = t0.elapsed().as_secs_f64();
+    let first = odo
+        .start_at(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, &at)
+        .map_err(|e| anyhow::anyhow!("{}: frame {start}: {e}", seq.name()))?;
+    let mut keyframe_pose = first.pose;
+    if resume.is_none() {
+        let row = row_of(start, seq.timestamp(start)?, &first, String::new());
+        emit(&mut out, row, first, StageTimes { depth: first_depth, ..StageTimes::default() }, AdaptOutcome::Off, 0, f64::NAN)?;
+    }
+    let mut oracle_flows: (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    for t in start + 1..n {
+        let stamp = seq.timestamp(t)?;
+        let mut times = StageTimes::default();
+        let fail = |e: anyhow::Error| e.context(format!("{}: frame {t}", seq.name()));
+        // Inputs: the image, both flows (and the oracle's); an error here
+        // skips the frame (its pose is constant velocity, the keyframe stays).
+        let mut oracle_t = None;
+        let mut non_finite = 0;
+        let inputs = (|| -> Result<()> {
+            load(t, &mut image)?;
+            let c = Instant::now();
+            let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("FlowNet: {e}"))?;
+            non_finite = fr.non_finite;
+            times.flow = c.elapsed().as_secs_f64();
+            if let Some((depth_k, pose_k)) = &oracle_k {
+                let c = Instant::now();
+                let (depth_t, pose_t) = oracle_at(t)?;
+                let t_t_k = pose_t.inverse().compose(pose_k);
+                oracle_flows = (rigid_flow(depth_k, &k, &t_t_k)?, rigid_flow(&depth_t, &k, &t_t_k.inverse())?);
+                out.run.input_seconds += c.elapsed().as_secs_f64();
+                oracle_t = Some((depth_t, pose_t));
+            }
+            Ok(())
+        })();
+        let mut note = String::new();
+        let mut epe = f64::NAN;
+        let mut outcome = AdaptOutcome::Off;
+        let tracked = inputs.and_then(|()| {
+            epe = if opts.oracle_flow { flow_epe(fe.flow_fwd(), &oracle_flows.0) } else { f64::NAN };
+            let (flow_fwd, flow_bwd) = if opts.oracle_flow { (&oracle_flows.0[..], &oracle_flows.1[..]) } else { (fe.flow_fwd(), fe.flow_bwd()) };
+            let c = Instant::now();
+            let track = odo.track(&FrameInputs { flow_fwd, flow_bwd, depth_prior: None }).map_err(|e| anyhow::anyhow!("{e}"))?;
+            times.track = c.elapsed().as_secs_f64();
+            Ok(track)
+        });
+        let track = match tracked {
+            Err(e) if opts.strict => return Err(fail(e)),
+            Err(e) => {
+                note = format!("{e:#}");
+                odo.skip().map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?
+            }
+            Ok(track) => {
+                let measured = matches!(track.solver, Solver::Essential | Solver::Pnp);
+                outcome = if opts.adapt_steps == 0 {
+                    AdaptOutcome::Off
+                } else if !measured {
+                    AdaptOutcome::NoPose
+                } else {
+                    // A failed adaptation step leaves the weights as they
+                    // were (Adam never sees a non-finite step): the frame's
+                    // pose stands, the row says what failed.
+                    let adapted = (|| -> Result<AdaptOutcome> {
+                        let c = Instant::now();
+                        let pose = relative_pose_f32(&track.pose, &keyframe_pose);
+                        let inv = odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{e}"))?;
+                        let tr = fe.set_targets(inv, &pose).map_err(|e| anyhow::anyhow!("adaptation targets: {e}"))?;
+                        times.refine = c.elapsed().as_secs_f64();
+                        let c = Instant::now();
+                        let rep = fe.adapt(opts.adapt_steps).map_err(|e| anyhow::anyhow!("adaptation: {e}"))?;
+                        times.adapt = c.elapsed().as_secs_f64();
+                        Ok(AdaptOutcome::Ran(rep, tr))
+                    })();
+                    match adapted {
+                        Ok(o) => o,
+                        Err(e) if opts.strict => return Err(fail(e)),
+                        Err(e) => {
+                            note = format!("{e:#}");
+                            AdaptOutcome::NoPose
+                        }
+                    }
+                };
+                if track.keyframe {
+                    let c = Instant::now();
+                    match fe.set_keyframe(&image) {
+                        Ok(kd) => depth_replaced += kd.replaced,
+                        Err(e) if opts.strict => return Err(fail(anyhow::anyhow!("DepthNet: {e}"))),
+                        Err(e) => note = format!("DepthNet: {e}; the previous keyframe's depth is used"),
+                    }
+                    odo.set_keyframe_prior(DepthPrior { depth: fe.depth(), sigma: fe.sigma() })
+                        .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
+                    times.depth = c.elapsed().as_secs_f64();
+                    keyframe_pose = track.pose;
+                    if oracle_t.is_some() {
+                        oracle_k = oracle_t;
+                    }
+                }
+                track
+            }
+        };
+        if !from_core(&track.pose).is_finite() {
             bail!("{}: frame {t}: the odometry returned a non-finite pose (a bug)", seq.name());
         }
-        out.run.poses.push(pose);
-        out.run.tracks.push(track);
-        out.run.stamps.push(seq.timestamp(t)?);
-        out.run.track_seconds.push(times.track);
-        out.times.push(times);
-        out.adapt.push(outcome);
-        out.flow_non_finite.push(fr.non_finite);
-        out.flow_epe.push(epe);
+        stamp_note(&out.run.stamps, stamp, &mut note);
+        let row = row_of(t, stamp, &track, note);
+        emit(&mut out, row, track, times, outcome, non_finite, epe)?;
     }
     out.depth_replaced = depth_replaced;
     out.weights_hash_end = fe.weights_hash();
@@ -796,22 +1192,14 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         seed: a.seed,
         force_pnp: a.force_pnp,
         fb_threshold: a.fb_threshold,
+        strict: a.strict,
     };
-    let out = run_net(&a.sequence, &opts)?;
-    let (gt, est) = trajectories(seq.as_ref(), &out.run)?;
-    if let Some(p) = &a.out {
-        write_out(p, a.format, &est)?;
-    }
+    let meta = run_meta(seq.as_ref(), a);
+    let (mut log, resume) = open_log(a, &meta)?;
+    let out = run_net_logged(&a.sequence, &opts, log.as_mut(), resume.as_ref())?;
     // Untrained networks often leave every frame on the fallback pose, a
     // trajectory that no sim3 alignment fits: say so instead of failing.
-    let (report, eval_note) = if a.eval {
-        match evaluate(&gt, &est, &EvalOptions::default()) {
-            Ok(r) => (Some(r), None),
-            Err(e) => (None, Some(format!("not computed: {e}"))),
-        }
-    } else {
-        (None, None)
-    };
+    let (report, eval_note) = if a.eval { eval_or_note(seq.as_ref(), &out.run) } else { (None, None) };
     if let (Some(p), Some(r)) = (&a.plot, &report) {
         let plane = if a.format == FormatArg::Kitti { Some((0, 2)) } else { None };
         plot_top_view(p, &r.gt_poses, &r.est_aligned, 800, plane)?;
@@ -844,8 +1232,11 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
                         "skipped": r.skipped.map(|s| format!("{s:?}")),
                     }),
                 };
+                let i = t.frame as usize;
+                let note = out.run.notes.get(i).filter(|n| !n.is_empty());
                 json!({
                     "frame": t.frame, "keyframe": t.keyframe, "solver": t.solver.name(),
+                    "status": out.run.statuses.get(i).map(|s| s.name()), "note": note,
                     "correspondences": t.correspondences, "inliers": t.inliers, "mean_flow_px": t.mean_flow_px,
                     "flow_non_finite": nf, "flow_epe_vs_oracle": if epe.is_finite() { json!(epe) } else { json!(null) }, "adapt": adapt,
                     "ms": {"flow": 1e3 * s.flow, "depth": 1e3 * s.depth, "track": 1e3 * s.track, "refine": 1e3 * s.refine, "adapt": 1e3 * s.adapt},
@@ -861,6 +1252,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             "solvers": solver_counts(&out.run.tracks).into_iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "adapted_frames": adapted, "adapt_skipped_frames": skipped, "no_pose_frames": no_pose,
             "depth_replaced": out.depth_replaced,
+            "skipped_frames": out.run.skipped(), "resumed_from_keyframe": resume.as_ref().map(|r| r.keyframe().frame),
             "weights_changed": out.weights_hash_start != out.weights_hash_end,
             "memory_f32": {"total": out.memory.total(), "tape_persistent": out.memory.tape.persistent_len, "tape_scratch": out.memory.tape.scratch_len,
                            "scratch_high_water": out.budget.2, "adam": out.memory.adam, "losses": out.memory.losses, "gauss_newton": out.memory.gauss_newton, "buffers": out.memory.buffers, "nodes": out.budget.1},
@@ -897,6 +1289,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     let counts: Vec<String> = solver_counts(&out.run.tracks).iter().map(|(k, v)| format!("{k} {v}")).collect();
     println!("solvers    {}", counts.join(", "));
     println!("keyframes  {keyframes}");
+    print_problems(&out.run, resume.as_ref());
     println!(
         "memory     {:.1} MB in one setup allocation (tape {:.1} MB: weights+grads {:.1}, scratch {:.1}, high-water {:.1}; Adam {:.1}; buffers {:.1}); nothing per frame",
         mb(out.memory.total()),
@@ -929,7 +1322,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         }
     }
     if let Some(p) = &a.out {
-        println!("trajectory {}", p.display());
+        println!("trajectory {} (per frame: {})", p.display(), super::run_log::sidecar_path(p).display());
     }
     if let Some(r) = &report {
         println!("ATE        rmse {:.6} m (sim3, scale {:.4}), mean {:.6}, max {:.6}", r.ate.rmse, r.scale, r.ate.mean, r.ate.max);
