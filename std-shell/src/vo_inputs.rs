@@ -172,10 +172,22 @@ fn smooth_field(w: usize, h: usize, seed: u64) -> Vec<f32> {
 
 /// The depth prior (depth, inverse-depth sigma) of frame `frame` from its
 /// ground-truth depth, as described in the module docs.
-pub fn depth_prior(gt: &DepthMap, source: DepthSource, range: DepthRange, frame: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+/// The parameters of a depth source and range, checked once (bad values
+/// are the caller's mistake, not a frame's fault).
+pub fn check_depth_source(source: DepthSource, range: DepthRange) -> Result<()> {
     if !(range.min_depth > 0.0 && range.max_depth > range.min_depth && range.max_depth.is_finite()) {
         bail!("depth range must satisfy 0 < min < max");
     }
+    if let DepthSource::GtNoisy { amplitude, global_scale, .. } = source {
+        if !((0.0..1.0).contains(&amplitude) && global_scale > 0.0 && global_scale.is_finite()) {
+            bail!("gt-noisy needs 0 <= amplitude < 1 and a positive global scale");
+        }
+    }
+    Ok(())
+}
+
+pub fn depth_prior(gt: &DepthMap, source: DepthSource, range: DepthRange, frame: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+    check_depth_source(source, range)?;
     let n = gt.width * gt.height;
     if gt.channels != 1 || gt.data.len() != n {
         bail!("depth map must have one channel and width*height values");

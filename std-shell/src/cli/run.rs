@@ -406,6 +406,7 @@ pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<
     let mut memory = vec![0.0f32; len];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
     let range = oracle_range(seq, opts, n);
+    crate::vo_inputs::check_depth_source(opts.depth, range)?;
     let mut out = RunOutput { tracks: Vec::new(), poses: Vec::new(), stamps: Vec::new(), track_seconds: Vec::new(), notes: Vec::new(), statuses: Vec::new(), input_seconds: 0.0, range };
     let mut emit = |out: &mut RunOutput, row: FrameRow, track: Track, seconds: f64| -> Result<()> {
         if let Some(l) = log.as_deref_mut() {
@@ -918,6 +919,13 @@ pub fn run_net_logged(sequence: &Path, opts: &NetOptions, log: Option<&mut RunLo
 
 /// Stack of the network thread (virtual memory; only the touched part is resident).
 const NET_STACK_BYTES: usize = 256 << 20;
+
+/// [`run_net_logged`] on an open sequence, on the calling thread, which
+/// must have a large stack (the front end's tape nodes are built inline
+/// before they are boxed: [`run_net`] uses 256 MB).
+pub fn run_net_on(seq: &dyn Sequence, opts: &NetOptions, log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
+    run_net_here(seq, opts, log, resume)
+}
 
 fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
     use crate::datasets::ColorMode;

@@ -181,7 +181,7 @@ impl RunLog {
         Ok(log)
     }
 
-    /// Appends one frame to both files (one `write` each).
+    /// Appends one frame to both files (one `write` each, sidecar first).
     pub fn write(&mut self, row: &FrameRow) -> Result<()> {
         let line = match self.format {
             TrajectoryFormat::Kitti => {
@@ -203,8 +203,10 @@ impl RunLog {
                 }
             }
         };
-        self.trajectory.write_all(line.as_bytes()).with_context(|| format!("cannot write {}", self.trajectory_path.display()))?;
+        // The sidecar first: a kill between the two writes leaves it one
+        // frame ahead of the trajectory, never behind (resuming reads it).
         self.frames.write_all(row.to_line().as_bytes()).with_context(|| format!("cannot write {}", self.frames_path.display()))?;
+        self.trajectory.write_all(line.as_bytes()).with_context(|| format!("cannot write {}", self.trajectory_path.display()))?;
         Ok(())
     }
 }
