@@ -154,3 +154,36 @@ fn eval_depth_runs_on_the_reference_folders() {
     .unwrap();
     assert!(format!("{e:#}").contains("--min-depth"), "{e:#}");
 }
+
+/// A collapsed `ovo run` of KITTI 06 once printed a KITTI scale of
+/// 1.6e-104: an estimate that does not move, or whose extent is a millionth
+/// or a million times the ground truth's, is now an error that says so.
+#[test]
+fn eval_of_a_degenerate_estimate_says_degenerate_instead_of_a_number() {
+    use ovo::eval::se3::Pose;
+    use ovo::eval::trajectory::{write_kitti, Trajectory};
+    let f = ovo_tests::fixtures().join("golden/eval");
+    let gt_path = f.join("kitti06_gt.txt");
+    let gt = read_kitti(&gt_path).unwrap();
+    let out = scratch("degenerate");
+    let scaled = |s: f64| Trajectory { stamps: None, poses: gt.poses.iter().map(|p| Pose { r: p.r, t: p.t.map(|v| v * s) }).collect() };
+    let cases = [
+        ("static", Trajectory { stamps: None, poses: vec![Pose::IDENTITY; gt.poses.len()] }, "does not move"),
+        ("collapsed", scaled(1e-104), "collapsed"),
+        ("diverged", scaled(1e9), "diverged"),
+    ];
+    for (name, est, want) in cases {
+        let p = out.join(format!("{name}.txt"));
+        write_kitti(&p, &est).unwrap();
+        for align in ["sim3", "se3", "scale"] {
+            let e = run_eval(&args(&["eval", "--gt", gt_path.to_str().unwrap(), "--est", p.to_str().unwrap(), "--format", "kitti", "--align", align]))
+                .expect_err("a degenerate estimate must not be scored");
+            let e = format!("{e:#}");
+            assert!(e.contains("degenerate estimate") && e.contains(want), "{name} ({align}): {e}");
+        }
+    }
+    // A poor but real estimate (a tenth of the scale) is still scored.
+    let p = out.join("small.txt");
+    write_kitti(&p, &scaled(0.1)).unwrap();
+    run_eval(&args(&["eval", "--gt", gt_path.to_str().unwrap(), "--est", p.to_str().unwrap(), "--format", "kitti"])).unwrap();
+}

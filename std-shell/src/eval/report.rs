@@ -55,6 +55,51 @@ pub struct EvalReport {
 
 /// Evaluates `est` against `gt`. Timestamped pairs are associated as evo
 /// does; untimed ones must have equal lengths.
+/// Ratio of the estimate's extent to the ground truth's beyond which the
+/// estimate is degenerate: a run that collapsed to a point (all fallbacks
+/// from a lost start) or diverged (a scale that ran away). Between the
+/// two, any error is a measurement; beyond, an alignment would "fit" the
+/// estimate with a scale such as 1e-104 and print numbers that mean nothing.
+pub const DEGENERATE_EXTENT_RATIO: f64 = 1e6;
+
+/// RMS distance of the positions from their mean.
+fn extent(poses: &[Pose]) -> f64 {
+    let n = poses.len().max(1) as f64;
+    let mut m = [0.0; 3];
+    for p in poses {
+        for k in 0..3 {
+            m[k] += p.t[k] / n;
+        }
+    }
+    let ss: f64 = poses.iter().map(|p| (0..3).map(|k| (p.t[k] - m[k]) * (p.t[k] - m[k])).sum::<f64>()).sum();
+    (ss / n).sqrt()
+}
+
+/// Refuses an estimate that no error measure can describe: a non-finite
+/// pose, an estimate that does not move while the ground truth does, or
+/// one whose extent is more than [`DEGENERATE_EXTENT_RATIO`] times smaller
+/// or larger than the ground truth's.
+pub fn check_not_degenerate(gt: &[Pose], est: &[Pose]) -> Result<()> {
+    if let Some(i) = est.iter().position(|p| !p.is_finite()) {
+        bail!("degenerate estimate: pose {i} is not finite");
+    }
+    let (g, e) = (extent(gt), extent(est));
+    if !(g > 0.0) {
+        return Ok(()); // a static ground truth: alignment says what it can
+    }
+    if !(e > 0.0) {
+        bail!("degenerate estimate: it does not move (all {} positions equal) while the ground truth spans {g:.3} m (rms about its mean); no error is meaningful", est.len());
+    }
+    let ratio = e / g;
+    if ratio < 1.0 / DEGENERATE_EXTENT_RATIO {
+        bail!("degenerate estimate: it collapsed to a point ({e:.3e} m rms extent against the ground truth's {g:.3} m, ratio {ratio:.1e}); no error is meaningful");
+    }
+    if ratio > DEGENERATE_EXTENT_RATIO {
+        bail!("degenerate estimate: it diverged ({e:.3e} m rms extent against the ground truth's {g:.3} m, ratio {ratio:.1e}); no error is meaningful");
+    }
+    Ok(())
+}
+
 pub fn evaluate(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result<EvalReport> {
     let (g, e) = if gt.stamps.is_some() && est.stamps.is_some() {
         associate(gt, est, opts.max_diff)?
@@ -64,6 +109,7 @@ pub fn evaluate(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result
         }
         (gt.clone(), est.clone())
     };
+    check_not_degenerate(&g.poses, &e.poses)?;
     let (est_aligned, sim) = align(&g.poses, &e.poses, opts.align)?;
     let ate = ate(&g.poses, &est_aligned)?;
     let rpe_frame = rpe_frames(&g.poses, &est_aligned, 1)?;
