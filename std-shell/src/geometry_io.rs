@@ -64,6 +64,9 @@ pub fn parse_matches(path: &Path, text: &str) -> Result<Matches> {
         m.x0.push([r[0], r[1]]);
         m.x1.push([r[2], r[3]]);
     })?;
+    if m.x0.is_empty() {
+        bail!("{}: no matches (expected lines of `x0 y0 x1 y1`)", path.display());
+    }
     Ok(m)
 }
 
@@ -78,6 +81,9 @@ pub fn parse_points(path: &Path, text: &str) -> Result<Points3d2d> {
         p.world.push([r[0], r[1], r[2]]);
         p.pixels.push([r[3], r[4]]);
     })?;
+    if p.world.is_empty() {
+        bail!("{}: no points (expected lines of `X Y Z x y`)", path.display());
+    }
     Ok(p)
 }
 

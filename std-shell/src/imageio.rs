@@ -35,10 +35,25 @@ pub struct FlowField {
 }
 
 fn decode(path: &Path) -> Result<DynamicImage> {
-    let reader = image::ImageReader::open(path)
-        .with_context(|| format!("cannot open image {}", path.display()))?
+    let bytes = std::fs::read(path).with_context(|| format!("cannot open image {}", path.display()))?;
+    // JPEG decoders fill a cut-off scan with grey and report success; a
+    // frame that lost its end is a fault, not an image. (Every JPEG of the
+    // real datasets ends with its EOI marker within its last bytes.)
+    if image::guess_format(&bytes).ok() == Some(image::ImageFormat::Jpeg) {
+        let tail = &bytes[bytes.len().saturating_sub(64)..];
+        if !tail.windows(2).any(|w| w == [0xFF, 0xD9]) {
+            bail!("cannot decode image {} (truncated or corrupt?): JPEG without its end-of-image marker", path.display());
+        }
+    }
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .with_context(|| format!("cannot read image {}", path.display()))?;
+    if reader.format().is_none() {
+        // Not recognisable by content: let the extension's decoder say why.
+        if let Ok(f) = image::ImageFormat::from_path(path) {
+            reader.set_format(f);
+        }
+    }
     reader.decode().with_context(|| {
         format!(
             "cannot decode image {} (truncated or corrupt?)",

@@ -174,3 +174,67 @@ fn timestamps_out_of_order_are_flagged_and_left_out_of_the_evaluation() {
     assert_eq!(report.poses, FRAMES - 1);
 }
 
+
+/// The core's `Odometry::track` fed corrupted flow buffers directly (as a
+/// broken front end or a bit flip would): all NaN, all +inf, half NaN,
+/// values of 1e30 and -inf in both directions, for three frames each, then
+/// exact flow again. Never an error or a non-finite pose; tracking resumes
+/// on the first good frame. A depth prior with a NaN is refused as a value
+/// (`BadPrior`) without changing the state, and the good prior after it is
+/// taken.
+#[test]
+fn corrupted_flow_and_prior_buffers_reaching_the_core_leave_it_recoverable() {
+    use ovo_core::geometry::camera::Pinhole;
+    use ovo_core::vo::{DepthPrior, FrameInputs, Odometry, OdometryConfig, VoError};
+    use ovo::vo_inputs::{depth_prior, rigid_flow, DepthRange};
+    let seq = base();
+    let (w, h) = seq.native_size();
+    let k = seq.intrinsics();
+    let cfg = OdometryConfig::new(w, h, Pinhole::new(k.fx, k.fy, k.cx, k.cy).unwrap());
+    let mut mem = vec![0.0f32; Odometry::memory_len(&cfg).unwrap()];
+    let mut odo = Box::new(Odometry::new(&cfg, &mut mem).unwrap());
+    let range = DepthRange { min_depth: 0.1, max_depth: 100.0 };
+    let prior = |i: usize| depth_prior(&seq.gt_depth(i).unwrap().unwrap(), DepthSource::Gt, range, i).unwrap();
+    let (d0, s0) = prior(0);
+    odo.start(DepthPrior { depth: &d0, sigma: &s0 }, ovo_core::geometry::se3::Se3::IDENTITY).unwrap();
+    let corruptions: [(&str, fn(usize, &mut f32)); 5] = [
+        ("all NaN", |_, v| *v = f32::NAN),
+        ("all +inf", |_, v| *v = f32::INFINITY),
+        ("half NaN", |j, v| if j % 2 == 0 { *v = f32::NAN }),
+        ("1e30", |_, v| *v = 1e30),
+        ("-inf every 7th", |j, v| if j % 7 == 0 { *v = f32::NEG_INFINITY }),
+    ];
+    let (mut kf_depth, mut kf_pose) = (seq.gt_depth(0).unwrap().unwrap(), seq.gt_pose(0).unwrap().unwrap());
+    let mut frame = 1;
+    let mut refused_priors = 0;
+    for (name, corrupt) in corruptions {
+        for step in 0..4 {
+            let t = frame % FRAMES;
+            let (depth_t, pose_t) = (seq.gt_depth(t).unwrap().unwrap(), seq.gt_pose(t).unwrap().unwrap());
+            let rel = pose_t.inverse().compose(&kf_pose);
+            let mut fwd = rigid_flow(&kf_depth, &k, &rel).unwrap();
+            let mut bwd = rigid_flow(&depth_t, &k, &rel.inverse()).unwrap();
+            if step < 3 {
+                fwd.iter_mut().chain(bwd.iter_mut()).enumerate().for_each(|(j, v)| corrupt(j, v));
+            }
+            let tr = odo.track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: None }).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(ovo::vo_inputs::from_core(&tr.pose).is_finite(), "{name}: non-finite pose");
+            if step == 3 {
+                assert!(matches!(tr.solver, Solver::Essential | Solver::Pnp), "{name}: no tracking on the first good frame: {:?}", tr.solver);
+            }
+            if tr.keyframe {
+                let (mut d, s) = prior(t);
+                d[17] = f32::NAN;
+                assert!(matches!(odo.set_keyframe_prior(DepthPrior { depth: &d, sigma: &s }), Err(VoError::BadPrior { index: 17 })));
+                refused_priors += 1;
+                assert!(matches!(odo.track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: None }), Err(VoError::KeyframePriorMissing)));
+                let (d, s) = prior(t);
+                odo.set_keyframe_prior(DepthPrior { depth: &d, sigma: &s }).unwrap();
+                kf_depth = depth_t;
+                kf_pose = pose_t;
+            }
+            frame += 1;
+        }
+    }
+    assert!(refused_priors >= 1, "no keyframe was taken, so the prior path was not exercised");
+}
