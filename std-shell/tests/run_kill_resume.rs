@@ -40,18 +40,19 @@ fn oracle_run_resumed_from_its_last_keyframe_gives_the_uninterrupted_bits() {
     let seq = s.to_str().unwrap();
     let full = dir.path().join("full.txt");
     let part = dir.path().join("part.txt");
-    run_ok(&["run", "--sequence", seq, "--out", full.to_str().unwrap()]);
+    let oracle = ["--flow", "gt", "--depth", "gt-noisy"];
+    run_ok(&[&["run", "--sequence", seq, "--out", full.to_str().unwrap()][..], &oracle].concat());
     // An interrupted run: 25 of 30 frames, keyframes at 0, 9 and 19.
-    run_ok(&["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--frames", "25"]);
+    run_ok(&[&["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--frames", "25"][..], &oracle].concat());
     let (_, rows) = read_sidecar(&sidecar_path(&part)).unwrap();
     let keyframes: Vec<usize> = rows.iter().filter(|r| r.keyframe).map(|r| r.frame).collect();
     assert!(keyframes.len() >= 3 && *keyframes.last().unwrap() > 0, "keyframes {keyframes:?}");
-    let text = run_ok(&["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--resume"]);
+    let text = run_ok(&[&["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--resume"][..], &oracle].concat());
     assert!(text.contains(&format!("resumed    from keyframe {}", keyframes.last().unwrap())), "{text}");
     assert_eq!(std::fs::read(&full).unwrap(), std::fs::read(&part).unwrap(), "trajectory");
     assert_eq!(std::fs::read(sidecar_path(&full)).unwrap(), std::fs::read(sidecar_path(&part)).unwrap(), "per-frame file");
     // Resuming a different command is refused, naming both.
-    let out = ovo().args(["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--resume", "--seed", "3"]).output().unwrap();
+    let out = ovo().args([&["run", "--sequence", seq, "--out", part.to_str().unwrap(), "--resume", "--seed", "3"][..], &oracle].concat()).output().unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("different run") && e.contains("seed=3"), "{e}");
 }

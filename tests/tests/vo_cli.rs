@@ -22,8 +22,8 @@ fn run_writes_kitti_and_tum_trajectories_and_a_plot() {
     let out = scratch("formats");
     let (kitti, tum, plot) = (out.join("t.kitti"), out.join("t.tum"), out.join("p.png"));
     let s = seq.to_str().unwrap();
-    run(&args(&["run", "--sequence", s, "--frames", "12", "--out", kitti.to_str().unwrap(), "--format", "kitti"])).unwrap();
-    run(&args(&["run", "--sequence", s, "--frames", "12", "--out", tum.to_str().unwrap(), "--format", "tum", "--eval", "--plot", plot.to_str().unwrap(), "--json"])).unwrap();
+    run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--frames", "12", "--out", kitti.to_str().unwrap(), "--format", "kitti"])).unwrap();
+    run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--frames", "12", "--out", tum.to_str().unwrap(), "--format", "tum", "--eval", "--plot", plot.to_str().unwrap(), "--json"])).unwrap();
     let k = read_kitti(&kitti).unwrap();
     let t = read_tum(&tum).unwrap();
     assert_eq!((k.len(), t.len()), (12, 12));
@@ -39,14 +39,14 @@ fn run_writes_kitti_and_tum_trajectories_and_a_plot() {
 fn run_rejects_bad_arguments_and_folders_with_clear_errors() {
     let seq = ovo_tests::fixtures().join("sequences/street-kitti");
     let s = seq.to_str().unwrap();
-    let e = run(&args(&["run", "--sequence", s, "--frames", "1"])).unwrap_err().to_string();
+    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--frames", "1"])).unwrap_err().to_string();
     assert!(e.contains("at least 2 frames"), "{e}");
-    let e = run(&args(&["run", "--sequence", s, "--plot", "x.png"])).unwrap_err().to_string();
+    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--plot", "x.png"])).unwrap_err().to_string();
     assert!(e.contains("--plot needs --eval"), "{e}");
     let e = run(&args(&["run", "--sequence", "/nonexistent/ovo-seq"])).unwrap_err().to_string();
     assert!(e.contains("/nonexistent/ovo-seq"), "{e}");
-    let e = run(&args(&["run", "--sequence", s, "--flow", "net"])).unwrap_err().to_string();
+    let e = run(&args(&["run", "--sequence", s, "--flow", "net", "--depth", "gt"])).unwrap_err().to_string();
     assert!(e.contains("net"), "{e}");
-    let e = run(&args(&["run", "--sequence", s, "--noise", "2"])).unwrap_err().to_string();
+    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--noise", "2"])).unwrap_err().to_string();
     assert!(e.contains("amplitude"), "{e}");
 }

@@ -6,4 +6,5 @@ pub mod eval;
 pub mod pose;
 pub mod pretrain;
 pub mod run;
+pub mod progress;
 pub mod run_log;

@@ -13,6 +13,7 @@ use ovo_core::geometry::camera::Pinhole;
 use ovo_core::vo::{DepthPrior, FrameInputs, KeyframeStart, Odometry, OdometryConfig, Solver, Track};
 use serde_json::json;
 
+use super::progress::Progress;
 use super::run_log::{FrameRow, FrameStatus, RunLog, TrajectoryFormat};
 use crate::datasets::{self, DepthMap, Sequence};
 use crate::eval::report::{evaluate, EvalOptions, EvalReport};
@@ -88,11 +89,11 @@ struct RunArgs {
     /// Sequence folder (KITTI, TUM, 7-Scenes or ovo-synth layout)
     #[arg(long)]
     sequence: PathBuf,
-    /// Flow source (gt = ORACLE rigid flow from ground truth)
-    #[arg(long, value_enum, default_value = "gt")]
+    /// Flow source: FlowNet, or gt = ORACLE rigid flow from ground truth
+    #[arg(long, value_enum, default_value = "net")]
     flow: FlowArg,
-    /// Depth-prior source (ORACLE: gt or gt-noisy)
-    #[arg(long, value_enum, default_value = "gt-noisy")]
+    /// Depth-prior source: DepthNet, or ORACLE gt / gt-noisy
+    #[arg(long, value_enum, default_value = "net")]
     depth: DepthArg,
     /// Relative amplitude of the gt-noisy field
     #[arg(long, default_value_t = 0.1)]
@@ -132,12 +133,19 @@ struct RunArgs {
     /// Print JSON instead of text
     #[arg(long)]
     json: bool,
-    /// FlowNet weights (safetensors, strict); none = untrained seeded init
+    /// FlowNet weights (safetensors, strict); default: the shipped
+    /// flownet-street.safetensors (looked up in $OVO_WEIGHTS,
+    /// ./fixtures/weights, then beside the executable's repository)
     #[arg(long)]
     flow_weights: Option<PathBuf>,
-    /// DepthNet weights (safetensors, strict); none = untrained seeded init
+    /// DepthNet weights (safetensors, strict); default: the shipped
+    /// depthnet-street.safetensors, looked up the same way
     #[arg(long)]
     depth_weights: Option<PathBuf>,
+    /// Networks without a weights file given start from the seeded
+    /// (UNTRAINED) init instead of the shipped weights
+    #[arg(long)]
+    untrained: bool,
     /// Online adaptation of both networks after each tracked frame
     #[arg(long, value_enum, default_value = "on")]
     adapt: OnOff,
@@ -147,8 +155,10 @@ struct RunArgs {
     /// Adam learning rate
     #[arg(long, default_value_t = 1e-4)]
     lr: f32,
-    /// Network input size HxW (height, width multiples of 32)
-    #[arg(long, default_value = "128x416")]
+    /// Network input size HxW (multiples of 32); auto: about 128x416's
+    /// pixel count at the sequence's aspect ratio (KITTI 128x416, 4:3
+    /// 192x256, the sizes the paper's 256x832 and 192x256 scale to)
+    #[arg(long, default_value = "auto")]
     size: String,
     /// FlowNet GRU iterations
     #[arg(long, default_value_t = 8)]
@@ -365,7 +375,7 @@ fn gt_pose(seq: &dyn Sequence, i: usize) -> Result<Pose> {
 /// first keyframe at the identity; depth priors are handed over lazily
 /// (`set_keyframe_prior`) when a track says `keyframe`.
 pub fn run_oracle(seq: &dyn Sequence, opts: &RunOptions) -> Result<RunOutput> {
-    run_oracle_logged(seq, opts, None, None)
+    run_oracle_logged(seq, opts, None, None, None)
 }
 
 /// The oracle depth range: `opts.range`, or Monodepth2's outdoor setting
@@ -390,7 +400,7 @@ fn oracle_range(seq: &dyn Sequence, opts: &RunOptions, n: usize) -> DepthRange {
 /// its row says why, and the run goes on; with `opts.strict` the first such
 /// frame ends the run with its error instead. Frames before the first
 /// readable one get the identity pose.
-pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<RunOutput> {
+pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>, mut progress: Option<&mut Progress>) -> Result<RunOutput> {
     let n = opts.frames.unwrap_or(seq.len()).min(seq.len());
     if n < 2 {
         bail!("{}: need at least 2 frames, have {n}", seq.name());
@@ -411,6 +421,9 @@ pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<
     let mut emit = |out: &mut RunOutput, row: FrameRow, track: Track, seconds: f64| -> Result<()> {
         if let Some(l) = log.as_deref_mut() {
             l.write(&row)?;
+        }
+        if let Some(p) = progress.as_deref_mut() {
+            p.frame(row.frame, &format!("{} ({})", row.solver, row.status.name()));
         }
         out.push(row, track, seconds);
         Ok(())
@@ -562,7 +575,12 @@ fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
         seq.name(),
         a.flow,
         a.depth,
-        if a.depth == DepthArg::Net { a.size.as_str() } else { "native" },
+        if a.depth == DepthArg::Net {
+            let (h, w) = if a.size == "auto" { auto_size(seq.native_size()) } else { parse_size(&a.size).unwrap_or((0, 0)) };
+            format!("{h}x{w}")
+        } else {
+            "native".to_string()
+        },
         a.seed,
         a.format
     )
@@ -596,6 +614,31 @@ fn eval_or_note(seq: &dyn Sequence, out: &RunOutput) -> (Option<EvalReport>, Opt
     match trajectories(seq, out).and_then(|(gt, est)| evaluate(&gt, &est, &EvalOptions::default())) {
         Ok(r) => (Some(r), None),
         Err(e) => (None, Some(format!("not computed: {e:#}"))),
+    }
+}
+
+/// A solver failure as `{"stage": ..., "error": ...}` (the error in words).
+fn failure_json(f: ovo_core::vo::Failure) -> serde_json::Value {
+    use ovo_core::vo::Failure as F;
+    let (stage, error) = match f {
+        F::Selection(e) => ("selection", e.to_string()),
+        F::Essential(e) => ("essential", e.to_string()),
+        F::RotationOnly => ("essential", "rotation-only motion (GRIC prefers the homography)".to_string()),
+        F::Scale(e) => ("scale", e.to_string()),
+        F::Pnp(e) => ("pnp", e.to_string()),
+        F::Disabled => ("essential", "disabled (--force-pnp)".to_string()),
+        F::NonFinitePose => ("pose", "the solved pose was not finite".to_string()),
+        F::NoInput => ("input", "no inputs for this frame (skipped)".to_string()),
+    };
+    json!({"stage": stage, "error": error})
+}
+
+fn skip_name(s: ovo_core::vo::adapt::Skip) -> &'static str {
+    use ovo_core::vo::adapt::Skip;
+    match s {
+        Skip::NonFiniteLoss => "non-finite loss",
+        Skip::NonFiniteGradient => "non-finite gradient",
+        Skip::NoValidPixels => "no valid pixels",
     }
 }
 
@@ -648,7 +691,8 @@ pub fn run(args: &[String]) -> Result<()> {
     let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold, strict: a.strict };
     let meta = run_meta(seq.as_ref(), &a);
     let (mut log, resume) = open_log(&a, &meta)?;
-    let out = run_oracle_logged(seq.as_ref(), &opts, log.as_mut(), resume.as_ref())?;
+    let mut progress = if a.json { None } else { Progress::on_terminal(opts.frames.unwrap_or(seq.len()).min(seq.len())) };
+    let out = run_oracle_logged(seq.as_ref(), &opts, log.as_mut(), resume.as_ref(), progress.as_mut())?;
     let skipped = out.skipped();
     let (report, eval_note) = if a.eval { eval_or_note(seq.as_ref(), &out) } else { (None, None) };
     if let (Some(p), Some(r)) = (&a.plot, &report) {
@@ -676,8 +720,8 @@ pub fn run(args: &[String]) -> Result<()> {
                 json!({
                     "frame": t.frame, "keyframe": t.keyframe, "reference_keyframe": t.reference_keyframe,
                     "solver": t.solver.name(), "rotation_only": t.rotation_only,
-                    "two_view_failure": t.two_view_failure.map(|f| format!("{f:?}")),
-                    "pnp_failure": t.pnp_failure.map(|f| format!("{f:?}")),
+                    "two_view_failure": t.two_view_failure.map(failure_json),
+                    "pnp_failure": t.pnp_failure.map(failure_json),
                     "correspondences": t.correspondences, "inliers": t.inliers,
                     "mean_flow_px": t.mean_flow_px, "scale": t.scale, "scale_inliers": t.scale_inliers,
                     "filter_updated": t.filter.updated, "filter": filter_json(&t.filter), "track_ms": 1e3 * s,
@@ -896,20 +940,20 @@ fn range_for(seq: &dyn Sequence, scene: SceneArg) -> Result<DepthRange> {
 /// stack: the front end keeps its [`NET_NODES`] tape nodes inline (a few
 /// MB) and is built on the stack before it is boxed.
 pub fn run_net(sequence: &Path, opts: &NetOptions) -> Result<NetRunOutput> {
-    run_net_logged(sequence, opts, None, None)
+    run_net_logged(sequence, opts, None, None, None)
 }
 
 /// [`run_net`], each frame appended to `log` when it is done and, with
 /// `resume`, continuing an earlier run from its last keyframe; unreadable
 /// frames are skipped unless `opts.strict` (as [`run_oracle_logged`]).
-pub fn run_net_logged(sequence: &Path, opts: &NetOptions, log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
+pub fn run_net_logged(sequence: &Path, opts: &NetOptions, log: Option<&mut RunLog>, resume: Option<&ResumeFrom>, progress: Option<&mut Progress>) -> Result<NetRunOutput> {
     std::thread::scope(|s| {
         std::thread::Builder::new()
             .name("ovo-net".into())
             .stack_size(NET_STACK_BYTES)
             .spawn_scoped(s, || {
                 let seq = datasets::open(sequence)?;
-                run_net_here(seq.as_ref(), opts, log, resume)
+                run_net_here(seq.as_ref(), opts, log, resume, progress)
             })
             .context("cannot start the network thread")?
             .join()
@@ -924,10 +968,10 @@ const NET_STACK_BYTES: usize = 256 << 20;
 /// must have a large stack (the front end's tape nodes are built inline
 /// before they are boxed: [`run_net`] uses 256 MB).
 pub fn run_net_on(seq: &dyn Sequence, opts: &NetOptions, log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
-    run_net_here(seq, opts, log, resume)
+    run_net_here(seq, opts, log, resume, None)
 }
 
-fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>) -> Result<NetRunOutput> {
+fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunLog>, resume: Option<&ResumeFrom>, mut progress: Option<&mut Progress>) -> Result<NetRunOutput> {
     use crate::datasets::ColorMode;
     use crate::vo_inputs::{planar_rgb, relative_pose_f32};
     use ovo_core::nn::depthnet::DepthNetConfig;
@@ -1011,6 +1055,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     let mut emit = |out: &mut NetRunOutput, row: FrameRow, track: Track, times: StageTimes, adapt: AdaptOutcome, non_finite: usize, epe: f64| -> Result<()> {
         if let Some(l) = log.as_deref_mut() {
             l.write(&row)?;
+        }
+        if let Some(p) = progress.as_deref_mut() {
+            p.frame(row.frame, &format!("{} ({})", row.solver, row.status.name()));
         }
         out.run.push(row, track, times.track);
         out.times.push(times);
@@ -1173,9 +1220,52 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     Ok(out)
 }
 
+/// The network size for a `(width, height)` image: multiples of 32 with
+/// about the pixel count of 128x416 (the shipped weights' size) and the
+/// image's aspect ratio, so 4:3 sequences are not squeezed to 416 px wide.
+pub fn auto_size(native: (usize, usize)) -> (usize, usize) {
+    let (w, h) = (native.0.max(1) as f64, native.1.max(1) as f64);
+    let aspect = w / h;
+    let round32 = |v: f64| ((v / 32.0).round() as usize).max(1) * 32;
+    let height = round32((128.0 * 416.0 / aspect).sqrt());
+    (height, round32(height as f64 * aspect))
+}
+
+/// Where the shipped weights are looked for: `$OVO_WEIGHTS`, then
+/// `fixtures/weights` under the working directory, then the repository the
+/// executable was built in (`target/<profile>/ovo` -> `fixtures/weights`).
+pub fn shipped_weights(file: &str) -> Result<PathBuf> {
+    let mut tried = Vec::new();
+    if let Some(d) = std::env::var_os("OVO_WEIGHTS") {
+        tried.push(PathBuf::from(d).join(file));
+    }
+    tried.push(PathBuf::from("fixtures/weights").join(file));
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(repo) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
+            tried.push(repo.join("fixtures/weights").join(file));
+        }
+    }
+    match tried.iter().find(|p| p.is_file()) {
+        Some(p) => Ok(p.clone()),
+        None => bail!(
+            "the shipped weights {file} were not found (looked in: {}); give --flow-weights/--depth-weights, set OVO_WEIGHTS to their folder, or pass --untrained for seeded networks",
+            tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
 fn run_net_cli(a: &RunArgs) -> Result<()> {
     let seq = datasets::open(&a.sequence)?;
-    let size = parse_size(&a.size)?;
+    let size = if a.size == "auto" { auto_size(seq.native_size()) } else { parse_size(&a.size)? };
+    let weights = |given: &Option<PathBuf>, file: &str| -> Result<Option<PathBuf>> {
+        match (given, a.untrained) {
+            (Some(p), _) => Ok(Some(p.clone())),
+            (None, true) => Ok(None),
+            (None, false) => shipped_weights(file).map(Some),
+        }
+    };
+    let flow_weights = weights(&a.flow_weights, "flownet-street.safetensors")?;
+    let depth_weights = weights(&a.depth_weights, "depthnet-street.safetensors")?;
     if a.gn_iters > ovo_core::refine::gauss_newton::MAX_ITERATIONS {
         bail!("--gn-iters {}: at most {}", a.gn_iters, ovo_core::refine::gauss_newton::MAX_ITERATIONS);
     }
@@ -1188,8 +1278,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         iters: a.iters,
         depth_width: a.depth_width,
         scene: a.scene,
-        flow_weights: a.flow_weights.clone(),
-        depth_weights: a.depth_weights.clone(),
+        flow_weights,
+        depth_weights,
         adapt_steps: if a.adapt == OnOff::On { a.adapt_steps } else { 0 },
         lr: a.lr,
         refined_depth_supervision: !a.no_refined_depth_supervision,
@@ -1204,7 +1294,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;
-    let out = run_net_logged(&a.sequence, &opts, log.as_mut(), resume.as_ref())?;
+    let mut progress = if a.json { None } else { Progress::on_terminal(opts.frames.unwrap_or(seq.len()).min(seq.len())) };
+    let out = run_net_logged(&a.sequence, &opts, log.as_mut(), resume.as_ref(), progress.as_mut())?;
     // Untrained networks often leave every frame on the fallback pose, a
     // trajectory that no sim3 alignment fits: say so instead of failing.
     let (report, eval_note) = if a.eval { eval_or_note(seq.as_ref(), &out.run) } else { (None, None) };
@@ -1237,7 +1328,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
                         "steps": r.steps, "attempted": r.attempted,
                         "flow_target_pixels": tr.flow_valid, "gauss_newton": tr.gauss_newton, "gauss_newton_rejected": tr.gauss_newton_rejected,
                         "loss": r.loss[..r.attempted].iter().map(|v| if v.is_finite() { json!(v) } else { json!(null) }).collect::<Vec<_>>(),
-                        "skipped": r.skipped.map(|s| format!("{s:?}")),
+                        "skipped": r.skipped.map(skip_name),
                     }),
                 };
                 let i = t.frame as usize;
