@@ -13,7 +13,8 @@
 use super::graph::{Graph, Planner};
 use super::layers::{BasicBlock, BatchNorm, Conv, ConvSpec};
 use super::registry::{join_index, name, Registry};
-use super::{NetPlan, NnError};
+use super::{finish_inference, InferencePlan, NetPlan, NnError};
+use crate::tape::liveness::{LivePlan, PlanBuf};
 use crate::tape::{Shape, Tape, TapeConfig, TensorId};
 
 /// Size and shape of a DepthNet.
@@ -185,6 +186,9 @@ impl<Id: Copy> DepthNet<Id> {
         let sc = g.add_scalar(sc, min_disp)?;
         let ones = g.input_with(g.shape_of(sc)?, |v| v.fill(1.0))?;
         let depth = g.div(ones, sc)?;
+        for &d in disp.iter().chain([&depth, &sigma]) {
+            g.output(d)?;
+        }
         Ok(DepthOutputs { disp, depth, sigma })
     }
 }
@@ -224,4 +228,22 @@ pub fn plan(config: &DepthNetConfig, training: bool) -> Result<NetPlan, NnError>
 pub fn memory_len(config: &DepthNetConfig, training: bool) -> Result<usize, NnError> {
     let p = plan(config, training)?;
     Ok(p.tape.persistent_len.saturating_add(p.tape.scratch_len))
+}
+
+/// Entries of the caller's `PlanBuf` slice [`inference_plan`] needs.
+pub fn inference_plan_len(config: &DepthNetConfig) -> Result<usize, NnError> {
+    Ok(LivePlan::buffers_for(plan(config, false)?.nodes))
+}
+
+/// The inference step planned by liveness, in `bufs` (at least
+/// [`inference_plan_len`] entries): the image input (`input` or
+/// `input_with`), then [`DepthNet::forward`], on a tape from
+/// `Tape::new_inference` with the plan installed. Every output of
+/// `DepthOutputs` stays readable after the step.
+pub fn inference_plan<'p>(config: &DepthNetConfig, bufs: &'p mut [PlanBuf]) -> Result<InferencePlan<'p>, NnError> {
+    let mut p = Planner::inference(LivePlan::new(bufs));
+    let net = DepthNet::build(&mut p, config)?;
+    let img = p.input_with(Shape::nchw(1, 3, config.height, config.width), |_| {})?;
+    net.forward(&mut p, img)?;
+    finish_inference(p)
 }

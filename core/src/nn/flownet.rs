@@ -14,7 +14,8 @@
 use super::graph::{Graph, Planner};
 use super::layers::{Bottleneck, Conv, ConvGru, ConvSpec};
 use super::registry::{join, join_index, name, Registry};
-use super::{NetPlan, NnError};
+use super::{finish_inference, InferencePlan, NetPlan, NnError};
+use crate::tape::liveness::{LivePlan, PlanBuf};
 use crate::tape::{Shape, Tape, TapeConfig, TensorId};
 
 /// Most GRU iterations one forward pass returns flows for.
@@ -222,6 +223,11 @@ impl<Id: Copy> FlowNet<Id> {
         let logit = self.gamma.apply(g, net)?;
         let logit = g.resize_bilinear(logit, c.height, c.width, true)?;
         let gamma = g.sigmoid(logit)?;
+        for &f in &flows {
+            g.output(f)?;
+        }
+        g.output(flow_low)?;
+        g.output(gamma)?;
         Ok(FlowOutputs { flows, flow_low, gamma })
     }
 }
@@ -271,4 +277,26 @@ pub fn plan(config: &FlowNetConfig, training: bool) -> Result<NetPlan, NnError> 
 pub fn memory_len(config: &FlowNetConfig, training: bool) -> Result<usize, NnError> {
     let p = plan(config, training)?;
     Ok(p.tape.persistent_len.saturating_add(p.tape.scratch_len))
+}
+
+/// Entries of the caller's `PlanBuf` slice [`inference_plan`] needs.
+pub fn inference_plan_len(config: &FlowNetConfig) -> Result<usize, NnError> {
+    Ok(LivePlan::buffers_for(plan(config, false)?.nodes))
+}
+
+/// The inference step planned by liveness, in `bufs` (at least
+/// [`inference_plan_len`] entries): the graph a caller records on a tape
+/// from `Tape::new_inference` with the plan installed, in this order: the
+/// two images (`input` or `input_with`), with `warm_start` the
+/// `[1, 2, H/8, W/8]` flow_init input, then [`FlowNet::forward`]. Every
+/// output of `FlowOutputs` stays readable after the step.
+pub fn inference_plan<'p>(config: &FlowNetConfig, warm_start: bool, bufs: &'p mut [PlanBuf]) -> Result<InferencePlan<'p>, NnError> {
+    let mut p = Planner::inference(LivePlan::new(bufs));
+    let net = FlowNet::build(&mut p, config)?;
+    let img = Shape::nchw(1, 3, config.height, config.width);
+    let i1 = p.input_with(img, |_| {})?;
+    let i2 = p.input_with(img, |_| {})?;
+    let fi = if warm_start { Some(p.input_with(Shape::nchw(1, 2, config.height / 8, config.width / 8), |_| {})?) } else { None };
+    net.forward(&mut p, i1, i2, fi)?;
+    finish_inference(p)
 }

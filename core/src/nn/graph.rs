@@ -9,6 +9,12 @@
 //! GEMM packing) on top, as `Tape::push_op`, `Tape::accumulate` and
 //! `Tape::backward` do. The result is an upper bound of the tape's
 //! high-water mark (tests check it is also close).
+//!
+//! [`Planner::inference`] also records, per node, its output and workspace
+//! length and the last node that reads it (outputs the caller reads are
+//! marked by [`Graph::output`]) into a [`LivePlan`] in caller memory;
+//! [`Planner::finish`] places the buffers, and a tape following that plan
+//! (`Tape::set_plan`) needs the peak of live tensors, not their sum.
 
 use crate::kernels::conv::{conv2d_scratch_len, Conv2dParams};
 use crate::kernels::corr::{corr_volume_scratch_len, CorrLookup, CorrShape};
@@ -18,6 +24,7 @@ use crate::kernels::im2col::ConvGeom;
 use crate::kernels::maxpool::MaxPoolParams;
 use crate::kernels::pool::Planes;
 use crate::tape::ops::conv::ConvOptions;
+use crate::tape::liveness::LivePlan;
 use crate::tape::{Shape, Tape, TapeError, TensorId};
 
 /// What a network builder can do. `Id` is a tensor handle.
@@ -59,6 +66,9 @@ pub trait Graph {
     fn mean(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
     /// Reverse pass from a scalar.
     fn backward(&mut self, loss: Self::Id) -> Result<(), TapeError>;
+    /// Marks `x` as an output the caller reads after the step: a liveness
+    /// plan keeps its span to the end (a tape under a plan checks it does).
+    fn output(&mut self, x: Self::Id) -> Result<(), TapeError>;
 
     fn relu(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
         self.unary(UnaryKind::Relu, x)
@@ -162,11 +172,16 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     fn backward(&mut self, loss: TensorId) -> Result<(), TapeError> {
         Tape::backward(self, loss)
     }
+    fn output(&mut self, x: TensorId) -> Result<(), TapeError> {
+        Tape::output(self, x)
+    }
 }
 
 /// A tensor as the planner knows it.
 #[derive(Clone, Copy, Debug)]
 pub struct PlanId {
+    /// Node index (creation order, parameters included).
+    index: usize,
     shape: Shape,
     requires_grad: bool,
     param: bool,
@@ -175,9 +190,13 @@ pub struct PlanId {
 }
 
 /// Follows a graph's shapes and adds up the memory a [`Tape`] would use.
-#[derive(Clone, Copy, Debug)]
-pub struct Planner {
+#[derive(Debug)]
+pub struct Planner<'p> {
     grad_enabled: bool,
+    /// Set by [`Planner::inference`]: the liveness plan being recorded.
+    live: Option<LivePlan<'p>>,
+    /// Parameter f32 elements.
+    param_elems: usize,
     /// Persistent f32 (parameters and their gradients).
     persistent: usize,
     /// Scratch f32 held by recorded tensors (and saved values).
@@ -194,15 +213,32 @@ pub struct Planner {
     flops: u64,
 }
 
-impl Planner {
-    pub fn new(grad_enabled: bool) -> Planner {
-        Planner { grad_enabled, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
+impl<'p> Planner<'p> {
+    /// Plans a step for a tape from `Tape::new`: with gradients (training)
+    /// or without (inference on a bump-allocated scratch).
+    pub fn new(grad_enabled: bool) -> Planner<'p> {
+        Planner { grad_enabled, live: None, param_elems: 0, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
     }
-    /// Persistent f32 the parameters take (values and gradients).
+    /// Plans an inference step for a tape from `Tape::new_inference`
+    /// (parameters without gradients) and records its liveness into `plan`.
+    pub fn inference(plan: LivePlan<'p>) -> Planner<'p> {
+        Planner { live: Some(plan), ..Planner::new(false) }
+    }
+    /// Places the recorded liveness plan and hands it back (`PlanMismatch`
+    /// for a planner made with `new`).
+    pub fn finish(self) -> Result<LivePlan<'p>, TapeError> {
+        let mut plan = self.live.ok_or(TapeError::PlanMismatch)?;
+        plan.assign()?;
+        Ok(plan)
+    }
+    /// Persistent f32 the parameters take (values, and gradients unless
+    /// this is an inference planner).
     pub fn persistent_len(&self) -> usize {
         self.persistent
     }
-    /// Scratch f32 the recorded step needs at its peak.
+    /// Scratch f32 the recorded step needs at its peak on a bump-allocated
+    /// tape (every tensor kept to the end of the step; with a liveness plan
+    /// the tape needs `LivePlan::peak` instead).
     pub fn scratch_len(&self) -> usize {
         self.high
     }
@@ -212,7 +248,7 @@ impl Planner {
     }
     /// Parameter f32 elements (what Adam's moments cover).
     pub fn param_len(&self) -> usize {
-        self.persistent / 2
+        self.param_elems
     }
     /// Forward FLOP recorded so far: 2 x the multiply-adds of every
     /// convolution and of the all-pairs correlation (the usual count; the
@@ -229,9 +265,19 @@ impl Planner {
         self.grad_enabled && inputs.iter().any(|i| i.requires_grad)
     }
 
-    /// Mirrors `Tape::push_op`; `back_work` is the op's largest backward workspace.
-    fn push(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, back_work: usize) -> Result<PlanId, TapeError> {
+    /// Mirrors `Tape::push_op`; `back_work` is the op's largest backward
+    /// workspace, `inputs` what the op reads (for the liveness plan).
+    fn push(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, back_work: usize, inputs: &[PlanId]) -> Result<PlanId, TapeError> {
         let numel = shape.numel();
+        let index = self.nodes;
+        if let Some(plan) = self.live.as_mut() {
+            // Plan nodes count from the first non-parameter node.
+            let act = index - self.params;
+            plan.record(act, numel, work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
+            for x in inputs.iter().filter(|x| !x.param) {
+                plan.read(x.index - self.params, act)?;
+            }
+        }
         let keep = numel.checked_add(if rg { saved } else { 0 }).ok_or(TapeError::ScratchFull)?;
         let temp = work.checked_add(if rg { 0 } else { saved }).ok_or(TapeError::ScratchFull)?;
         let end = self.top.checked_add(keep).and_then(|e| e.checked_add(temp)).ok_or(TapeError::ScratchFull)?;
@@ -242,12 +288,12 @@ impl Planner {
             self.grads = self.grads.saturating_add(numel);
             self.back_work = self.back_work.max(back_work);
         }
-        Ok(PlanId { shape, requires_grad: rg, param: false, corr: None })
+        Ok(PlanId { index, shape, requires_grad: rg, param: false, corr: None })
     }
 
     fn op(&mut self, shape: Shape, inputs: &[PlanId], saved: usize, work: usize, back_work: usize) -> Result<PlanId, TapeError> {
         let rg = self.rg(inputs);
-        self.push(shape, rg, saved, work, back_work)
+        self.push(shape, rg, saved, work, back_work, inputs)
     }
 
     fn same_or_channel(a: Shape, b: Shape) -> Result<(), TapeError> {
@@ -264,17 +310,20 @@ impl Planner {
     }
 }
 
-impl Graph for Planner {
+impl<'p> Graph for Planner<'p> {
     type Id = PlanId;
 
     fn param(&mut self, shape: Shape) -> Result<PlanId, TapeError> {
         if self.nodes != self.params {
             return Err(TapeError::ParamAfterActivations);
         }
-        self.persistent = shape.numel().checked_mul(2).and_then(|n| n.checked_add(self.persistent)).ok_or(TapeError::PersistentFull)?;
+        let index = self.nodes;
+        let per = if self.live.is_some() { 1 } else { 2 };
+        self.persistent = shape.numel().checked_mul(per).and_then(|n| n.checked_add(self.persistent)).ok_or(TapeError::PersistentFull)?;
+        self.param_elems = self.param_elems.saturating_add(shape.numel());
         self.nodes += 1;
         self.params += 1;
-        Ok(PlanId { shape, requires_grad: true, param: true, corr: None })
+        Ok(PlanId { index, shape, requires_grad: self.live.is_none(), param: true, corr: None })
     }
     fn freeze(&mut self, mut p: PlanId) -> Result<PlanId, TapeError> {
         if !p.param {
@@ -290,13 +339,13 @@ impl Graph for Planner {
         if data.len() != shape.numel() {
             return Err(TapeError::ShapeMismatch);
         }
-        self.push(shape, false, 0, 0, 0)
+        self.push(shape, false, 0, 0, 0, &[])
     }
     fn input_with(&mut self, shape: Shape, _fill: impl FnOnce(&mut [f32])) -> Result<PlanId, TapeError> {
-        self.push(shape, false, 0, 0, 0)
+        self.push(shape, false, 0, 0, 0, &[])
     }
     fn detach(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
-        self.push(x.shape, false, 0, 0, 0)
+        self.push(x.shape, false, 0, 0, 0, &[x])
     }
     fn conv2d(&mut self, x: PlanId, w: PlanId, b: Option<PlanId>, opt: ConvOptions) -> Result<PlanId, TapeError> {
         let [n, cin, h, wd] = x.shape.as_nchw()?;
@@ -311,7 +360,9 @@ impl Graph for Planner {
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
-        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work)
+        let mut inputs = heapless::Vec::<PlanId, 3>::new();
+        inputs.extend([x, w].into_iter().chain(b));
+        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work, &inputs)
     }
     fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(x.shape, &[x], 0, 0, 0)
@@ -420,5 +471,11 @@ impl Graph for Planner {
         let top = self.top.saturating_add(self.grads);
         self.high = self.high.max(top.saturating_add(self.back_work));
         Ok(())
+    }
+    fn output(&mut self, x: PlanId) -> Result<(), TapeError> {
+        match self.live.as_mut() {
+            Some(plan) if !x.param => plan.keep(x.index - self.params),
+            _ => Ok(()),
+        }
     }
 }

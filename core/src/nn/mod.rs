@@ -10,7 +10,10 @@
 //!
 //! Memory: `plan(&config, training)` / `memory_len` say what a tape needs
 //! for one inference or training step; `NetPlan::nodes` bounds the tape's
-//! `MAX_NODES`. After setup a step allocates nothing.
+//! `MAX_NODES`. After setup a step allocates nothing. For inference,
+//! `inference_plan` plans the step by liveness (`tape::liveness`): a tape
+//! from `Tape::new_inference` following that plan needs the weights and the
+//! peak of live tensors only.
 
 pub mod depthnet;
 pub mod flownet;
@@ -18,6 +21,7 @@ pub mod graph;
 pub mod layers;
 pub mod registry;
 
+use crate::tape::liveness::LivePlan;
 use crate::tape::{TapeConfig, TapeError};
 
 /// Why building or running a network failed.
@@ -52,4 +56,33 @@ pub struct NetPlan {
     pub nodes: usize,
     /// Parameter f32 elements, buffers included (Adam's `param_len`).
     pub param_len: usize,
+}
+
+/// A no-gradient step of a network planned by liveness (`tape::liveness`).
+#[derive(Debug)]
+pub struct InferencePlan<'p> {
+    /// For `Tape::new_inference`: persistent = the weights (no gradients),
+    /// scratch = the liveness peak.
+    pub tape: TapeConfig,
+    /// Nodes the step records, parameters included.
+    pub nodes: usize,
+    /// Scratch the same step takes on a bump-allocated tape (every tensor
+    /// kept to the end: `plan(&config, false)`).
+    pub bump_scratch_len: usize,
+    /// The placed plan, for `Tape::set_plan(Some(plan.live.schedule()?))`.
+    pub live: LivePlan<'p>,
+}
+
+impl InferencePlan<'_> {
+    /// f32 of a tape for this step: weights + liveness peak.
+    pub fn memory_len(&self) -> usize {
+        self.tape.persistent_len.saturating_add(self.tape.scratch_len)
+    }
+}
+
+/// Finishes an inference planner into an [`InferencePlan`].
+pub(crate) fn finish_inference(p: graph::Planner<'_>) -> Result<InferencePlan<'_>, NnError> {
+    let (persistent_len, bump_scratch_len, nodes) = (p.persistent_len(), p.scratch_len(), p.nodes());
+    let live = p.finish()?;
+    Ok(InferencePlan { tape: TapeConfig { persistent_len, scratch_len: live.peak() }, nodes, bump_scratch_len, live })
 }

@@ -28,9 +28,19 @@
 //! than once receives the sum of its consumers' contributions, added in
 //! reverse creation order. With [`Tape::set_grad_enabled`]`(false)`
 //! (inference) ops save nothing and nothing gets a gradient.
+//!
+//! # Inference planned by liveness
+//! With a [`liveness::Schedule`] installed ([`Tape::set_plan`]) the tape
+//! runs without gradients and puts every output and workspace at the offset
+//! the plan gave it, reusing a span once its last reader has run, so the
+//! scratch an inference step needs is the peak of live tensors
+//! ([`liveness`]). Every node is checked against the plan (`PlanMismatch`)
+//! and reading a tensor after its planned last reader is `Freed`. A tape
+//! made with [`Tape::new_inference`] keeps no parameter gradients either.
 
 pub mod arena;
 pub mod check_net;
+pub mod liveness;
 mod backward;
 mod node;
 pub mod ops;
@@ -48,7 +58,8 @@ use crate::kernels::pool::PoolError;
 use crate::kernels::resize::ResizeError;
 use crate::kernels::sample::SampleError;
 use crate::kernels::KernelError;
-use arena::{carve, prefix, Reader};
+use arena::{carve, carve2, prefix, Reader};
+use liveness::Schedule;
 use node::Node;
 
 /// Why a tape call failed. After a failed op the tape is unchanged.
@@ -99,6 +110,14 @@ pub enum TapeError {
     Sample(SampleError),
     /// The correlation kernels refused their arguments.
     Corr(CorrError),
+    /// The step does not follow the installed liveness plan (another node
+    /// count, output or workspace length), or the plan is not placed yet.
+    PlanMismatch,
+    /// The liveness plan's caller slice has no room for another node.
+    PlanFull,
+    /// The tensor's span was handed to another tensor after its planned
+    /// last reader (a read the plan did not record).
+    Freed,
     /// A span escaped its region: a bug in the tape, reported rather than
     /// turned into a panic.
     Internal,
@@ -178,6 +197,10 @@ pub struct Tape<'a, const MAX_NODES: usize> {
     nodes: heapless::Vec<Node, MAX_NODES>,
     params: usize,
     grad_enabled: bool,
+    /// Parameters get a gradient span (`false`: [`Tape::new_inference`]).
+    param_grads: bool,
+    /// The liveness plan of the current inference step, if any.
+    plan: Option<Schedule<'a>>,
     step: u32,
     audit: Option<&'a mut dyn AuditSink>,
 }
@@ -205,9 +228,54 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             nodes: heapless::Vec::new(),
             params: 0,
             grad_enabled: true,
+            param_grads: true,
+            plan: None,
             step: 0,
             audit: None,
         })
+    }
+
+    /// A tape for inference only: parameters take their values and no
+    /// gradient (`persistent_len` = the parameters' element count), and
+    /// gradients are off for good. Size it with `Planner::inference`.
+    pub fn new_inference(config: &TapeConfig, memory: &'a mut [f32]) -> Result<Self, TapeError> {
+        let mut t = Self::new(config, memory)?;
+        t.param_grads = false;
+        t.grad_enabled = false;
+        Ok(t)
+    }
+
+    /// Installs (or, with `None`, removes) the liveness plan the next ops
+    /// follow: only at the start of a step (right after [`Tape::reset`],
+    /// before any input), and only a plan whose peak fits the scratch.
+    /// While installed nothing requires a gradient.
+    pub fn set_plan(&mut self, plan: Option<Schedule<'a>>) -> Result<(), TapeError> {
+        if self.nodes.len() != self.params {
+            return Err(TapeError::PlanMismatch);
+        }
+        if let Some(p) = plan {
+            if p.peak() > self.mem.len() - self.persistent_len {
+                return Err(TapeError::ScratchFull);
+            }
+        }
+        self.plan = plan;
+        Ok(())
+    }
+
+    /// Whether a liveness plan is installed.
+    pub fn planned(&self) -> bool {
+        self.plan.is_some()
+    }
+
+    /// Marks `id` as an output the caller reads after the step. Under a
+    /// liveness plan the plan must keep it to the end (`PlanMismatch`
+    /// otherwise); without one there is nothing to do.
+    pub fn output(&self, id: TensorId) -> Result<(), TapeError> {
+        let i = self.index(id)?;
+        match self.plan {
+            Some(p) if i >= self.params && !p.kept(i - self.params) => Err(TapeError::PlanMismatch),
+            _ => Ok(()),
+        }
     }
 
     /// Starts a new step: forgets every input, activation and gradient of
@@ -225,13 +293,15 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         self.step
     }
 
-    /// Gradient mode; off for inference (nothing saved, no gradients).
+    /// Gradient mode; off for inference (nothing saved, no gradients). An
+    /// inference tape ([`Tape::new_inference`]) stays off.
     pub fn set_grad_enabled(&mut self, on: bool) {
-        self.grad_enabled = on;
+        self.grad_enabled = on && self.param_grads;
     }
 
+    /// Whether ops record gradients (off under a liveness plan too).
     pub fn grad_enabled(&self) -> bool {
-        self.grad_enabled
+        self.grad_enabled && self.plan.is_none()
     }
 
     /// Installs (or removes) the audit sink that sees every op.
@@ -245,7 +315,8 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     }
 
     /// Most scratch f32 used at once since `new` (outputs, saved values,
-    /// gradients and kernel workspace): size `scratch_len` with it.
+    /// gradients and kernel workspace): size `scratch_len` with it. Under a
+    /// liveness plan: the highest planned span end reached.
     pub fn scratch_high_water(&self) -> usize {
         self.high_water
     }
@@ -282,24 +353,25 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             return Err(TapeError::NodesFull);
         }
         let n = shape.numel();
-        let end = n.checked_mul(2).and_then(|x| x.checked_add(self.persistent_top)).ok_or(TapeError::PersistentFull)?;
+        let per = if self.param_grads { 2 } else { 1 };
+        let end = n.checked_mul(per).and_then(|x| x.checked_add(self.persistent_top)).ok_or(TapeError::PersistentFull)?;
         if end > self.persistent_len {
             return Err(TapeError::PersistentFull);
         }
         let value = Span { off: self.persistent_top, len: n };
         let grad = Span { off: self.persistent_top + n, len: n };
-        if let Some(s) = self.mem.get_mut(value.off..grad.end()) {
+        if let Some(s) = self.mem.get_mut(value.off..end) {
             s.fill(0.0);
         }
         self.persistent_top = end;
         let id = self.push_node(Node {
             op: Op::Leaf,
             shape,
-            role: Role::Param { trainable: true },
+            role: Role::Param { trainable: self.param_grads },
             value,
             saved: Span::EMPTY,
-            grad: Some(grad),
-            requires_grad: true,
+            grad: if self.param_grads { Some(grad) } else { None },
+            requires_grad: self.param_grads,
             generation: 0,
         })?;
         self.params += 1;
@@ -312,6 +384,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         let node = self.nodes.get_mut(i).ok_or(TapeError::UnknownId)?;
         match node.role {
             Role::Param { .. } => {
+                let trainable = trainable && node.grad.is_some();
                 node.role = Role::Param { trainable };
                 node.requires_grad = trainable;
                 Ok(())
@@ -335,7 +408,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         if data.len() != shape.numel() {
             return Err(TapeError::ShapeMismatch);
         }
-        let requires_grad = wants_grad && self.grad_enabled;
+        let requires_grad = wants_grad && self.grad_enabled();
         self.push_op(Op::Leaf, shape, requires_grad, Role::Input, 0, 0, |_, out, _, _| {
             out.copy_from_slice(data);
             Ok(())
@@ -353,17 +426,31 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         Ok(i)
     }
 
+    /// The node of `id` for reading its values: under a liveness plan, a
+    /// tensor past its planned last reader is `Freed` (its span may hold
+    /// another tensor by now).
     pub(crate) fn node(&self, id: TensorId) -> Result<&Node, TapeError> {
+        let i = self.index(id)?;
+        if let Some(p) = self.plan {
+            if i >= self.params && !p.live_at(i - self.params, self.nodes.len() - self.params) {
+                return Err(TapeError::Freed);
+            }
+        }
+        self.nodes.get(i).ok_or(TapeError::UnknownId)
+    }
+
+    /// The node of `id` for its metadata (shape, flags), live or not.
+    fn meta(&self, id: TensorId) -> Result<&Node, TapeError> {
         let i = self.index(id)?;
         self.nodes.get(i).ok_or(TapeError::UnknownId)
     }
 
     pub fn shape(&self, id: TensorId) -> Result<Shape, TapeError> {
-        Ok(self.node(id)?.shape)
+        Ok(self.meta(id)?.shape)
     }
 
     pub fn requires_grad(&self, id: TensorId) -> Result<bool, TapeError> {
-        Ok(self.node(id)?.requires_grad)
+        Ok(self.meta(id)?.requires_grad)
     }
 
     /// The values of a tensor.
@@ -457,7 +544,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         for &id in inputs {
             any |= self.node(id)?.requires_grad;
         }
-        Ok(any && self.grad_enabled)
+        Ok(any && self.grad_enabled())
     }
 
     /// Records one op: allocates its output (plus `saved_len` kept for
@@ -472,6 +559,9 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     {
         if self.nodes.is_full() {
             return Err(TapeError::NodesFull);
+        }
+        if let Some(plan) = self.plan {
+            return self.push_planned(plan, op, shape, role, saved_len, work_len, kernel);
         }
         let numel = shape.numel();
         let keep_saved = requires_grad;
@@ -498,6 +588,41 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         let index = self.nodes.len();
         let id = self.push_node(Node { op, shape, role, value, saved, grad: None, requires_grad, generation: self.step })?;
         self.report(index, Phase::Forward, if op == Op::Leaf { "input" } else { op.name() }, shape, value);
+        Ok(id)
+    }
+
+    /// `push_op` under a liveness plan: no gradient, the output and the
+    /// workspace (saved values included, thrown away) at their planned
+    /// offsets, after checking the node against the plan.
+    #[allow(clippy::too_many_arguments)]
+    fn push_planned<F>(&mut self, plan: Schedule<'a>, op: Op, shape: Shape, role: Role, saved_len: usize, work_len: usize, kernel: F) -> Result<TensorId, TapeError>
+    where
+        F: FnOnce(&Reader<'_>, &mut [f32], &mut [f32], &mut [f32]) -> Result<(), TapeError>,
+    {
+        let index = self.nodes.len();
+        let numel = shape.numel();
+        let temp = work_len.checked_add(saved_len).ok_or(TapeError::ScratchFull)?;
+        let act = index.checked_sub(self.params).ok_or(TapeError::PlanMismatch)?;
+        let (pout, pwork) = plan.node(act)?;
+        if pout.len != numel || pwork.len != temp || pout.first as usize != act {
+            return Err(TapeError::PlanMismatch);
+        }
+        let base = self.persistent_len;
+        let out = Span { off: base.checked_add(pout.off).ok_or(TapeError::ScratchFull)?, len: numel };
+        let work = Span { off: base.checked_add(pwork.off).ok_or(TapeError::ScratchFull)?, len: temp };
+        let end = out.end().max(work.end());
+        if end > self.mem.len() {
+            return Err(TapeError::ScratchFull);
+        }
+        {
+            let (reader, o, w) = carve2(self.mem, out, work)?;
+            let (saved, w) = w.split_at_mut(saved_len);
+            kernel(&reader, o, saved, w)?;
+        }
+        self.high_water = self.high_water.max(end - base);
+        self.scratch_top = self.scratch_top.max(end);
+        let id = self.push_node(Node { op, shape, role, value: out, saved: Span::EMPTY, grad: None, requires_grad: false, generation: self.step })?;
+        self.report(index, Phase::Forward, if op == Op::Leaf { "input" } else { op.name() }, shape, out);
         Ok(id)
     }
 

@@ -1,0 +1,399 @@
+//! Inference memory planned by liveness: where each tensor of a no-gradient
+//! step lives, decided offline from the graph before anything runs.
+//!
+//! Without gradients nothing is saved for backward, so a tensor's span is
+//! free as soon as the last op that reads it has run. A [`LivePlan`] holds
+//! two buffers per tape node (its output, live from the node to its last
+//! reader, and its temporary workspace plus the saved values that no-grad
+//! throws away, live during the node only); [`LivePlan::assign`] places
+//! them with a greedy rule in the style of TensorFlow Lite Micro's memory
+//! planner: buffers in decreasing size (ties: earlier node first), each at
+//! the lowest offset that overlaps no already placed buffer whose lifetime
+//! intersects its own. The scratch a step needs is then the peak of live
+//! tensors ([`LivePlan::peak`]), not their sum.
+//!
+//! The plan lives in caller memory (`&mut [PlanBuf]`, [`LivePlan::buffers_for`]
+//! entries); nothing allocates. `nn::graph::Planner::live` records it from
+//! the very graph the step records, and `Tape::set_plan` makes the tape put
+//! each output at its planned offset instead of bumping. The tape checks
+//! every node against the plan (same output length, same workspace) and
+//! refuses to read a tensor past its planned last reader, so a graph that
+//! differs from its plan is an error value, never silent corruption.
+
+use super::TapeError;
+
+/// `last` of a tensor the caller reads after the step (kept to the end).
+pub const KEEP: u32 = u32::MAX;
+
+/// One buffer of a plan: `len` f32 written by node `first`, read up to node
+/// `last` (inclusive), placed at `off` in the scratch region.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PlanBuf {
+    pub len: usize,
+    pub first: u32,
+    pub last: u32,
+    pub off: usize,
+    /// Which buffer this is (`2 * node` output, `2 * node + 1` workspace);
+    /// keeps the slot order while `assign` sorts.
+    id: u32,
+    /// Next placed buffer in offset order (during `assign`).
+    next: u32,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// A liveness plan over caller memory. Nodes are counted from the step's
+/// first non-parameter node (tape node `params + i` is plan node `i`), so
+/// one plan fits any tape whose parameters come first, however many there
+/// are (two networks on one tape, say). Node `i` owns buffers `2 i`
+/// (output) and `2 i + 1` (workspace).
+#[derive(Debug)]
+pub struct LivePlan<'p> {
+    bufs: &'p mut [PlanBuf],
+    nodes: usize,
+    peak: usize,
+    assigned: bool,
+}
+
+/// A placed plan as the tape reads it (a shared view, `Copy`).
+#[derive(Clone, Copy, Debug)]
+pub struct Schedule<'p> {
+    bufs: &'p [PlanBuf],
+    nodes: usize,
+    peak: usize,
+}
+
+impl<'p> LivePlan<'p> {
+    /// Entries a plan of `nodes` nodes needs (an upper bound when `nodes`
+    /// counts parameters too).
+    pub fn buffers_for(nodes: usize) -> usize {
+        nodes.saturating_mul(2)
+    }
+
+    /// An empty plan over `bufs` (room for `bufs.len() / 2` nodes).
+    pub fn new(bufs: &'p mut [PlanBuf]) -> LivePlan<'p> {
+        LivePlan {
+            bufs,
+            nodes: 0,
+            peak: 0,
+            assigned: false,
+        }
+    }
+
+    /// Nodes recorded so far.
+    pub fn nodes(&self) -> usize {
+        self.nodes
+    }
+
+    /// Scratch f32 the step needs (after [`Self::assign`]).
+    pub fn peak(&self) -> usize {
+        self.peak
+    }
+
+    /// Sum of every buffer's length: what a bump allocator without reuse
+    /// would need for the outputs (workspace counted once per node).
+    pub fn total_len(&self) -> usize {
+        self.bufs
+            .iter()
+            .take(2 * self.nodes)
+            .fold(0usize, |a, b| a.saturating_add(b.len))
+    }
+
+    fn slot(&mut self, k: usize) -> Result<&mut PlanBuf, TapeError> {
+        self.bufs.get_mut(k).ok_or(TapeError::PlanFull)
+    }
+
+    /// Records node `index` (the next one): its output and workspace length.
+    pub fn record(
+        &mut self,
+        index: usize,
+        out_len: usize,
+        work_len: usize,
+    ) -> Result<(), TapeError> {
+        if index != self.nodes || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let i = u32::try_from(index).map_err(|_| TapeError::PlanFull)?;
+        if i >= KEEP / 2 {
+            return Err(TapeError::PlanFull);
+        }
+        *self.slot(2 * index)? = PlanBuf {
+            len: out_len,
+            first: i,
+            last: i,
+            off: 0,
+            id: 2 * i,
+            next: NONE,
+        };
+        *self.slot(2 * index + 1)? = PlanBuf {
+            len: work_len,
+            first: i,
+            last: i,
+            off: 0,
+            id: 2 * i + 1,
+            next: NONE,
+        };
+        self.nodes += 1;
+        Ok(())
+    }
+
+    /// Node `reader` (the one being recorded, or later) reads node `index`'s output.
+    pub fn read(&mut self, index: usize, reader: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let r = u32::try_from(reader).map_err(|_| TapeError::PlanFull)?;
+        let b = self.slot(2 * index)?;
+        if b.last != KEEP {
+            b.last = b.last.max(r);
+        }
+        Ok(())
+    }
+
+    /// Node `index`'s output is read by the caller after the step.
+    pub fn keep(&mut self, index: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        self.slot(2 * index)?.last = KEEP;
+        Ok(())
+    }
+
+    /// Places every buffer (module docs) and returns the peak. O(n^2) in
+    /// the buffers, run once at setup.
+    pub fn assign(&mut self) -> Result<usize, TapeError> {
+        if self.assigned {
+            return Ok(self.peak);
+        }
+        let n = 2 * self.nodes;
+        let bufs = self.bufs.get_mut(..n).ok_or(TapeError::PlanFull)?;
+        // Largest first; ties by the earlier writer, then by slot: a total order.
+        bufs.sort_unstable_by(|a, b| {
+            b.len
+                .cmp(&a.len)
+                .then(a.first.cmp(&b.first))
+                .then(a.id.cmp(&b.id))
+        });
+        let mut head = NONE;
+        let mut peak = 0usize;
+        for k in 0..n {
+            let Some(&b) = bufs.get(k) else {
+                return Err(TapeError::Internal);
+            };
+            if b.len == 0 {
+                // Sorted by size: the rest are empty too.
+                break;
+            }
+            // Walk the placed buffers in offset order; skip those whose
+            // lifetime does not meet this one; take the first gap that fits.
+            let mut off = 0usize;
+            let mut prev = NONE;
+            let mut at = head;
+            while at != NONE {
+                let p = *bufs.get(at as usize).ok_or(TapeError::Internal)?;
+                let meets = p.first <= b.last && b.first <= p.last;
+                if meets {
+                    if p.off >= off.checked_add(b.len).ok_or(TapeError::PlanFull)? {
+                        break;
+                    }
+                    off = off.max(p.off.checked_add(p.len).ok_or(TapeError::PlanFull)?);
+                }
+                at = p.next;
+            }
+            // Insert into the offset-ordered list after the last buffer at or below `off`.
+            let mut cur = head;
+            while cur != NONE {
+                let p = *bufs.get(cur as usize).ok_or(TapeError::Internal)?;
+                if p.off > off {
+                    break;
+                }
+                prev = cur;
+                cur = p.next;
+            }
+            let me = u32::try_from(k).map_err(|_| TapeError::PlanFull)?;
+            let slot = bufs.get_mut(k).ok_or(TapeError::Internal)?;
+            slot.off = off;
+            slot.next = cur;
+            if prev == NONE {
+                head = me;
+            } else {
+                bufs.get_mut(prev as usize).ok_or(TapeError::Internal)?.next = me;
+            }
+            peak = peak.max(off.checked_add(b.len).ok_or(TapeError::PlanFull)?);
+        }
+        bufs.sort_unstable_by_key(|b| b.id);
+        for b in bufs.iter_mut() {
+            b.next = NONE;
+            if b.len == 0 {
+                b.off = 0;
+            }
+        }
+        self.peak = peak;
+        self.assigned = true;
+        Ok(peak)
+    }
+
+    /// Checks that no two buffers whose lifetimes meet overlap in memory
+    /// (O(n^2); for tests and setup-time audits).
+    pub fn verify(&self) -> Result<(), TapeError> {
+        if !self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let bufs = self.bufs.get(..2 * self.nodes).ok_or(TapeError::Internal)?;
+        for (i, a) in bufs.iter().enumerate() {
+            if a.off.saturating_add(a.len) > self.peak {
+                return Err(TapeError::Internal);
+            }
+            for b in bufs.iter().skip(i + 1) {
+                let meets = a.first <= b.last && b.first <= a.last;
+                let overlap =
+                    a.len > 0 && b.len > 0 && a.off < b.off + b.len && b.off < a.off + a.len;
+                if meets && overlap {
+                    return Err(TapeError::Internal);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The placed plan for `Tape::set_plan` (`PlanMismatch` before `assign`).
+    pub fn schedule(&self) -> Result<Schedule<'_>, TapeError> {
+        if !self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        Ok(Schedule {
+            bufs: self.bufs,
+            nodes: self.nodes,
+            peak: self.peak,
+        })
+    }
+
+    /// The placed plan, for as long as its caller memory lives.
+    pub fn into_schedule(self) -> Result<Schedule<'p>, TapeError> {
+        if !self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let bufs: &'p [PlanBuf] = self.bufs;
+        Ok(Schedule {
+            bufs,
+            nodes: self.nodes,
+            peak: self.peak,
+        })
+    }
+
+    /// Buffer `k` (for reports and tests).
+    pub fn buf(&self, k: usize) -> Option<&PlanBuf> {
+        self.bufs.get(k).filter(|_| k < 2 * self.nodes)
+    }
+}
+
+impl<'p> Schedule<'p> {
+    /// Nodes the plan covers (parameters not included).
+    pub fn nodes(&self) -> usize {
+        self.nodes
+    }
+    /// Scratch f32 the planned step needs.
+    pub fn peak(&self) -> usize {
+        self.peak
+    }
+    /// Output and workspace buffers of node `i`.
+    pub(crate) fn node(&self, i: usize) -> Result<(PlanBuf, PlanBuf), TapeError> {
+        if i >= self.nodes {
+            return Err(TapeError::PlanMismatch);
+        }
+        let out = *self.bufs.get(2 * i).ok_or(TapeError::PlanMismatch)?;
+        let work = *self.bufs.get(2 * i + 1).ok_or(TapeError::PlanMismatch)?;
+        Ok((out, work))
+    }
+    /// Whether node `i`'s output may still be read while node `at` is recorded.
+    pub(crate) fn live_at(&self, i: usize, at: usize) -> bool {
+        match self.bufs.get(2 * i) {
+            Some(b) if i < self.nodes => b.last == KEEP || (b.last as usize) >= at,
+            _ => false,
+        }
+    }
+    /// Whether node `i`'s output is kept to the end of the step.
+    pub(crate) fn kept(&self, i: usize) -> bool {
+        matches!(self.bufs.get(2 * i), Some(b) if i < self.nodes && b.last == KEEP)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Pcg32;
+
+    #[test]
+    fn chain_reuses_two_buffers() {
+        // x0 -> x1 -> x2 -> x3, each read once by the next: two live at a time.
+        let mut bufs = [PlanBuf::default(); 8];
+        let mut p = LivePlan::new(&mut bufs);
+        for i in 0..4 {
+            p.record(i, 100, 0).unwrap();
+            if i > 0 {
+                p.read(i - 1, i).unwrap();
+            }
+        }
+        p.keep(3).unwrap();
+        assert_eq!(p.assign().unwrap(), 200);
+        p.verify().unwrap();
+        assert_eq!(p.total_len(), 400);
+    }
+
+    #[test]
+    fn random_graphs_never_overlap_live_buffers() {
+        let mut rng = Pcg32::new(11, 0);
+        for _ in 0..50 {
+            let n = 1 + (rng.next_u32() % 60) as usize;
+            let mut bufs = vec![PlanBuf::default(); 2 * n];
+            let mut p = LivePlan::new(&mut bufs);
+            let mut sum_live_max = 0;
+            for i in 0..n {
+                p.record(
+                    i,
+                    (rng.next_u32() % 50) as usize,
+                    (rng.next_u32() % 3 * 7) as usize,
+                )
+                .unwrap();
+                for _ in 0..2 {
+                    if i > 0 {
+                        let j = (rng.next_u32() as usize) % i;
+                        p.read(j, i).unwrap();
+                    }
+                }
+                if rng.next_u32() % 10 == 0 {
+                    p.keep(i).unwrap();
+                }
+            }
+            // Largest sum of buffers live at one node: a lower bound of any placement.
+            for t in 0..n as u32 {
+                let mut s = 0;
+                for k in 0..2 * n {
+                    let b = p.buf(k).unwrap();
+                    if b.first <= t && t <= b.last {
+                        s += b.len;
+                    }
+                }
+                sum_live_max = sum_live_max.max(s);
+            }
+            let peak = p.assign().unwrap();
+            p.verify().unwrap();
+            assert!(peak >= sum_live_max);
+            assert!(peak <= p.total_len());
+        }
+    }
+
+    #[test]
+    fn misuse_is_an_error() {
+        let mut bufs = [PlanBuf::default(); 4];
+        let mut p = LivePlan::new(&mut bufs);
+        assert_eq!(p.record(1, 1, 0), Err(TapeError::PlanMismatch));
+        p.record(0, 1, 0).unwrap();
+        p.record(1, 1, 0).unwrap();
+        assert_eq!(p.record(2, 1, 0), Err(TapeError::PlanFull));
+        assert_eq!(p.read(5, 1), Err(TapeError::PlanMismatch));
+        assert!(p.schedule().is_err());
+        p.assign().unwrap();
+        assert_eq!(p.keep(0), Err(TapeError::PlanMismatch));
+    }
+}
