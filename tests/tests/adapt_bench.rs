@@ -13,6 +13,7 @@ use ovo::vo_inputs::{planar_rgb, relative_pose_f32, to_core};
 use ovo_core::nn::depthnet::DepthNetConfig;
 use ovo_core::nn::flownet::FlowNetConfig;
 use ovo_core::refine::photometric::Camera;
+use ovo_core::tape::liveness::PlanBuf;
 use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd};
 
 #[test]
@@ -27,10 +28,11 @@ fn adapt_stage_times_at_128x416() {
                 let seq = datasets::open(&ovo_tests::fixtures().join("sequences/street-kitti")).unwrap();
                 let k = seq.intrinsics().resized(seq.native_size(), (w, h));
                 let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 8), DepthNetConfig::new(h, w, 0.5), Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
-                let plan = NetFrontEnd::<N>::plan(&cfg).unwrap();
+                let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+                let plan = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
                 let mut mem = vec![0.0f32; plan.total()];
                 let t = Instant::now();
-                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 0).unwrap());
+                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 0).unwrap());
                 let setup = t.elapsed().as_secs_f64();
                 let img = |i: usize| {
                     let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();

@@ -9,7 +9,8 @@ use ovo::vo_inputs::{planar_rgb, relative_pose_f32, to_core};
 use ovo_core::nn::depthnet::DepthNetConfig;
 use ovo_core::nn::flownet::FlowNetConfig;
 use ovo_core::refine::photometric::Camera;
-use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd};
+use ovo_core::tape::liveness::PlanBuf;
+use ovo_core::vo::adapt::{AdaptConfig, AdaptError, NetFrontEnd};
 
 use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 
@@ -29,8 +30,9 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
                 let mut d = DepthNetConfig::new(h, w, 0.5);
                 d.max_depth = 10.0;
                 let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
-                let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
-                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 1).unwrap());
+                let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+                let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
                 let mut images = Vec::new();
                 for i in 0..3 {
                     let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();
@@ -53,6 +55,63 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
                 });
                 assert_eq!(steps, 4, "every adaptation step ran");
                 assert_eq!(n, 0, "the per-frame path allocated {n} times");
+            })
+            .unwrap()
+            .join()
+            .unwrap()
+    });
+}
+
+#[test]
+fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
+    // steps = 0 (`ovo run --adapt off`): both networks under their liveness
+    // plans on a tape without gradients, Adam or loss memory.
+    const N: usize = 2048;
+    let (h, w) = (64, 96);
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .stack_size(64 << 20)
+            .spawn_scoped(s, || {
+                let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
+                let k = seq.intrinsics().resized(seq.native_size(), (w, h));
+                let mut d = DepthNetConfig::new(h, w, 0.5);
+                d.max_depth = 10.0;
+                let mut cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
+                let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+                let training = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
+                cfg.steps = 0;
+                let plan = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
+                assert!(plan.inference_only && plan.adam == 0 && plan.losses == 0);
+                assert_eq!(plan.tape.persistent_len, training.param_len, "weights without gradients");
+                assert_eq!(plan.tape.scratch_len, plan.flow_warm_peak.max(plan.flow_cold_peak).max(plan.depth_peak));
+                assert!(plan.total() < training.total());
+                let mut mem = vec![0.0f32; plan.total()];
+                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
+                let mut images = Vec::new();
+                for i in 0..3 {
+                    let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();
+                    let mut v = vec![0.0; 3 * w * h];
+                    planar_rgb(&f.image, &mut v).unwrap();
+                    images.push(v);
+                }
+                let mut warm = 0;
+                let n = allocations_during(|| {
+                    fe.set_keyframe(&images[0]).unwrap();
+                    for img in &images[1..] {
+                        warm += usize::from(fe.flow(img).unwrap().warm_started);
+                    }
+                    fe.set_keyframe(&images[2]).unwrap();
+                });
+                assert_eq!(n, 0, "the per-frame path allocated {n} times");
+                assert_eq!(warm, 1, "the second frame ran the warm-started plan");
+                let (budget, _, high_water) = fe.budget();
+                assert_eq!(budget, plan.tape.scratch_len);
+                assert_eq!(high_water, budget, "measured high-water mark vs plan");
+                fe.flow(&images[1]).unwrap();
+                let inv = vec![0.5f32; w * h];
+                let pose = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1];
+                fe.set_targets(&inv, &pose).unwrap();
+                assert_eq!(fe.adapt(1).unwrap_err(), AdaptError::AdaptationOff);
             })
             .unwrap()
             .join()

@@ -12,6 +12,7 @@ use ovo_core::geometry::camera::Pinhole;
 use ovo_core::nn::depthnet::DepthNetConfig;
 use ovo_core::nn::flownet::FlowNetConfig;
 use ovo_core::refine::photometric::Camera;
+use ovo_core::tape::liveness::PlanBuf;
 use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd, Skip};
 use ovo_core::vo::{DepthPrior, FrameInputs, Odometry, OdometryConfig, Solver};
 
@@ -65,8 +66,9 @@ fn adapt_fixed_pair(steps: usize, gn_iterations: usize) -> (f32, ovo_core::vo::a
     let seq = datasets::open(&indoor()).unwrap();
     let mut cfg = config(seq.as_ref(), 3);
     cfg.gn_iterations = gn_iterations;
-    let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
-    let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 7).unwrap());
+    let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+    let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+    let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 7).unwrap());
     let (b, n, high) = fe.budget();
     assert!(high <= b && high > 0 && n <= N, "rehearsal used {high} of {b} f32, {n} of {N} nodes");
     fe.set_keyframe(&image(seq.as_ref(), 0)).unwrap();
@@ -112,8 +114,9 @@ fn nan_network_output_skips_the_adaptation_step_and_keeps_the_pose_finite() {
     big_stack(|| {
         let seq = datasets::open(&indoor()).unwrap();
         let cfg = config(seq.as_ref(), 2);
-        let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
-        let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 3).unwrap());
+        let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+        let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+        let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 3).unwrap());
         // Poison FlowNet's last flow-head bias: every flow value becomes NaN.
         {
             let (tape, freg, _) = fe.tape_and_registries();
@@ -186,8 +189,9 @@ fn bad_weights_file_is_an_error_naming_the_tensor() {
     big_stack(|| {
         let seq = datasets::open(&indoor()).unwrap();
         let cfg = config(seq.as_ref(), 2);
-        let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
-        let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 0).unwrap());
+        let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+        let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+        let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 0).unwrap());
         let (tape, freg, _) = fe.tape_and_registries();
         ovo::weights::save(&good, freg, tape, &[]).unwrap();
     });
@@ -267,8 +271,9 @@ fn ablation_switches_change_only_their_terms() {
             let mut cfg = config(seq.as_ref(), 2);
             cfg.refined_depth_supervision = rds;
             cfg.photometric_uncertainty = pu;
-            let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg).unwrap()];
-            let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, 5).unwrap());
+            let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+            let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+            let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 5).unwrap());
             fe.set_keyframe(&image(seq.as_ref(), 0)).unwrap();
             fe.flow(&image(seq.as_ref(), 3)).unwrap();
             let (p0, p3) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(3).unwrap().unwrap());

@@ -84,13 +84,14 @@
 
 use crate::learn::adam::{Adam, AdamConfig, AdamError};
 use crate::learn::losses::{rigid_flow, LossConfig, LossError, Losses, OnlineWeights};
-use crate::nn::depthnet::{DepthNet, DepthNetConfig};
-use crate::nn::flownet::{FlowNet, FlowNetConfig};
+use crate::nn::depthnet::{self, DepthNet, DepthNetConfig};
+use crate::nn::flownet::{self, FlowNet, FlowNetConfig};
 use crate::nn::graph::{Graph, Planner};
 use crate::nn::registry::Registry;
 use crate::nn::NnError;
 use crate::refine::gauss_newton::{GaussNewton, GaussNewtonConfig, GaussNewtonError, GaussNewtonInputs};
 use crate::refine::photometric::{Camera, Pose};
+use crate::tape::liveness::{PlanBuf, Schedule};
 use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
 
 /// Most adaptation steps per frame.
@@ -160,6 +161,9 @@ impl AdaptConfig {
     }
 
     fn check(&self) -> Result<(), AdaptError> {
+        if self.steps == 0 && self.gn_iterations > 0 {
+            return Err(AdaptError::BadConfig("the Gauss-Newton refinement feeds adaptation: with steps = 0 set gn_iterations = 0"));
+        }
         if self.flow.height != self.depth.height || self.flow.width != self.depth.width {
             return Err(AdaptError::BadConfig("FlowNet and DepthNet must have the same size"));
         }
@@ -195,6 +199,11 @@ pub enum AdaptError {
     TooFewNodes { needed: usize, max: usize },
     /// An image or target slice has the wrong length.
     LengthMismatch { expected: usize, got: usize },
+    /// The caller's liveness-plan slice is shorter than `plan_len`.
+    PlanTooSmall { needed: usize, got: usize },
+    /// `adapt` or `loss` on a front end made with `steps = 0` (it has no
+    /// training memory).
+    AdaptationOff,
     /// `flow` or `adapt` before `set_keyframe`, or `adapt` before `set_targets`.
     NotReady,
     Nn(NnError),
@@ -237,6 +246,8 @@ impl core::fmt::Display for AdaptError {
             AdaptError::MemoryTooSmall { needed, got } => write!(f, "network front end memory too small: needs {needed} f32, got {got}"),
             AdaptError::TooFewNodes { needed, max } => write!(f, "tape MAX_NODES {max} below the {needed} nodes of one adaptation step"),
             AdaptError::LengthMismatch { expected, got } => write!(f, "input has {got} values, expected {expected}"),
+            AdaptError::PlanTooSmall { needed, got } => write!(f, "liveness plan slice too small: needs {needed} entries, got {got}"),
+            AdaptError::AdaptationOff => f.write_str("adaptation is off (steps = 0): the front end has no training memory"),
             AdaptError::NotReady => f.write_str("network front end used out of order (keyframe or targets missing)"),
             AdaptError::Nn(e) => write!(f, "network: {e:?}"),
             AdaptError::Tape(e) => write!(f, "tape: {e:?}"),
@@ -320,9 +331,15 @@ pub struct NetFrontEnd<'m, const N: usize> {
     tape: Tape<'m, N>,
     flownet: FlowNet<TensorId>,
     depthnet: DepthNet<TensorId>,
-    adam: Adam<'m>,
-    losses: Losses<'m>,
+    /// `None` with `steps = 0` (inference only).
+    adam: Option<Adam<'m>>,
+    losses: Option<Losses<'m>>,
     gn: Option<GaussNewton<'m>>,
+    /// Liveness plans of the three inference steps (F(k,t) warm started,
+    /// a cold FlowNet, DepthNet).
+    plan_flow_warm: Schedule<'m>,
+    plan_flow_cold: Schedule<'m>,
+    plan_depth: Schedule<'m>,
     /// Planar `[3, H, W]` in [0, 1].
     image_k: &'m mut [f32],
     image_t: &'m mut [f32],
@@ -353,7 +370,17 @@ pub struct NetFrontEnd<'m, const N: usize> {
 /// The sizes of everything `new` carves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MemoryPlan {
+    /// Persistent: weights and gradients (weights only with `steps = 0`);
+    /// scratch: one adaptation step, or with `steps = 0` the largest
+    /// liveness peak of the inference steps.
     pub tape: TapeConfig,
+    /// Liveness-plan entries (`PlanBuf`, not f32) of the three inference steps.
+    pub plan_bufs: usize,
+    /// Liveness peaks (f32) of FlowNet warm started, cold, and DepthNet.
+    pub flow_warm_peak: usize,
+    pub flow_cold_peak: usize,
+    pub depth_peak: usize,
+    /// `steps = 0`: no gradients, Adam or loss memory.
     /// Nodes one adaptation step records (`MAX_NODES` must be at least this).
     pub nodes: usize,
     /// Parameter elements of both networks (Adam covers twice that).
@@ -363,6 +390,7 @@ pub struct MemoryPlan {
     /// The Gauss-Newton layer's workspace (0 without it).
     pub gauss_newton: usize,
     pub buffers: usize,
+    pub inference_only: bool,
 }
 
 impl MemoryPlan {
@@ -406,18 +434,61 @@ fn nn_step<G: Graph>(g: &mut G, cfg: &AdaptConfig) -> Result<(), NnError> {
     Ok(())
 }
 
+/// The three liveness plans carved from the caller's slice, placed.
+struct InferencePlans<'p> {
+    flow_warm: crate::nn::InferencePlan<'p>,
+    flow_cold: crate::nn::InferencePlan<'p>,
+    depth: crate::nn::InferencePlan<'p>,
+}
+
+fn plan_lens(cfg: &AdaptConfig) -> Result<(usize, usize), AdaptError> {
+    Ok((flownet::inference_plan_len(&cfg.flow)?, depthnet::inference_plan_len(&cfg.depth)?))
+}
+
+fn inference_plans<'p>(cfg: &AdaptConfig, plans: &'p mut [PlanBuf]) -> Result<InferencePlans<'p>, AdaptError> {
+    let (lf, ld) = plan_lens(cfg)?;
+    let needed = 2 * lf + ld;
+    if plans.len() < needed {
+        return Err(AdaptError::PlanTooSmall { needed, got: plans.len() });
+    }
+    let (a, rest) = plans.split_at_mut(lf);
+    let (b, c) = rest.split_at_mut(lf);
+    Ok(InferencePlans {
+        flow_warm: flownet::inference_plan(&cfg.flow, true, a)?,
+        flow_cold: flownet::inference_plan(&cfg.flow, false, b)?,
+        depth: depthnet::inference_plan(&cfg.depth, c)?,
+    })
+}
+
 impl<'m, const N: usize> NetFrontEnd<'m, N> {
-    /// The sizes `new` will carve (module docs: Memory).
-    pub fn plan(cfg: &AdaptConfig) -> Result<MemoryPlan, AdaptError> {
+    /// Liveness-plan entries (`PlanBuf`) `plan` and `new` need.
+    pub fn plan_len(cfg: &AdaptConfig) -> Result<usize, AdaptError> {
         cfg.check()?;
+        let (lf, ld) = plan_lens(cfg)?;
+        Ok(2 * lf + ld)
+    }
+
+    /// The sizes `new` will carve (module docs: Memory); plans the three
+    /// inference steps into `plans` (at least [`Self::plan_len`] entries)
+    /// to know their peaks.
+    pub fn plan(cfg: &AdaptConfig, plans: &mut [PlanBuf]) -> Result<MemoryPlan, AdaptError> {
+        cfg.check()?;
+        let ip = inference_plans(cfg, plans)?;
+        let (flow_warm_peak, flow_cold_peak, depth_peak) = (ip.flow_warm.tape.scratch_len, ip.flow_cold.tape.scratch_len, ip.depth.tape.scratch_len);
+        let live_peak = flow_warm_peak.max(flow_cold_peak).max(depth_peak);
+        let plan_bufs = Self::plan_len(cfg)?;
+        let inference_only = cfg.steps == 0;
         let mut p = Planner::new(true);
         nn_step(&mut p, cfg)?;
         let hw = cfg.pixels();
-        let loss_scratch = hw.checked_mul(LOSS_SCRATCH_PER_PIXEL).ok_or(AdaptError::BadConfig("image too large"))?;
-        let tape = TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len().saturating_add(loss_scratch) };
         let param_len = p.param_len();
-        let adam = Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len));
-        let losses = Losses::memory_len(&loss_config(cfg))?;
+        let (tape, adam, losses) = if inference_only {
+            (TapeConfig { persistent_len: param_len, scratch_len: live_peak }, 0, 0)
+        } else {
+            let loss_scratch = hw.checked_mul(LOSS_SCRATCH_PER_PIXEL).ok_or(AdaptError::BadConfig("image too large"))?;
+            let scratch_len = p.scratch_len().saturating_add(loss_scratch).max(live_peak);
+            (TapeConfig { persistent_len: p.persistent_len(), scratch_len }, Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len)), Losses::memory_len(&loss_config(cfg))?)
+        };
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         // images k, t (3 each), flows (2 + 2), gamma, depth, sigma, targets (1 + 1 + 2 + 1).
         let buffers = hw * (3 + 3 + 2 + 2 + 1 + 1 + 1 + 1 + 1 + 2 + 1) + 2 * low;
@@ -425,20 +496,26 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             Some(g) => GaussNewton::memory_len(&g)?,
             None => 0,
         };
-        Ok(MemoryPlan { tape, nodes: p.nodes().saturating_add(LOSS_NODES), param_len, adam, losses, gauss_newton, buffers })
+        // Both networks' parameters come first on the one tape; plan nodes count after them.
+        let acts = ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()).max(ip.depth.live.nodes());
+        let inference_nodes = p.param_count().saturating_add(acts);
+        let nodes = if inference_only { inference_nodes } else { p.nodes().saturating_add(LOSS_NODES).max(inference_nodes) };
+        Ok(MemoryPlan { tape, plan_bufs, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
     }
 
-    /// f32 `new` needs.
-    pub fn memory_len(cfg: &AdaptConfig) -> Result<usize, AdaptError> {
-        Ok(Self::plan(cfg)?.total())
+    /// f32 `new` needs (plans into `plans`, see [`Self::plan`]).
+    pub fn memory_len(cfg: &AdaptConfig, plans: &mut [PlanBuf]) -> Result<usize, AdaptError> {
+        Ok(Self::plan(cfg, plans)?.total())
     }
 
     /// Builds both networks with seeded weights (FlowNet from `seed`,
     /// DepthNet from `seed + 1`; load trained ones through
     /// [`Self::tape_and_registries`]), carves every buffer, and rehearses
-    /// one adaptation step to prove the budget (module docs).
-    pub fn new(cfg: &AdaptConfig, memory: &'m mut [f32], seed: u64) -> Result<Self, AdaptError> {
-        let plan = Self::plan(cfg)?;
+    /// one adaptation step to prove the budget (module docs). `plans` (at
+    /// least [`Self::plan_len`] entries) holds the inference steps'
+    /// liveness plans for as long as the front end lives.
+    pub fn new(cfg: &AdaptConfig, memory: &'m mut [f32], plans: &'m mut [PlanBuf], seed: u64) -> Result<Self, AdaptError> {
+        let plan = Self::plan(cfg, plans)?;
         let needed = plan.total();
         if memory.len() < needed {
             return Err(AdaptError::MemoryTooSmall { needed, got: memory.len() });
@@ -456,14 +533,17 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         };
         let hw = cfg.pixels();
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
-        let mut tape = Tape::<N>::new(&plan.tape, tape_mem)?;
+        let ip = inference_plans(cfg, plans)?;
+        let plan_flow_warm = ip.flow_warm.live.into_schedule()?;
+        let plan_flow_cold = ip.flow_cold.live.into_schedule()?;
+        let plan_depth = ip.depth.live.into_schedule()?;
+        let mut tape = if plan.inference_only { Tape::<N>::new_inference(&plan.tape, tape_mem)? } else { Tape::<N>::new(&plan.tape, tape_mem)? };
         let flownet = FlowNet::build(&mut tape, &cfg.flow)?;
         let depthnet = DepthNet::build(&mut tape, &cfg.depth)?;
         flownet.registry.initialise(&mut tape, seed)?;
         depthnet.registry.initialise(&mut tape, seed.wrapping_add(1))?;
         let adam_cfg = AdamConfig { lr: cfg.lr, beta1: cfg.beta1, beta2: cfg.beta2, eps: cfg.eps, param_len: plan.param_len };
-        let adam = Adam::new(&adam_cfg, adam_mem)?;
-        let losses = Losses::new(&loss_config(cfg), loss_mem)?;
+        let (adam, losses) = if plan.inference_only { (None, None) } else { (Some(Adam::new(&adam_cfg, adam_mem)?), Some(Losses::new(&loss_config(cfg), loss_mem)?)) };
         let mut fe = NetFrontEnd {
             cfg: *cfg,
             tape,
@@ -472,6 +552,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             adam,
             losses,
             gn,
+            plan_flow_warm,
+            plan_flow_cold,
+            plan_depth,
             image_k: carve(&mut rest, 3 * hw)?,
             image_t: carve(&mut rest, 3 * hw)?,
             flow_fwd: carve(&mut rest, 2 * hw)?,
@@ -502,14 +585,30 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// One adaptation step's forward, loss and backward on constant inputs
     /// (a textured image, a small forward motion): the same shapes as every
     /// frame, so the same memory. No parameter changes; the state is reset.
+    /// With `steps = 0`: the three planned inference steps instead.
     fn rehearse(&mut self) -> Result<(), AdaptError> {
         let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
         let hw = h * w;
-        for (i, v) in self.image_k.iter_mut().enumerate() {
-            let p = i % hw;
-            *v = if ((p % w) / 4 + (p / w) / 4) % 2 == 0 { 0.25 } else { 0.75 };
+        let texture = |buf: &mut [f32]| {
+            for (i, v) in buf.iter_mut().enumerate() {
+                let p = i % hw;
+                *v = if ((p % w) / 4 + (p / w) / 4) % 2 == 0 { 0.25 } else { 0.75 };
+            }
+        };
+        texture(&mut *self.image_t);
+        texture(&mut *self.image_k);
+        if self.adam.is_none() {
+            // DepthNet, FlowNet cold, FlowNet warm started (when configured).
+            self.depth_step()?;
+            self.flow_step()?;
+            self.flow_step()?;
+            self.rehearsal_high_water = self.tape.scratch_high_water();
+            self.have_keyframe = false;
+            self.have_frame = false;
+            self.warm_valid = false;
+            self.warm_pending = false;
+            return Ok(());
         }
-        self.image_t.copy_from_slice(self.image_k);
         self.target_inv.fill(0.2);
         self.pose = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, -0.1];
         let pose = self.pose;
@@ -580,14 +679,31 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     pub fn set_keyframe(&mut self, image: &[f32]) -> Result<KeyframeDepth, AdaptError> {
         self.check_image(image)?;
         self.image_k.copy_from_slice(image);
+        self.depth_step()
+    }
+
+    /// Runs one planned inference step: installs `plan`, runs `body`,
+    /// removes the plan and resets the tape whatever happened.
+    fn planned<T>(&mut self, plan: Schedule<'m>, body: impl FnOnce(&mut Self) -> Result<T, AdaptError>) -> Result<T, AdaptError> {
         self.tape.reset();
         self.tape.set_grad_enabled(false);
-        let (h, w) = (self.cfg.depth.height, self.cfg.depth.width);
-        let img = self.tape.input(Shape::nchw(1, 3, h, w), self.image_k)?;
-        let out = self.depthnet.forward(&mut self.tape, img)?;
-        self.depth.copy_from_slice(self.tape.value(out.depth)?);
-        self.sigma.copy_from_slice(self.tape.value(out.sigma)?);
+        self.tape.set_plan(Some(plan))?;
+        let r = body(self);
         self.tape.reset();
+        self.tape.set_plan(None)?;
+        r
+    }
+
+    /// DepthNet on `image_k` under its liveness plan (`set_keyframe`'s work).
+    fn depth_step(&mut self) -> Result<KeyframeDepth, AdaptError> {
+        let (h, w) = (self.cfg.depth.height, self.cfg.depth.width);
+        self.planned(self.plan_depth, |fe| {
+            let img = fe.tape.input(Shape::nchw(1, 3, h, w), fe.image_k)?;
+            let out = fe.depthnet.forward(&mut fe.tape, img)?;
+            fe.depth.copy_from_slice(fe.tape.value(out.depth)?);
+            fe.sigma.copy_from_slice(fe.tape.value(out.sigma)?);
+            Ok(())
+        })?;
         let (dmin, dmax) = (self.cfg.depth.min_depth, self.cfg.depth.max_depth);
         let mut replaced = 0;
         for (d, s) in self.depth.iter_mut().zip(self.sigma.iter_mut()) {
@@ -619,6 +735,12 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         }
         self.check_image(image)?;
         self.image_t.copy_from_slice(image);
+        self.flow_step()
+    }
+
+    /// FlowNet both ways between `image_k` and `image_t`, each under its
+    /// liveness plan (`flow`'s work).
+    fn flow_step(&mut self) -> Result<FlowReport, AdaptError> {
         if self.warm_pending && self.cfg.warm_start {
             self.warm.copy_from_slice(self.warm_next);
             self.warm_valid = true;
@@ -629,30 +751,33 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let img = Shape::nchw(1, 3, h, w);
         let mut non_finite = 0;
         for forward in [true, false] {
-            self.tape.reset();
-            self.tape.set_grad_enabled(false);
-            let (a, b) = if forward { (&*self.image_k, &*self.image_t) } else { (&*self.image_t, &*self.image_k) };
-            let ia = self.tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
-            let ib = self.tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
-            let init = if forward && warm_started { Some(self.tape.input(Shape::nchw(1, 2, h / 8, w / 8), self.warm)?) } else { None };
-            let out = self.flownet.forward(&mut self.tape, ia, ib, init)?;
-            let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
-            let planar = self.tape.value(last)?;
-            let dst: &mut [f32] = if forward { &mut *self.flow_fwd } else { &mut *self.flow_bwd };
-            let (pu, pv) = planar.split_at(hw.min(planar.len()));
-            for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
-                if let Some(o) = dst.get_mut(2 * k..2 * k + 2) {
-                    o[0] = *u;
-                    o[1] = *v;
+            let warm = forward && warm_started;
+            let plan = if warm { self.plan_flow_warm } else { self.plan_flow_cold };
+            non_finite += self.planned(plan, |fe| {
+                let (a, b) = if forward { (&*fe.image_k, &*fe.image_t) } else { (&*fe.image_t, &*fe.image_k) };
+                let ia = fe.tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
+                let ib = fe.tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
+                let init = if warm { Some(fe.tape.input(Shape::nchw(1, 2, h / 8, w / 8), fe.warm)?) } else { None };
+                let out = fe.flownet.forward(&mut fe.tape, ia, ib, init)?;
+                let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
+                let planar = fe.tape.value(last)?;
+                let dst: &mut [f32] = if forward { &mut *fe.flow_fwd } else { &mut *fe.flow_bwd };
+                let (pu, pv) = planar.split_at(hw.min(planar.len()));
+                let mut bad = 0;
+                for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
+                    if let Some(o) = dst.get_mut(2 * k..2 * k + 2) {
+                        o[0] = *u;
+                        o[1] = *v;
+                    }
+                    bad += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
                 }
-                non_finite += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
-            }
-            if forward {
-                self.gamma.copy_from_slice(self.tape.value(out.gamma)?);
-                self.warm_next.copy_from_slice(self.tape.value(out.flow_low)?);
-            }
+                if forward {
+                    fe.gamma.copy_from_slice(fe.tape.value(out.gamma)?);
+                    fe.warm_next.copy_from_slice(fe.tape.value(out.flow_low)?);
+                }
+                Ok(bad)
+            })?;
         }
-        self.tape.reset();
         self.warm_pending = true;
         self.have_frame = true;
         self.have_targets = false;
@@ -816,27 +941,28 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let rho = t.mul_scalar(dout.disp[0], max_disp - min_disp)?;
         let rho = t.add_scalar(rho, min_disp)?;
         let wts = c.weights;
-        let photometric = self.losses.photometric_nll(t, ik, it, flow, gamma, None)?;
+        let losses = self.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
+        let photometric = losses.photometric_nll(t, ik, it, flow, gamma, None)?;
         let mut total = t.mul_scalar(photometric, wts.photometric)?;
         let depth_nll = if c.refined_depth_supervision {
             let target = t.input(map, self.target_inv)?;
             let mask = t.input(map, self.target_mask)?;
-            let nll = self.losses.depth_nll(t, rho, dout.sigma, target, mask)?;
+            let nll = losses.depth_nll(t, rho, dout.sigma, target, mask)?;
             let term = t.mul_scalar(nll, wts.depth)?;
             total = t.add(total, term)?;
             Some(nll)
         } else {
             None
         };
-        let depth_smoothness = self.losses.smoothness(t, rho, ik, true)?;
+        let depth_smoothness = losses.smoothness(t, rho, ik, true)?;
         let term = t.mul_scalar(depth_smoothness, wts.depth * wts.depth_smoothness)?;
         total = t.add(total, term)?;
         let target_flow = t.input(Shape::nchw(1, 2, h, w), self.target_flow)?;
         let flow_mask = t.input(map, self.target_flow_mask)?;
-        let flow_l1 = self.losses.flow_l1(t, flow, target_flow, flow_mask)?;
+        let flow_l1 = losses.flow_l1(t, flow, target_flow, flow_mask)?;
         let term = t.mul_scalar(flow_l1, wts.flow)?;
         total = t.add(total, term)?;
-        let flow_smoothness = self.losses.smoothness(t, flow, ik, false)?;
+        let flow_smoothness = losses.smoothness(t, flow, ik, false)?;
         let term = t.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
         total = t.add(total, term)?;
         Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
@@ -860,6 +986,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// The online loss of the current frame and targets with the current
     /// weights, without updating anything.
     pub fn loss(&mut self) -> Result<LossValues, AdaptError> {
+        if self.adam.is_none() {
+            return Err(AdaptError::AdaptationOff);
+        }
         if !self.have_targets {
             return Err(AdaptError::NotReady);
         }
@@ -873,6 +1002,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// docs). A step whose loss or gradients are not finite, or whose loss
     /// has no valid pixel, is skipped and ends the frame's adaptation.
     pub fn adapt(&mut self, steps: usize) -> Result<AdaptReport, AdaptError> {
+        if self.adam.is_none() {
+            return Err(AdaptError::AdaptationOff);
+        }
         if !self.have_targets {
             return Err(AdaptError::NotReady);
         }
@@ -904,7 +1036,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
                 report.skipped = Some(Skip::NonFiniteGradient);
                 break;
             }
-            self.adam.step(&mut self.tape)?;
+            self.adam.as_mut().ok_or(AdaptError::AdaptationOff)?.step(&mut self.tape)?;
             report.steps += 1;
         }
         self.tape.reset();

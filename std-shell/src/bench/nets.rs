@@ -14,14 +14,22 @@
 //! forward time. Peak arena = persistent (weights + gradients) + the
 //! tape's scratch high-water mark, in MB of f32.
 //!
+//! Inference is also run planned by liveness (`tape::liveness`): a tape
+//! from `Tape::new_inference` (weights, no gradients) following the plan of
+//! `flownet::inference_plan` / `depthnet::inference_plan`; its arena is the
+//! weights + the plan's peak, its measured high-water mark is reported
+//! beside the plan, and its outputs are compared bit for bit with the
+//! bump-allocated forward.
+//!
 //! `OVO_BENCH_NETS=<substring>` runs only the cases whose label contains it
 //! (e.g. `DepthNet`, `FlowNet-S 12`, `192x256`), for profiling.
 
 use std::time::Instant;
 
 use anyhow::{anyhow, Result};
-use ovo_core::nn::depthnet::{DepthNet, DepthNetConfig};
-use ovo_core::nn::flownet::{FlowNet, FlowNetConfig};
+use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
+use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
+use ovo_core::tape::liveness::{LivePlan, PlanBuf};
 use ovo_core::nn::graph::{Graph, Planner};
 use ovo_core::nn::NnError;
 use ovo_core::rng::Pcg32;
@@ -66,8 +74,9 @@ fn build<G: Graph>(g: &mut G, net: Net, h: usize, w: usize) -> Result<Built<G::I
 }
 
 /// Records inputs (from `images`, or constants on a planner), the forward
-/// pass and, when `train`, the loss; returns the loss.
-fn step<G: Graph>(g: &mut G, built: &Built<G::Id>, images: Option<(&[f32], &[f32])>, h: usize, w: usize, train: bool) -> Result<Option<G::Id>, NnError> {
+/// pass and, when `train`, the loss; returns the loss and the outputs.
+type Step<Id> = (Option<Id>, Vec<Id>);
+fn step<G: Graph>(g: &mut G, built: &Built<G::Id>, images: Option<(&[f32], &[f32])>, h: usize, w: usize, train: bool) -> Result<Step<G::Id>, NnError> {
     let shape = Shape::nchw(1, 3, h, w);
     let input = |g: &mut G, k: usize| -> Result<G::Id, NnError> {
         Ok(match images {
@@ -92,8 +101,9 @@ fn step<G: Graph>(g: &mut G, built: &Built<G::Id>, images: Option<(&[f32], &[f32
             let i1 = input(g, 0)?;
             let i2 = input(g, 1)?;
             let out = net.forward(g, i1, i2, None)?;
+            let outs: Vec<G::Id> = out.flows.iter().copied().chain([out.flow_low, out.gamma]).collect();
             if !train {
-                return Ok(None);
+                return Ok((None, outs));
             }
             let n = out.flows.len();
             let mut parts: Vec<(G::Id, f32)> = Vec::with_capacity(n + 1);
@@ -102,16 +112,17 @@ fn step<G: Graph>(g: &mut G, built: &Built<G::Id>, images: Option<(&[f32], &[f32
                 parts.push((a, libm_powf(0.8, (n - 1 - i) as i32)));
             }
             parts.push((out.gamma, 1.0));
-            Ok(Some(terms(g, &parts)?))
+            Ok((Some(terms(g, &parts)?), outs))
         }
         Built::Depth(net) => {
             let i = input(g, 0)?;
             let out = net.forward(g, i)?;
+            let outs: Vec<G::Id> = out.disp.iter().copied().chain([out.depth, out.sigma]).collect();
             if !train {
-                return Ok(None);
+                return Ok((None, outs));
             }
             let parts: Vec<(G::Id, f32)> = out.disp.iter().map(|&d| (d, 1.0)).chain([(out.sigma, 1.0)]).collect();
-            Ok(Some(terms(g, &parts)?))
+            Ok((Some(terms(g, &parts)?), outs))
         }
     }
 }
@@ -124,7 +135,7 @@ fn libm_powf(b: f32, e: i32) -> f32 {
 fn plan(net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
     let mut p = Planner::new(train);
     let built = build(&mut p, net, h, w).map_err(|e| anyhow!("{e:?}"))?;
-    let loss = step(&mut p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
+    let (loss, _) = step(&mut p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
     if let Some(l) = loss {
         p.backward(l).map_err(|e| anyhow!("{e:?}"))?;
     }
@@ -147,6 +158,13 @@ struct Row {
     flops: u64,
     peak_fwd: usize,
     peak_train: usize,
+    /// Liveness-planned inference: time, arena (weights + plan peak), the
+    /// measured high-water mark + weights, and whether every output bit
+    /// equals the bump-allocated forward's.
+    live: (f64, f64),
+    live_arena: usize,
+    live_measured: usize,
+    live_same_bits: bool,
     planned_train: usize,
     nodes: usize,
     params: usize,
@@ -180,7 +198,7 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
         for k in 0..=reps {
             tape.reset();
             let t0 = Instant::now();
-            let loss = step(tape, &built, Some((&a, &b)), h, w, train).map_err(|e| anyhow!("{e:?}"))?;
+            let (loss, _) = step(tape, &built, Some((&a, &b)), h, w, train).map_err(|e| anyhow!("{e:?}"))?;
             if let Some(l) = loss {
                 tape.backward(l).map_err(|e| anyhow!("{e:?}"))?;
             }
@@ -194,6 +212,46 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
     };
     let (tf, _) = time(&mut tape, false)?;
     let peak_fwd_scratch = tape.scratch_high_water();
+    let bits = |tape: &Tape<'_, NODES>, ids: &[ovo_core::tape::TensorId]| -> Result<Vec<u32>> {
+        let mut v = Vec::new();
+        for &id in ids {
+            v.extend(tape.value(id).map_err(|e| anyhow!("{e:?}"))?.iter().map(|x| x.to_bits()));
+        }
+        Ok(v)
+    };
+    tape.reset();
+    let (_, outs) = step(&mut tape, &built, Some((&a, &b)), h, w, false).map_err(|e| anyhow!("{e:?}"))?;
+    let want = bits(&tape, &outs)?;
+
+    // The same inference planned by liveness, on a tape without gradients.
+    let mut bufs = vec![PlanBuf::default(); LivePlan::buffers_for(nodes)];
+    let ip = match net {
+        Net::Flow(iters) => flownet::inference_plan(&FlowNetConfig::small(h, w, iters), false, &mut bufs),
+        Net::Depth => depthnet::inference_plan(&DepthNetConfig::new(h, w, 0.5), &mut bufs),
+    }
+    .map_err(|e| anyhow!("{e:?}"))?;
+    let mut live_mem = vec![0.0f32; ip.memory_len()];
+    let mut live_tape = Tape::<NODES>::new_inference(&ip.tape, &mut live_mem).map_err(|e| anyhow!("{e:?}"))?;
+    let live_built = match net {
+        Net::Flow(iters) => Built::Flow(FlowNet::new(&mut live_tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
+        Net::Depth => Built::Depth(DepthNet::new(&mut live_tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
+    };
+    let schedule = ip.live.schedule().map_err(|e| anyhow!("{e:?}"))?;
+    let mut live_times = Vec::with_capacity(reps);
+    let mut live_same_bits = true;
+    for k in 0..=reps {
+        live_tape.reset();
+        live_tape.set_plan(Some(schedule)).map_err(|e| anyhow!("{e:?}"))?;
+        let t0 = Instant::now();
+        let (_, outs) = step(&mut live_tape, &live_built, Some((&a, &b)), h, w, false).map_err(|e| anyhow!("{e:?}"))?;
+        let dt = t0.elapsed().as_secs_f64();
+        if k > 0 {
+            live_times.push(dt);
+        }
+        live_same_bits &= bits(&live_tape, &outs)? == want;
+    }
+    let live_measured = live_tape.persistent_used() + live_tape.scratch_high_water();
+    drop(live_tape);
     let (tt, _) = time(&mut tape, true)?;
     let peak_train_scratch = tape.scratch_high_water();
     Ok(Row {
@@ -205,6 +263,10 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
         flops,
         peak_fwd: persistent + peak_fwd_scratch,
         peak_train: persistent + peak_train_scratch,
+        live: best_median(live_times),
+        live_arena: ip.memory_len(),
+        live_measured,
+        live_same_bits,
         planned_train: cfg_train.persistent_len + cfg_train.scratch_len,
         nodes,
         params,
@@ -228,7 +290,7 @@ pub fn run(opt: &Options) -> Result<Report> {
         }
     }
     let mb = |f32s: usize| f32s as f64 * 4.0 / 1e6;
-    let mut text = String::from("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB\n");
+    let mut text = String::from("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits\n");
     let mut results = Vec::new();
     for r in &rows {
         let iters = match r.net {
@@ -238,7 +300,7 @@ pub fn run(opt: &Options) -> Result<Report> {
         let gflop = r.flops as f64 / 1e9;
         let gps = gflop / r.fwd.0;
         text.push_str(&format!(
-            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}\n",
+            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}   {:8.1}        {:6.1} ({:6.1})     {}\n",
             r.net.label(),
             iters.map(|i| i.to_string()).unwrap_or_else(|| "-".into()),
             r.h,
@@ -251,6 +313,10 @@ pub fn run(opt: &Options) -> Result<Report> {
             gps,
             mb(r.peak_fwd),
             mb(r.peak_train),
+            1e3 * r.live.0,
+            mb(r.live_arena),
+            mb(r.live_measured),
+            if r.live_same_bits { "yes" } else { "NO" },
         ));
         results.push(json!({
             "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": 1,
@@ -261,6 +327,9 @@ pub fn run(opt: &Options) -> Result<Report> {
             "forward_backward_gflops_per_s": 3.0 * gflop / r.train.0,
             "peak_arena_mb_forward": mb(r.peak_fwd), "peak_arena_mb_train": mb(r.peak_train),
             "planned_arena_mb_train": mb(r.planned_train), "tape_nodes_train": r.nodes,
+            "liveness_forward_ms_best": 1e3 * r.live.0, "liveness_forward_ms_median": 1e3 * r.live.1,
+            "liveness_arena_mb_forward": mb(r.live_arena), "liveness_arena_mb_forward_measured": mb(r.live_measured),
+            "liveness_same_bits": r.live_same_bits,
         }));
     }
     text.push_str("(forward+backward GFLOP/s in the JSON counts backward as 2x forward)\n");

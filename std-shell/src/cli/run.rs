@@ -633,9 +633,10 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions) -> Result<NetRunOutput> {
     acfg.warm_start = opts.warm_start;
     acfg.gn_iterations = opts.gn_iterations;
     let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
-    let plan = NetFrontEnd::<NET_NODES>::plan(&acfg).map_err(ferr)?;
+    let mut plans = vec![ovo_core::tape::liveness::PlanBuf::default(); NetFrontEnd::<NET_NODES>::plan_len(&acfg).map_err(ferr)?];
+    let plan = NetFrontEnd::<NET_NODES>::plan(&acfg, &mut plans).map_err(ferr)?;
     let mut net_mem = vec![0.0f32; plan.total()];
-    let mut fe = Box::new(NetFrontEnd::<NET_NODES>::new(&acfg, &mut net_mem, opts.seed).map_err(ferr)?);
+    let mut fe = Box::new(NetFrontEnd::<NET_NODES>::new(&acfg, &mut net_mem, &mut plans, opts.seed).map_err(ferr)?);
     {
         let (tape, freg, dreg) = fe.tape_and_registries();
         if let Some(p) = &opts.flow_weights {
