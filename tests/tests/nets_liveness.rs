@@ -238,3 +238,63 @@ fn a_graph_that_differs_from_its_plan_is_an_error() {
     let mut short = vec![PlanBuf::default(); 10];
     assert!(flownet::inference_plan(&cfg, false, &mut short).is_err());
 }
+
+/// Where FlowNet-S 8's training memory at 128x416 goes (the numbers in
+/// docs/bench.md, "Training"): forward outputs by op kind, split into the
+/// encoders (before the first GRU iteration) and the 8 iterations, and the
+/// gradient buffers backward adds. Prints; run with `--ignored --nocapture`.
+#[test]
+#[ignore]
+fn flownet_training_memory_breakdown() {
+    use ovo_core::audit::{AuditSink, Phase, Record};
+    use std::collections::BTreeMap;
+    #[derive(Default)]
+    struct Tally {
+        by_kind: BTreeMap<(bool, &'static str), usize>,
+        first_lookup: Option<u32>,
+        grads: usize,
+    }
+    impl AuditSink for Tally {
+        fn record(&mut self, r: &Record<'_>) {
+            let n: usize = r.dims.iter().product();
+            match r.phase {
+                Phase::Forward => {
+                    if r.kind == "corr_lookup" && self.first_lookup.is_none() {
+                        self.first_lookup = Some(r.index);
+                    }
+                    let in_gru = self.first_lookup.is_some_and(|f| r.index >= f);
+                    *self.by_kind.entry((in_gru, r.kind)).or_default() += n;
+                }
+                _ => self.grads += n,
+            }
+        }
+    }
+    let cfg = FlowNetConfig::small(H, W, 8);
+    let train = flownet::plan(&cfg, true).unwrap();
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&train.tape)];
+    let mut tally = Tally::default();
+    {
+        let mut tape = Tape::<NODES>::new(&train.tape, &mut mem).unwrap();
+        let net = FlowNet::new(&mut tape, &cfg, 5).unwrap();
+        tape.reset();
+        tape.set_audit(Some(&mut tally));
+        let (a, b) = (image(1, 255.0), image(2, 255.0));
+        let ids = flow_outputs(&mut tape, &net, &a, &b, None).unwrap();
+        let mut loss = None;
+        for id in ids {
+            let m = tape.mean(id).unwrap();
+            loss = Some(match loss {
+                Some(l) => tape.add(l, m).unwrap(),
+                None => m,
+            });
+        }
+        tape.backward(loss.unwrap()).unwrap();
+        println!("scratch high-water {:.1} MB (used after forward+backward {:.1} MB)", mb(tape.scratch_high_water()), mb(tape.scratch_used()));
+    }
+    let mut total = [0usize; 2];
+    for ((in_gru, kind), n) in &tally.by_kind {
+        println!("{:10} {:18} {:8.1} MB", if *in_gru { "iterations" } else { "encoders" }, kind, mb(*n));
+        total[usize::from(*in_gru)] += n;
+    }
+    println!("forward outputs: encoders {:.1} MB, 8 iterations {:.1} MB; gradients reported by backward {:.1} MB", mb(total[0]), mb(total[1]), mb(tally.grads));
+}

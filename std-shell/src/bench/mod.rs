@@ -5,6 +5,7 @@
 //! one line in [`BENCHES`].
 
 pub mod gemm;
+pub mod memory;
 pub mod nets;
 
 /// Options every bench understands.
@@ -36,6 +37,10 @@ pub const BENCHES: &[Bench] = &[Bench {
     name: "nets",
     about: "FlowNet-S (8, 12 iterations) and DepthNet-0.5 forward and forward+backward, 128x416 and 192x256, one thread",
     run: nets::run,
+}, Bench {
+    name: "memory",
+    about: "caller memory of the per-frame loop of `ovo run` (networks, adaptation, odometry) at 128x416 and 192x256, planned and measured",
+    run: memory::run,
 }];
 
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.
