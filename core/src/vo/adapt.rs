@@ -77,7 +77,12 @@
 //! (FlowNet-S 8 iterations, DepthNet-0.5): 737 MB in all (weights and
 //! gradients 37, Adam 37, scratch budget 659 of which the rehearsal used
 //! 597, frame buffers 5); FlowNet's training step alone plans 471 MB of
-//! scratch, DepthNet's 90. At 64x96: 150 MB.
+//! scratch, DepthNet's 90. At 64x96: 150 MB. FlowNet and DepthNet
+//! inference (`flow`, `set_keyframe`) run under liveness plans kept in a
+//! second caller slice ([`NetFrontEnd::plan_len`] `PlanBuf`s); with
+//! `steps = 0` the tape holds the weights without gradients and the largest
+//! liveness peak, and there is no Adam or loss memory: 41.2 MB at 128x416
+//! (`ovo bench memory`, whose high-water mark equals that plan).
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
