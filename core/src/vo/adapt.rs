@@ -81,7 +81,7 @@
 //! inference (`flow`, `set_keyframe`) run under liveness plans kept in a
 //! second caller slice ([`NetFrontEnd::plan_len`] `PlanBuf`s); with
 //! `steps = 0` the tape holds the weights without gradients and the largest
-//! liveness peak, and there is no Adam or loss memory: 41.2 MB at 128x416
+//! liveness peak, and there is no Adam or loss memory: about 41 MB at 128x416
 //! (`ovo bench memory`, whose high-water mark equals that plan).
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
