@@ -251,7 +251,7 @@ fn truncated_image_mid_sequence_is_skipped_by_a_network_run_and_nothing_is_lost(
     let tmp = tempfile::tempdir().unwrap();
     let dir = sequence_with("street-kitti", "image_2/000005.png", &bad().join("image/truncated.png"), tmp.path());
     let out = tmp.path().join("traj.txt");
-    let args: Vec<String> = ["run", "--sequence", dir.to_str().unwrap(), "--flow", "net", "--depth", "net", "--size", "64x224", "--iters", "2", "--out", out.to_str().unwrap()]
+    let args: Vec<String> = ["run", "--sequence", dir.to_str().unwrap(), "--flow", "net", "--depth", "net", "--untrained", "--size", "64x224", "--iters", "2", "--out", out.to_str().unwrap()]
         .iter()
         .map(|s| s.to_string())
         .collect();

@@ -13,7 +13,7 @@
 
 use ovo::cli::run::{run_net_on, AdaptOutcome, NetOptions, NetRunOutput, SceneArg};
 use ovo::cli::run_log::FrameStatus;
-use ovo::datasets::{self, Sequence};
+use ovo::datasets;
 use ovo_core::vo::Solver;
 use ovo_tests::faults::{Fault, Faulty};
 

@@ -1258,6 +1258,12 @@ pub fn shipped_weights(file: &str) -> Result<PathBuf> {
 fn run_net_cli(a: &RunArgs) -> Result<()> {
     let seq = datasets::open(&a.sequence)?;
     let size = if a.size == "auto" { auto_size(seq.native_size()) } else { parse_size(&a.size)? };
+    if a.gn_iters > ovo_core::refine::gauss_newton::MAX_ITERATIONS {
+        bail!("--gn-iters {}: at most {}", a.gn_iters, ovo_core::refine::gauss_newton::MAX_ITERATIONS);
+    }
+    if a.adapt_steps > ovo_core::vo::adapt::MAX_STEPS {
+        bail!("--adapt-steps {}: at most {}", a.adapt_steps, ovo_core::vo::adapt::MAX_STEPS);
+    }
     let weights = |given: &Option<PathBuf>, file: &str| -> Result<Option<PathBuf>> {
         match (given, a.untrained) {
             (Some(p), _) => Ok(Some(p.clone())),
@@ -1267,12 +1273,6 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     };
     let flow_weights = weights(&a.flow_weights, "flownet-street.safetensors")?;
     let depth_weights = weights(&a.depth_weights, "depthnet-street.safetensors")?;
-    if a.gn_iters > ovo_core::refine::gauss_newton::MAX_ITERATIONS {
-        bail!("--gn-iters {}: at most {}", a.gn_iters, ovo_core::refine::gauss_newton::MAX_ITERATIONS);
-    }
-    if a.adapt_steps > ovo_core::vo::adapt::MAX_STEPS {
-        bail!("--adapt-steps {}: at most {}", a.adapt_steps, ovo_core::vo::adapt::MAX_STEPS);
-    }
     let opts = NetOptions {
         frames: a.frames,
         size,
