@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod export;
 pub mod pose;
 pub mod pretrain;
 pub mod run;
