@@ -23,5 +23,6 @@ pub mod learn;
 pub mod nn;
 pub mod refine;
 pub mod rng;
+pub mod sparse;
 pub mod tape;
 pub mod vo;

@@ -67,6 +67,87 @@ fn sample(flow: &[f32], width: usize, height: usize, x: f32, y: f32) -> Option<[
     Some(out)
 }
 
+/// The best `per_cell` candidates of one grid cell, by inconsistency,
+/// ties by offer order (kept sorted; a new candidate goes after equal
+/// ones). Both selection paths fill cells through this one type, so the
+/// dense and the sparse path apply the same grid rule.
+pub struct CellBest {
+    best: Vec<Correspondence, MAX_PER_CELL>,
+    per_cell: usize,
+}
+
+impl CellBest {
+    /// Offers one candidate that passed the filters.
+    pub fn offer(&mut self, cand: Correspondence) -> Result<(), GeometryError> {
+        let inc = cand.inconsistency;
+        let pos = self.best.iter().position(|c| inc.total_cmp(&c.inconsistency).is_lt()).unwrap_or(self.best.len());
+        if pos >= self.per_cell {
+            return Ok(());
+        }
+        if self.best.len() == self.per_cell {
+            self.best.pop();
+        }
+        self.best.insert(pos, cand).map_err(|_| GeometryError::Capacity)
+    }
+}
+
+/// The flow-magnitude rule: `|(u, v)|^2 > min_flow^2` (so NaN, and with
+/// `min_flow = 0` exactly zero flow, never pass).
+#[inline]
+pub fn passes_magnitude(u: f32, v: f32, cfg: &SelectionConfig) -> bool {
+    let min2 = cfg.min_flow * cfg.min_flow;
+    u * u + v * v > min2
+}
+
+/// The consistency rule: `inconsistency < max_inconsistency` (NaN never passes).
+#[inline]
+pub fn passes_consistency(inconsistency: f32, cfg: &SelectionConfig) -> bool {
+    inconsistency < cfg.max_inconsistency
+}
+
+/// The grid part of every selection: checks the configuration against the
+/// image and `CAP`, runs `fill(xs, xe, ys, ye, cell)` for each cell of the
+/// `grid x grid` partition of `width x height` pixels (row-major cells,
+/// `[xs, xe) x [ys, ye)`), appends each cell's best to `out` (cleared
+/// first) and applies `min_points` and `min_cell_fraction`. Errors as
+/// [`select`].
+pub fn select_cells<const CAP: usize, F>(width: usize, height: usize, cfg: &SelectionConfig, out: &mut Vec<Correspondence, CAP>, mut fill: F) -> Result<(), GeometryError>
+where
+    F: FnMut(usize, usize, usize, usize, &mut CellBest) -> Result<(), GeometryError>,
+{
+    out.clear();
+    let cells = cfg.grid.saturating_mul(cfg.grid);
+    if cfg.grid == 0 || cells > width.saturating_mul(height) {
+        return Err(GeometryError::BadConfig);
+    }
+    let per_cell = cfg.total / cells;
+    if per_cell == 0 || per_cell > MAX_PER_CELL {
+        return Err(GeometryError::BadConfig);
+    }
+    if CAP < per_cell * cells {
+        return Err(GeometryError::Capacity);
+    }
+    let mut filled = 0usize;
+    for gy in 0..cfg.grid {
+        let (ys, ye) = (gy * height / cfg.grid, (gy + 1) * height / cfg.grid);
+        for gx in 0..cfg.grid {
+            let (xs, xe) = (gx * width / cfg.grid, (gx + 1) * width / cfg.grid);
+            let mut cell = CellBest { best: Vec::new(), per_cell };
+            fill(xs, xe, ys, ye, &mut cell)?;
+            if !cell.best.is_empty() {
+                filled += 1;
+            }
+            for c in cell.best {
+                out.push(c).map_err(|_| GeometryError::Capacity)?;
+            }
+        }
+    }
+    if out.len() < cfg.min_points || (filled as f32) < cfg.min_cell_fraction * cells as f32 {
+        return Err(GeometryError::TooFewPoints);
+    }
+    Ok(())
+}
+
 /// Selects correspondences into `out` (cleared first). Errors: field sizes
 /// wrong or images smaller than 2x2 (`LengthMismatch`), per-cell quota above
 /// `MAX_PER_CELL` or capacity `CAP` below `total` (`BadConfig`/`Capacity`),
@@ -84,63 +165,65 @@ pub fn select<const CAP: usize>(
     if width < 2 || height < 2 || expected != Some(fwd.len()) || bwd.len() != fwd.len() {
         return Err(GeometryError::LengthMismatch);
     }
-    let cells = cfg.grid.saturating_mul(cfg.grid);
-    if cfg.grid == 0 || cells > width * height {
-        return Err(GeometryError::BadConfig);
-    }
-    let per_cell = cfg.total / cells;
-    if per_cell == 0 || per_cell > MAX_PER_CELL {
-        return Err(GeometryError::BadConfig);
-    }
-    if CAP < per_cell * cells {
-        return Err(GeometryError::Capacity);
-    }
-    let min2 = cfg.min_flow * cfg.min_flow;
-    let mut filled = 0usize;
-    for gy in 0..cfg.grid {
-        let (ys, ye) = (gy * height / cfg.grid, (gy + 1) * height / cfg.grid);
-        for gx in 0..cfg.grid {
-            let (xs, xe) = (gx * width / cfg.grid, (gx + 1) * width / cfg.grid);
-            // Best `per_cell` by inconsistency, ties by scan order (kept
-            // sorted; a new candidate goes after equal ones).
-            let mut best: Vec<Correspondence, MAX_PER_CELL> = Vec::new();
-            for y in ys..ye {
-                for x in xs..xe {
-                    let i = 2 * (y * width + x);
-                    let (Some(&u), Some(&v)) = (fwd.get(i), fwd.get(i + 1)) else { continue };
-                    if !(u * u + v * v > min2) {
-                        continue;
-                    }
-                    let (qx, qy) = (x as f32 + u, y as f32 + v);
-                    let Some(b) = sample(bwd, width, height, qx, qy) else { continue };
-                    let (du, dv) = (u + b[0], v + b[1]);
-                    let inc = libm::sqrtf(du * du + dv * dv);
-                    if !(inc < cfg.max_inconsistency) {
-                        continue;
-                    }
-                    let cand = Correspondence { p0: [x as f32, y as f32], p1: [qx, qy], inconsistency: inc };
-                    let pos = best.iter().position(|c| inc.total_cmp(&c.inconsistency).is_lt()).unwrap_or(best.len());
-                    if pos >= per_cell {
-                        continue;
-                    }
-                    if best.len() == per_cell {
-                        best.pop();
-                    }
-                    best.insert(pos, cand).map_err(|_| GeometryError::Capacity)?;
+    select_cells(width, height, cfg, out, |xs, xe, ys, ye, cell| {
+        for y in ys..ye {
+            for x in xs..xe {
+                let i = 2 * (y * width + x);
+                let (Some(&u), Some(&v)) = (fwd.get(i), fwd.get(i + 1)) else { continue };
+                if !passes_magnitude(u, v, cfg) {
+                    continue;
                 }
-            }
-            if !best.is_empty() {
-                filled += 1;
-            }
-            for c in best {
-                out.push(c).map_err(|_| GeometryError::Capacity)?;
+                let (qx, qy) = (x as f32 + u, y as f32 + v);
+                let Some(b) = sample(bwd, width, height, qx, qy) else { continue };
+                let (du, dv) = (u + b[0], v + b[1]);
+                let inc = libm::sqrtf(du * du + dv * dv);
+                if !passes_consistency(inc, cfg) {
+                    continue;
+                }
+                cell.offer(Correspondence { p0: [x as f32, y as f32], p1: [qx, qy], inconsistency: inc })?;
             }
         }
+        Ok(())
+    })
+}
+
+/// Selects from given correspondences (a sparse tracker's matches) with the
+/// rules of [`select`]: `p0` must be an integer pixel of the first image
+/// (the depth filter indexes the keyframe by it) and `p1` a finite point
+/// inside the second (as the dense path needs the backward flow there);
+/// then the same consistency, magnitude (on `p1 - p0`) and grid rules, the
+/// grid cell chosen by `p0`, ties by list order. Errors as [`select`]
+/// (`LengthMismatch` only for images smaller than 2x2).
+pub fn select_from_candidates<const CAP: usize>(
+    candidates: &[Correspondence],
+    width: usize,
+    height: usize,
+    cfg: &SelectionConfig,
+    out: &mut Vec<Correspondence, CAP>,
+) -> Result<(), GeometryError> {
+    out.clear();
+    if width < 2 || height < 2 {
+        return Err(GeometryError::LengthMismatch);
     }
-    if out.len() < cfg.min_points || (filled as f32) < cfg.min_cell_fraction * cells as f32 {
-        return Err(GeometryError::TooFewPoints);
-    }
-    Ok(())
+    let (wf, hf) = (width as f32, height as f32);
+    select_cells(width, height, cfg, out, |xs, xe, ys, ye, cell| {
+        let (xs, xe, ys, ye) = (xs as f32, xe as f32, ys as f32, ye as f32);
+        for c in candidates {
+            let [x, y] = c.p0;
+            if !(x >= xs && x < xe && y >= ys && y < ye && x == libm::floorf(x) && y == libm::floorf(y)) {
+                continue;
+            }
+            let [qx, qy] = c.p1;
+            if !(qx >= 0.0 && qy >= 0.0 && qx <= wf - 1.0 && qy <= hf - 1.0) {
+                continue;
+            }
+            if !passes_magnitude(qx - x, qy - y, cfg) || !passes_consistency(c.inconsistency, cfg) {
+                continue;
+            }
+            cell.offer(*c)?;
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -183,5 +266,44 @@ mod tests {
         assert_eq!(select(&f, &b[..10], W, H, &SelectionConfig::default(), &mut out).err(), Some(GeometryError::LengthMismatch));
         let cfg = SelectionConfig { grid: 4, total: 160, min_points: 10, ..Default::default() };
         assert_eq!(select(&f, &b, W, H, &cfg, &mut out).err(), Some(GeometryError::Capacity));
+    }
+
+    #[test]
+    fn candidates_follow_the_dense_rules() {
+        // The dense selection of a uniform 4 px shift, offered as a list,
+        // selects exactly the same points.
+        let (f, b) = fields([4.0, 0.0]);
+        let cfg = SelectionConfig { grid: 4, total: 160, min_points: 10, ..Default::default() };
+        let mut dense: Vec<Correspondence, 256> = Vec::new();
+        select(&f, &b, W, H, &cfg, &mut dense).unwrap();
+        let mut all = std::vec::Vec::new();
+        for y in 0..H {
+            for x in 0..W - 4 {
+                all.push(Correspondence { p0: [x as f32, y as f32], p1: [x as f32 + 4.0, y as f32], inconsistency: 0.0 });
+            }
+        }
+        let mut sparse: Vec<Correspondence, 256> = Vec::new();
+        select_from_candidates(&all, W, H, &cfg, &mut sparse).unwrap();
+        assert_eq!(&dense[..], &sparse[..]);
+        // Rejected: non-integer or outside p0, non-finite or outside p1,
+        // too inconsistent, too small a flow.
+        let bad = [
+            Correspondence { p0: [3.5, 2.0], p1: [9.0, 2.0], inconsistency: 0.0 },
+            Correspondence { p0: [-1.0, 2.0], p1: [9.0, 2.0], inconsistency: 0.0 },
+            Correspondence { p0: [3.0, 2.0], p1: [f32::INFINITY, 2.0], inconsistency: 0.0 },
+            Correspondence { p0: [3.0, 2.0], p1: [f32::NAN, 2.0], inconsistency: 0.0 },
+            Correspondence { p0: [3.0, 2.0], p1: [W as f32, 2.0], inconsistency: 0.0 },
+            Correspondence { p0: [3.0, 2.0], p1: [9.0, 2.0], inconsistency: 0.2 },
+            Correspondence { p0: [3.0, 2.0], p1: [9.0, 2.0], inconsistency: f32::NAN },
+            Correspondence { p0: [3.0, 2.0], p1: [4.0, 3.0], inconsistency: 0.0 },
+        ];
+        let one = SelectionConfig { grid: 1, total: 10, min_points: 1, min_cell_fraction: 0.0, ..Default::default() };
+        assert_eq!(select_from_candidates(&bad, W, H, &one, &mut sparse).err(), Some(GeometryError::TooFewPoints));
+        assert!(sparse.is_empty());
+        let good = Correspondence { p0: [3.0, 2.0], p1: [9.0, 2.0], inconsistency: 0.05 };
+        let mut list = bad.to_vec();
+        list.push(good);
+        select_from_candidates(&list, W, H, &one, &mut sparse).unwrap();
+        assert_eq!(&sparse[..], &[good]);
     }
 }

@@ -5,7 +5,9 @@
 use super::config::OdometryConfig;
 use super::pose::{self, Scratch};
 use super::track::{finite_pose, Failure, Solver, Track, VoError};
-use crate::geometry::correspondences::{self, SelectionConfig};
+use super::config::MAX_POINTS;
+use crate::geometry::correspondences::{self, Correspondence, SelectionConfig};
+use crate::geometry::GeometryError;
 use crate::geometry::se3::Se3;
 use crate::geometry::triangulation::triangulate_pair;
 use crate::refine::filter::{self, DepthFilter, FilterConfig, Measurement, PatchPoint, Seed, UpdateStats};
@@ -204,12 +206,7 @@ impl<'m> Odometry<'m> {
     /// — NaN or empty flow, degenerate motion, failing solvers — gives a
     /// finite pose with `solver` and the failure fields saying what happened.
     pub fn track(&mut self, inputs: &FrameInputs<'_>) -> Result<Track, VoError> {
-        if !self.started {
-            return Err(VoError::NotStarted);
-        }
-        if self.pending_prior {
-            return Err(VoError::KeyframePriorMissing);
-        }
+        self.check_ready()?;
         let expected = 2 * self.cfg.width * self.cfg.height;
         for len in [inputs.flow_fwd.len(), inputs.flow_bwd.len()] {
             if len != expected {
@@ -219,6 +216,49 @@ impl<'m> Odometry<'m> {
         if let Some(p) = &inputs.depth_prior {
             self.check_prior(p)?;
         }
+        self.solve(Source::Dense { fwd: inputs.flow_fwd, bwd: inputs.flow_bwd }, inputs.depth_prior.as_ref())
+    }
+
+    /// Tracks one frame from given correspondences instead of dense flow:
+    /// `p0` an integer keyframe pixel, `p1` where it is in this frame,
+    /// `inconsistency` its forward-backward error (a sparse tracker's
+    /// matches, e.g. [`crate::sparse::KltTracker::matches`]). The list goes
+    /// through the same selection rules as the dense flow
+    /// (`correspondences::select_from_candidates`: `selection`'s
+    /// consistency threshold, magnitude filter for 2D-2D and none for PnP,
+    /// grid best-N, minimum points and cells) and then the very solver path
+    /// of [`track`](Self::track): essential with GRIC and scale, PnP,
+    /// rotation-only, constant velocity, the filter update and the keyframe
+    /// decision. Matches that break the rules (non-integer or outside `p0`,
+    /// non-finite or outside `p1`, NaN inconsistency) are simply not
+    /// selected. Note `selection.max_inconsistency` (0.1 px by default, for
+    /// dense flow) applies to the tracker's forward-backward errors too.
+    /// `depth_prior` is this frame's, used if it becomes a keyframe (as
+    /// `FrameInputs::depth_prior`). Errors (nothing changes): not started, a
+    /// keyframe still waiting for its prior, a prior of the wrong size or
+    /// with unusable values.
+    pub fn track_matches(&mut self, matches: &[Correspondence], depth_prior: Option<DepthPrior<'_>>) -> Result<Track, VoError> {
+        self.check_ready()?;
+        if let Some(p) = &depth_prior {
+            self.check_prior(p)?;
+        }
+        self.solve(Source::Matches(matches), depth_prior.as_ref())
+    }
+
+    fn check_ready(&self) -> Result<(), VoError> {
+        if !self.started {
+            return Err(VoError::NotStarted);
+        }
+        if self.pending_prior {
+            return Err(VoError::KeyframePriorMissing);
+        }
+        Ok(())
+    }
+
+    /// The per-frame path shared by [`track`](Self::track) and
+    /// [`track_matches`](Self::track_matches), after their input checks:
+    /// only where the correspondences come from differs.
+    fn solve(&mut self, source: Source<'_>, depth_prior: Option<&DepthPrior<'_>>) -> Result<Track, VoError> {
         let frame = self.frame + 1;
         let seed = self.cfg.seed ^ frame.wrapping_mul(0x2545_f491_4f6c_dd1d);
         let mut track = self.empty_track(frame, Solver::Fallback);
@@ -227,7 +267,7 @@ impl<'m> Odometry<'m> {
         let s = &mut self.scratch;
 
         // 1. Correspondences for 2D-2D (with the magnitude filter).
-        let first = correspondences::select(inputs.flow_fwd, inputs.flow_bwd, cfg.width, cfg.height, &cfg.selection, &mut s.corr);
+        let first = source.select(&cfg, &cfg.selection, &mut s.corr);
         let mut relative: Option<Se3> = None; // T_t_k
         let mut rotation = None;
         let mut pnp_inliers_len = None;
@@ -264,7 +304,7 @@ impl<'m> Odometry<'m> {
             let mut have_points = first.is_ok();
             if !have_points {
                 let no_magnitude = SelectionConfig { min_flow: 0.0, ..cfg.selection };
-                match correspondences::select(inputs.flow_fwd, inputs.flow_bwd, cfg.width, cfg.height, &no_magnitude, &mut s.corr) {
+                match source.select(&cfg, &no_magnitude, &mut s.corr) {
                     Ok(()) => {
                         have_points = true;
                         n = s.normalise(&cfg);
@@ -333,7 +373,7 @@ impl<'m> Odometry<'m> {
             self.keyframe_frame = frame;
             self.keyframe_pose = track.pose;
             self.consecutive_failures = 0;
-            match &inputs.depth_prior {
+            match depth_prior {
                 Some(p) => self.filter.init_from_prior(p.depth, p.sigma).map_err(VoError::Filter)?,
                 None => self.pending_prior = true,
             }
@@ -406,6 +446,25 @@ impl<'m> Odometry<'m> {
             }
         }
         Ok(())
+    }
+}
+
+/// Where a frame's correspondences come from: FlowNet's dense flow both
+/// ways, or a sparse tracker's matches.
+#[derive(Clone, Copy)]
+enum Source<'a> {
+    Dense { fwd: &'a [f32], bwd: &'a [f32] },
+    Matches(&'a [Correspondence]),
+}
+
+impl Source<'_> {
+    /// Selects into `out` with `sel` (the dense or the list version of the
+    /// same rules).
+    fn select(&self, cfg: &OdometryConfig, sel: &SelectionConfig, out: &mut heapless::Vec<Correspondence, MAX_POINTS>) -> Result<(), GeometryError> {
+        match *self {
+            Source::Dense { fwd, bwd } => correspondences::select(fwd, bwd, cfg.width, cfg.height, sel, out),
+            Source::Matches(m) => correspondences::select_from_candidates(m, cfg.width, cfg.height, sel, out),
+        }
     }
 }
 

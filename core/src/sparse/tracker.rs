@@ -1,0 +1,261 @@
+//! [`KltTracker`]: the keyframe's corners and pyramid, the current frame's
+//! pyramid, and the per-corner state between frames.
+
+use heapless::Vec;
+
+use super::corners;
+use super::image::{self, Level};
+use super::lk::{self, Lost, Pyramid, Template};
+use super::{KltConfig, KltError, MAX_CELL_CANDIDATES, MAX_CORNER_RADIUS, MAX_LEVELS, MAX_POINTS, MAX_WINDOW_RADIUS};
+use crate::geometry::correspondences::Correspondence;
+
+/// What one [`KltTracker::track`] call did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KltStats {
+    /// Corners still alive before this frame (lost corners stay lost until
+    /// the next keyframe: their last position is no guess any more).
+    pub active: usize,
+    /// Tracked both ways within `fb_threshold`: the matches.
+    pub tracked: usize,
+    /// Lost because the estimate left the image.
+    pub lost_left_image: usize,
+    /// Lost because the LK system was ill-conditioned (too little texture).
+    pub lost_ill_conditioned: usize,
+    /// Lost because a window touched a non-finite pixel.
+    pub lost_non_finite: usize,
+    /// Lost because the forward-backward error exceeded `fb_threshold`.
+    pub lost_fb: usize,
+    /// Median forward-backward error of the tracked points (the lower of
+    /// the two middle values for an even count), `None` when none tracked.
+    pub median_fb: Option<f32>,
+}
+
+/// Shi-Tomasi corners on the keyframe tracked into each frame by pyramidal
+/// LK with a forward-backward check. See the module docs for conventions.
+pub struct KltTracker<'m> {
+    cfg: KltConfig,
+    levels: [Level; MAX_LEVELS + 1],
+    key_img: &'m mut [f32],
+    key_gx: &'m mut [f32],
+    key_gy: &'m mut [f32],
+    cur_img: &'m mut [f32],
+    cur_gx: &'m mut [f32],
+    cur_gy: &'m mut [f32],
+    tmp: &'m mut [f32],
+    resp: &'m mut [f32],
+    taken: &'m mut [f32],
+    has_keyframe: bool,
+    corners: Vec<[f32; 2], MAX_POINTS>,
+    guess: [[f32; 2]; MAX_POINTS],
+    alive: [bool; MAX_POINTS],
+    fb: [f32; MAX_POINTS],
+    matches: Vec<Correspondence, MAX_POINTS>,
+    window: Template,
+}
+
+/// The level table and the lengths of one pyramid, the downsampling
+/// scratch and one full image.
+fn plan(cfg: &KltConfig) -> Result<([Level; MAX_LEVELS + 1], usize, usize, usize), KltError> {
+    let ok = cfg.width >= 2
+        && cfg.height >= 2
+        && cfg.levels <= MAX_LEVELS
+        && (1..=MAX_WINDOW_RADIUS).contains(&cfg.window_radius)
+        && cfg.max_iterations > 0
+        && cfg.epsilon > 0.0
+        && cfg.epsilon.is_finite()
+        && cfg.min_eigen >= 0.0
+        && cfg.min_eigen.is_finite()
+        && cfg.fb_threshold > 0.0
+        && cfg.max_corners <= MAX_POINTS
+        && cfg.grid > 0
+        && cfg.quality > 0.0
+        && cfg.quality <= 1.0
+        && cfg.min_distance >= 0.0
+        && cfg.min_distance.is_finite()
+        && cfg.min_distance <= 64.0
+        && (1..=MAX_CORNER_RADIUS).contains(&cfg.corner_radius);
+    if !ok {
+        return Err(KltError::BadConfig);
+    }
+    let n = cfg.width.checked_mul(cfg.height).ok_or(KltError::BadConfig)?;
+    let cells = cfg.grid.checked_mul(cfg.grid).ok_or(KltError::BadConfig)?;
+    let per_cell = cfg.max_corners / cells;
+    if cells > n || per_cell == 0 || per_cell > MAX_CELL_CANDIDATES {
+        return Err(KltError::BadConfig);
+    }
+    let (levels, pyr) = image::plan_levels(cfg.width, cfg.height, cfg.levels).ok_or(KltError::BadConfig)?;
+    let coarsest = levels.get(cfg.levels).copied().unwrap_or_default();
+    if coarsest.width < 4 || coarsest.height < 4 {
+        return Err(KltError::BadConfig);
+    }
+    let tmp = cfg.width.div_ceil(2).checked_mul(cfg.height).ok_or(KltError::BadConfig)?;
+    Ok((levels, pyr, tmp, n))
+}
+
+impl<'m> KltTracker<'m> {
+    /// f32 the tracker needs from the caller: two pyramids with their
+    /// gradients, the downsampling scratch, the corner response and the
+    /// minimum-distance mask.
+    pub fn memory_len(cfg: &KltConfig) -> Result<usize, KltError> {
+        let (_, pyr, tmp, n) = plan(cfg)?;
+        pyr.checked_mul(6).and_then(|p| p.checked_add(tmp)).and_then(|p| p.checked_add(2 * n)).ok_or(KltError::BadConfig)
+    }
+
+    /// Checks the configuration and carves every buffer out of `memory`.
+    pub fn new(cfg: &KltConfig, memory: &'m mut [f32]) -> Result<Self, KltError> {
+        let (levels, pyr, tmp, n) = plan(cfg)?;
+        let needed = Self::memory_len(cfg)?;
+        if memory.len() < needed {
+            return Err(KltError::MemoryTooSmall { needed, got: memory.len() });
+        }
+        let (key_img, rest) = memory.split_at_mut(pyr);
+        let (key_gx, rest) = rest.split_at_mut(pyr);
+        let (key_gy, rest) = rest.split_at_mut(pyr);
+        let (cur_img, rest) = rest.split_at_mut(pyr);
+        let (cur_gx, rest) = rest.split_at_mut(pyr);
+        let (cur_gy, rest) = rest.split_at_mut(pyr);
+        let (tmp, rest) = rest.split_at_mut(tmp);
+        let (resp, rest) = rest.split_at_mut(n);
+        let (taken, _) = rest.split_at_mut(n);
+        Ok(KltTracker {
+            cfg: *cfg,
+            levels,
+            key_img,
+            key_gx,
+            key_gy,
+            cur_img,
+            cur_gx,
+            cur_gy,
+            tmp,
+            resp,
+            taken,
+            has_keyframe: false,
+            corners: Vec::new(),
+            guess: [[0.0; 2]; MAX_POINTS],
+            alive: [false; MAX_POINTS],
+            fb: [0.0; MAX_POINTS],
+            matches: Vec::new(),
+            window: Template::new(),
+        })
+    }
+
+    pub fn config(&self) -> &KltConfig {
+        &self.cfg
+    }
+
+    fn check_len(&self, gray: &[f32]) -> Result<(), KltError> {
+        let expected = self.cfg.width * self.cfg.height;
+        if gray.len() != expected {
+            return Err(KltError::LengthMismatch { expected, got: gray.len() });
+        }
+        Ok(())
+    }
+
+    /// Makes `gray` the keyframe: builds and keeps its pyramid and
+    /// gradients, detects its corners (Shi-Tomasi on the grid) and resets
+    /// every corner's guess to its keyframe position. Returns the corner
+    /// count; an image without texture gives 0 (then `track` matches
+    /// nothing). Errors (nothing changes): `gray` of the wrong length.
+    pub fn set_keyframe(&mut self, gray: &[f32]) -> Result<usize, KltError> {
+        self.check_len(gray)?;
+        let nlev = self.cfg.levels + 1;
+        let levels = self.levels.get(..nlev).unwrap_or(&[]);
+        image::build_pyramid(gray, levels, self.key_img, self.tmp);
+        image::pyramid_gradients(self.key_img, levels, self.key_gx, self.key_gy);
+        let n0 = self.cfg.width * self.cfg.height;
+        let (gx, gy) = (self.key_gx.get(..n0).unwrap_or(&[]), self.key_gy.get(..n0).unwrap_or(&[]));
+        let r = self.cfg.corner_radius;
+        corners::response(gx, gy, self.cfg.width, self.cfg.height, r, r + 1, self.resp);
+        corners::select(&self.cfg, self.resp, self.taken, &mut self.corners);
+        for (k, c) in self.corners.iter().enumerate() {
+            if let (Some(g), Some(a)) = (self.guess.get_mut(k), self.alive.get_mut(k)) {
+                *g = *c;
+                *a = true;
+            }
+        }
+        self.matches.clear();
+        self.has_keyframe = true;
+        Ok(self.corners.len())
+    }
+
+    /// The keyframe's corners (integer pixels), in grid-cell order.
+    pub fn corners(&self) -> &[[f32; 2]] {
+        &self.corners
+    }
+
+    /// Tracks every live keyframe corner into `gray`: forward from the
+    /// keyframe (initial guess: its position in the previous frame, the
+    /// keyframe position after `set_keyframe`), then back from the found
+    /// position to the keyframe (initial guess: that same position, as
+    /// OpenCV's reverse call without `OPTFLOW_USE_INITIAL_FLOW`), keeping the
+    /// points whose forward-backward error is within `fb_threshold`. The
+    /// survivors replace [`matches`](Self::matches). Errors (nothing
+    /// changes): no keyframe yet, `gray` of the wrong length. Non-finite
+    /// pixels never panic: the points whose windows touch them are lost.
+    pub fn track(&mut self, gray: &[f32]) -> Result<KltStats, KltError> {
+        if !self.has_keyframe {
+            return Err(KltError::NoKeyframe);
+        }
+        self.check_len(gray)?;
+        let nlev = self.cfg.levels + 1;
+        let levels = self.levels.get(..nlev).unwrap_or(&[]);
+        image::build_pyramid(gray, levels, self.cur_img, self.tmp);
+        image::pyramid_gradients(self.cur_img, levels, self.cur_gx, self.cur_gy);
+        let key = Pyramid { img: self.key_img, gx: self.key_gx, gy: self.key_gy, levels };
+        let cur = Pyramid { img: self.cur_img, gx: self.cur_gx, gy: self.cur_gy, levels };
+        let cfg = self.cfg;
+        let mut stats = KltStats::default();
+        self.matches.clear();
+        let mut nfb = 0usize;
+        for (k, p0) in self.corners.iter().enumerate() {
+            let (Some(alive), Some(guess)) = (self.alive.get_mut(k), self.guess.get_mut(k)) else { break };
+            if !*alive {
+                continue;
+            }
+            stats.active += 1;
+            let result = lk::track_point(&cfg, &key, &cur, *p0, *guess, &mut self.window).and_then(|p1| {
+                // The way back starts where the point was found, not at
+                // the corner: started at the corner, a wrong local minimum
+                // found forward is one backward too, and the check passes.
+                let back = lk::track_point(&cfg, &cur, &key, p1, p1, &mut self.window)?;
+                let (dx, dy) = (back[0] - p0[0], back[1] - p0[1]);
+                Ok((p1, libm::sqrtf(dx * dx + dy * dy)))
+            });
+            match result {
+                Ok((p1, fb)) if fb <= cfg.fb_threshold => {
+                    *guess = p1;
+                    if self.matches.push(Correspondence { p0: *p0, p1, inconsistency: fb }).is_ok() {
+                        if let Some(slot) = self.fb.get_mut(nfb) {
+                            *slot = fb;
+                            nfb += 1;
+                        }
+                    }
+                }
+                Ok(_) => {
+                    *alive = false;
+                    stats.lost_fb += 1;
+                }
+                Err(why) => {
+                    *alive = false;
+                    match why {
+                        Lost::LeftImage => stats.lost_left_image += 1,
+                        Lost::IllConditioned => stats.lost_ill_conditioned += 1,
+                        Lost::NonFinite => stats.lost_non_finite += 1,
+                    }
+                }
+            }
+        }
+        stats.tracked = self.matches.len();
+        if let Some(fb) = self.fb.get_mut(..nfb) {
+            fb.sort_unstable_by(|a, b| a.total_cmp(b));
+            stats.median_fb = fb.get(nfb.saturating_sub(1) / 2).copied();
+        }
+        Ok(stats)
+    }
+
+    /// The last frame's matches: `p0` the integer keyframe corner, `p1` its
+    /// tracked position, `inconsistency` the forward-backward error (px).
+    pub fn matches(&self) -> &[Correspondence] {
+        &self.matches
+    }
+}
