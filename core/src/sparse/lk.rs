@@ -31,8 +31,11 @@ pub(crate) struct Pyramid<'a> {
     pub levels: &'a [Level],
 }
 
+/// One level: its size, image, x and y gradients.
+type LevelView<'a> = (Level, &'a [f32], &'a [f32], &'a [f32]);
+
 impl<'a> Pyramid<'a> {
-    fn level(&self, l: usize) -> Option<(Level, &'a [f32], &'a [f32], &'a [f32])> {
+    fn level(&self, l: usize) -> Option<LevelView<'a>> {
         let lv = *self.levels.get(l)?;
         let r = lv.offset..lv.offset + lv.width * lv.height;
         Some((lv, self.img.get(r.clone())?, self.gx.get(r.clone())?, self.gy.get(r)?))
