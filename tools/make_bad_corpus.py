@@ -197,12 +197,12 @@ def trajectories():
 
 def sidecars():
     """The per-frame file `ovo run --out` writes and `--resume` reads."""
-    cols = "frame\tstamp\tstatus\tsolver\tkeyframe\treference_keyframe\tcorrespondences\tinliers\tr00\tr01\tr02\tt0\tr10\tr11\tr12\tt1\tr20\tr21\tr22\tt2\tnote"
+    cols = "frame\tstamp\tstatus\tsolver\tfront_end\tkeyframe\treference_keyframe\tcorrespondences\tinliers\tr00\tr01\tr02\tt0\tr10\tr11\tr12\tt1\tr20\tr21\tr22\tt2\tnote"
     meta = "# ovo run: sequence=kitti:fixtures/sequences/street-kitti flow=Gt depth=GtNoisy size=native seed=0 format=Kitti"
     pose = "\t".join(["1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0"])
 
     def row(i, kf=0, status="tracked", p=pose):
-        return f"{i}\t{i / 10:.9f}\t{status}\tessential\t{kf}\t0\t10\t10\t{p}\t"
+        return f"{i}\t{i / 10:.9f}\t{status}\tessential\toracle\t{kf}\t0\t10\t10\t{p}\t"
 
     good = [row(0, 1), row(1), row(2)]
     write("sidecar/truncated-last-line.frames.tsv", "\n".join([meta, cols] + good) + "\n" + row(3)[:30])

@@ -41,7 +41,7 @@ fn base() -> Box<dyn Sequence> {
 
 fn run(seq: &dyn Sequence) -> RunOutput {
     let depth = DepthSource::GtNoisy { amplitude: 0.1, global_scale: 1.5, seed: 0 };
-    let opts = RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: false };
+    let opts = RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: false, front_end: ovo::cli::run::FrontEnd::Oracle };
     run_oracle(seq, &opts).unwrap_or_else(|e| panic!("{}: {e:#}", seq.name()))
 }
 
@@ -149,7 +149,7 @@ fn skipped_frames_are_reported_with_why_and_keep_the_keyframe() {
 fn strict_stops_at_the_first_unreadable_frame() {
     let seq = Faulty::new(base(), "dropped", &identity(), &[(8, Fault::Unreadable)]).unwrap();
     let depth = DepthSource::GtNoisy { amplitude: 0.1, global_scale: 1.5, seed: 0 };
-    let opts = RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true };
+    let opts = RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle };
     let e = format!("{:#}", run_oracle(&seq, &opts).err().expect("--strict stops"));
     assert!(e.contains("unreadable-frame-8"), "{e}");
 }

@@ -20,6 +20,18 @@ pub struct OdometryConfig {
     /// A frame becomes the new keyframe when the mean flow of its robust
     /// correspondences exceeds this (30 px).
     pub keyframe_mean_flow_px: f32,
+    /// The forward-backward threshold for matches given to
+    /// `Odometry::track_matches` (a sparse tracker's), in place of
+    /// `selection.max_inconsistency`, which is set for dense network flow
+    /// (0.1 px). Default infinite: the tracker has applied its own check
+    /// (`KltConfig::fb_threshold`, 1 px); the grid still keeps the most
+    /// consistent matches first.
+    pub match_max_inconsistency: f32,
+    /// A tracked frame with fewer selected correspondences than this becomes
+    /// the keyframe (0: never, the paper's rule only). For a sparse tracker,
+    /// whose points are lost frame by frame, this re-keys before tracking
+    /// fails (`ovo run` sets it on the sparse path).
+    pub keyframe_min_correspondences: usize,
     /// Essential RANSAC inlier threshold on the Sampson distance, pixels
     /// (DF-VO: 0.2 px, i.e. 0.2 / focal in normalised coordinates).
     pub essential_threshold_px: f64,
@@ -82,6 +94,8 @@ impl OdometryConfig {
             pnp_min_inliers: 30,
             filter: FilterParams::default(),
             rekey_after_failures: 3,
+            match_max_inconsistency: f32::INFINITY,
+            keyframe_min_correspondences: 0,
             force_pnp: false,
             seed: 0,
         }
@@ -95,6 +109,8 @@ impl OdometryConfig {
             && s.total <= MAX_POINTS
             && s.total > 0
             && self.keyframe_mean_flow_px >= 0.0
+            && !(self.match_max_inconsistency <= 0.0)
+            && !self.match_max_inconsistency.is_nan()
             && pos(self.essential_threshold_px)
             && self.essential_confidence > 0.0
             && self.essential_confidence < 1.0

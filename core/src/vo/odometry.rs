@@ -231,8 +231,9 @@ impl<'m> Odometry<'m> {
     /// rotation-only, constant velocity, the filter update and the keyframe
     /// decision. Matches that break the rules (non-integer or outside `p0`,
     /// non-finite or outside `p1`, NaN inconsistency) are simply not
-    /// selected. Note `selection.max_inconsistency` (0.1 px by default, for
-    /// dense flow) applies to the tracker's forward-backward errors too.
+    /// selected. The consistency threshold is `match_max_inconsistency`
+    /// (default: none beyond the tracker's own check), not the dense
+    /// flow's `selection.max_inconsistency`.
     /// `depth_prior` is this frame's, used if it becomes a keyframe (as
     /// `FrameInputs::depth_prior`). Errors (nothing changes): not started, a
     /// keyframe still waiting for its prior, a prior of the wrong size or
@@ -267,7 +268,11 @@ impl<'m> Odometry<'m> {
         let s = &mut self.scratch;
 
         // 1. Correspondences for 2D-2D (with the magnitude filter).
-        let first = source.select(&cfg, &cfg.selection, &mut s.corr);
+        let selection = match source {
+            Source::Dense { .. } => cfg.selection,
+            Source::Matches(_) => SelectionConfig { max_inconsistency: cfg.match_max_inconsistency, ..cfg.selection },
+        };
+        let first = source.select(&cfg, &selection, &mut s.corr);
         let mut relative: Option<Se3> = None; // T_t_k
         let mut rotation = None;
         let mut pnp_inliers_len = None;
@@ -303,7 +308,7 @@ impl<'m> Odometry<'m> {
         if relative.is_none() {
             let mut have_points = first.is_ok();
             if !have_points {
-                let no_magnitude = SelectionConfig { min_flow: 0.0, ..cfg.selection };
+                let no_magnitude = SelectionConfig { min_flow: 0.0, ..selection };
                 match source.select(&cfg, &no_magnitude, &mut s.corr) {
                     Ok(()) => {
                         have_points = true;
@@ -368,7 +373,11 @@ impl<'m> Odometry<'m> {
         }
         let moved_enough = track.solver != Solver::Fallback && track.mean_flow_px > cfg.keyframe_mean_flow_px;
         let lost = self.consecutive_failures >= cfg.rekey_after_failures;
-        if moved_enough || lost {
+        // A measured frame whose correspondences are thinning out becomes
+        // the keyframe while it can still be measured (a sparse tracker
+        // loses points every frame; dense flow keeps its count).
+        let thinning = matches!(track.solver, Solver::Essential | Solver::Pnp) && track.correspondences < cfg.keyframe_min_correspondences;
+        if moved_enough || lost || thinning {
             track.keyframe = true;
             self.keyframe_frame = frame;
             self.keyframe_pose = track.pose;

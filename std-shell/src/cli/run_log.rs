@@ -21,7 +21,7 @@ use anyhow::{bail, Context, Result};
 use crate::eval::se3::Pose;
 
 /// Column names of the sidecar, after its `#` metadata line.
-pub const COLUMNS: &str = "frame\tstamp\tstatus\tsolver\tkeyframe\treference_keyframe\tcorrespondences\tinliers\tr00\tr01\tr02\tt0\tr10\tr11\tr12\tt1\tr20\tr21\tr22\tt2\tnote";
+pub const COLUMNS: &str = "frame\tstamp\tstatus\tsolver\tfront_end\tkeyframe\treference_keyframe\tcorrespondences\tinliers\tr00\tr01\tr02\tt0\tr10\tr11\tr12\tt1\tr20\tr21\tr22\tt2\tnote";
 
 /// What happened to a frame, as the sidecar's `status` column says it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,6 +60,9 @@ pub struct FrameRow {
     pub status: FrameStatus,
     /// `Solver::name` of the track.
     pub solver: String,
+    /// Which front end gave the correspondences (`oracle`, `net`, `klt`;
+    /// `-` for a skipped frame).
+    pub front_end: String,
     pub keyframe: bool,
     pub reference_keyframe: u64,
     pub correspondences: usize,
@@ -76,11 +79,12 @@ impl FrameRow {
         let pose: Vec<String> = self.pose.to_3x4().iter().map(|v| format!("{v:.17e}")).collect();
         let note: String = self.note.chars().map(|c| if c == '\t' || c == '\n' || c == '\r' { ' ' } else { c }).collect();
         format!(
-            "{}\t{:.9}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\n",
+            "{}\t{:.9}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\n",
             self.frame,
             self.stamp,
             self.status.name(),
             self.solver,
+            self.front_end,
             u8::from(self.keyframe),
             self.reference_keyframe,
             self.correspondences,
@@ -92,8 +96,8 @@ impl FrameRow {
 
     fn parse(line: &str, path: &Path, n: usize) -> Result<FrameRow> {
         let f: Vec<&str> = line.split('\t').collect();
-        if f.len() != 21 {
-            bail!("{}:{n}: expected 21 tab-separated fields, found {} (a line written by another version, or not an ovo run sidecar)", path.display(), f.len());
+        if f.len() != 22 {
+            bail!("{}:{n}: expected 22 tab-separated fields, found {} (a line written by another version, or not an ovo run sidecar)", path.display(), f.len());
         }
         let num = |i: usize, what: &str| -> Result<f64> {
             f[i].parse::<f64>().with_context(|| format!("{}:{n}: {what} {:?} is not a number", path.display(), f[i]))
@@ -103,14 +107,14 @@ impl FrameRow {
         };
         let mut m = [0.0f64; 12];
         for (j, v) in m.iter_mut().enumerate() {
-            *v = num(8 + j, "pose value")?;
+            *v = num(9 + j, "pose value")?;
         }
         let pose = Pose::from_3x4(&m);
         if !pose.is_finite() {
             bail!("{}:{n}: the pose is not finite", path.display());
         }
         let status = FrameStatus::parse(f[2]).with_context(|| format!("{}:{n}: unknown status {:?}", path.display(), f[2]))?;
-        let keyframe = match f[4] {
+        let keyframe = match f[5] {
             "0" => false,
             "1" => true,
             other => bail!("{}:{n}: keyframe must be 0 or 1, found {other:?}", path.display()),
@@ -120,12 +124,13 @@ impl FrameRow {
             stamp: num(1, "stamp")?,
             status,
             solver: f[3].to_string(),
+            front_end: f[4].to_string(),
             keyframe,
-            reference_keyframe: int(5, "reference keyframe")? as u64,
-            correspondences: int(6, "correspondences")?,
-            inliers: int(7, "inliers")?,
+            reference_keyframe: int(6, "reference keyframe")? as u64,
+            correspondences: int(7, "correspondences")?,
+            inliers: int(8, "inliers")?,
             pose,
-            note: f[20].to_string(),
+            note: f[21].to_string(),
         })
     }
 }
@@ -251,6 +256,7 @@ mod tests {
             stamp,
             status: if frame == 1 { FrameStatus::Skipped } else { FrameStatus::Tracked },
             solver: "essential".into(),
+            front_end: "klt".into(),
             keyframe: frame == 0,
             reference_keyframe: 0,
             correspondences: 12,
