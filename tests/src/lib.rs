@@ -25,3 +25,4 @@ pub fn shared_data() -> PathBuf {
 
 pub mod counting_alloc;
 pub mod faults;
+pub mod fuzz;
