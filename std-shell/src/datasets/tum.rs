@@ -47,8 +47,12 @@ pub fn read_file_list(path: &Path) -> Result<Vec<(f64, String)>> {
         let (Some(ts), Some(file), None) = (it.next(), it.next(), it.next()) else {
             bail!("{}:{}: expected `timestamp filename`", path.display(), n);
         };
-        let t = parse_numbers(ts, path, n)?;
-        out.push((t[0], file.to_string()));
+        // One number: `,` also separates numbers, so `1,2` or `,` are not
+        // one timestamp.
+        let [t] = parse_numbers(ts, path, n)?[..] else {
+            bail!("{}:{}: `{ts}` is not one timestamp", path.display(), n);
+        };
+        out.push((t, file.to_string()));
     }
     Ok(out)
 }

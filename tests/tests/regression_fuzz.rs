@@ -1,0 +1,47 @@
+//! Regression tests for the crashes `ovo-fuzz` found, one per crash, named
+//! after what broke. Each input is the minimised one the fuzzer saved,
+//! committed under `fixtures/bad/fuzz/`; each test checks the parser now
+//! returns an error naming the file and line, and that the fuzz target
+//! that found it replays it without a crash.
+
+use std::path::{Path, PathBuf};
+
+use ovo_tests::fuzz;
+
+fn bad(name: &str) -> PathBuf {
+    ovo_tests::fixtures().join("bad/fuzz").join(name)
+}
+
+fn replays_clean(target: &str, input: &Path) {
+    let t = fuzz::find_target(target).unwrap();
+    let data = std::fs::read(input).unwrap();
+    match fuzz::replay(&t, &data).unwrap() {
+        Ok(_) => {}
+        Err(crash) => panic!("{target} still crashes on {}: {crash}", input.display()),
+    }
+}
+
+/// `rgb.txt` line `, r`: the timestamp field `,` parsed as zero numbers
+/// and `read_file_list` indexed the first one (index out of bounds).
+#[test]
+fn tum_file_list_timestamp_that_is_only_a_separator() {
+    let input = bad("tum-rgb-comma-timestamp.txt");
+    let dir = tempfile_dir("tum-comma");
+    let list = dir.join("rgb.txt");
+    std::fs::copy(&input, &list).unwrap();
+    let e = format!("{:#}", ovo::datasets::tum::read_file_list(&list).unwrap_err());
+    assert!(e.contains("rgb.txt:1") && e.contains("is not one timestamp"), "{e}");
+    // `1,2 file` is two numbers, not one timestamp, either.
+    std::fs::write(&list, "1,2 a.png\n").unwrap();
+    let e = format!("{:#}", ovo::datasets::tum::read_file_list(&list).unwrap_err());
+    assert!(e.contains("rgb.txt:1") && e.contains("`1,2` is not one timestamp"), "{e}");
+    replays_clean("tum-rgb", &input);
+    replays_clean("tum-depth", &input);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn tempfile_dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("regression-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
