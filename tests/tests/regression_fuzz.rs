@@ -45,3 +45,33 @@ fn tempfile_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// KITTI estimates whose 3x3 parts were not rotations (entries such as
+/// -1e308 or 94359, all finite): `read_kitti` accepted them and
+/// `report::evaluate` returned a per-frame RPE of NaN (one file) and inf
+/// (the other) instead of an error.
+#[test]
+fn kitti_trajectory_whose_matrix_is_not_a_rotation() {
+    use ovo::eval::trajectory::read_kitti;
+    for name in ["eval-kitti-not-a-rotation-nan-rpe.txt", "eval-kitti-not-a-rotation-inf-rpe.txt"] {
+        let input = bad(name);
+        let e = format!("{:#}", read_kitti(&input).unwrap_err());
+        assert!(e.contains(name) && e.contains("is not a rotation"), "{e}");
+        replays_clean("eval-kitti", &input);
+    }
+    // The same refusal, built by hand: one line of the golden estimate with
+    // one rotation entry replaced, names its line.
+    let dir = tempfile_dir("kitti-rotation");
+    let gt = std::fs::read_to_string(ovo_tests::fixtures().join("golden/eval/kitti06_gt.txt")).unwrap();
+    let mut lines: Vec<String> = gt.lines().map(String::from).collect();
+    let mut f: Vec<&str> = lines[3].split_whitespace().collect();
+    f[1] = "-1e308";
+    lines[3] = f.join(" ");
+    let p = dir.join("est.txt");
+    std::fs::write(&p, lines.join("\n")).unwrap();
+    let e = format!("{:#}", read_kitti(&p).unwrap_err());
+    assert!(e.contains("est.txt:4: the 3x3 part is not a rotation"), "{e}");
+    // Rotations as precise as the devkit's ground truth still read.
+    assert_eq!(read_kitti(&ovo_tests::fixtures().join("golden/eval/kitti06_gt.txt")).unwrap().len(), 51);
+    std::fs::remove_dir_all(&dir).ok();
+}

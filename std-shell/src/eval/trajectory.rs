@@ -69,8 +69,31 @@ pub fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
+/// Largest entry of `|R^T R - I|` a KITTI pose may have. Files written with
+/// 6 to 9 significant digits (the devkit's ground truth, ovo, DF-VO) stay
+/// below 2e-7; a matrix beyond 1e-3 is not a rotation, and evaluating it
+/// overflowed (relative poses of entries like 1e308 gave NaN RPE).
+pub const MAX_ROTATION_DEVIATION: f64 = 1e-3;
+
+/// The largest entry of `|R^T R - I|` (NaN or inf when it overflows).
+pub fn rotation_deviation(p: &Pose) -> f64 {
+    let r = &p.r;
+    let mut worst = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let dot = r[0][i] * r[0][j] + r[1][i] * r[1][j] + r[2][i] * r[2][j];
+            let d = (dot - if i == j { 1.0 } else { 0.0 }).abs();
+            if d.is_nan() || d > worst {
+                worst = d;
+            }
+        }
+    }
+    worst
+}
+
 /// Reads a KITTI pose file. A leading frame index (13 numbers, as DF-VO
 /// accepts) is not allowed here: the 12-number format is the standard.
+/// Each 3x3 part must be a rotation within [`MAX_ROTATION_DEVIATION`].
 pub fn read_kitti(path: &Path) -> Result<Trajectory> {
     let text = read_text(path)?;
     let mut poses = Vec::new();
@@ -84,7 +107,18 @@ pub fn read_kitti(path: &Path) -> Result<Trajectory> {
                 v.len()
             )
         })?;
-        poses.push(Pose::from_3x4(&arr));
+        let pose = Pose::from_3x4(&arr);
+        let dev = rotation_deviation(&pose);
+        if dev.is_nan() || dev > MAX_ROTATION_DEVIATION {
+            bail!(
+                "{}:{}: the 3x3 part is not a rotation (|R^T R - I| = {:.3e} > {:e})",
+                path.display(),
+                n,
+                dev,
+                MAX_ROTATION_DEVIATION
+            );
+        }
+        poses.push(pose);
     }
     if poses.is_empty() {
         bail!("{}: no poses", path.display());
