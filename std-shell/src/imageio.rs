@@ -259,7 +259,10 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
         ),
     };
     let data = &bytes[start + hlen..];
-    if data.len() != h * w * 4 {
+    let Some(expected) = h.checked_mul(w).and_then(|n| n.checked_mul(4)) else {
+        bail!("{}: shape {}x{} is too large", path.display(), h, w);
+    };
+    if data.len() != expected {
         bail!(
             "{}: {} data bytes for shape {}x{} (truncated?)",
             path.display(),

@@ -75,3 +75,23 @@ fn kitti_trajectory_whose_matrix_is_not_a_rotation() {
     assert_eq!(read_kitti(&ovo_tests::fixtures().join("golden/eval/kitti06_gt.txt")).unwrap().len(), 51);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A `.npy` header with shape `(3, 9223372036854775808, 1)`: `h * w * 4`
+/// overflowed (a panic with overflow checks; without them the product
+/// wrapped, and a shape whose wrapped size matched the data, such as
+/// `(4611686018427387904, 16)` with no data, was accepted with no values).
+/// Found by `ovo-fuzz npy` built with overflow checks.
+#[test]
+fn npy_shape_whose_byte_size_overflows() {
+    let input = bad("npy-shape-product-overflows.npy");
+    let e = format!("{:#}", ovo::imageio::read_npy_f32(&input).unwrap_err());
+    assert!(e.contains("npy-shape-product-overflows.npy") && e.contains("is too large"), "{e}");
+    replays_clean("npy", &input);
+    // The wrapped case: 2^62 x 16 x 4 bytes is 0 modulo 2^64.
+    let dir = tempfile_dir("npy-overflow");
+    let p = dir.join("wrap.npy");
+    std::fs::write(&p, fuzz::targets::npy_bytes("4611686018427387904, 16", &[], 1)).unwrap();
+    let e = format!("{:#}", ovo::imageio::read_npy_f32(&p).unwrap_err());
+    assert!(e.contains("wrap.npy: shape 4611686018427387904x16 is too large"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
