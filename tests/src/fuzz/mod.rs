@@ -39,13 +39,16 @@ pub use mutate::Kind;
 /// invariant, which is a crash.
 pub type ExecResult = Result<String, String>;
 
+/// Runs one input (see [`Harness::exec`]).
+pub type Exec = Box<dyn FnMut(&[u8]) -> ExecResult>;
+
 /// A fuzz target, set up for one run.
 pub struct Harness {
     pub kind: Kind,
     pub seeds: Vec<Vec<u8>>,
     /// Inputs longer than this are cut (mutations can grow them).
     pub max_len: usize,
-    pub exec: Box<dyn FnMut(&[u8]) -> ExecResult>,
+    pub exec: Exec,
 }
 
 /// A named fuzz target.

@@ -61,7 +61,7 @@ fn region(u: &mut Bytes, len: usize) -> (usize, usize) {
 }
 
 /// Corrupts a flow buffer as the mode byte says (0..=5 of 16: unchanged).
-fn corrupt_flow(u: &mut Bytes, f: &mut Vec<f32>) {
+fn corrupt_flow(u: &mut Bytes, f: &mut [f32]) {
     let mode = u.u8() % 16;
     let len = f.len();
     match mode {

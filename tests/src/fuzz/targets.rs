@@ -661,7 +661,7 @@ fn eval_tum_target(scratch: &Path) -> Result<Harness> {
             match read_tum(&path) {
                 Ok(est) => {
                     let stamps = est.stamps.as_deref().unwrap_or(&[]);
-                    if stamps.len() != est.poses.len() || stamps.windows(2).any(|w| !(w[1] > w[0])) {
+                    if stamps.len() != est.poses.len() || stamps.windows(2).any(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater)) {
                         return Err("read_tum: stamps missing or not increasing".into());
                     }
                     for (i, p) in est.poses.iter().enumerate() {
