@@ -218,7 +218,7 @@ def main():
     if os.path.isdir(OUT):
         for name in os.listdir(OUT):
             p = os.path.join(OUT, name)
-            if os.path.isdir(p):
+            if os.path.isdir(p) and name != "fuzz":  # fuzz/: minimised fuzzer crashes, kept
                 shutil.rmtree(p)
     images()
     depth_and_flow()
@@ -230,7 +230,7 @@ def main():
     weights()
     trajectories()
     sidecars()
-    n = sum(len(f) for _, _, f in os.walk(OUT)) - (1 if os.path.exists(os.path.join(OUT, "README.md")) else 0)
+    n = sum(len(f) for d, _, f in os.walk(OUT) if os.path.basename(d) != "fuzz") - (1 if os.path.exists(os.path.join(OUT, "README.md")) else 0)
     print(f"{n} bad inputs in {os.path.relpath(OUT, ROOT)}", file=sys.stderr)
 
 

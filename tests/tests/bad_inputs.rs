@@ -202,7 +202,10 @@ fn outcome(rel: &str, file: &Path, tmp: &Path) -> Result<Option<ovo::cli::run::R
 fn files(dir: &Path, root: &Path, out: &mut Vec<String>) {
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
-        if p.is_dir() {
+        if p.is_dir() && p.file_name().unwrap() == "fuzz" {
+            // Minimised fuzzer crashes: tests/tests/regression_fuzz.rs.
+            continue;
+        } else if p.is_dir() {
             files(&p, root, out);
         } else if p.file_name().unwrap() != "README.md" {
             out.push(p.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/"));
