@@ -688,6 +688,7 @@ fn sidecar_target(scratch: &Path) -> Result<Harness> {
             stamp: i as f64 * 0.1,
             status: s,
             solver: if s == FrameStatus::Skipped { "fallback".into() } else { "essential".into() },
+            front_end: if s == FrameStatus::Skipped { "-".into() } else { "klt".into() },
             keyframe: i == 0 || i == 4,
             reference_keyframe: if i >= 4 { 4 } else { 0 },
             correspondences: 1800 - i,
