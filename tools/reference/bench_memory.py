@@ -9,7 +9,7 @@ and its inputs are built, then one step runs, and the step's peak is the
 growth of the process's peak resident set (`ru_maxrss`) over the step, as
 the issue suggests (`torch.cuda.max_memory_allocated` has no CPU
 counterpart). The same step also runs under `torch.profiler` with
-`profile_memory=True`, whose running sum of allocations and frees gives
+`profile_memory=True`, whose running sum of each op's own (self) allocations and frees gives
 the allocator's own peak of live tensor bytes (what ovo's arena plan is
 compared with; RSS adds the allocator's caching and the heap's growth).
 Cases: FlowNet-S with 8 iterations and DepthNet at width 0.5, 128x416 and
@@ -60,10 +60,10 @@ def child(net, h, w, mode):
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         step()
     # Allocation events in time order: running sum of bytes, its maximum.
-    events = sorted((e for e in prof.events() if e.cpu_memory_usage != 0), key=lambda e: e.time_range.start)
+    events = sorted((e for e in prof.events() if e.self_cpu_memory_usage != 0), key=lambda e: e.time_range.start)
     live, peak = 0, 0
     for e in events:
-        live += e.cpu_memory_usage
+        live += e.self_cpu_memory_usage
         peak = max(peak, live)
     params = sum(p.numel() * 4 for p in model.parameters()) + sum(b.numel() * 4 for b in model.buffers())
     return {"net": net, "size": [h, w], "mode": mode, "rss_peak_growth_mb": (after - before) / 1024.0, "profiler_peak_live_mb": peak / 1e6, "weights_mb": params / 1e6}
