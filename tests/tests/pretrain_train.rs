@@ -278,3 +278,29 @@ fn shipped_street_flownet_beats_zero_flow_both_ways_on_the_bundled_sequence() {
     eprintln!("shipped FlowNet EPE {epe:.3} px (both directions), zero flow {zero:.3} px");
     assert!(epe < 0.5 * zero, "shipped FlowNet EPE {epe:.3} px vs zero flow {zero:.3} px");
 }
+
+/// The shipped street DepthNet (fixtures/weights, the sha256 of its
+/// README) loads strictly and gives metric depth on the bundled held-out
+/// street sequence (seed 901, never trained on, at its 128x416 training
+/// size): abs_rel without median scaling as the pretraining validation
+/// computes it. Measured 0.179, against 0.111 on the seed that chose its
+/// checkpoint (900) and 0.987 for the untrained init; the bound keeps it
+/// within 12% of the measurement.
+#[test]
+fn shipped_street_depthnet_gives_metric_depth_on_a_held_out_sequence() {
+    let dir = tmp("shipped-depth");
+    let heldout = ovo_tests::fixtures().join("sequences/street-heldout-901");
+    let mut o = Options::new(vec![heldout.clone()], NetKind::Depth, dir.join("x.safetensors"));
+    o.height = 128;
+    o.width = 416;
+    o.width_mult = 0.5;
+    o.steps = 1;
+    o.lr = 1e-12;
+    o.init = Some(ovo_tests::fixtures().join("weights/depthnet-street.safetensors"));
+    o.val = vec![heldout];
+    o.val_every = 0;
+    let r = pretrain::run(&o).unwrap();
+    let abs_rel = r.val[0].1;
+    eprintln!("shipped DepthNet abs_rel {abs_rel:.4} on street-heldout-901");
+    assert!(abs_rel < 0.2, "shipped DepthNet abs_rel {abs_rel:.4}");
+}
