@@ -310,10 +310,21 @@ impl ResumeFrom {
     }
 }
 
+/// The corner quality of the sparse path (relative to the strongest corner;
+/// `KltConfig`'s default is OpenCV's 0.01). Measured with an ORACLE depth
+/// prior (`--flow klt --depth gt-noisy`, 60 frames): at 0.01 the smooth
+/// indoor renders give 60-130 corners at 192x256 and 0 to 31% of the
+/// frames are tracked (seeds 951, 954, 955); at 0.001 every frame of every
+/// sequence is tracked (indoor ATE 0.011-0.029 m, street 0.14-0.20 m),
+/// while on the richer street texture 0.01 was better (0.074 m on seed 901
+/// against 0.140 m). One setting for all: 0.001, as the OpenCV peer uses.
+pub const SPARSE_QUALITY: f32 = 0.001;
+
 /// The sparse tracker's configuration and caller memory at `width` x
-/// `height` (`KltConfig`'s defaults).
+/// `height` (`KltConfig`'s defaults but [`SPARSE_QUALITY`]).
 fn klt_memory(width: usize, height: usize) -> Result<(ovo_core::sparse::KltConfig, Vec<f32>)> {
-    let kcfg = ovo_core::sparse::KltConfig::new(width, height);
+    let mut kcfg = ovo_core::sparse::KltConfig::new(width, height);
+    kcfg.quality = SPARSE_QUALITY;
     let len = ovo_core::sparse::KltTracker::memory_len(&kcfg).map_err(klt_err)?;
     Ok((kcfg, vec![0.0f32; len]))
 }
@@ -326,7 +337,8 @@ pub const PAPER_WIDTH: f32 = 832.0;
 /// sequence with an ORACLE depth prior: without it the tracker's points
 /// thin out by about 15% a frame and 9 of 29 frames fall back (ATE
 /// 0.269 m); at 1.25x (250) none falls back (0.113 m), at 1.5x (300)
-/// 0.074 m, at 1.75x (350) 0.078 m with more keyframes.
+/// 0.074 m, at 1.75x (350) 0.078 m with more keyframes (corner quality
+/// 0.01; see [`SPARSE_QUALITY`]).
 fn sparse_rekey(cfg: &OdometryConfig) -> usize {
     cfg.selection.min_points * 3 / 2
 }
