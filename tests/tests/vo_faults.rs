@@ -12,6 +12,9 @@
 //! networks can see (black, saturated and exposure-jumped images) are in
 //! `vo_faults_net.rs`.
 
+// `!(a <= b)` is deliberate: a NaN ATE fails the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use ovo::cli::run::{run_oracle, RunOptions, RunOutput};
 use ovo::cli::run_log::FrameStatus;
 use ovo::datasets::{self, Sequence};
@@ -98,7 +101,7 @@ fn check(case: &Case, clean: &RunOutput, gt_base: &[Pose]) -> Result<String, Str
     }
     let fault_frames: Vec<String> = (0..case.fault_end)
         .filter(|&i| case.faults.iter().any(|(j, _)| *j == i) || case.sources[i] != i)
-        .map(|i| format!("{}", out.tracks[i].solver.name()))
+        .map(|i| out.tracks[i].solver.name().to_string())
         .collect();
     Ok(format!(
         "{name}: resumed {} frames after the fault; ATE after {a:.4} m vs {b:.4} m without; fault frames: {}",
@@ -197,7 +200,8 @@ fn corrupted_flow_and_prior_buffers_reaching_the_core_leave_it_recoverable() {
     let prior = |i: usize| depth_prior(&seq.gt_depth(i).unwrap().unwrap(), DepthSource::Gt, range, i).unwrap();
     let (d0, s0) = prior(0);
     odo.start(DepthPrior { depth: &d0, sigma: &s0 }, ovo_core::geometry::se3::Se3::IDENTITY).unwrap();
-    let corruptions: [(&str, fn(usize, &mut f32)); 5] = [
+    type Corruption = (&'static str, fn(usize, &mut f32));
+    let corruptions: [Corruption; 5] = [
         ("all NaN", |_, v| *v = f32::NAN),
         ("all +inf", |_, v| *v = f32::INFINITY),
         ("half NaN", |j, v| if j % 2 == 0 { *v = f32::NAN }),

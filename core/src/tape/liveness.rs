@@ -361,7 +361,7 @@ mod tests {
                         p.read(j, i).unwrap();
                     }
                 }
-                if rng.next_u32() % 10 == 0 {
+                if rng.next_u32().is_multiple_of(10) {
                     p.keep(i).unwrap();
                 }
             }

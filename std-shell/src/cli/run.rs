@@ -4,6 +4,9 @@
 //! `vo_inputs`, [`run_oracle`]), the trajectory written in KITTI or TUM
 //! format and, with `--eval`, the metrics of `ovo eval` against ground truth.
 
+// `!(x > y)` is deliberate: it also rejects NaN, which `x <= y` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -518,7 +521,8 @@ pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<
 
     // The first keyframe: the resumed one, or the first readable frame.
     let t_in = Instant::now();
-    let keyframe_inputs = |i: usize| -> Result<(DepthMap, Pose, (Vec<f32>, Vec<f32>))> {
+    type KeyframeInputs = (DepthMap, Pose, (Vec<f32>, Vec<f32>));
+    let keyframe_inputs = |i: usize| -> Result<KeyframeInputs> {
         if front == FrontEnd::Klt {
             gray(i)?;
         }

@@ -12,6 +12,9 @@
 //! pose at full f64 precision (`{:.17e}` round-trips exactly) and which
 //! frames were keyframes, whatever the trajectory's format.
 
+// `!(x > y)` is deliberate: it also rejects NaN, which `x <= y` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};

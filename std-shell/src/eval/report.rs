@@ -2,6 +2,9 @@
 //! ATE, RPE per frame and per second, and the KITTI devkit metric, in one
 //! serialisable report.
 
+// `!(x > y)` is deliberate: it also rejects NaN, which `x <= y` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use anyhow::{bail, Result};
 use serde::Serialize;
 
@@ -67,8 +70,8 @@ fn extent(poses: &[Pose]) -> f64 {
     let n = poses.len().max(1) as f64;
     let mut m = [0.0; 3];
     for p in poses {
-        for k in 0..3 {
-            m[k] += p.t[k] / n;
+        for (mk, tk) in m.iter_mut().zip(&p.t) {
+            *mk += tk / n;
         }
     }
     let ss: f64 = poses.iter().map(|p| (0..3).map(|k| (p.t[k] - m[k]) * (p.t[k] - m[k])).sum::<f64>()).sum();
