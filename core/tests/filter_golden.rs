@@ -2,7 +2,7 @@
 //! port (`tools/reference/svo_filter.py`, float64 with float32 storage) and
 //! must reproduce every seed state to 1e-6 relative.
 //!
-//! Regenerate the fixture with `/work/venv/bin/python tools/reference/svo_filter.py`.
+//! Regenerate the fixture with `venv/bin/python tools/reference/svo_filter.py`.
 
 use ovo_core::refine::filter::{
     compute_tau, px_error_angle, DepthFilter, FilterConfig, FilterParams, Measurement, MeasurementError, Seed,

@@ -149,7 +149,7 @@ fn run_case(c: &Value, mem: &mut [f32], report: &mut Vec<String>, failures: &mut
 #[test]
 fn losses_match_pytorch_float64_values_and_gradients() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/golden/losses/cases.json");
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e} (regenerate: /work/venv/bin/python tools/reference/losses.py)"));
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e} (regenerate: venv/bin/python tools/reference/losses.py)"));
     let doc: Value = serde_json::from_str(&text).expect("json");
     let cases = doc["cases"].as_array().expect("cases");
     let mut seen: Vec<&str> = cases.iter().map(|c| c["loss"].as_str().unwrap_or("?")).collect();

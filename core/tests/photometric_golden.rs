@@ -42,7 +42,7 @@ fn max_abs(x: &[f64]) -> f64 {
 #[test]
 fn photometric_kernels_match_pytorch_float64() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/golden/photometric/cases.json");
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e} (regenerate: /work/venv/bin/python tools/reference/photometric.py)"));
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e} (regenerate: venv/bin/python tools/reference/photometric.py)"));
     let doc: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(doc["edge_slack"].as_f64().unwrap() as f32, EDGE_SLACK, "fixture made with another EDGE_SLACK");
     let cases = doc["cases"].as_array().unwrap();

@@ -3,8 +3,8 @@
 
 Run (from the repository root):
 
-    /work/venv/bin/python tools/reference/bench_gemm.py          # text
-    /work/venv/bin/python tools/reference/bench_gemm.py --json   # one JSON object
+    venv/bin/python tools/reference/bench_gemm.py          # text
+    venv/bin/python tools/reference/bench_gemm.py --json   # one JSON object
 
 The comparison point for `ovo bench gemm`: C[M,N] = A[M,K] @ B[K,N], the
 im2col GEMM of a conv layer (M = output channels, K = Cin*kh*kw, N = output

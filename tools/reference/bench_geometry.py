@@ -7,7 +7,7 @@ iterations, 2 px, 0.99) against `ovo pnp`. Both run single-threaded
 estimator call only (ovo reports its own `ms`, parsing excluded). Also
 prints each method's rotation / direction error against the truth.
 
-Usage: /work/venv/bin/python tools/reference/bench_geometry.py [path/to/ovo] [--repeat N]
+Usage: venv/bin/python tools/reference/bench_geometry.py [path/to/ovo] [--repeat N]
 """
 import json
 import os

@@ -4,8 +4,8 @@
 
 Run (from the repository root):
 
-    /work/venv/bin/python tools/reference/bench_models.py          # table
-    /work/venv/bin/python tools/reference/bench_models.py --json   # JSON on stdout, table on stderr
+    venv/bin/python tools/reference/bench_models.py          # table
+    venv/bin/python tools/reference/bench_models.py --json   # JSON on stdout, table on stderr
 
 What is timed (float32, batch 1, torch.set_num_threads(1), then 2):
   * FlowNet-S (tools/reference/models.py FlowNet: RAFT-small + Gamma) with 8

@@ -4,7 +4,7 @@ into models.py's networks with `safetensors.torch.load_file`, and PyTorch
 (float64) computes what ovo computed.
 
     OVO_EXPORT_DIR=/tmp/ovo-export cargo test --release -p ovo-tests --test nets_weights
-    /work/venv/bin/python tools/reference/check_ovo_weights.py /tmp/ovo-export
+    venv/bin/python tools/reference/check_ovo_weights.py /tmp/ovo-export
 
 ovo writes, per network, `<net>_ovo_weights.safetensors` (ovo's own seeded
 init, its own writer) and `<net>_ovo_io.safetensors` (inputs and ovo's

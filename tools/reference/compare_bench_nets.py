@@ -2,7 +2,7 @@
 """`ovo bench nets` and tools/reference/bench_models.py in one go, and the
 ratios ovo / PyTorch (1 and 2 threads) per case.
 
-    /work/venv/bin/python tools/reference/compare_bench_nets.py [--reps N]
+    venv/bin/python tools/reference/compare_bench_nets.py [--reps N]
 
 Runs `cargo run --release -p ovo -- bench nets --json` first, then the
 PyTorch script (float32, 1 and 2 threads), back to back, and prints one

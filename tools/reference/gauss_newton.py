@@ -5,7 +5,7 @@ gradients of a loss after the layer by autograd.
 
 Regenerate (from the repository root):
 
-    /work/venv/bin/python tools/reference/gauss_newton.py
+    venv/bin/python tools/reference/gauss_newton.py
     # --out DIR   (default fixtures/golden/gauss_newton)
 
 Writes DIR/cases.json. What is computed (the Rust module docs define it):

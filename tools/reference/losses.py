@@ -4,7 +4,7 @@
 
 Regenerate (from the repository root):
 
-    /work/venv/bin/python tools/reference/losses.py
+    venv/bin/python tools/reference/losses.py
     # --out DIR   (default fixtures/golden/losses)
 
 Writes DIR/cases.json: per case the loss name, its parameters, the inputs

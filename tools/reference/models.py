@@ -3,8 +3,8 @@
 
 Run (from the repository root):
 
-    /work/venv/bin/python tools/reference/models.py            # check + write fixtures
-    /work/venv/bin/python tools/reference/models.py --check    # sanity checks only
+    venv/bin/python tools/reference/models.py            # check + write fixtures
+    venv/bin/python tools/reference/models.py --check    # sanity checks only
     # --out DIR (default fixtures/golden/nets)
 
 FlowNet  = RAFT-small (princeton-vl/RAFT, `--small`) + photometric-uncertainty

@@ -12,7 +12,7 @@ OpenCV sees them, so ovo reads exactly OpenCV's input.
 
 Convention: X1 = R X0 + t (recoverPose, t unit); PnP: X_cam = R X + t.
 
-Usage: /work/venv/bin/python tools/reference/opencv_geometry.py [OUT]
+Usage: venv/bin/python tools/reference/opencv_geometry.py [OUT]
 """
 import json
 import sys

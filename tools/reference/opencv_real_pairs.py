@@ -13,7 +13,7 @@ best, at most 1500 per pair (strongest ratio first), pixels rounded to
 findEssentialMat(RANSAC, 0.999, 1 px) + recoverPose, and USAC_MAGSAC
 (for information). Writes fixtures/golden/geometry/real_pairs.json.
 
-Usage: /work/venv/bin/python tools/reference/opencv_real_pairs.py DATA_DIR [OUT]
+Usage: venv/bin/python tools/reference/opencv_real_pairs.py DATA_DIR [OUT]
 """
 import json
 import os

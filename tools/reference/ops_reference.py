@@ -3,7 +3,7 @@
 
 Regenerate (from the repository root):
 
-    /work/venv/bin/python tools/reference/ops_reference.py
+    venv/bin/python tools/reference/ops_reference.py
     # or: ... ops_reference.py --out fixtures/golden/ops   (the default)
     # --only OP [OP ...] runs a subset (debugging)
 

@@ -6,7 +6,7 @@ Laplacian NLL and its gradients.
 
 Regenerate (from the repository root):
 
-    /work/venv/bin/python tools/reference/photometric.py
+    venv/bin/python tools/reference/photometric.py
     # --out DIR   (default fixtures/golden/photometric)
 
 Writes DIR/cases.json. Conventions, as the Rust module documents them:

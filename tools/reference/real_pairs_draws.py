@@ -23,7 +23,7 @@ For each pair it also counts the matches the ground-truth pose explains
 (Sampson distance under 1 and 2 px) next to the count of the best model
 found, which shows whether the matches determine the pose at all.
 
-Usage: /work/venv/bin/python tools/reference/real_pairs_draws.py DATA_DIR OVO_BIN
+Usage: venv/bin/python tools/reference/real_pairs_draws.py DATA_DIR OVO_BIN
          [--draws 20] [--sets fixture,asift] [--out docs/real-pairs.md]
 """
 import argparse

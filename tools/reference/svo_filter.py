@@ -18,8 +18,8 @@ Gaussian noise of the one-pixel standard deviation around the truth; outliers:
 uniform over the seed's inverse-depth range) and writes, for every step, the
 measurement and the expected seed state to fixtures/golden/filter/sequences.json.
 
-    /work/venv/bin/python tools/reference/svo_filter.py            # write the fixture
-    /work/venv/bin/python tools/reference/svo_filter.py --f32-study  # why the core updates in f64
+    venv/bin/python tools/reference/svo_filter.py            # write the fixture
+    venv/bin/python tools/reference/svo_filter.py --f32-study  # why the core updates in f64
 """
 
 import argparse
@@ -304,7 +304,7 @@ def main():
         return 0
     doc = {
         "generator": "tools/reference/svo_filter.py (SVO updateSeed/computeTau port, float64, float32 storage)",
-        "regenerate": "/work/venv/bin/python tools/reference/svo_filter.py",
+        "regenerate": "venv/bin/python tools/reference/svo_filter.py",
         "float_encoding": "f32 and f64 as big-endian IEEE bit patterns in hex",
         "params": PARAMS,
         "focal_px": FOCAL,
