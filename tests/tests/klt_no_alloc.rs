@@ -34,9 +34,8 @@ fn sparse_tracking_allocates_nothing() {
     }
     let nan = vec![f32::NAN; w * h];
     let k = seq.intrinsics();
-    let mut cfg = OdometryConfig::new(w, h, Pinhole::new(k.fx, k.fy, k.cx, k.cy).unwrap());
+    let cfg = OdometryConfig::new(w, h, Pinhole::new(k.fx, k.fy, k.cx, k.cy).unwrap());
     let kcfg = KltConfig::new(w, h);
-    cfg.selection.max_inconsistency = kcfg.fb_threshold;
     let mut memory = vec![0.0f32; Odometry::memory_len(&cfg).unwrap()];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).unwrap());
     let mut kmem = vec![0.0f32; KltTracker::memory_len(&kcfg).unwrap()];

@@ -122,11 +122,8 @@ fn track_matches_drives_the_odometry_over_the_heldout_street_sequence() {
     let n = seq.len();
     let (w, h) = seq.native_size();
     let k = seq.intrinsics();
-    let mut cfg = OdometryConfig::new(w, h, Pinhole::new(k.fx, k.fy, k.cx, k.cy).unwrap());
+    let cfg = OdometryConfig::new(w, h, Pinhole::new(k.fx, k.fy, k.cx, k.cy).unwrap());
     let kcfg = KltConfig::new(w, h);
-    // The tracker's forward-backward check already kept what is within
-    // `fb_threshold`; the selection must not cut again at the dense 0.1 px.
-    cfg.selection.max_inconsistency = kcfg.fb_threshold;
     let mut memory = vec![0.0f32; Odometry::memory_len(&cfg).unwrap()];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).unwrap());
     let mut kmem = vec![0.0f32; KltTracker::memory_len(&kcfg).unwrap()];

@@ -276,11 +276,12 @@ mod tests {
         let cfg = SelectionConfig { grid: 4, total: 160, min_points: 10, ..Default::default() };
         let mut dense: Vec<Correspondence, 256> = Vec::new();
         select(&f, &b, W, H, &cfg, &mut dense).unwrap();
-        let mut all = std::vec::Vec::new();
-        for y in 0..H {
-            for x in 0..W - 4 {
-                all.push(Correspondence { p0: [x as f32, y as f32], p1: [x as f32 + 4.0, y as f32], inconsistency: 0.0 });
-            }
+        // Every pixel whose shifted partner stays inside, row-major (a fixed
+        // array: the core's tests use no allocating collection either).
+        let mut all = [Correspondence { p0: [0.0; 2], p1: [0.0; 2], inconsistency: 0.0 }; H * (W - 4)];
+        for (i, c) in all.iter_mut().enumerate() {
+            let (x, y) = ((i % (W - 4)) as f32, (i / (W - 4)) as f32);
+            *c = Correspondence { p0: [x, y], p1: [x + 4.0, y], inconsistency: 0.0 };
         }
         let mut sparse: Vec<Correspondence, 256> = Vec::new();
         select_from_candidates(&all, W, H, &cfg, &mut sparse).unwrap();

@@ -68,7 +68,8 @@ fn errors(matches: &[Correspondence], m: [[f32; 2]; 2], t: [f32; 2]) -> Vec<f32>
         .iter()
         .map(|c| {
             let g = truth(m, t, c.p0);
-            ((c.p1[0] - g[0]).powi(2) + (c.p1[1] - g[1]).powi(2)).sqrt()
+            let (dx, dy) = (c.p1[0] - g[0], c.p1[1] - g[1]);
+            libm::sqrtf(dx * dx + dy * dy)
         })
         .collect();
     e.sort_by(|a, b| a.total_cmp(b));
@@ -154,7 +155,8 @@ fn corners_cover_the_grid_keep_their_distance_and_are_deterministic() {
     assert!(cells.iter().all(|&c| c >= 1 && c <= per_cell), "{cells:?}");
     for (i, a) in corners.iter().enumerate() {
         for b in &corners[i + 1..] {
-            let d2 = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+            let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+            let d2 = dx * dx + dy * dy;
             assert!(d2 >= cfg.min_distance * cfg.min_distance, "{a:?} {b:?}");
         }
     }
