@@ -292,3 +292,26 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
         .collect();
     Ok((h, w, vals))
 }
+
+/// Writes a 2-D little-endian float32 `.npy` (version 1.0, C order), the
+/// format [`read_npy_f32`] and `numpy.load` read, so depth maps a run
+/// dumps open in any numpy session without a converter.
+pub fn write_npy_f32(path: &Path, height: usize, width: usize, data: &[f32]) -> Result<()> {
+    if data.len() != height * width {
+        bail!("{}: {} values for a {}x{} array", path.display(), data.len(), height, width);
+    }
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({height}, {width}), }}");
+    // Magic (6) + version (2) + length (2) + header + '\n' is a multiple of 64.
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = Vec::with_capacity(10 + header.len() + 4 * data.len());
+    bytes.extend_from_slice(b"\x93NUMPY\x01\x00");
+    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    for v in data {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+}

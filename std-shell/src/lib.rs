@@ -9,5 +9,6 @@ pub mod geometry_io;
 pub mod imageio;
 pub mod plot;
 pub mod pretrain;
+pub mod study;
 pub mod vo_inputs;
 pub mod weights;

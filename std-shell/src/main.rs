@@ -17,6 +17,8 @@ commands:
   pretrain     pretrain FlowNet or DepthNet on sequences with ground truth
   run          visual odometry over a sequence: networks with online adaptation
                (--flow net --depth net) or ORACLE inputs from ground truth
+  study        sequences x configurations (peer, ablations, full ovo) into one
+               report: tables, results.json, pictures
 ";
 
 fn main() -> ExitCode {
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
         "export" => ovo::cli::export::run(&args),
         "pretrain" => ovo::cli::pretrain::run(&args),
         "run" => ovo::cli::run::run(&args),
+        "study" => ovo::cli::study::run(&args),
         "-h" | "--help" | "help" => {
             print!("{USAGE}");
             return ExitCode::SUCCESS;

@@ -4,8 +4,10 @@
 pub mod bench;
 pub mod eval;
 pub mod export;
+pub mod keyframe_dump;
 pub mod pose;
 pub mod pretrain;
 pub mod run;
 pub mod progress;
 pub mod run_log;
+pub mod study;

@@ -226,6 +226,11 @@ struct RunArgs {
     /// frames start again from the weights files)
     #[arg(long, requires = "out")]
     resume: bool,
+    /// Network mode: write DepthNet's depth of every keyframe (and, for
+    /// the first keyframe, Sigma, Gamma, the filter's MAP depth and the
+    /// depth with the final weights) as .npy files into this folder
+    #[arg(long)]
+    keyframe_depths: Option<PathBuf>,
 }
 
 /// Options of [`run_oracle`].
@@ -802,6 +807,9 @@ pub fn run(args: &[String]) -> Result<()> {
         (FlowArg::Net | FlowArg::Auto, _) => bail!("--flow net or auto needs --depth net (network flow with an ORACLE depth prior is not supported; --flow gt or klt run with it)"),
         _ => {}
     }
+    if a.keyframe_depths.is_some() {
+        bail!("--keyframe-depths needs network depth (--depth net): ORACLE depth has no DepthNet keyframes to write");
+    }
     let seq = datasets::open(&a.sequence)?;
     let depth = match a.depth {
         DepthArg::Net => bail!("--depth net needs --flow net"),
@@ -940,6 +948,8 @@ pub struct NetOptions {
     pub fb_threshold: f32,
     /// Stop at the first frame that cannot be read or computed.
     pub strict: bool,
+    /// Folder for the keyframe depths (`cli/keyframe_dump.rs`).
+    pub keyframe_depths: Option<PathBuf>,
 }
 
 impl NetOptions {
@@ -965,6 +975,7 @@ impl NetOptions {
             force_pnp: false,
             fb_threshold: 0.1,
             strict: false,
+            keyframe_depths: None,
         }
     }
 }
@@ -1175,6 +1186,13 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     // The network's correspondences, selected as the odometry would, to
     // decide per frame whether they pass (`--flow auto`).
     let mut net_check: Box<heapless::Vec<ovo_core::geometry::correspondences::Correspondence, { ovo_core::vo::MAX_POINTS }>> = Box::new(heapless::Vec::new());
+    if resume.is_some() && opts.keyframe_depths.is_some() {
+        bail!("--keyframe-depths cannot be combined with --resume (the first keyframe's depth before adaptation belongs to the interrupted run)");
+    }
+    let mut dump = match &opts.keyframe_depths {
+        Some(dir) => Some(super::keyframe_dump::KeyframeDump::create(dir, h, w)?),
+        None => None,
+    };
     let setup_seconds = t_setup.elapsed().as_secs_f64();
 
     let load = |i: usize, buf: &mut [f32]| -> Result<()> {
@@ -1263,6 +1281,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         kl.set_keyframe(&gray).map_err(klt_err)?;
     }
     let mut depth_replaced = kd.replaced;
+    if let Some(d) = dump.as_mut() {
+        d.keyframe(start, &image, fe.depth(), fe.sigma())?;
+    }
     let first_depth = t0.elapsed().as_secs_f64();
     let first = odo
         .start_at(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, &at)
@@ -1286,6 +1307,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             let c = Instant::now();
             let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("FlowNet: {e}"))?;
             non_finite = fr.non_finite;
+            if let Some(d) = dump.as_mut() {
+                d.gamma(t, fe.gamma());
+            }
             times.flow = c.elapsed().as_secs_f64();
             if let Some(kl) = klt.as_mut() {
                 let c = Instant::now();
@@ -1364,8 +1388,16 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
                 };
                 if track.keyframe {
                     let c = Instant::now();
+                    if let Some(d) = dump.as_mut() {
+                        d.closing(t, odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{e}"))?)?;
+                    }
                     match fe.set_keyframe(&image) {
-                        Ok(kd) => depth_replaced += kd.replaced,
+                        Ok(kd) => {
+                            depth_replaced += kd.replaced;
+                            if let Some(d) = dump.as_mut() {
+                                d.keyframe(t, &image, fe.depth(), fe.sigma())?;
+                            }
+                        }
                         Err(e) if opts.strict => return Err(fail(anyhow::anyhow!("DepthNet: {e}"))),
                         Err(e) => note = format!("DepthNet: {e}; the previous keyframe's depth is used"),
                     }
@@ -1393,6 +1425,17 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     out.depth_replaced = depth_replaced;
     out.weights_hash_end = fe.weights_hash();
     out.budget = fe.budget();
+    if let Some(mut d) = dump {
+        // The first keyframe again, with the weights the run ended with
+        // (after the last frame: nothing tracks against this keyframe).
+        d.closing(n - 1, odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{e}"))?)?;
+        let first = d.first_image().map(<[f32]>::to_vec);
+        let after = match first {
+            Some(im) => fe.set_keyframe(&im).ok().map(|_| fe.depth().to_vec()),
+            None => None,
+        };
+        d.finish(after.as_deref())?;
+    }
     Ok(out)
 }
 
@@ -1473,6 +1516,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         force_pnp: a.force_pnp,
         fb_threshold: a.fb_threshold,
         strict: a.strict,
+        keyframe_depths: a.keyframe_depths.clone(),
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;
