@@ -297,10 +297,17 @@ pub fn read_npy_f32(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
 /// format [`read_npy_f32`] and `numpy.load` read, so depth maps a run
 /// dumps open in any numpy session without a converter.
 pub fn write_npy_f32(path: &Path, height: usize, width: usize, data: &[f32]) -> Result<()> {
-    if data.len() != height * width {
-        bail!("{}: {} values for a {}x{} array", path.display(), data.len(), height, width);
+    write_npy_f32_nd(path, &[height, width], data)
+}
+
+/// [`write_npy_f32`] for any shape (e.g. planar images `[3, H, W]`).
+pub fn write_npy_f32_nd(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
+    if shape.is_empty() || data.len() != shape.iter().product::<usize>() {
+        bail!("{}: {} values for the shape {:?}", path.display(), data.len(), shape);
     }
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({height}, {width}), }}");
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let tuple = if dims.len() == 1 { format!("{},", dims[0]) } else { dims.join(", ") };
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({tuple}), }}");
     // Magic (6) + version (2) + length (2) + header + '\n' is a multiple of 64.
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
@@ -314,4 +321,26 @@ pub fn write_npy_f32(path: &Path, height: usize, width: usize, data: &[f32]) -> 
         bytes.extend_from_slice(&v.to_le_bytes());
     }
     std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Reads a float32 `.npy` of the given shape exactly (the files a run or
+/// `ovo pretrain --export-targets` writes).
+pub fn read_npy_f32_shape(path: &Path, shape: &[usize]) -> Result<Vec<f32>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" || bytes[6] != 1 {
+        bail!("{}: not a version 1 .npy file", path.display());
+    }
+    let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = bytes.get(10..10 + hlen).map(|h| String::from_utf8_lossy(h).into_owned()).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let tuple = if dims.len() == 1 { format!("{},", dims[0]) } else { dims.join(", ") };
+    if !header.contains("'descr': '<f4'") || header.contains("'fortran_order': True") || !header.replace(' ', "").contains(&format!("'shape':({})", tuple.replace(' ', ""))) {
+        bail!("{}: expected a C-order float32 array of shape ({tuple}), header {}", path.display(), header.trim());
+    }
+    let data = &bytes[10 + hlen..];
+    let n: usize = shape.iter().product();
+    if data.len() != 4 * n {
+        bail!("{}: {} data bytes for shape ({tuple}) (truncated?)", path.display(), data.len());
+    }
+    Ok(data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
 }

@@ -58,7 +58,7 @@ fn steps_allocate_nothing(net: NetKind, h: usize, w: usize) {
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
     let mut adam = Adam::new(&acfg, &mut amem).unwrap();
     let mut batch = Batch::new(h, w);
-    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true }, train: &train };
+    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true }, train: &train, targets: None };
     assert!(count() > at_start, "the counter sees the setup's allocations");
     for step in 0..4 {
         let before = count();

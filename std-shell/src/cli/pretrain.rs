@@ -1,5 +1,6 @@
-//! `ovo pretrain`: supervised pretraining of FlowNet or DepthNet on
-//! sequences with ground truth (see `ovo::pretrain` and docs/pretrain.md).
+//! `ovo pretrain`: pretraining of FlowNet or DepthNet, supervised on
+//! sequences with ground truth or self-supervised on any video (see
+//! `ovo::pretrain` and docs/pretrain.md).
 
 use std::path::PathBuf;
 
@@ -8,11 +9,23 @@ use clap::Parser;
 use crate::pretrain::{self, NetKind, Options};
 
 #[derive(Parser, Debug)]
-#[command(name = "ovo pretrain", bin_name = "ovo pretrain", about = "Pretrain FlowNet or DepthNet on sequences with ground-truth flow / depth (ovo-synth output)")]
+#[command(name = "ovo pretrain", bin_name = "ovo pretrain", about = "Pretrain FlowNet or DepthNet: supervised on sequences with ground-truth flow / depth (ovo-synth output), or self-supervised on any sequence ovo run reads (the online loss, with targets from the odometry's own geometry)")]
 struct Args {
-    /// Training sequence folder (repeatable): ovo-synth output with gt flow (flow) or gt depth (depth).
-    #[arg(long, required = true)]
+    /// Training sequence folder (repeatable): supervised, ovo-synth output with gt flow (flow) or gt depth (depth); self-supervised, any sequence ovo run reads (no ground truth used).
+    #[arg(long)]
     data: Vec<PathBuf>,
+    /// supervised (ground truth) or self-supervised (the online loss of the paper against the odometry's targets: the sparse tracker's poses and the depth filter's MAP depth; no augmentation)
+    #[arg(long, value_parser = ["supervised", "self-supervised"], default_value = "supervised")]
+    objective: String,
+    /// Self-supervised: train on the samples of this folder (written by --export-targets) instead of running the odometry over --data.
+    #[arg(long)]
+    targets: Option<PathBuf>,
+    /// Self-supervised: write the samples to this folder (targets.json + .npy), for tools/pretrain_torch.py or a later --targets.
+    #[arg(long)]
+    export_targets: Option<PathBuf>,
+    /// Self-supervised: DepthNet weights for the odometry's keyframe priors (default: --init when training DepthNet, else the shipped depthnet-street.safetensors).
+    #[arg(long)]
+    prior_depth_weights: Option<PathBuf>,
     /// Which network: flow or depth.
     #[arg(long, value_parser = ["flow", "depth"])]
     net: String,
@@ -110,6 +123,10 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.backward_pairs = a.backward_pairs;
     o.max_gap = a.max_gap;
     o.verbose = !a.quiet;
+    o.objective = if a.objective == "self-supervised" { pretrain::Objective::SelfSupervised } else { pretrain::Objective::Supervised };
+    o.targets = a.targets;
+    o.export_targets = a.export_targets;
+    o.prior_depth = a.prior_depth_weights;
     let r = pretrain::run(&o)?;
     println!(
         "steps {}..{}: {:.3} s/step; final loss {:.4}; validation {}",

@@ -950,6 +950,23 @@ pub struct NetOptions {
     pub strict: bool,
     /// Folder for the keyframe depths (`cli/keyframe_dump.rs`).
     pub keyframe_depths: Option<PathBuf>,
+    /// Keep every measured frame's targets (the filter's MAP inverse depth
+    /// of its keyframe and the tracked pose) in [`NetRunOutput::targets`]:
+    /// the self-supervised pretraining's samples.
+    pub harvest: bool,
+}
+
+/// A measured frame's self-supervision: what online adaptation would
+/// train on at that frame.
+#[derive(Clone, Debug)]
+pub struct FrameTarget {
+    pub keyframe: usize,
+    pub frame: usize,
+    /// The depth filter's MAP inverse depth of the keyframe after this
+    /// frame (network size, row-major).
+    pub inv_depth: Vec<f32>,
+    /// `T_t_k` row-major 3x4 (`X_t = R X_k + t`).
+    pub pose: [f32; 12],
 }
 
 impl NetOptions {
@@ -976,6 +993,7 @@ impl NetOptions {
             fb_threshold: 0.1,
             strict: false,
             keyframe_depths: None,
+            harvest: false,
         }
     }
 }
@@ -1032,6 +1050,8 @@ pub struct NetRunOutput {
     /// The odometry's thresholds in use: keyframe mean flow, minimum flow
     /// and forward-backward consistency (px), sparse re-keying (points).
     pub thresholds: (f32, f32, f32, usize),
+    /// With [`NetOptions::harvest`]: every measured frame's targets.
+    pub targets: Vec<FrameTarget>,
 }
 
 /// Mean end-point error of interleaved `flow` against `reference` over
@@ -1220,7 +1240,11 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         size: (h, w),
         setup_seconds,
         thresholds: (cfg.keyframe_mean_flow_px, cfg.selection.min_flow, cfg.selection.max_inconsistency, cfg.keyframe_min_correspondences),
+        targets: Vec::new(),
     };
+    // The sparse tracker alone, without adaptation or a Gamma to write,
+    // reads nothing FlowNet computes: it is not run.
+    let flownet_needed = opts.oracle_flow || opts.front_end != FrontEnd::Klt || opts.adapt_steps > 0 || dump.is_some();
     let mut emit = |out: &mut NetRunOutput, row: FrameRow, track: Track, times: StageTimes, adapt: AdaptOutcome, non_finite: usize, epe: f64| -> Result<()> {
         if let Some(l) = log.as_deref_mut() {
             l.write(&row)?;
@@ -1289,6 +1313,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         .start_at(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, &at)
         .map_err(|e| anyhow::anyhow!("{}: frame {start}: {e}", seq.name()))?;
     let mut keyframe_pose = first.pose;
+    let mut keyframe_frame = start;
     if resume.is_none() {
         let row = row_of(start, seq.timestamp(start)?, &first, String::new(), FrontEnd::Oracle);
         emit(&mut out, row, first, StageTimes { depth: first_depth, ..StageTimes::default() }, AdaptOutcome::Off, 0, f64::NAN)?;
@@ -1304,13 +1329,15 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         let mut non_finite = 0;
         let inputs = (|| -> Result<()> {
             load(t, &mut image)?;
-            let c = Instant::now();
-            let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("FlowNet: {e}"))?;
-            non_finite = fr.non_finite;
-            if let Some(d) = dump.as_mut() {
-                d.gamma(t, fe.gamma());
+            if flownet_needed {
+                let c = Instant::now();
+                let fr = fe.flow(&image).map_err(|e| anyhow::anyhow!("FlowNet: {e}"))?;
+                non_finite = fr.non_finite;
+                if let Some(d) = dump.as_mut() {
+                    d.gamma(t, fe.gamma());
+                }
+                times.flow = c.elapsed().as_secs_f64();
             }
-            times.flow = c.elapsed().as_secs_f64();
             if let Some(kl) = klt.as_mut() {
                 let c = Instant::now();
                 ovo_core::sparse::rgb_planar_to_gray(&image, w, h, &mut gray).map_err(klt_err)?;
@@ -1358,6 +1385,11 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             }
             Ok(track) => {
                 let measured = matches!(track.solver, Solver::Essential | Solver::Pnp);
+                if measured && opts.harvest {
+                    let p = relative_pose_f32(&track.pose, &keyframe_pose);
+                    let inv = odo.keyframe_inv_depth().map_err(|e| anyhow::anyhow!("{e}"))?;
+                    out.targets.push(FrameTarget { keyframe: keyframe_frame, frame: t, inv_depth: inv.to_vec(), pose: p });
+                }
                 outcome = if opts.adapt_steps == 0 {
                     AdaptOutcome::Off
                 } else if !measured {
@@ -1408,6 +1440,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
                     }
                     times.depth = c.elapsed().as_secs_f64();
                     keyframe_pose = track.pose;
+                    keyframe_frame = t;
                     if oracle_t.is_some() {
                         oracle_k = oracle_t;
                     }
@@ -1517,6 +1550,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         fb_threshold: a.fb_threshold,
         strict: a.strict,
         keyframe_depths: a.keyframe_depths.clone(),
+        harvest: false,
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;

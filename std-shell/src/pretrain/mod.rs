@@ -1,5 +1,8 @@
-//! Supervised pretraining of FlowNet or DepthNet on sequences with exact
-//! ground truth (ovo-synth's street domain), before online adaptation.
+//! Pretraining of FlowNet or DepthNet before online adaptation:
+//! supervised on sequences with exact ground truth (ovo-synth's street
+//! domain), or self-supervised on any video `ovo run` reads, with the
+//! online loss and targets from the odometry's own geometry
+//! ([`targets`]).
 //!
 //! - [`data`]: sequences read once through `datasets::open`, kept at the
 //!   training size with their ground-truth flow / depth;
@@ -23,6 +26,7 @@ pub mod augment;
 pub mod checkpoint;
 pub mod data;
 pub mod nets;
+pub mod targets;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -56,6 +60,15 @@ impl NetKind {
             NetKind::Depth => "depth",
         }
     }
+}
+
+/// What the network learns from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Objective {
+    /// Ground-truth flow or depth (`nets.rs`).
+    Supervised,
+    /// The online loss against the odometry's targets (`targets.rs`).
+    SelfSupervised,
 }
 
 /// Everything a run is given (the CLI's options).
@@ -98,6 +111,16 @@ pub struct Options {
     pub max_gap: usize,
     /// Print progress to stderr.
     pub verbose: bool,
+    pub objective: Objective,
+    /// Self-supervised: read the samples from this folder instead of
+    /// running the odometry over `data`.
+    pub targets: Option<PathBuf>,
+    /// Self-supervised: write the samples to this folder (for the PyTorch
+    /// trainer, or to reuse them).
+    pub export_targets: Option<PathBuf>,
+    /// Self-supervised: DepthNet for the odometry's keyframe priors
+    /// (default: `init` when training DepthNet, else the shipped DepthNet).
+    pub prior_depth: Option<PathBuf>,
 }
 
 impl Options {
@@ -126,6 +149,10 @@ impl Options {
             backward_pairs: false,
             max_gap: 1,
             verbose: false,
+            objective: Objective::Supervised,
+            targets: None,
+            export_targets: None,
+            prior_depth: None,
         }
     }
 
@@ -142,13 +169,22 @@ impl Options {
             ("size", format!("{}x{}", self.height, self.width)),
             ("lr", format!("{:e}", self.lr)),
             ("seed", self.seed.to_string()),
-            ("augment", self.augment.to_string()),
+            ("augment", self.augments().to_string()),
             ("data", data.join(";")),
             ("fixed_sample", self.fixed_sample.map_or("none".to_string(), |k| k.to_string())),
             ("init", self.init.as_ref().map_or("none".to_string(), |p| p.display().to_string())),
         ];
         if self.backward_pairs {
             s.push(("backward_pairs", "true".to_string()));
+        }
+        if self.objective == Objective::SelfSupervised {
+            s.push(("objective", "self-supervised".to_string()));
+            if let Some(t) = &self.targets {
+                s.push(("targets", t.display().to_string()));
+            }
+            if let Some(p) = &self.prior_depth {
+                s.push(("prior_depth", p.display().to_string()));
+            }
         }
         if self.max_gap != 1 {
             s.push(("max_gap", self.max_gap.to_string()));
@@ -160,9 +196,33 @@ impl Options {
         s.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
     }
 
+    /// Augmentation runs on supervised samples only: a flipped
+    /// self-supervised sample would need its targets and camera flipped too.
+    fn augments(&self) -> bool {
+        self.augment && self.objective == Objective::Supervised
+    }
+
     fn check(&self) -> Result<()> {
-        if self.data.is_empty() {
-            bail!("no --data folder given");
+        match self.objective {
+            Objective::Supervised => {
+                if self.data.is_empty() {
+                    bail!("no --data folder given");
+                }
+                if self.targets.is_some() || self.export_targets.is_some() || self.prior_depth.is_some() {
+                    bail!("--targets, --export-targets and --prior-depth-weights are for --objective self-supervised");
+                }
+            }
+            Objective::SelfSupervised => {
+                if self.data.is_empty() && self.targets.is_none() {
+                    bail!("--objective self-supervised needs --data (sequences to run the odometry on) or --targets (samples exported earlier)");
+                }
+                if !self.data.is_empty() && self.targets.is_some() {
+                    bail!("give --data or --targets, not both (--targets already holds the samples)");
+                }
+                if self.backward_pairs || self.max_gap != 1 {
+                    bail!("--backward-pairs and --max-gap are for supervised FlowNet pairs; self-supervised pairs are the odometry's keyframe pairs");
+                }
+            }
         }
         if self.steps == 0 {
             bail!("--steps must be at least 1");
@@ -292,6 +352,8 @@ pub struct StepContext<'s> {
     pub need: Need,
     pub augment: Augment,
     pub train: &'s SampleSet,
+    /// Self-supervised samples; when given they are trained on instead of `train`.
+    pub targets: Option<&'s targets::TargetSet>,
 }
 
 /// Why a step did not update the weights.
@@ -312,17 +374,22 @@ pub enum StepFailure {
 pub fn train_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, adam: &mut Adam<'_>, batch: &mut Batch, step: u64) -> Result<(usize, StepLoss), StepFailure> {
     let (h, w) = (cx.height, cx.width);
     let mut rng = Pcg32::new(cx.seed, step + 1);
+    let count = cx.targets.map_or(cx.train.samples.len(), |t| t.samples.len());
     let idx = match cx.fixed_sample {
         Some(k) => k,
-        None => rng.below(cx.train.samples.len() as u32) as usize,
+        None => rng.below(count as u32) as usize,
     };
-    fill(cx.train, idx, cx.need, batch).map_err(StepFailure::Other)?;
-    match cx.need {
-        Need::Flow => cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
-        Need::Depth => cx.augment.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
+    if let Some(t) = cx.targets {
+        fill_targets(t, idx, batch).map_err(StepFailure::Other)?;
+    } else {
+        fill(cx.train, idx, cx.need, batch).map_err(StepFailure::Other)?;
+        match cx.need {
+            Need::Flow => cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
+            Need::Depth => cx.augment.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
+        }
     }
     tape.reset();
-    let l = built.train_step(tape, losses, batch, h, w);
+    let l = if cx.targets.is_some() { built.train_step_self_supervised(tape, losses, batch, h, w) } else { built.train_step(tape, losses, batch, h, w) };
     let finite_grads = (0..tape.param_count()).all(|k| tape.param_value_grad_mut(k).is_none_or(|(_, g)| g.iter().all(|x| x.is_finite())));
     let l = match l {
         Ok(l) if l.total.is_finite() && finite_grads => l,
@@ -373,6 +440,18 @@ fn fill(set: &SampleSet, idx: usize, need: Need, b: &mut Batch) -> Result<()> {
     Ok(())
 }
 
+/// Copies self-supervised sample `idx` into the batch.
+fn fill_targets(set: &targets::TargetSet, idx: usize, b: &mut Batch) -> Result<()> {
+    let s = set.samples.get(idx).ok_or_else(|| anyhow!("sample {idx} out of range ({} samples)", set.samples.len()))?;
+    b.img1.copy_from_slice(&set.images[s.image_k]);
+    b.img2.copy_from_slice(&set.images[s.image_t]);
+    b.inv_depth.copy_from_slice(&s.inv_depth);
+    b.depth_mask.copy_from_slice(&s.depth_mask);
+    b.target_flow.copy_from_slice(&s.flow);
+    b.flow_mask.copy_from_slice(&s.flow_mask);
+    Ok(())
+}
+
 fn save_checkpoint<const N: usize>(o: &Options, built: &Built, tape: &Tape<'_, N>, adam: &Adam<'_>, step: u64) -> Result<PathBuf> {
     let p = o.checkpoint_path();
     let (m, v) = adam.moments();
@@ -390,13 +469,44 @@ fn run_inner(o: &Options) -> Result<Report> {
         NetKind::Depth => Need::Depth,
     };
     let t_load = Instant::now();
-    let train = data::load_set_gaps(&o.data, need, w, h, o.backward_pairs, o.max_gap)?;
-    if train.samples.is_empty() {
+    let (train, target_set) = match o.objective {
+        Objective::Supervised => (data::load_set_gaps(&o.data, need, w, h, o.backward_pairs, o.max_gap)?, None),
+        Objective::SelfSupervised => {
+            let set = match &o.targets {
+                Some(dir) => {
+                    let set = targets::TargetSet::read(dir)?;
+                    if (set.height, set.width) != (h, w) {
+                        bail!("{}: samples are {}x{}, the training size is {h}x{w}", dir.display(), set.height, set.width);
+                    }
+                    set
+                }
+                None => {
+                    let prior = match (&o.prior_depth, o.net, &o.init) {
+                        (Some(p), _, _) => p.clone(),
+                        (None, NetKind::Depth, Some(p)) => p.clone(),
+                        _ => crate::cli::run::shipped_weights("depthnet-street.safetensors")?,
+                    };
+                    let width = if o.net == NetKind::Depth { o.width_mult } else { 0.5 };
+                    targets::harvest(&o.data, h, w, width, &prior, o.seed, o.verbose)?
+                }
+            };
+            if let Some(dir) = &o.export_targets {
+                set.write(dir)?;
+                if o.verbose {
+                    eprintln!("ovo pretrain: wrote {} self-supervised samples to {}", set.samples.len(), dir.display());
+                }
+            }
+            let empty = SampleSet { height: h, width: w, sequences: Vec::new(), samples: Vec::new() };
+            (empty, Some(set))
+        }
+    };
+    let count = target_set.as_ref().map_or(train.samples.len(), |t| t.samples.len());
+    if count == 0 {
         bail!("the training data holds no sample");
     }
     if let Some(k) = o.fixed_sample {
-        if k >= train.samples.len() {
-            bail!("fixed sample {k} out of range ({} samples)", train.samples.len());
+        if k >= count {
+            bail!("fixed sample {k} out of range ({count} samples)");
         }
     }
     let val = if o.val.is_empty() { None } else { Some(data::load_set_gaps(&o.val, need, w, h, o.backward_pairs, o.max_gap)?) };
@@ -411,8 +521,8 @@ fn run_inner(o: &Options) -> Result<Report> {
     if o.verbose {
         eprintln!(
             "ovo pretrain: {} training samples from {} sequence(s), {} validation samples, loaded in {:.1} s",
-            train.samples.len(),
-            train.sequences.len(),
+            count,
+            if target_set.is_some() { o.data.len().max(1) } else { train.sequences.len() },
             val_idx.len(),
             t_load.elapsed().as_secs_f64()
         );
@@ -449,7 +559,7 @@ fn run_inner(o: &Options) -> Result<Report> {
     };
     let mut log = Log::open(o.log.as_deref(), o.resume.is_some())?;
     let mut batch = Batch::new(h, w);
-    let aug = Augment { enabled: o.augment };
+    let aug = Augment { enabled: o.augments() };
     let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, ..Report::default() };
     report.losses.reserve((o.steps - start) as usize);
     let metric = match o.net {
@@ -477,7 +587,7 @@ fn run_inner(o: &Options) -> Result<Report> {
     if start == 0 {
         validate(&mut tape, &mut batch, 0, &mut report, &mut log)?;
     }
-    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train };
+    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, targets: target_set.as_ref() };
     let t_train = Instant::now();
     for step in start..o.steps {
         let t0 = Instant::now();

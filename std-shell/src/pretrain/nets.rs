@@ -16,6 +16,15 @@
 //! `rho` with weight 1e-3. It is an L1 on inverse depth (scale-aware: the
 //! ground truth is metric) whose weight 1 / Sigma the network learns, the
 //! same term the online loss uses with the refined depth as target.
+//!
+//! Self-supervised (`targets.rs`: no ground truth, targets from the
+//! odometry's own geometry): the online loss of `vo::adapt`, split by
+//! network (its targets are constants, so the split changes no gradient).
+//! FlowNet, cold-started on `(I_k, I_t)`: the Gamma-weighted photometric
+//! NLL of `I_t` warped by its own last flow + L1 to the rigid flow `F'` +
+//! flow smoothness (weights 1, 1, 1). DepthNet on `I_k`: the depth NLL
+//! against the filter's `1 / D'_k` + 1e-3 x smoothness of the normalised
+//! inverse depth.
 
 use anyhow::{anyhow, Result};
 use ovo_core::learn::losses::{Losses, RAFT_GAMMA, RAFT_MAX_FLOW};
@@ -54,15 +63,19 @@ pub struct Batch {
     pub flow: Vec<f32>,
     pub valid: Vec<f32>,
     pub depth: Vec<f32>,
-    /// Depth target `1 / D` and its mask, derived from `depth`.
+    /// Depth target `1 / D` and its mask, derived from `depth` (or, when
+    /// self-supervised, the filter's inverse depth and its mask).
     pub inv_depth: Vec<f32>,
     pub depth_mask: Vec<f32>,
+    /// Self-supervised: the rigid-flow target `[2, H, W]` and its mask.
+    pub target_flow: Vec<f32>,
+    pub flow_mask: Vec<f32>,
 }
 
 impl Batch {
     pub fn new(h: usize, w: usize) -> Batch {
         let hw = h * w;
-        Batch { img1: vec![0.0; 3 * hw], img2: vec![0.0; 3 * hw], flow: vec![0.0; 2 * hw], valid: vec![0.0; hw], depth: vec![0.0; hw], inv_depth: vec![0.0; hw], depth_mask: vec![0.0; hw] }
+        Batch { img1: vec![0.0; 3 * hw], img2: vec![0.0; 3 * hw], flow: vec![0.0; 2 * hw], valid: vec![0.0; hw], depth: vec![0.0; hw], inv_depth: vec![0.0; hw], depth_mask: vec![0.0; hw], target_flow: vec![0.0; 2 * hw], flow_mask: vec![0.0; hw] }
     }
 }
 
@@ -108,6 +121,52 @@ impl Built {
                 let sm = losses.smoothness(tape, rho, x, true).map_err(e("smoothness"))?;
                 let smw = tape.mul_scalar(sm, DEPTH_SMOOTHNESS).map_err(e("loss"))?;
                 let total = tape.add(nll, smw).map_err(e("loss"))?;
+                tape.backward(total).map_err(e("backward"))?;
+                Ok(StepLoss { total: value(tape, total)?, main: value(tape, nll)?, aux: value(tape, sm)? })
+            }
+        }
+    }
+
+    /// The self-supervised step (module docs): `img1` = `I_k`, `img2` =
+    /// `I_t`, targets in `inv_depth`/`depth_mask` and `target_flow`/`flow_mask`.
+    pub fn train_step_self_supervised<const N: usize>(&self, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, b: &mut Batch, h: usize, w: usize) -> Result<StepLoss> {
+        tape.set_grad_enabled(true);
+        let img = Shape::nchw(1, 3, h, w);
+        let map = Shape::nchw(1, 1, h, w);
+        let wts = ovo_core::learn::losses::OnlineWeights::default();
+        match self {
+            Built::Flow(net) => {
+                let i1 = tape.input_with(img, |v| scale255(v, &b.img1)).map_err(e("input"))?;
+                let i2 = tape.input_with(img, |v| scale255(v, &b.img2)).map_err(e("input"))?;
+                let out = net.forward(tape, i1, i2, None).map_err(e("FlowNet forward"))?;
+                let flow = *out.flows.last().ok_or_else(|| anyhow!("FlowNet returned no flow"))?;
+                let k = tape.input(img, &b.img1).map_err(e("input"))?;
+                let t = tape.input(img, &b.img2).map_err(e("input"))?;
+                let pho = losses.photometric_nll(tape, k, t, flow, out.gamma, None).map_err(e("photometric loss"))?;
+                let target = tape.input(Shape::nchw(1, 2, h, w), &b.target_flow).map_err(e("input"))?;
+                let mask = tape.input(map, &b.flow_mask).map_err(e("input"))?;
+                let l1 = losses.flow_l1(tape, flow, target, mask).map_err(e("flow L1"))?;
+                let sm = losses.smoothness(tape, flow, k, false).map_err(e("flow smoothness"))?;
+                let a = tape.mul_scalar(pho, wts.photometric).map_err(e("loss"))?;
+                let b1 = tape.mul_scalar(l1, wts.flow).map_err(e("loss"))?;
+                let c = tape.mul_scalar(sm, wts.flow * wts.flow_smoothness).map_err(e("loss"))?;
+                let aux = tape.add(b1, c).map_err(e("loss"))?;
+                let total = tape.add(a, aux).map_err(e("loss"))?;
+                tape.backward(total).map_err(e("backward"))?;
+                Ok(StepLoss { total: value(tape, total)?, main: value(tape, pho)?, aux: value(tape, aux)? })
+            }
+            Built::Depth(net) => {
+                let cfg = net.config;
+                let x = tape.input(img, &b.img1).map_err(e("input"))?;
+                let out = net.forward(tape, x).map_err(e("DepthNet forward"))?;
+                let rho = inverse_depth(tape, out.disp[0], cfg.min_depth, cfg.max_depth)?;
+                let target = tape.input(map, &b.inv_depth).map_err(e("input"))?;
+                let mask = tape.input(map, &b.depth_mask).map_err(e("input"))?;
+                let nll = losses.depth_nll(tape, rho, out.sigma, target, mask).map_err(e("depth loss"))?;
+                let sm = losses.smoothness(tape, rho, x, true).map_err(e("smoothness"))?;
+                let a = tape.mul_scalar(nll, wts.depth).map_err(e("loss"))?;
+                let smw = tape.mul_scalar(sm, wts.depth * wts.depth_smoothness).map_err(e("loss"))?;
+                let total = tape.add(a, smw).map_err(e("loss"))?;
                 tape.backward(total).map_err(e("backward"))?;
                 Ok(StepLoss { total: value(tape, total)?, main: value(tape, nll)?, aux: value(tape, sm)? })
             }
