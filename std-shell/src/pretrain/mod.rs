@@ -121,6 +121,10 @@ pub struct Options {
     /// Self-supervised: DepthNet for the odometry's keyframe priors
     /// (default: `init` when training DepthNet, else the shipped DepthNet).
     pub prior_depth: Option<PathBuf>,
+    /// DepthNet's depth range (`disp_to_depth`); `None`: DepthNetConfig's
+    /// default (0.1..100 m). Self-supervised runs take the range the
+    /// odometry used on the data (indoor 0.1..10 m), as `ovo run` will.
+    pub depth_range: Option<(f32, f32)>,
 }
 
 impl Options {
@@ -153,6 +157,7 @@ impl Options {
             targets: None,
             export_targets: None,
             prior_depth: None,
+            depth_range: None,
         }
     }
 
@@ -339,7 +344,14 @@ pub fn build<const N: usize>(o: &Options, tape: &mut Tape<'_, N>) -> Result<Buil
     let (h, w) = (o.height, o.width);
     Ok(match o.net {
         NetKind::Flow => Built::Flow(Box::new(FlowNet::new(tape, &FlowNetConfig::small(h, w, o.iters), o.seed).map_err(|e| anyhow!("FlowNet: {e:?}"))?)),
-        NetKind::Depth => Built::Depth(Box::new(DepthNet::new(tape, &DepthNetConfig::new(h, w, o.width_mult), o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?)),
+        NetKind::Depth => {
+            let mut cfg = DepthNetConfig::new(h, w, o.width_mult);
+            if let Some((lo, hi)) = o.depth_range {
+                cfg.min_depth = lo;
+                cfg.max_depth = hi;
+            }
+            Built::Depth(Box::new(DepthNet::new(tape, &cfg, o.seed).map_err(|e| anyhow!("DepthNet: {e:?}"))?))
+        }
     })
 }
 
@@ -463,6 +475,8 @@ fn save_checkpoint<const N: usize>(o: &Options, built: &Built, tape: &Tape<'_, N
 }
 
 fn run_inner(o: &Options) -> Result<Report> {
+    let mut owned = o.clone();
+    let o = &mut owned;
     let (h, w) = (o.height, o.width);
     let need = match o.net {
         NetKind::Flow => Need::Flow,
@@ -495,6 +509,9 @@ fn run_inner(o: &Options) -> Result<Report> {
                 if o.verbose {
                     eprintln!("ovo pretrain: wrote {} self-supervised samples to {}", set.samples.len(), dir.display());
                 }
+            }
+            if o.depth_range.is_none() {
+                o.depth_range = Some((set.min_depth, set.max_depth));
             }
             let empty = SampleSet { height: h, width: w, sequences: Vec::new(), samples: Vec::new() };
             (empty, Some(set))
