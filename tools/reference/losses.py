@@ -111,8 +111,11 @@ def flow_l1(flow, target, mask):
     return torch.abs(flow - target)[m].mean()
 
 
-def pixel_grid(n, h, w):
-    ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+def pixel_grid(n, h, w, like=None):
+    # `like`: the tensor the grid is added to (its dtype and device), so that
+    # tools/pretrain_torch.py can run these losses in float32 and on a GPU.
+    dt, dev = (torch.float64, None) if like is None else (like.dtype, like.device)
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
     return torch.stack([xs, ys]).unsqueeze(0).expand(n, -1, -1, -1)
 
 
@@ -127,7 +130,7 @@ def sample_border(img, coords):
 
 def photometric_valid(image_k, flow, gamma, extra):
     n, c, h, w = image_k.shape
-    coords = (pixel_grid(n, h, w) + flow).detach()
+    coords = (pixel_grid(n, h, w, flow) + flow).detach()
     ok = (coords[:, 0] >= -EDGE_SLACK) & (coords[:, 0] <= w - 1 + EDGE_SLACK) & (coords[:, 1] >= -EDGE_SLACK) & (coords[:, 1] <= h - 1 + EDGE_SLACK)
     ok = ok & (gamma.detach() > 0).all(dim=1)
     if extra is not None:
@@ -138,7 +141,7 @@ def photometric_valid(image_k, flow, gamma, extra):
 def photometric_nll(image_k, image_t, flow, gamma, extra):
     n, c, h, w = image_k.shape
     valid = photometric_valid(image_k, flow, gamma, extra)
-    sampled = sample_border(image_t, pixel_grid(n, h, w) + flow)
+    sampled = sample_border(image_t, pixel_grid(n, h, w, flow) + flow)
     g = gamma.expand(-1, c, -1, -1)
     term = torch.abs(sampled - image_k) / g + torch.log(g)
     return term[valid].mean()

@@ -354,7 +354,7 @@ class CorrPyramid:
         h, w = self.h, self.w
         cx = coords[0, 0].reshape(h * w, 1, 1)
         cy = coords[0, 1].reshape(h * w, 1, 1)
-        offs = torch.arange(-r, r + 1, dtype=coords.dtype)
+        offs = torch.arange(-r, r + 1, dtype=coords.dtype, device=coords.device)
         ox = offs.view(1, k, 1)  # first window index a -> x offset
         oy = offs.view(1, 1, k)  # second window index b -> y offset
         out = []
@@ -396,7 +396,7 @@ class FlowNet(nn.Module):
         inp = torch.relu(c[:, self.hidden :])
         h8, w8 = H // 8, W // 8
         ys, xs = torch.meshgrid(
-            torch.arange(h8, dtype=i1.dtype), torch.arange(w8, dtype=i1.dtype), indexing="ij"
+            torch.arange(h8, dtype=i1.dtype, device=i1.device), torch.arange(w8, dtype=i1.dtype, device=i1.device), indexing="ij"
         )
         coords0 = torch.stack([xs, ys], dim=0).unsqueeze(0)
         coords1 = coords0.clone()

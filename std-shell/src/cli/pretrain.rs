@@ -20,7 +20,7 @@ struct Args {
     /// Self-supervised: train on the samples of this folder (written by --export-targets) instead of running the odometry over --data.
     #[arg(long)]
     targets: Option<PathBuf>,
-    /// Self-supervised: write the samples to this folder (targets.json + .npy), for tools/pretrain_torch.py or a later --targets.
+    /// Self-supervised: write the samples to this folder (targets.json + .npy), for tools/pretrain_torch.py or a later --targets; with --steps 0 nothing is trained.
     #[arg(long)]
     export_targets: Option<PathBuf>,
     /// Self-supervised: DepthNet weights for the odometry's keyframe priors (default: --init when training DepthNet, else the shipped depthnet-street.safetensors).
@@ -29,10 +29,10 @@ struct Args {
     /// Which network: flow or depth.
     #[arg(long, value_parser = ["flow", "depth"])]
     net: String,
-    /// Final weights file (safetensors, PyTorch state_dict names).
+    /// Final weights file (safetensors, PyTorch state_dict names); not needed with --steps 0 --export-targets.
     #[arg(long)]
-    out: PathBuf,
-    /// Total training steps (a resumed run continues up to this count).
+    out: Option<PathBuf>,
+    /// Total training steps (a resumed run continues up to this count; 0 only with --export-targets).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
     /// Adam learning rate.
@@ -103,7 +103,13 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     };
     let net = if a.net == "flow" { NetKind::Flow } else { NetKind::Depth };
     let (height, width) = pretrain::parse_size(&a.size)?;
-    let mut o = Options::new(a.data, net, a.out);
+    let export_only = a.steps == 0 && a.export_targets.is_some();
+    let out = match (a.out.clone(), export_only) {
+        (Some(p), _) => p,
+        (None, true) => PathBuf::from("unused.safetensors"),
+        (None, false) => anyhow::bail!("--out is required (the final weights file)"),
+    };
+    let mut o = Options::new(a.data, net, out);
     o.steps = a.steps;
     o.lr = a.lr;
     o.height = height;
@@ -128,6 +134,10 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.export_targets = a.export_targets;
     o.prior_depth = a.prior_depth_weights;
     let r = pretrain::run(&o)?;
+    if export_only {
+        println!("wrote the self-supervised samples to {} (--steps 0: nothing trained)", o.export_targets.as_ref().map(|p| p.display().to_string()).unwrap_or_default());
+        return Ok(());
+    }
     println!(
         "steps {}..{}: {:.3} s/step; final loss {:.4}; validation {}",
         r.start_step,

@@ -229,7 +229,10 @@ impl Options {
                 }
             }
         }
-        if self.steps == 0 {
+        // Zero steps: only the self-supervised samples are harvested and
+        // written (for another trainer), nothing is trained.
+        let export_only = self.objective == Objective::SelfSupervised && self.export_targets.is_some();
+        if self.steps == 0 && !export_only {
             bail!("--steps must be at least 1");
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
@@ -237,8 +240,10 @@ impl Options {
         }
         match self.net {
             NetKind::Flow => {
-                if self.height < 8 || self.width < 8 || !self.height.is_multiple_of(8) || !self.width.is_multiple_of(8) {
-                    bail!("--size {}x{}: FlowNet needs H and W multiples of 8 (e.g. 64x208, 128x416)", self.height, self.width);
+                // At 1/8 resolution the correlation pyramid's 4 levels need
+                // at least 8x8 cells: 64x64 pixels.
+                if self.height < 64 || self.width < 64 || !self.height.is_multiple_of(8) || !self.width.is_multiple_of(8) {
+                    bail!("--size {}x{}: FlowNet needs H and W multiples of 8 and at least 64 (e.g. 64x208, 128x416)", self.height, self.width);
                 }
                 if self.iters == 0 || self.iters > flownet::MAX_ITERS {
                     bail!("--iters must be 1..={}", flownet::MAX_ITERS);
@@ -508,6 +513,9 @@ fn run_inner(o: &Options) -> Result<Report> {
                 set.write(dir)?;
                 if o.verbose {
                     eprintln!("ovo pretrain: wrote {} self-supervised samples to {}", set.samples.len(), dir.display());
+                }
+                if o.steps == 0 {
+                    return Ok(Report::default());
                 }
             }
             if o.depth_range.is_none() {

@@ -172,7 +172,9 @@ impl TargetSet {
                 "pose": s.pose,
             }));
         }
-        let index = json!({"format": FORMAT, "height": h, "width": w, "min_depth": self.min_depth, "max_depth": self.max_depth, "camera": self.camera, "samples": list});
+        // f32 values written as their shortest decimal (0.1, not 0.10000000149011612).
+        let short = |x: f32| x.to_string().parse::<f64>().unwrap_or(x as f64);
+        let index = json!({"format": FORMAT, "height": h, "width": w, "min_depth": short(self.min_depth), "max_depth": short(self.max_depth), "camera": self.camera.map(short), "samples": list});
         let path = dir.join("targets.json");
         std::fs::write(&path, serde_json::to_string_pretty(&index)? + "\n").with_context(|| format!("cannot write {}", path.display()))
     }
