@@ -39,26 +39,29 @@ pub fn keyframe_figure(seq: &dyn Sequence, export: &Path, depth_dir: &Path, titl
     // Shown as inverse depth (as Monodepth2 shows its predictions): in
     // depth the near half of a street scene would be one colour.
     let inv = |d: Vec<f32>| -> Vec<f32> { d.into_iter().map(|v| if v > 0.0 && v.is_finite() { 1.0 / v } else { f32::NAN }).collect() };
-    let gt = inv(gt);
-    let (lo, hi) = percentile_range(&gt, 0.02, 0.98).unwrap_or((0.01, 1.0));
-    let depth_panel = |title: &str, data: Vec<f32>| Panel { title: format!("{title}, inverse depth"), data: PanelData::Scalar { width: w, height: h, data: inv(data), map: ColorMap::Magma, lo, hi, unit: "1/m".into() } };
+    // Each panel has its own colour range (its bar says which): a
+    // network with the wrong metric scale would be one colour on the
+    // ground truth's range.
+    let scalar = |data: Vec<f32>, map: ColorMap, unit: &str| {
+        let (lo, hi) = percentile_range(&data, 0.02, 0.98).unwrap_or((0.0, 1.0));
+        PanelData::Scalar { width: w, height: h, data, map, lo, hi, unit: unit.into() }
+    };
+    let depth_panel = |title: &str, data: Vec<f32>| Panel { title: title.into(), data: scalar(inv(data), ColorMap::Magma, "1/m") };
     let mut panels = vec![
         Panel { title: format!("keyframe (frame {k})"), data: PanelData::Rgb { width: w, height: h, data: image.data } },
-        Panel { title: "ground truth, inverse depth".into(), data: PanelData::Scalar { width: w, height: h, data: gt, map: ColorMap::Magma, lo, hi, unit: "1/m".into() } },
-        depth_panel("DepthNet before adaptation", npy(depth_dir, &format!("kf-{k:06}.depth.npy"), h, w)?),
+        depth_panel("ground truth", gt),
+        depth_panel("DepthNet, before", npy(depth_dir, &format!("kf-{k:06}.depth.npy"), h, w)?),
     ];
     if depth_dir.join(format!("kf-{k:06}.after.npy")).is_file() {
-        panels.push(depth_panel("DepthNet after adaptation (final weights)", npy(depth_dir, &format!("kf-{k:06}.after.npy"), h, w)?));
+        panels.push(depth_panel("DepthNet, after (final weights)", npy(depth_dir, &format!("kf-{k:06}.after.npy"), h, w)?));
     }
     if depth_dir.join(format!("kf-{k:06}.map.npy")).is_file() {
         panels.push(depth_panel("depth filter MAP", npy(depth_dir, &format!("kf-{k:06}.map.npy"), h, w)?));
     }
-    for (file, name, map) in [("gamma", "Gamma (FlowNet photometric uncertainty)", ColorMap::Viridis), ("sigma", "Sigma (DepthNet inverse-depth uncertainty)", ColorMap::Viridis)] {
-        let path = depth_dir.join(format!("kf-{k:06}.{file}.npy"));
-        if path.is_file() {
+    for (file, name) in [("gamma", "Gamma (FlowNet)"), ("sigma", "Sigma (DepthNet)")] {
+        if depth_dir.join(format!("kf-{k:06}.{file}.npy")).is_file() {
             let data = npy(depth_dir, &format!("kf-{k:06}.{file}.npy"), h, w)?;
-            let (lo, hi) = percentile_range(&data, 0.02, 0.98).unwrap_or((0.0, 1.0));
-            panels.push(Panel { title: name.into(), data: PanelData::Scalar { width: w, height: h, data, map, lo, hi, unit: String::new() } });
+            panels.push(Panel { title: name.into(), data: scalar(data, ColorMap::Viridis, "") });
         }
     }
     let columns = if w > h { 2 } else { 4 };

@@ -115,7 +115,7 @@ pub fn run(config_path: &Path, opts: &StudyOptions, progs: &Programs) -> Result<
             continue;
         }
         let dir = opts.work.join(&s.name).join(fig).join("depth");
-        match figure::keyframe_figure(seq.as_ref(), &prep.export, &dir, &format!("{}: first keyframe, {fig}", s.name)) {
+        match figure::keyframe_figure(seq.as_ref(), &prep.export, &dir, &format!("{}: first keyframe, {fig} (depths as inverse depth; each panel its own range)", s.name)) {
             Ok(Some(svg)) => {
                 let file = format!("{}-keyframe.svg", s.name);
                 report::write_file(&pictures.join(&file), &svg)?;
