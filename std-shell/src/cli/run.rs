@@ -231,6 +231,11 @@ struct RunArgs {
     /// depth with the final weights) as .npy files into this folder
     #[arg(long)]
     keyframe_depths: Option<PathBuf>,
+    /// Network mode: multiply DepthNet's Sigma by this before it becomes the
+    /// depth filter's prior spread (1 = as the network says; larger lets
+    /// the triangulations move the filter's depth, the adaptation targets)
+    #[arg(long, default_value_t = 1.0)]
+    prior_sigma_scale: f32,
 }
 
 /// Options of [`run_oracle`].
@@ -799,6 +804,9 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.plot.is_some() && !a.eval {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }
+    if !(a.prior_sigma_scale.is_finite() && a.prior_sigma_scale > 0.0) {
+        bail!("--prior-sigma-scale must be a positive number, got {}", a.prior_sigma_scale);
+    }
     if !(a.fb_threshold.is_finite() && a.fb_threshold > 0.0) {
         bail!("--fb-threshold must be a positive number of pixels, got {}", a.fb_threshold);
     }
@@ -809,6 +817,9 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     if a.keyframe_depths.is_some() {
         bail!("--keyframe-depths needs network depth (--depth net): ORACLE depth has no DepthNet keyframes to write");
+    }
+    if a.prior_sigma_scale != 1.0 {
+        bail!("--prior-sigma-scale needs network depth (--depth net): it scales DepthNet's Sigma");
     }
     let seq = datasets::open(&a.sequence)?;
     let depth = match a.depth {
@@ -954,6 +965,9 @@ pub struct NetOptions {
     /// of its keyframe and the tracked pose) in [`NetRunOutput::targets`]:
     /// the self-supervised pretraining's samples.
     pub harvest: bool,
+    /// Multiplies DepthNet's Sigma before it becomes the depth filter's
+    /// prior spread (1: as the network says).
+    pub prior_sigma_scale: f32,
 }
 
 /// A measured frame's self-supervision: what online adaptation would
@@ -994,6 +1008,7 @@ impl NetOptions {
             strict: false,
             keyframe_depths: None,
             harvest: false,
+            prior_sigma_scale: 1.0,
         }
     }
 }
@@ -1213,6 +1228,19 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         Some(dir) => Some(super::keyframe_dump::KeyframeDump::create(dir, h, w)?),
         None => None,
     };
+    // The filter's prior spread: DepthNet's Sigma, optionally widened
+    // (`--prior-sigma-scale`) so that triangulations can move the seeds.
+    let scale = opts.prior_sigma_scale;
+    let mut sigma_buf = vec![0.0f32; if scale == 1.0 { 0 } else { w * h }];
+    fn prior_sigma<'a>(sigma: &'a [f32], buf: &'a mut [f32], scale: f32) -> &'a [f32] {
+        if buf.is_empty() {
+            return sigma;
+        }
+        for (o, s) in buf.iter_mut().zip(sigma) {
+            *o = s * scale;
+        }
+        buf
+    }
     let setup_seconds = t_setup.elapsed().as_secs_f64();
 
     let load = |i: usize, buf: &mut [f32]| -> Result<()> {
@@ -1310,7 +1338,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     }
     let first_depth = t0.elapsed().as_secs_f64();
     let first = odo
-        .start_at(DepthPrior { depth: fe.depth(), sigma: fe.sigma() }, &at)
+        .start_at(DepthPrior { depth: fe.depth(), sigma: prior_sigma(fe.sigma(), &mut sigma_buf, scale) }, &at)
         .map_err(|e| anyhow::anyhow!("{}: frame {start}: {e}", seq.name()))?;
     let mut keyframe_pose = first.pose;
     let mut keyframe_frame = start;
@@ -1433,7 +1461,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
                         Err(e) if opts.strict => return Err(fail(anyhow::anyhow!("DepthNet: {e}"))),
                         Err(e) => note = format!("DepthNet: {e}; the previous keyframe's depth is used"),
                     }
-                    odo.set_keyframe_prior(DepthPrior { depth: fe.depth(), sigma: fe.sigma() })
+                    odo.set_keyframe_prior(DepthPrior { depth: fe.depth(), sigma: prior_sigma(fe.sigma(), &mut sigma_buf, scale) })
                         .map_err(|e| anyhow::anyhow!("{}: frame {t}: {e}", seq.name()))?;
                     if let Some(kl) = klt.as_mut() {
                         kl.set_keyframe(&gray).map_err(klt_err)?;
@@ -1551,6 +1579,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         strict: a.strict,
         keyframe_depths: a.keyframe_depths.clone(),
         harvest: false,
+        prior_sigma_scale: a.prior_sigma_scale,
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;
