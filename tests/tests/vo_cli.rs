@@ -49,4 +49,14 @@ fn run_rejects_bad_arguments_and_folders_with_clear_errors() {
     assert!(e.contains("net"), "{e}");
     let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--noise", "2"])).unwrap_err().to_string();
     assert!(e.contains("amplitude"), "{e}");
+    // Network-mode options refused where they would mean nothing.
+    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--keyframe-depths", "kd"])).unwrap_err().to_string();
+    assert!(e.contains("--keyframe-depths needs network depth"), "{e}");
+    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--prior-sigma-scale", "4"])).unwrap_err().to_string();
+    assert!(e.contains("--prior-sigma-scale needs network depth"), "{e}");
+    for bad in ["0", "-1", "NaN", "inf"] {
+        let flag = format!("--prior-sigma-scale={bad}");
+        let e = run(&args(&["run", "--sequence", s, &flag])).unwrap_err().to_string();
+        assert!(e.contains("--prior-sigma-scale must be a positive number"), "{bad}: {e}");
+    }
 }

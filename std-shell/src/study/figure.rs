@@ -27,7 +27,11 @@ pub fn keyframe_figure(seq: &dyn Sequence, export: &Path, depth_dir: &Path, titl
     let index_path = depth_dir.join("index.json");
     let index: Value = serde_json::from_str(&std::fs::read_to_string(&index_path).with_context(|| format!("cannot read {}", index_path.display()))?)?;
     let size = index.get("size").and_then(Value::as_array).context("index.json has no size")?;
-    let (h, w) = (size[0].as_u64().unwrap_or(0) as usize, size.get(1).and_then(Value::as_u64).unwrap_or(0) as usize);
+    let dim = |i: usize| size.get(i).and_then(Value::as_u64).unwrap_or(0) as usize;
+    let (h, w) = (dim(0), dim(1));
+    if h == 0 || w == 0 {
+        bail!("{}: size {h}x{w}", index_path.display());
+    }
     let Some(k) = index.get("first_keyframe").and_then(Value::as_u64).map(|v| v as usize) else { return Ok(None) };
     let Some(gt) = seq.gt_depth(k)? else { return Ok(None) };
     let gt = resize_depth_nearest(&gt, w, h)?;
