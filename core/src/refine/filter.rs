@@ -112,11 +112,19 @@ pub struct FilterParams {
     /// outliers to reach 0.1. REMODE uses 0.05 on the Beta mode; 0.1 on the
     /// mean flags a persistently contradicted pixel sooner.
     pub eta_outlier: f32,
+    /// Half-size of the patch each triangulated point updates (METHOD.md
+    /// step 9: 1, the 3x3 patch), at most [`MAX_PATCH_RADIUS`]. A sparse
+    /// front end's few hundred points cover a few percent of the keyframe
+    /// with 3x3 patches; a larger patch spreads each measurement further.
+    pub patch_radius: usize,
 }
+
+/// Largest [`FilterParams::patch_radius`] (a 17x17 patch).
+pub const MAX_PATCH_RADIUS: usize = 8;
 
 impl Default for FilterParams {
     fn default() -> Self {
-        FilterParams { prior_a: 10.0, prior_b: 10.0, convergence_ratio: 200.0, eta_outlier: 0.1 }
+        FilterParams { prior_a: 10.0, prior_b: 10.0, convergence_ratio: 200.0, eta_outlier: 0.1, patch_radius: 1 }
     }
 }
 
@@ -603,9 +611,10 @@ impl<'m> DepthFilter<'m> {
             if p.col >= self.width || p.row >= self.height {
                 continue;
             }
-            let rows = p.row.saturating_sub(1)..=(p.row + 1).min(self.height - 1);
+            let k = self.params.patch_radius;
+            let rows = p.row.saturating_sub(k)..=(p.row + k).min(self.height - 1);
             for r in rows {
-                let cols = p.col.saturating_sub(1)..=(p.col + 1).min(self.width - 1);
+                let cols = p.col.saturating_sub(k)..=(p.col + k).min(self.width - 1);
                 for c in cols {
                     self.put_measurement(r * self.width + c, p.measurement);
                 }
@@ -700,7 +709,7 @@ fn pixel_count(config: &FilterConfig) -> Result<usize, FilterError> {
 fn check_params(p: &FilterParams) -> Result<(), FilterError> {
     let positive = [p.prior_a, p.prior_b, p.convergence_ratio].iter().all(|v| v.is_finite() && *v > 0.0);
     let eta_ok = p.eta_outlier.is_finite() && p.eta_outlier >= 0.0 && p.eta_outlier < 1.0;
-    if positive && eta_ok {
+    if positive && eta_ok && p.patch_radius <= MAX_PATCH_RADIUS {
         Ok(())
     } else {
         Err(FilterError::BadParams)
@@ -746,6 +755,7 @@ mod tests {
             FilterParams { eta_outlier: 1.0, ..FilterParams::default() },
             FilterParams { prior_a: 0.0, ..FilterParams::default() },
             FilterParams { convergence_ratio: f32::NAN, ..FilterParams::default() },
+            FilterParams { patch_radius: MAX_PATCH_RADIUS + 1, ..FilterParams::default() },
         ] {
             let cfg = FilterConfig { params: bad, ..config() };
             assert_eq!(DepthFilter::new(&cfg, &mut memory).err(), Some(FilterError::BadParams));
@@ -951,6 +961,27 @@ mod tests {
         }
         // Every patch pixel got the same measurement, hence the same seed.
         assert_eq!(filter.seed(0), filter.seed(W + 1));
+    }
+
+    #[test]
+    fn a_larger_patch_radius_updates_the_whole_larger_patch() {
+        let mut memory = [0.0f32; 7 * W * H];
+        let cfg = FilterConfig { params: FilterParams { patch_radius: 2, ..FilterParams::default() }, ..config() };
+        let mut filter = DepthFilter::new(&cfg, &mut memory).expect("filter");
+        filter.init_from_prior(&[2.0; W * H], &[0.1; W * H]).expect("prior");
+        let prior: [Option<Seed>; W * H] = core::array::from_fn(|i| filter.seed(i));
+        let points = [PatchPoint { col: 4, row: 2, measurement: meas(0.52, 1e-4) }];
+        let stats = filter.update_from_points(&points).expect("update");
+        // Rows 0..=4 and columns 2..=6, clipped at the image border.
+        let rows = (0..=4).filter(|r| *r < H).count();
+        let cols = (2..=6).filter(|c| *c < W).count();
+        assert_eq!(stats.updated, rows * cols);
+        let changed = measured_pixels(&filter, &prior);
+        for row in 0..H {
+            for col in 0..W {
+                assert_eq!(changed[row * W + col], row <= 4 && (2..=6).contains(&col), "pixel ({col}, {row})");
+            }
+        }
     }
 
     #[test]

@@ -236,6 +236,10 @@ struct RunArgs {
     /// the triangulations move the filter's depth, the adaptation targets)
     #[arg(long, default_value_t = 1.0)]
     prior_sigma_scale: f32,
+    /// Network mode: half-size of the patch each triangulated point
+    /// updates in the depth filter (1 = METHOD.md's 3x3; at most 8)
+    #[arg(long, default_value_t = 1)]
+    filter_patch_radius: usize,
 }
 
 /// Options of [`run_oracle`].
@@ -804,6 +808,9 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.plot.is_some() && !a.eval {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }
+    if a.filter_patch_radius > ovo_core::refine::filter::MAX_PATCH_RADIUS {
+        bail!("--filter-patch-radius {}: at most {}", a.filter_patch_radius, ovo_core::refine::filter::MAX_PATCH_RADIUS);
+    }
     if !(a.prior_sigma_scale.is_finite() && a.prior_sigma_scale > 0.0) {
         bail!("--prior-sigma-scale must be a positive number, got {}", a.prior_sigma_scale);
     }
@@ -820,6 +827,9 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     if a.prior_sigma_scale != 1.0 {
         bail!("--prior-sigma-scale needs network depth (--depth net): it scales DepthNet's Sigma");
+    }
+    if a.filter_patch_radius != 1 {
+        bail!("--filter-patch-radius is a network-mode option (--depth net)");
     }
     let seq = datasets::open(&a.sequence)?;
     let depth = match a.depth {
@@ -968,6 +978,8 @@ pub struct NetOptions {
     /// Multiplies DepthNet's Sigma before it becomes the depth filter's
     /// prior spread (1: as the network says).
     pub prior_sigma_scale: f32,
+    /// [`ovo_core::refine::filter::FilterParams::patch_radius`].
+    pub filter_patch_radius: usize,
 }
 
 /// A measured frame's self-supervision: what online adaptation would
@@ -1009,6 +1021,7 @@ impl NetOptions {
             keyframe_depths: None,
             harvest: false,
             prior_sigma_scale: 1.0,
+            filter_patch_radius: 1,
         }
     }
 }
@@ -1201,6 +1214,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     cfg.seed = opts.seed;
     cfg.force_pnp = opts.force_pnp;
     cfg.selection.max_inconsistency = opts.fb_threshold;
+    cfg.filter.patch_radius = opts.filter_patch_radius;
     // The paper's pixel thresholds are for its 256x832 input: motion in
     // pixels scales with the width, so at 128x416 they are halved (the
     // forward-backward threshold is a precision, kept as given).
@@ -1580,6 +1594,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         keyframe_depths: a.keyframe_depths.clone(),
         harvest: false,
         prior_sigma_scale: a.prior_sigma_scale,
+        filter_patch_radius: a.filter_patch_radius,
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;
