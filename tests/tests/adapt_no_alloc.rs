@@ -17,6 +17,17 @@ use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
+/// The bundled indoor sequence and a small front end for it (2 GRU
+/// iterations, DepthNet's indoor range).
+fn indoor_front_end(h: usize, w: usize) -> (Box<dyn ovo::datasets::Sequence>, AdaptConfig) {
+    let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
+    let k = seq.intrinsics().resized(seq.native_size(), (w, h));
+    let mut d = DepthNetConfig::new(h, w, 0.5);
+    d.max_depth = 10.0;
+    let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
+    (seq, cfg)
+}
+
 #[test]
 fn per_frame_network_and_adaptation_path_allocates_nothing() {
     const N: usize = 2048;
@@ -25,11 +36,7 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
         std::thread::Builder::new()
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
-                let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
-                let k = seq.intrinsics().resized(seq.native_size(), (w, h));
-                let mut d = DepthNetConfig::new(h, w, 0.5);
-                d.max_depth = 10.0;
-                let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
+                let (seq, cfg) = indoor_front_end(h, w);
                 let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                 let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
@@ -72,11 +79,7 @@ fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
         std::thread::Builder::new()
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
-                let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
-                let k = seq.intrinsics().resized(seq.native_size(), (w, h));
-                let mut d = DepthNetConfig::new(h, w, 0.5);
-                d.max_depth = 10.0;
-                let mut cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
+                let (seq, mut cfg) = indoor_front_end(h, w);
                 let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                 let training = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
                 cfg.steps = 0;

@@ -71,6 +71,15 @@ fn harvested_samples_train_the_same_bits_from_the_targets_folder() {
 }
 
 #[test]
+fn self_supervised_depth_step_is_the_online_losss_depth_terms() {
+    // nets.rs trains both objectives' DepthNet with one step: its
+    // smoothness weight must be the online loss's.
+    let w = ovo_core::learn::losses::OnlineWeights::default();
+    assert_eq!(ovo::pretrain::nets::DEPTH_SMOOTHNESS, w.depth * w.depth_smoothness);
+    assert_eq!(w.depth, 1.0);
+}
+
+#[test]
 fn self_supervised_flownet_resumes_bit_for_bit() {
     let (targets, _, _) = harvested();
     let dir = tmp("flow-resume");

@@ -27,15 +27,7 @@ fn after_help() -> String {
 
 /// Parses `args` (`args[0]` is `bench`), runs the bench, prints its report.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let args = match Args::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) if !e.use_stderr() => {
-            // --help / --version: clap prints them, and it is not a failure.
-            e.print()?;
-            return Ok(());
-        }
-        Err(e) => return Err(anyhow::anyhow!("{e}")),
-    };
+    let Some(args) = super::parse_args::<Args>(args)? else { return Ok(()) };
     let report = bench::run_named(&args.name, &Options { reps: args.reps as usize })?;
     if args.json {
         println!("{}", serde_json::to_string(&report.json)?);

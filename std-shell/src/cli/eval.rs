@@ -142,30 +142,7 @@ fn print_report(r: &EvalReport, delta: f64) {
     }
 }
 
-/// Parses with clap; `--help` and `--version` are printed and end the
-/// command successfully, other parse errors are returned.
-fn parse<T: Parser>(args: &[String]) -> Result<Option<T>> {
-    match T::try_parse_from(args) {
-        Ok(a) => Ok(Some(a)),
-        Err(e)
-            if matches!(
-                e.kind(),
-                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
-            ) =>
-        {
-            e.print()?;
-            Ok(None)
-        }
-        // main prefixes "error:" itself.
-        Err(e) => Err(anyhow::anyhow!(
-            "{}",
-            e.render()
-                .to_string()
-                .trim_start_matches("error: ")
-                .trim_end()
-        )),
-    }
-}
+use super::parse_args as parse;
 
 pub fn run_eval(args: &[String]) -> Result<()> {
     let Some(a) = parse::<EvalArgs>(args)? else {

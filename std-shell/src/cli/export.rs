@@ -37,14 +37,7 @@ struct ExportArgs {
 }
 
 pub fn run(args: &[String]) -> Result<()> {
-    let a = match ExportArgs::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) => {
-            e.print()?;
-            return Ok(());
-        }
-        Err(e) => bail!("{}", e.render().to_string().trim_start_matches("error: ").trim_end()),
-    };
+    let Some(a) = super::parse_args::<ExportArgs>(args)? else { return Ok(()) };
     let seq = datasets::open(&a.sequence)?;
     let native = seq.native_size();
     let (w, h) = match a.size.as_str() {

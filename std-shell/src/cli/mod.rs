@@ -11,3 +11,17 @@ pub mod run;
 pub mod progress;
 pub mod run_log;
 pub mod study;
+
+/// Parses a subcommand's arguments with clap: `--help` and `--version` are
+/// printed and end the command successfully (`None`); any other parse
+/// error is returned without clap's "error: " prefix (main adds its own).
+pub fn parse_args<T: clap::Parser>(args: &[String]) -> anyhow::Result<Option<T>> {
+    match T::try_parse_from(args) {
+        Ok(a) => Ok(Some(a)),
+        Err(e) if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) => {
+            e.print()?;
+            Ok(None)
+        }
+        Err(e) => Err(anyhow::anyhow!("{}", e.render().to_string().trim_start_matches("error: ").trim_end())),
+    }
+}

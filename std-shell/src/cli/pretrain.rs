@@ -93,14 +93,7 @@ struct Args {
 
 /// Parses `args` (`args[0]` is `pretrain`) and runs the training.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let a = match Args::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) if !e.use_stderr() => {
-            e.print()?;
-            return Ok(());
-        }
-        Err(e) => return Err(anyhow::anyhow!("{e}")),
-    };
+    let Some(a) = super::parse_args::<Args>(args)? else { return Ok(()) };
     let net = if a.net == "flow" { NetKind::Flow } else { NetKind::Depth };
     let (height, width) = pretrain::parse_size(&a.size)?;
     let export_only = a.steps == 0 && a.export_targets.is_some();

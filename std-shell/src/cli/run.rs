@@ -797,14 +797,7 @@ fn print_problems(out: &RunOutput, resume: Option<&ResumeFrom>) {
 }
 
 pub fn run(args: &[String]) -> Result<()> {
-    let a = match RunArgs::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) => {
-            e.print()?;
-            return Ok(());
-        }
-        Err(e) => bail!("{}", e.render().to_string().trim_start_matches("error: ").trim_end()),
-    };
+    let Some(a) = super::parse_args::<RunArgs>(args)? else { return Ok(()) };
     if a.plot.is_some() && !a.eval {
         bail!("--plot needs --eval (it draws the aligned estimate)");
     }

@@ -47,14 +47,7 @@ struct StudyArgs {
 }
 
 pub fn run(args: &[String]) -> Result<()> {
-    let a = match StudyArgs::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) => {
-            e.print()?;
-            return Ok(());
-        }
-        Err(e) => bail!("{}", e.render().to_string().trim_start_matches("error: ").trim_end()),
-    };
+    let Some(a) = super::parse_args::<StudyArgs>(args)? else { return Ok(()) };
     if a.jobs == Some(0) {
         bail!("--jobs 0: at least 1");
     }

@@ -110,19 +110,8 @@ impl Built {
                 Ok(StepLoss { total: value(tape, total)?, main: value(tape, seq)?, aux: value(tape, pho)? })
             }
             Built::Depth(net) => {
-                let cfg = net.config;
-                fill_depth_target(b, cfg.min_depth, cfg.max_depth);
-                let x = tape.input(img, &b.img1).map_err(e("input"))?;
-                let out = net.forward(tape, x).map_err(e("DepthNet forward"))?;
-                let rho = inverse_depth(tape, out.disp[0], cfg.min_depth, cfg.max_depth)?;
-                let target = tape.input(map, &b.inv_depth).map_err(e("input"))?;
-                let mask = tape.input(map, &b.depth_mask).map_err(e("input"))?;
-                let nll = losses.depth_nll(tape, rho, out.sigma, target, mask).map_err(e("depth loss"))?;
-                let sm = losses.smoothness(tape, rho, x, true).map_err(e("smoothness"))?;
-                let smw = tape.mul_scalar(sm, DEPTH_SMOOTHNESS).map_err(e("loss"))?;
-                let total = tape.add(nll, smw).map_err(e("loss"))?;
-                tape.backward(total).map_err(e("backward"))?;
-                Ok(StepLoss { total: value(tape, total)?, main: value(tape, nll)?, aux: value(tape, sm)? })
+                fill_depth_target(b, net.config.min_depth, net.config.max_depth);
+                depth_step(net, tape, losses, b, h, w)
             }
         }
     }
@@ -155,21 +144,9 @@ impl Built {
                 tape.backward(total).map_err(e("backward"))?;
                 Ok(StepLoss { total: value(tape, total)?, main: value(tape, pho)?, aux: value(tape, aux)? })
             }
-            Built::Depth(net) => {
-                let cfg = net.config;
-                let x = tape.input(img, &b.img1).map_err(e("input"))?;
-                let out = net.forward(tape, x).map_err(e("DepthNet forward"))?;
-                let rho = inverse_depth(tape, out.disp[0], cfg.min_depth, cfg.max_depth)?;
-                let target = tape.input(map, &b.inv_depth).map_err(e("input"))?;
-                let mask = tape.input(map, &b.depth_mask).map_err(e("input"))?;
-                let nll = losses.depth_nll(tape, rho, out.sigma, target, mask).map_err(e("depth loss"))?;
-                let sm = losses.smoothness(tape, rho, x, true).map_err(e("smoothness"))?;
-                let a = tape.mul_scalar(nll, wts.depth).map_err(e("loss"))?;
-                let smw = tape.mul_scalar(sm, wts.depth * wts.depth_smoothness).map_err(e("loss"))?;
-                let total = tape.add(a, smw).map_err(e("loss"))?;
-                tape.backward(total).map_err(e("backward"))?;
-                Ok(StepLoss { total: value(tape, total)?, main: value(tape, nll)?, aux: value(tape, sm)? })
-            }
+            // The online loss's depth terms with its default weights (1 and
+            // 1e-3, the supervised ones): only the target differs.
+            Built::Depth(net) => depth_step(net, tape, losses, b, h, w),
         }
     }
 
@@ -216,6 +193,25 @@ impl Built {
         tape.set_grad_enabled(true);
         Ok(r)
     }
+}
+
+/// DepthNet's step, supervised or self-supervised (the target is already
+/// in `inv_depth`/`depth_mask`): depth NLL + 1e-3 x smoothness of the
+/// normalised inverse depth.
+fn depth_step<const N: usize>(net: &DepthNet<TensorId>, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, b: &Batch, h: usize, w: usize) -> Result<StepLoss> {
+    let cfg = net.config;
+    let x = tape.input(Shape::nchw(1, 3, h, w), &b.img1).map_err(e("input"))?;
+    let out = net.forward(tape, x).map_err(e("DepthNet forward"))?;
+    let rho = inverse_depth(tape, out.disp[0], cfg.min_depth, cfg.max_depth)?;
+    let map = Shape::nchw(1, 1, h, w);
+    let target = tape.input(map, &b.inv_depth).map_err(e("input"))?;
+    let mask = tape.input(map, &b.depth_mask).map_err(e("input"))?;
+    let nll = losses.depth_nll(tape, rho, out.sigma, target, mask).map_err(e("depth loss"))?;
+    let sm = losses.smoothness(tape, rho, x, true).map_err(e("smoothness"))?;
+    let smw = tape.mul_scalar(sm, DEPTH_SMOOTHNESS).map_err(e("loss"))?;
+    let total = tape.add(nll, smw).map_err(e("loss"))?;
+    tape.backward(total).map_err(e("backward"))?;
+    Ok(StepLoss { total: value(tape, total)?, main: value(tape, nll)?, aux: value(tape, sm)? })
 }
 
 /// `rho = 1/max + (1/min - 1/max) disp` (Monodepth2's scaled disparity).

@@ -328,28 +328,6 @@ fn indoor() -> PathBuf {
     fixtures().join("sequences/indoor-tum")
 }
 
-fn kitti_calib(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &street(), "calib.txt", 0)
-}
-fn kitti_times(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &street(), "times.txt", 0)
-}
-fn kitti_poses(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &street(), "poses.txt", 0)
-}
-fn tum_rgb(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &indoor(), "rgb.txt", 0)
-}
-fn tum_depth(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &indoor(), "depth.txt", 2)
-}
-fn tum_groundtruth(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &indoor(), "groundtruth.txt", 0)
-}
-fn tum_intrinsics(s: &Path) -> Result<Harness> {
-    dataset_harness(s, &indoor(), "intrinsics.txt", 0)
-}
-
 /// A 7-Scenes folder of 3 frames built from the bundled indoor sequence:
 /// its colour images and its ground truth as 4x4 pose files.
 fn sevenscenes_target(scratch: &Path) -> Result<Harness> {
@@ -728,13 +706,13 @@ pub fn parsers() -> Vec<Target> {
         Target { name: "depth-png", about: "imageio::read_u16 and datasets::read_depth_png on 16-bit depth PNGs", setup: depth_target },
         Target { name: "flow-png", about: "imageio::read_flow_png on KITTI flow PNGs", setup: flow_target },
         Target { name: "npy", about: "imageio::read_npy_f32 (depth predictions of ovo eval-depth)", setup: npy_target },
-        Target { name: "kitti-calib", about: "datasets::open on a KITTI folder with a fuzzed calib.txt", setup: kitti_calib },
-        Target { name: "kitti-times", about: "datasets::open on a KITTI folder with a fuzzed times.txt", setup: kitti_times },
-        Target { name: "kitti-poses", about: "datasets::open on a KITTI folder with a fuzzed poses.txt", setup: kitti_poses },
-        Target { name: "tum-rgb", about: "datasets::open on a TUM folder with a fuzzed rgb.txt", setup: tum_rgb },
-        Target { name: "tum-depth", about: "datasets::open + gt_depth on a TUM folder with a fuzzed depth.txt", setup: tum_depth },
-        Target { name: "tum-groundtruth", about: "datasets::open on a TUM folder with a fuzzed groundtruth.txt", setup: tum_groundtruth },
-        Target { name: "tum-intrinsics", about: "datasets::open on a TUM folder with a fuzzed intrinsics.txt", setup: tum_intrinsics },
+        Target { name: "kitti-calib", about: "datasets::open on a KITTI folder with a fuzzed calib.txt", setup: |s| dataset_harness(s, &street(), "calib.txt", 0) },
+        Target { name: "kitti-times", about: "datasets::open on a KITTI folder with a fuzzed times.txt", setup: |s| dataset_harness(s, &street(), "times.txt", 0) },
+        Target { name: "kitti-poses", about: "datasets::open on a KITTI folder with a fuzzed poses.txt", setup: |s| dataset_harness(s, &street(), "poses.txt", 0) },
+        Target { name: "tum-rgb", about: "datasets::open on a TUM folder with a fuzzed rgb.txt", setup: |s| dataset_harness(s, &indoor(), "rgb.txt", 0) },
+        Target { name: "tum-depth", about: "datasets::open + gt_depth on a TUM folder with a fuzzed depth.txt", setup: |s| dataset_harness(s, &indoor(), "depth.txt", 2) },
+        Target { name: "tum-groundtruth", about: "datasets::open on a TUM folder with a fuzzed groundtruth.txt", setup: |s| dataset_harness(s, &indoor(), "groundtruth.txt", 0) },
+        Target { name: "tum-intrinsics", about: "datasets::open on a TUM folder with a fuzzed intrinsics.txt", setup: |s| dataset_harness(s, &indoor(), "intrinsics.txt", 0) },
         Target { name: "7scenes-pose", about: "sevenscenes::read_pose_4x4 and datasets::open on a 7-Scenes folder with a fuzzed frame-000001.pose.txt", setup: sevenscenes_target },
         Target { name: "matches", about: "geometry_io::read_matches (ovo pose2 input)", setup: matches_target },
         Target { name: "points", about: "geometry_io::read_points (ovo pnp input)", setup: points_target },
