@@ -112,22 +112,17 @@ fn colour_exec(path: PathBuf) -> impl FnMut(&[u8]) -> ExecResult {
     }
 }
 
+/// A colour-image target: seeds of `format`, mutated as `kind`, written to `file`.
+fn image_target(scratch: &Path, format: image::ImageFormat, kind: Kind, file: &str) -> Result<Harness> {
+    Ok(Harness { kind, seeds: image_seeds(format)?, max_len: 1 << 17, exec: Box::new(colour_exec(scratch.join(file))) })
+}
+
 fn png_target(scratch: &Path) -> Result<Harness> {
-    Ok(Harness {
-        kind: Kind::Png,
-        seeds: image_seeds(image::ImageFormat::Png)?,
-        max_len: 1 << 17,
-        exec: Box::new(colour_exec(scratch.join("frame.png"))),
-    })
+    image_target(scratch, image::ImageFormat::Png, Kind::Png, "frame.png")
 }
 
 fn jpeg_target(scratch: &Path) -> Result<Harness> {
-    Ok(Harness {
-        kind: Kind::Binary,
-        seeds: image_seeds(image::ImageFormat::Jpeg)?,
-        max_len: 1 << 17,
-        exec: Box::new(colour_exec(scratch.join("frame.jpg"))),
-    })
+    image_target(scratch, image::ImageFormat::Jpeg, Kind::Binary, "frame.jpg")
 }
 
 fn depth_target(scratch: &Path) -> Result<Harness> {
