@@ -17,6 +17,7 @@
 #![deny(unsafe_code)]
 
 pub mod audit;
+pub mod exec;
 pub mod geometry;
 pub mod kernels;
 pub mod learn;

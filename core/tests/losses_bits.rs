@@ -9,7 +9,11 @@
 //!
 //!     OVO_BLESS=1 cargo test -p ovo-core --release --test losses_bits
 
+#[path = "common/threads.rs"]
+mod threads;
+
 use ovo_core::audit::hash_f32;
+use ovo_core::exec::{Executor, SEQUENTIAL};
 use ovo_core::learn::losses::*;
 use ovo_core::refine::photometric::Camera;
 use ovo_core::rng::Pcg32;
@@ -22,11 +26,16 @@ const MAX_NODES: usize = 512;
 
 /// `(name, hash of the bits)` of each term and gradient, in a fixed order.
 fn run() -> Vec<(String, u64)> {
+    run_on(&SEQUENTIAL)
+}
+
+fn run_on(exec: &dyn Executor) -> Vec<(String, u64)> {
     let config = TapeConfig { persistent_len: 0, scratch_len: 1 << 22 };
     let mut mem = vec![0.0f32; Tape::<MAX_NODES>::memory_len(&config)];
     let cfg = LossConfig { batch: 1, channels: 3, height: H, width: W };
     let mut work = vec![0.0f32; Losses::memory_len(&cfg).expect("memory_len")];
     let mut tape = Tape::<MAX_NODES>::new(&config, &mut mem).expect("tape");
+    tape.set_executor(exec);
     let mut losses = Losses::new(&cfg, &mut work).expect("losses");
     let mut rng = Pcg32::new(31, 4);
     let hw = H * W;
@@ -69,6 +78,18 @@ fn run() -> Vec<(String, u64)> {
         out.push((format!("grad {name}"), hash_f32(tape.grad(id).expect("grad"))));
     }
     out
+}
+
+/// The kernels of the losses split over 2 and 3 threads (elementwise ops,
+/// in parts as small as the executor allows) give the same bits.
+#[test]
+fn online_loss_bits_are_the_same_with_2_and_3_threads() {
+    let want = run();
+    for workers in [2, 3] {
+        let exec = threads::Threads::new(workers);
+        assert_eq!(run_on(&exec), want, "{workers} threads");
+        assert!(exec.splits() > 0, "{workers} threads: no kernel split its work");
+    }
 }
 
 #[test]

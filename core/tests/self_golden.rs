@@ -11,7 +11,11 @@
 //!
 //!     OVO_BLESS=1 cargo test -p ovo-core --release --test self_golden
 
+#[path = "common/threads.rs"]
+mod threads;
+
 use ovo_core::audit::{hash_f32, AuditSink, Record};
+use ovo_core::exec::{Executor, SEQUENTIAL};
 use ovo_core::learn::adam::{Adam, AdamConfig};
 use ovo_core::tape::check_net::{self, CheckNet};
 use ovo_core::tape::Tape;
@@ -48,7 +52,7 @@ struct Run {
     scratch_high_water: usize,
 }
 
-fn run() -> Run {
+fn run(exec: &dyn Executor) -> Run {
     let cfg = CheckNet::tape_config();
     let mut mem = vec![0.0f32; Tape::<{ check_net::MAX_NODES }>::memory_len(&cfg)];
     let adam_cfg = AdamConfig::with_lr(LR, check_net::PARAM_LEN);
@@ -63,6 +67,7 @@ fn run() -> Run {
         let net = CheckNet::new(&mut tape, SEED).expect("network parameters");
         let mut adam = Adam::new(&adam_cfg, &mut moments).expect("adam memory");
         tape.set_audit(Some(&mut log));
+        tape.set_executor(exec);
         for _ in 0..STEPS {
             tape.reset();
             let loss = net.loss(&mut tape, &img1, &img2).expect("forward");
@@ -102,7 +107,25 @@ fn describe(v: &Value) -> String {
 
 #[test]
 fn check_net_training_steps_match_the_blessed_bits() {
-    let run = run();
+    check_against_golden(&SEQUENTIAL);
+}
+
+/// The same golden with the kernels split over 2 and 3 threads: the
+/// executor must not change a bit.
+#[test]
+fn check_net_training_steps_match_the_blessed_bits_with_2_and_3_threads() {
+    if std::env::var_os("OVO_BLESS").is_some() {
+        return;
+    }
+    for workers in [2, 3] {
+        let exec = threads::Threads::new(workers);
+        check_against_golden(&exec);
+        assert!(exec.splits() > 0, "{workers} threads: no kernel split its work");
+    }
+}
+
+fn check_against_golden(exec: &dyn Executor) {
+    let run = run(exec);
     assert!(
         run.scratch_high_water <= check_net::SCRATCH_LEN,
         "scratch high water {} exceeds SCRATCH_LEN {}",

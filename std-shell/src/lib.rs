@@ -8,6 +8,7 @@ pub mod eval;
 pub mod geometry_io;
 pub mod imageio;
 pub mod plot;
+pub mod pool;
 pub mod pretrain;
 pub mod study;
 pub mod vo_inputs;

@@ -15,8 +15,9 @@
 //! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
 //! itself is the column matrix, and need no scratch.
 
-use super::gemm::{gemm, GemmError, MatRef};
-use super::im2col::{col2im, im2col_rows, ConvGeom, Im2colError};
+use super::gemm::{gemm_par, GemmError, MatRef};
+use crate::exec::{Executor, SEQUENTIAL};
+use super::im2col::{col2im_par, im2col_rows_par, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -168,11 +169,27 @@ pub fn conv2d_forward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    forward_with(p, x, w, b, y, scratch, pack, BUDGET)
+    forward_with(&SEQUENTIAL, p, x, w, b, y, scratch, pack, BUDGET)
+}
+
+/// [`conv2d_forward`] with its GEMMs split over `exec`'s workers (by rows
+/// of the output, so the bits are those of the sequential call).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_forward_par(
+    exec: &dyn Executor,
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    y: &mut [f32],
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, b, y, scratch, pack, BUDGET)
 }
 
 #[allow(clippy::too_many_arguments)]
-fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
+fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
     check_lengths(p, x, w, scratch, target)?;
     if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
@@ -191,7 +208,7 @@ fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &m
             None => yn.fill(0.0),
         }
         if g.is_pointwise() {
-            gemm(wm, MatRef::row_major(xn, k, hw), yn, hw, true, pack)?;
+            gemm_par(exec, wm, MatRef::row_major(xn, k, hw), yn, hw, true, pack)?;
             continue;
         }
         let mut oy0 = 0;
@@ -199,8 +216,8 @@ fn forward_with(p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &m
             let oy1 = (oy0 + band_rows).min(ho);
             let n = (oy1 - oy0) * wo;
             let c = &mut scratch[..k * n];
-            im2col_rows(g, xn, oy0, oy1, c)?;
-            gemm(wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
+            im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
+            gemm_par(exec, wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
             oy0 = oy1;
         }
     }
@@ -226,11 +243,30 @@ pub fn conv2d_backward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    backward_with(p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
+    backward_with(&SEQUENTIAL, p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
+}
+
+/// [`conv2d_backward`] with its GEMMs split over `exec`'s workers (the same
+/// bits as the sequential call).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_backward_par(
+    exec: &dyn Executor,
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    dx: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
+    db: Option<&mut [f32]>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    backward_with(exec, p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
 }
 
 #[allow(clippy::too_many_arguments)]
 fn backward_with(
+    exec: &dyn Executor,
     p: &Conv2dParams,
     x: &[f32],
     w: &[f32],
@@ -271,7 +307,7 @@ fn backward_with(
         let dym = MatRef::row_major(dyn_, p.cout, hw);
         if let Some(dw) = dw.as_deref_mut() {
             if g.is_pointwise() {
-                gemm(dym, MatRef::row_major(xn, k, hw).t(), dw, k, true, pack)?;
+                gemm_par(exec, dym, MatRef::row_major(xn, k, hw).t(), dw, k, true, pack)?;
             } else {
                 // dw += dy[:, band] cols[:, band]^T, bands in pixel order.
                 let mut oy0 = 0;
@@ -279,9 +315,9 @@ fn backward_with(
                     let oy1 = (oy0 + band_rows).min(ho);
                     let n = (oy1 - oy0) * wo;
                     let c = &mut scratch[..k * n];
-                    im2col_rows(g, xn, oy0, oy1, c)?;
+                    im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
                     let dyb = MatRef { data: &dyn_[oy0 * wo..], rows: p.cout, cols: n, rs: hw, cs: 1 };
-                    gemm(dyb, MatRef::row_major(c, k, n).t(), dw, k, true, pack)?;
+                    gemm_par(exec, dyb, MatRef::row_major(c, k, n).t(), dw, k, true, pack)?;
                     oy0 = oy1;
                 }
             }
@@ -289,7 +325,7 @@ fn backward_with(
         if let Some(dx) = dx.as_deref_mut() {
             let dxn = &mut dx[i * il..(i + 1) * il];
             if g.is_pointwise() {
-                gemm(wt, dym, dxn, hw, true, pack)?;
+                gemm_par(exec, wt, dym, dxn, hw, true, pack)?;
             } else {
                 // Channel groups: the rows of channels c0..c1 of w^T dy, then
                 // their col2im into those channels' planes only.
@@ -300,9 +336,9 @@ fn backward_with(
                     let rows = (c1 - c0) * kk;
                     let wg = MatRef { data: &w[c0 * kk..], rows, cols: p.cout, rs: 1, cs: k };
                     let c = &mut scratch[..rows * hw];
-                    gemm(wg, dym, c, hw, false, pack)?;
+                    gemm_par(exec, wg, dym, c, hw, false, pack)?;
                     let sub = ConvGeom { cin: c1 - c0, ..*g };
-                    col2im(&sub, c, &mut dxn[c0 * plane..c1 * plane])?;
+                    col2im_par(exec, &sub, c, &mut dxn[c0 * plane..c1 * plane])?;
                     c0 = c1;
                 }
             }
@@ -451,9 +487,9 @@ mod tests {
                 }
                 let mut scratch = vec![f32::NAN; scratch_for(&p.geom, target)];
                 let mut y = vec![f32::NAN; p.y_len()];
-                forward_with(&p, &x, &w, Some(&b), &mut y, &mut scratch, pack, target).unwrap();
+                forward_with(&SEQUENTIAL, &p, &x, &w, Some(&b), &mut y, &mut scratch, pack, target).unwrap();
                 let (mut dx, mut dw, mut db) = (vec![0.5; p.x_len()], vec![0.5; p.w_len()], vec![0.5; p.cout]);
-                backward_with(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
+                backward_with(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
                 [y, dx, dw, db].map(|v| v.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
             };
             let whole = run(usize::MAX, &mut pack);

@@ -315,6 +315,52 @@ pub fn unary_grad(kind: UnaryKind, x: &[f32], y: &[f32], g: &[f32], gx: &mut [f3
     Ok(())
 }
 
+/// Relative cost of one element of `kind` (a transcendental is about 16
+/// cheap operations), for deciding whether splitting pays.
+fn unary_cost(kind: UnaryKind) -> usize {
+    use UnaryKind as K;
+    match kind {
+        K::Elu | K::Sigmoid | K::Tanh | K::Softplus | K::Exp | K::Log => 16,
+        _ => 1,
+    }
+}
+
+/// Runs `f(start, out_part)` over parts of `out` on `exec`, split only when
+/// `out.len() * cost` is worth it. Elementwise, so the bits cannot differ.
+fn split_elements(exec: &dyn crate::exec::Executor, out: &mut [f32], cost: usize, f: &(dyn Fn(usize, &mut [f32]) + Sync)) {
+    let tasks = crate::exec::split_count(exec, out.len().saturating_mul(cost));
+    if tasks <= 1 {
+        f(0, out);
+        return;
+    }
+    // Parts of whole cache lines.
+    let part = out.len().div_ceil(tasks).div_ceil(16) * 16;
+    crate::exec::for_each_part(exec, out, part, &|i, o, _| f(i * part, o));
+}
+
+/// [`unary`] split over `exec`'s workers (same bits).
+pub fn unary_par(exec: &dyn crate::exec::Executor, kind: UnaryKind, x: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
+    if x.len() != out.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    split_elements(exec, out, unary_cost(kind), &|s, o| {
+        let _ = unary(kind, &x[s..s + o.len()], o);
+    });
+    Ok(())
+}
+
+/// [`unary_grad`] split over `exec`'s workers (same bits).
+pub fn unary_grad_par(exec: &dyn crate::exec::Executor, kind: UnaryKind, x: &[f32], y: &[f32], g: &[f32], gx: &mut [f32]) -> Result<(), KernelError> {
+    if x.len() != y.len() || x.len() != g.len() || x.len() != gx.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    split_elements(exec, gx, unary_cost(kind), &|s, d| {
+        let e = s + d.len();
+        let _ = unary_grad(kind, &x[s..e], &y[s..e], &g[s..e], d);
+    });
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

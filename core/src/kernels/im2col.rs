@@ -174,18 +174,50 @@ pub fn im2col(g: &ConvGeom, x: &[f32], cols: &mut [f32]) -> Result<(), Im2colErr
 /// (oy - oy0) * wo + ox]`, length `col_rows * (oy1 - oy0) * wo` (a band of
 /// [`im2col`]'s matrix, for convolutions that go band by band).
 pub fn im2col_rows(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+    let band = check_band(g, x, oy0, oy1, cols.len())?;
+    im2col_planes(g, x, 0, oy0, oy1, band, cols)
+}
+
+/// [`im2col_rows`] with the input channels split over `exec`'s workers
+/// (each task writes the rows of its own channels: a copy, so the bits
+/// cannot differ).
+pub fn im2col_rows_par(exec: &dyn crate::exec::Executor, g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+    let band = check_band(g, x, oy0, oy1, cols.len())?;
+    let per_channel = g.kh * g.kw * band;
+    let tasks = crate::exec::split_count(exec, cols.len()).min(g.cin);
+    if tasks <= 1 {
+        return im2col_planes(g, x, 0, oy0, oy1, band, cols);
+    }
+    let channels = g.cin.div_ceil(tasks);
+    crate::exec::for_each_part(exec, cols, channels * per_channel, &|i, part, _| {
+        // Cannot fail: the geometry and lengths were checked above.
+        let _ = im2col_planes(g, x, i * channels, oy0, oy1, band, part);
+    });
+    Ok(())
+}
+
+/// Checks the geometry and lengths of a band `oy0..oy1`; returns its pixels.
+fn check_band(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols_len: usize) -> Result<usize, Im2colError> {
     g.check()?;
-    let (ay, ax) = axes(g);
-    let (ho, wo) = (ay.out, ax.out);
+    let (ho, wo) = (g.out_h(), g.out_w());
     if oy0 >= oy1 || oy1 > ho {
         return Err(Im2colError::LengthMismatch);
     }
     let band = (oy1 - oy0) * wo;
-    if x.len() != g.input_len() || cols.len() != g.col_rows() * band {
+    if x.len() != g.input_len() || cols_len != g.col_rows() * band {
         return Err(Im2colError::LengthMismatch);
     }
+    Ok(band)
+}
+
+/// The rows of input channels `c0..` (as many as `cols` holds) of a
+/// checked band.
+fn im2col_planes(g: &ConvGeom, x: &[f32], c0: usize, oy0: usize, oy1: usize, band: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+    let (ay, ax) = axes(g);
+    let wo = ax.out;
+    let planes = cols.len() / (g.kh * g.kw * band).max(1);
     let mut rows = cols.chunks_exact_mut(band);
-    for plane in x.chunks_exact(g.h * g.w) {
+    for plane in x.chunks_exact(g.h * g.w).skip(c0).take(planes) {
         for ki in 0..g.kh {
             for kj in 0..g.kw {
                 let Some(row) = rows.next() else { return Err(Im2colError::LengthMismatch) };
@@ -216,6 +248,29 @@ pub fn im2col_rows(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [
             }
         }
     }
+    Ok(())
+}
+
+/// [`col2im`] with the input channels split over `exec`'s workers: each
+/// task adds its own channels' rows into their own planes, in the order of
+/// [`col2im`], so the bits are the same.
+pub fn col2im_par(exec: &dyn crate::exec::Executor, g: &ConvGeom, cols: &[f32], dx: &mut [f32]) -> Result<(), Im2colError> {
+    g.check()?;
+    if dx.len() != g.input_len() || cols.len() != g.cols_len() {
+        return Err(Im2colError::LengthMismatch);
+    }
+    let tasks = crate::exec::split_count(exec, cols.len()).min(g.cin);
+    if tasks <= 1 {
+        return col2im(g, cols, dx);
+    }
+    let channels = g.cin.div_ceil(tasks);
+    let (plane, rows) = (g.h * g.w, g.kh * g.kw * g.col_cols());
+    crate::exec::for_each_part(exec, dx, channels * plane, &|i, part, _| {
+        let c0 = i * channels;
+        let sub = ConvGeom { cin: part.len() / plane, ..*g };
+        // Cannot fail: the sub-geometry of a checked one, exact lengths.
+        let _ = col2im(&sub, &cols[c0 * rows..(c0 + sub.cin) * rows], part);
+    });
     Ok(())
 }
 

@@ -48,6 +48,7 @@ pub mod ops;
 pub use arena::Span;
 pub use node::{Op, Role, Shape, TensorId, MAX_CONCAT};
 
+use crate::exec::{Executor, SEQUENTIAL};
 use crate::audit::{hash_f32, AuditSink, Phase, Record};
 use crate::kernels::conv::ConvError;
 use crate::kernels::corr::CorrError;
@@ -202,7 +203,10 @@ pub struct Tape<'a, const MAX_NODES: usize> {
     /// The liveness plan of the current inference step, if any.
     plan: Option<Schedule<'a>>,
     step: u32,
-    audit: Option<&'a mut dyn AuditSink>,
+    audit: Option<&'a mut (dyn AuditSink + Send)>,
+    /// Where kernels that can split their work run it ([`crate::exec`]):
+    /// never changes a bit, only the time.
+    exec: &'a dyn Executor,
 }
 
 impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
@@ -232,7 +236,20 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             plan: None,
             step: 0,
             audit: None,
+            exec: &SEQUENTIAL,
         })
+    }
+
+    /// Runs the kernels that can split their work (convolutions, GEMMs) on
+    /// `exec` from now on. The results are the same bits with any executor
+    /// ([`crate::exec`]); the default is [`crate::exec::Sequential`].
+    pub fn set_executor(&mut self, exec: &'a dyn Executor) {
+        self.exec = exec;
+    }
+
+    /// The executor kernels run on (see [`Tape::set_executor`]).
+    pub fn executor(&self) -> &'a dyn Executor {
+        self.exec
     }
 
     /// A tape for inference only: parameters take their values and no
@@ -305,12 +322,12 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     }
 
     /// Installs (or removes) the audit sink that sees every op.
-    pub fn set_audit(&mut self, sink: Option<&'a mut dyn AuditSink>) {
+    pub fn set_audit(&mut self, sink: Option<&'a mut (dyn AuditSink + Send)>) {
         self.audit = sink;
     }
 
     /// Removes the audit sink and hands it back.
-    pub fn take_audit(&mut self) -> Option<&'a mut dyn AuditSink> {
+    pub fn take_audit(&mut self) -> Option<&'a mut (dyn AuditSink + Send)> {
         self.audit.take()
     }
 

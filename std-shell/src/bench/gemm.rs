@@ -19,6 +19,8 @@ use ovo_core::rng::Pcg32;
 use serde_json::json;
 
 use super::{Options, Report};
+use crate::pool::ThreadPool;
+use ovo_core::exec::Executor;
 
 /// One GEMM problem `C (m x n) = A (m x k) * B (k x n)`; the `*_t` flags say
 /// that the operand is a transposed view (strides swapped), as in backward.
@@ -60,6 +62,9 @@ pub struct Row {
     /// The AVX2 path too when the best path is another one (AVX-512):
     /// (best, median) GFLOP/s, and whether its output has the same bits.
     pub avx2: Option<(f64, f64, bool)>,
+    /// `gemm_par` on the pool when `--threads` > 1: (threads, best, median
+    /// GFLOP/s, same bits as the 1-thread call).
+    pub par: Option<(usize, f64, f64, bool)>,
 }
 
 fn gflops(s: &Shape, seconds: f64) -> f64 {
@@ -77,7 +82,7 @@ fn best_median(mut t: Vec<f64>) -> (f64, f64) {
 }
 
 /// Times one shape, `reps` calls of each library, interleaved.
-pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
+pub fn measure(s: &Shape, reps: usize, pool: Option<&ThreadPool>) -> Result<Row> {
     let reps = reps.max(1);
     let a_data = random(s.m * s.k, 1);
     let b_data = random(s.k * s.n, 2);
@@ -109,6 +114,18 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
         t.elapsed().as_secs_f64()
     };
 
+    // The same product split over the pool's threads (`gemm_par`), timed
+    // after the others in each rep; its bits must equal the 1-thread call.
+    let mut c_par = vec![0.0f32; if pool.is_some() { s.m * s.n } else { 0 }];
+    let run_par = |pool: &ThreadPool, c: &mut [f32], pack: &mut [f32]| -> Result<f64> {
+        let t = Instant::now();
+        gemm::gemm_par(pool, a_core, b_core, black_box(c), s.n, false, pack).map_err(|e| anyhow!("core gemm_par refused {s:?}: {e:?}"))?;
+        Ok(t.elapsed().as_secs_f64())
+    };
+    let mut tp = Vec::with_capacity(reps);
+    if let Some(pool) = pool {
+        run_par(pool, &mut c_par, &mut pack)?;
+    }
     let best = gemm::best_path();
     let alt = (best != GemmPath::Avx2 && GemmPath::Avx2.available()).then_some(GemmPath::Avx2);
     let mut c_alt = vec![0.0f32; if alt.is_some() { s.m * s.n } else { 0 }];
@@ -129,7 +146,15 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
         if let Some(path) = alt {
             ta.push(run_core(path, &mut c_alt, &mut pack)?);
         }
+        if let Some(pool) = pool {
+            tp.push(run_par(pool, &mut c_par, &mut pack)?);
+        }
     }
+    let par = pool.map(|p| {
+        let same = c_par.iter().zip(&c_core).all(|(x, y)| x.to_bits() == y.to_bits());
+        let (b, m) = best_median(std::mem::take(&mut tp));
+        (p.workers(), gflops(s, b), gflops(s, m), same)
+    });
     let scale = c_faer.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(f32::MIN_POSITIVE);
     let diff = c_core.iter().zip(&c_faer).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     let (core_best, core_median) = best_median(tc);
@@ -147,21 +172,23 @@ pub fn measure(s: &Shape, reps: usize) -> Result<Row> {
         faer_median: gflops(s, faer_median),
         rel_diff: (diff / scale) as f64,
         avx2,
+        par,
     })
 }
 
 /// The `gemm` entry of [`super::BENCHES`].
 pub fn run(options: &Options) -> Result<Report> {
-    let rows = SHAPES.iter().map(|s| measure(s, options.reps)).collect::<Result<Vec<_>>>()?;
+    let pool = if options.threads > 1 { Some(ThreadPool::for_kernels(options.threads)?) } else { None };
+    let rows = SHAPES.iter().map(|s| measure(s, options.reps, pool.as_ref())).collect::<Result<Vec<_>>>()?;
     let path = gemm::best_path().name();
     let mut text = format!(
         "core GEMM ({path} path) vs faer 0.24 (Par::Seq); GFLOP/s = 2MNK/t, {} interleaved reps, best (median)\n",
         options.reps
     );
-    text.push_str(&format!("{:<40} {:>16} {:>16} {:>14} {:>16}\n", "shape", "core", "faer", "core/faer", "core avx2 path"));
+    text.push_str(&format!("{:<40} {:>16} {:>16} {:>14} {:>16} {:>22}\n", "shape", "core", "faer", "core/faer", "core avx2 path", "core gemm_par threads"));
     for r in &rows {
         text.push_str(&format!(
-            "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2}) {}\n",
+            "{:<40} {:>7.1} ({:>6.1}) {:>7.1} ({:>6.1}) {:>5.2} ({:>5.2}) {}{}\n",
             r.shape.label,
             r.core_best,
             r.core_median,
@@ -172,6 +199,10 @@ pub fn run(options: &Options) -> Result<Report> {
             match r.avx2 {
                 Some((b, m, same)) => format!("{b:>7.1} ({m:>6.1}){}", if same { "" } else { " BITS DIFFER" }),
                 None => "-".to_string(),
+            },
+            match r.par {
+                Some((t, b, m, same)) => format!("  {t}: {b:>7.1} ({m:>6.1}){}", if same { "" } else { " BITS DIFFER" }),
+                None => "  -".to_string(),
             }
         ));
     }
@@ -196,6 +227,10 @@ pub fn run(options: &Options) -> Result<Report> {
             "avx2_gflops_best": r.avx2.map(|a| a.0),
             "avx2_gflops_median": r.avx2.map(|a| a.1),
             "avx2_bits_equal_best_path": r.avx2.map(|a| a.2),
+            "par_threads": r.par.map(|a| a.0),
+            "par_gflops_best": r.par.map(|a| a.1),
+            "par_gflops_median": r.par.map(|a| a.2),
+            "par_bits_equal_one_thread": r.par.map(|a| a.3),
         })).collect::<Vec<_>>(),
     });
     Ok(Report { json, text })

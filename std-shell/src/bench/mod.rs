@@ -13,6 +13,9 @@ pub mod nets;
 pub struct Options {
     /// Timed repetitions per measurement (the best and the median are reported).
     pub reps: usize,
+    /// Worker threads of the core's kernels (`ovo::pool`); 1 = sequential.
+    /// The bits of every result are the same for any value.
+    pub threads: usize,
 }
 
 /// What a bench returns: the JSON object and a human-readable table.
@@ -31,11 +34,11 @@ pub struct Bench {
 /// Every bench `ovo bench` knows.
 pub const BENCHES: &[Bench] = &[Bench {
     name: "gemm",
-    about: "core GEMM vs faer (one thread) on FlowNet-S convolution shapes, GFLOP/s",
+    about: "core GEMM (1 and --threads threads) vs faer (one thread) on FlowNet-S convolution shapes, GFLOP/s",
     run: gemm::run,
 }, Bench {
     name: "nets",
-    about: "FlowNet-S (8, 12 iterations) and DepthNet-0.5 forward and forward+backward, 128x416 and 192x256, one thread",
+    about: "FlowNet-S (8, 12 iterations) and DepthNet-0.5 forward and forward+backward, 128x416 and 192x256, on --threads threads",
     run: nets::run,
 }, Bench {
     name: "memory",
@@ -60,7 +63,7 @@ mod tests {
 
     #[test]
     fn unknown_bench_name_is_an_error_listing_the_known_ones() {
-        let err = run_named("no-such-bench", &Options { reps: 1 }).err().expect("an unknown name must be refused");
+        let err = run_named("no-such-bench", &Options { reps: 1, threads: 1 }).err().expect("an unknown name must be refused");
         let msg = format!("{err}");
         assert!(msg.contains("no-such-bench"), "{msg}");
         for b in BENCHES {
@@ -72,7 +75,7 @@ mod tests {
     fn gemm_bench_core_and_faer_compute_the_same_product_in_every_layout() {
         for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
             let shape = gemm::Shape { label: "small", m: 19, k: 300, n: 45, a_t, b_t };
-            let row = gemm::measure(&shape, 2).unwrap();
+            let row = gemm::measure(&shape, 2, None).unwrap();
             assert!(row.rel_diff < 1e-5, "core and faer disagree on {shape:?}: {}", row.rel_diff);
             for g in [row.core_best, row.core_median, row.faer_best, row.faer_median] {
                 assert!(g.is_finite() && g > 0.0, "{shape:?}: {g}");

@@ -1,6 +1,7 @@
 //! `ovo bench nets`: forward and forward+backward time of FlowNet-S (8 and
-//! 12 GRU iterations) and DepthNet (width 0.5) at 128x416 and 192x256,
-//! single thread, with the peak tape arena and the achieved GFLOP/s.
+//! 12 GRU iterations) and DepthNet (width 0.5) at 128x416 and 192x256, on
+//! `--threads` threads (`ovo::pool`; the output bits do not depend on it),
+//! with the peak tape arena and the achieved GFLOP/s.
 //!
 //! The same cases as `tools/reference/bench_models.py` (PyTorch), so the
 //! two reports line up: batch 1, float32; forward = the whole network with
@@ -37,6 +38,7 @@ use ovo_core::tape::{Shape, Tape, TapeConfig};
 use serde_json::json;
 
 use super::{Options, Report};
+use crate::pool::ThreadPool;
 
 /// Nodes of the largest case (FlowNet, 12 iterations) with room to spare.
 const NODES: usize = 2048;
@@ -170,13 +172,14 @@ struct Row {
     params: usize,
 }
 
-fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
+fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Result<Row> {
     let (cfg_train, nodes, flops) = plan(net, h, w, true)?;
     if nodes > NODES {
         return Err(anyhow!("{} needs {nodes} tape nodes, the bench has {NODES}", net.label()));
     }
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg_train)];
     let mut tape = Tape::<NODES>::new(&cfg_train, &mut mem).map_err(|e| anyhow!("{e:?}"))?;
+    tape.set_executor(pool);
     let built = match net {
         Net::Flow(iters) => Built::Flow(FlowNet::new(&mut tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
         Net::Depth => Built::Depth(DepthNet::new(&mut tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
@@ -232,6 +235,7 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
     .map_err(|e| anyhow!("{e:?}"))?;
     let mut live_mem = vec![0.0f32; ip.memory_len()];
     let mut live_tape = Tape::<NODES>::new_inference(&ip.tape, &mut live_mem).map_err(|e| anyhow!("{e:?}"))?;
+    live_tape.set_executor(pool);
     let live_built = match net {
         Net::Flow(iters) => Built::Flow(FlowNet::new(&mut live_tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
         Net::Depth => Built::Depth(DepthNet::new(&mut live_tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
@@ -275,6 +279,7 @@ fn measure(net: Net, h: usize, w: usize, reps: usize) -> Result<Row> {
 
 /// Runs every case.
 pub fn run(opt: &Options) -> Result<Report> {
+    let pool = ThreadPool::for_kernels(opt.threads)?;
     let mut rows = Vec::new();
     let only = std::env::var("OVO_BENCH_NETS").ok();
     for (h, w) in SIZES {
@@ -286,11 +291,12 @@ pub fn run(opt: &Options) -> Result<Report> {
             if only.as_deref().is_some_and(|o| !label.contains(o)) {
                 continue;
             }
-            rows.push(measure(net, h, w, opt.reps)?);
+            rows.push(measure(net, h, w, opt.reps, &pool)?);
         }
     }
     let mb = |f32s: usize| f32s as f64 * 4.0 / 1e6;
-    let mut text = String::from("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits\n");
+    let mut text = format!("{} thread(s) for the core's kernels\n", opt.threads);
+    text.push_str("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits\n");
     let mut results = Vec::new();
     for r in &rows {
         let iters = match r.net {
@@ -319,7 +325,7 @@ pub fn run(opt: &Options) -> Result<Report> {
             if r.live_same_bits { "yes" } else { "NO" },
         ));
         results.push(json!({
-            "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": 1,
+            "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": opt.threads,
             "parameters": r.params,
             "forward_ms_best": 1e3 * r.fwd.0, "forward_ms_median": 1e3 * r.fwd.1,
             "forward_backward_ms_best": 1e3 * r.train.0, "forward_backward_ms_median": 1e3 * r.train.1,
@@ -335,7 +341,7 @@ pub fn run(opt: &Options) -> Result<Report> {
     text.push_str("(forward+backward GFLOP/s in the JSON counts backward as 2x forward)\n");
     let load = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next().map(str::to_string));
     let json = json!({
-        "bench": "nets", "dtype": "float32", "batch": 1, "threads": 1, "reps": opt.reps,
+        "bench": "nets", "dtype": "float32", "batch": 1, "threads": opt.threads, "reps": opt.reps,
         "gemm_path": ovo_core::kernels::gemm::best_path().name(),
         "loadavg_1min_at_end": load, "results": results,
     });

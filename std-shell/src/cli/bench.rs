@@ -15,6 +15,10 @@ struct Args {
     /// Timed repetitions per measurement (best and median are reported).
     #[arg(long, default_value_t = 7, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     reps: u32,
+    /// Threads the core's kernels split their work over (default: the
+    /// machine's cores). Never changes a bit of a result, only the time.
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 fn after_help() -> String {
@@ -28,7 +32,11 @@ fn after_help() -> String {
 /// Parses `args` (`args[0]` is `bench`), runs the bench, prints its report.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
     let Some(args) = super::parse_args::<Args>(args)? else { return Ok(()) };
-    let report = bench::run_named(&args.name, &Options { reps: args.reps as usize })?;
+    let threads = args.threads.unwrap_or_else(crate::pool::default_threads);
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    let report = bench::run_named(&args.name, &Options { reps: args.reps as usize, threads })?;
     if args.json {
         println!("{}", serde_json::to_string(&report.json)?);
     } else {

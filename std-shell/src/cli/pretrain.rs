@@ -86,6 +86,14 @@ struct Args {
     /// one-frame flows), as the odometry's keyframe pairs are.
     #[arg(long, default_value_t = 1)]
     max_gap: usize,
+    /// Samples a step, their gradients averaged (changes the result; recorded
+    /// in the checkpoint).
+    #[arg(long, default_value_t = 1)]
+    batch: usize,
+    /// Threads (default: the machine's cores): network replicas for a batch,
+    /// else kernel workers. Never changes a bit of the result.
+    #[arg(long)]
+    threads: Option<usize>,
     /// No progress on stderr.
     #[arg(long)]
     quiet: bool,
@@ -126,16 +134,22 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.targets = a.targets;
     o.export_targets = a.export_targets;
     o.prior_depth = a.prior_depth_weights;
+    o.batch = a.batch;
+    o.threads = a.threads.unwrap_or_else(crate::pool::default_threads);
     let r = pretrain::run(&o)?;
     if export_only {
         println!("wrote the self-supervised samples to {} (--steps 0: nothing trained)", o.export_targets.as_ref().map(|p| p.display().to_string()).unwrap_or_default());
         return Ok(());
     }
     println!(
-        "steps {}..{}: {:.3} s/step; final loss {:.4}; validation {}",
+        "steps {}..{}: {:.3} s/step ({:.2} samples/s, batch {} on {} replica(s), {} thread(s)); final loss {:.4}; validation {}",
         r.start_step,
         o.steps,
         r.seconds_per_step,
+        o.batch as f64 / r.seconds_per_step,
+        o.batch,
+        r.replicas,
+        o.threads,
         r.losses.last().map_or(f32::NAN, |l| l.total),
         r.val.iter().map(|(s, v)| format!("{s}:{v:.4}")).collect::<Vec<_>>().join(" ")
     );

@@ -240,6 +240,10 @@ struct RunArgs {
     /// updates in the depth filter (1 = METHOD.md's 3x3; at most 8)
     #[arg(long, default_value_t = 1)]
     filter_patch_radius: usize,
+    /// Network mode: threads the networks' kernels split their work over
+    /// (default: the machine's cores). Never changes a bit of the result.
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 /// Options of [`run_oracle`].
@@ -804,6 +808,9 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.filter_patch_radius > ovo_core::refine::filter::MAX_PATCH_RADIUS {
         bail!("--filter-patch-radius {}: at most {}", a.filter_patch_radius, ovo_core::refine::filter::MAX_PATCH_RADIUS);
     }
+    if a.threads == Some(0) {
+        bail!("--threads must be at least 1");
+    }
     if !(a.prior_sigma_scale.is_finite() && a.prior_sigma_scale > 0.0) {
         bail!("--prior-sigma-scale must be a positive number, got {}", a.prior_sigma_scale);
     }
@@ -973,6 +980,9 @@ pub struct NetOptions {
     pub prior_sigma_scale: f32,
     /// [`ovo_core::refine::filter::FilterParams::patch_radius`].
     pub filter_patch_radius: usize,
+    /// Threads the networks' kernels split their work over (`ovo::pool`);
+    /// never changes a bit of the trajectory.
+    pub threads: usize,
 }
 
 /// A measured frame's self-supervision: what online adaptation would
@@ -1015,6 +1025,7 @@ impl NetOptions {
             harvest: false,
             prior_sigma_scale: 1.0,
             filter_patch_radius: 1,
+            threads: 1,
         }
     }
 }
@@ -1190,10 +1201,13 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
     let mut plans = vec![ovo_core::tape::liveness::PlanBuf::default(); NetFrontEnd::<NET_NODES>::plan_len(&acfg).map_err(ferr)?];
     let plan = NetFrontEnd::<NET_NODES>::plan(&acfg, &mut plans).map_err(ferr)?;
+    // Declared before the front end's memory: the tape borrows it.
+    let pool = crate::pool::ThreadPool::for_kernels(opts.threads)?;
     let mut net_mem = vec![0.0f32; plan.total()];
     let mut fe = Box::new(NetFrontEnd::<NET_NODES>::new(&acfg, &mut net_mem, &mut plans, opts.seed).map_err(ferr)?);
     {
         let (tape, freg, dreg) = fe.tape_and_registries();
+        tape.set_executor(&pool);
         if let Some(p) = &opts.flow_weights {
             crate::weights::load(p, freg, tape).with_context(|| format!("loading FlowNet weights {}", p.display()))?;
         }
@@ -1588,6 +1602,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         harvest: false,
         prior_sigma_scale: a.prior_sigma_scale,
         filter_patch_radius: a.filter_patch_radius,
+        threads: a.threads.unwrap_or_else(crate::pool::default_threads),
     };
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;

@@ -26,6 +26,7 @@ pub mod augment;
 pub mod checkpoint;
 pub mod data;
 pub mod nets;
+pub mod parallel;
 pub mod targets;
 
 use std::io::Write;
@@ -45,6 +46,12 @@ use crate::weights;
 use augment::Augment;
 use data::{Need, SampleSet};
 use nets::{Batch, Built, StepLoss, NODES};
+use parallel::{Replica, Trainer};
+
+use crate::pool::ThreadPool;
+
+/// The largest `--batch` (each sample keeps a gradient buffer).
+pub const MAX_BATCH: usize = 64;
 
 /// Which network to pretrain.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -125,6 +132,12 @@ pub struct Options {
     /// default (0.1..100 m). Self-supervised runs take the range the
     /// odometry used on the data (indoor 0.1..10 m), as `ovo run` will.
     pub depth_range: Option<(f32, f32)>,
+    /// Samples a step (their gradients averaged); changes the result and
+    /// is recorded in the checkpoint.
+    pub batch: usize,
+    /// Threads: network replicas for a batch, or kernel workers for one
+    /// sample ([`parallel`]); never changes a bit.
+    pub threads: usize,
 }
 
 impl Options {
@@ -158,6 +171,8 @@ impl Options {
             export_targets: None,
             prior_depth: None,
             depth_range: None,
+            batch: 1,
+            threads: 1,
         }
     }
 
@@ -193,6 +208,10 @@ impl Options {
         }
         if self.max_gap != 1 {
             s.push(("max_gap", self.max_gap.to_string()));
+        }
+        // Only when not 1, so that checkpoints from before `--batch` resume.
+        if self.batch != 1 {
+            s.push(("batch", self.batch.to_string()));
         }
         match self.net {
             NetKind::Flow => s.push(("iters", self.iters.to_string())),
@@ -235,6 +254,12 @@ impl Options {
         if self.steps == 0 && !export_only {
             bail!("--steps must be at least 1");
         }
+        if self.batch == 0 || self.batch > MAX_BATCH {
+            bail!("--batch must be 1..={MAX_BATCH}, got {}", self.batch);
+        }
+        if self.threads == 0 {
+            bail!("--threads must be at least 1");
+        }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             bail!("--lr must be a positive number, got {}", self.lr);
         }
@@ -276,6 +301,8 @@ pub struct Report {
     /// The tape's measured scratch high-water mark and its capacity (f32).
     pub scratch_used: usize,
     pub scratch_len: usize,
+    /// Network replicas the steps ran on (`--threads` up to `--batch`).
+    pub replicas: usize,
 }
 
 /// Parses `HxW`.
@@ -383,14 +410,26 @@ pub enum StepFailure {
     Other(anyhow::Error),
 }
 
-/// Training step `step` (0-based): draws its sample and augmentation from
-/// `Pcg32::new(seed, step + 1)`, fills `batch`, records forward, loss and
-/// backward on `tape` (reset first) and lets Adam update the weights.
-/// Allocates nothing (on success). Returns the sample index and the loss terms.
+/// Training step `step` (0-based) of a batch of one: draws its sample and
+/// augmentation from `Pcg32::new(seed, step + 1)`, fills `batch`, records
+/// forward, loss and backward on `tape` (reset first) and lets Adam update
+/// the weights. Allocates nothing (on success). Returns the sample index and
+/// the loss terms.
 #[allow(clippy::too_many_arguments)]
 pub fn train_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, adam: &mut Adam<'_>, batch: &mut Batch, step: u64) -> Result<(usize, StepLoss), StepFailure> {
+    let r = sample_step(cx, built, tape, losses, batch, step)?;
+    adam.step(tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
+    Ok(r)
+}
+
+/// Sample `draw` of the run (step `k`'s sample `b` of a batch of `B` is
+/// draw `k * B + b`): draws it and its augmentation from
+/// `Pcg32::new(seed, draw + 1)`, fills `batch`, resets `tape` and records
+/// forward, loss and backward, leaving the gradients on the tape. Refuses a
+/// non-finite loss or gradient. Allocates nothing (on success).
+pub fn sample_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &mut Tape<'_, N>, losses: &mut Losses<'_>, batch: &mut Batch, draw: u64) -> Result<(usize, StepLoss), StepFailure> {
     let (h, w) = (cx.height, cx.width);
-    let mut rng = Pcg32::new(cx.seed, step + 1);
+    let mut rng = Pcg32::new(cx.seed, draw + 1);
     let count = cx.targets.map_or(cx.train.samples.len(), |t| t.samples.len());
     let idx = match cx.fixed_sample {
         Some(k) => k,
@@ -408,14 +447,12 @@ pub fn train_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &mu
     tape.reset();
     let l = if cx.targets.is_some() { built.train_step_self_supervised(tape, losses, batch, h, w) } else { built.train_step(tape, losses, batch, h, w) };
     let finite_grads = (0..tape.param_count()).all(|k| tape.param_value_grad_mut(k).is_none_or(|(_, g)| g.iter().all(|x| x.is_finite())));
-    let l = match l {
-        Ok(l) if l.total.is_finite() && finite_grads => l,
-        Ok(l) => return Err(StepFailure::NonFinite { sample: idx, what: format!("the loss is {} or a gradient is not finite", l.total) }),
+    match l {
+        Ok(l) if l.total.is_finite() && finite_grads => Ok((idx, l)),
+        Ok(l) => Err(StepFailure::NonFinite { sample: idx, what: format!("the loss is {} or a gradient is not finite", l.total) }),
         // A NaN Gamma or depth leaves no valid pixel: the loss cannot be formed.
-        Err(e) => return Err(StepFailure::NonFinite { sample: idx, what: format!("the loss could not be computed ({e:#}; a network output is probably not finite)") }),
-    };
-    adam.step(tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
-    Ok((idx, l))
+        Err(e) => Err(StepFailure::NonFinite { sample: idx, what: format!("the loss could not be computed ({e:#}; a network output is probably not finite)") }),
+    }
 }
 
 /// Runs the pretraining described by `o` (in a thread with a large stack:
@@ -553,18 +590,29 @@ fn run_inner(o: &Options) -> Result<Report> {
         );
     }
 
-    // Setup: every buffer a step uses.
+    // Setup: every buffer a step uses, once per replica (see `parallel`).
     let plan = plan_for(o)?;
     let cfg = tape_config(o)?;
-    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
-    let mut tape = Tape::<NODES>::new(&cfg, &mut mem).map_err(|e| anyhow!("tape: {e:?}"))?;
-    let built = build(o, &mut tape)?;
-    if let Some(p) = &o.init {
-        weights::load(p, registry(&built), &mut tape).with_context(|| format!("--init {}", p.display()))?;
-    }
+    let replica_count = if o.batch > 1 { o.threads.min(o.batch) } else { 1 };
+    let pool = if replica_count > 1 { ThreadPool::with_stack(replica_count, 0, 256 << 20)? } else { ThreadPool::for_kernels(o.threads)? };
     let lcfg = LossConfig { batch: 1, channels: 3, height: h, width: w };
-    let mut lmem = vec![0.0f32; Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?];
-    let mut losses = Losses::new(&lcfg, &mut lmem).map_err(|e| anyhow!("losses: {e:?}"))?;
+    let loss_len = Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?;
+    let mut mems: Vec<Vec<f32>> = (0..replica_count).map(|_| vec![0.0f32; Tape::<NODES>::memory_len(&cfg)]).collect();
+    let mut lmems: Vec<Vec<f32>> = (0..replica_count).map(|_| vec![0.0f32; loss_len]).collect();
+    let mut replicas = Vec::with_capacity(replica_count);
+    for (mem, lmem) in mems.iter_mut().zip(lmems.iter_mut()) {
+        let mut tape = Tape::<NODES>::new(&cfg, mem).map_err(|e| anyhow!("tape: {e:?}"))?;
+        if replica_count == 1 {
+            tape.set_executor(&pool);
+        }
+        let built = build(o, &mut tape)?;
+        if let Some(p) = &o.init {
+            weights::load(p, registry(&built), &mut tape).with_context(|| format!("--init {}", p.display()))?;
+        }
+        let losses = Losses::new(&lcfg, lmem).map_err(|e| anyhow!("losses: {e:?}"))?;
+        replicas.push(Replica { tape, losses, batch: Batch::new(h, w), built });
+    }
+    let mut trainer = Trainer::new(replicas, &pool, o.batch)?;
     let acfg = adam_config(o)?;
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
 
@@ -573,7 +621,9 @@ fn run_inner(o: &Options) -> Result<Report> {
         None => (0, Adam::new(&acfg, &mut amem).map_err(|e| anyhow!("Adam: {e:?}"))?),
         Some(p) => {
             let st = checkpoint::read_state(p, &settings, plan.param_len)?;
-            weights::load(p, registry(&built), &mut tape)?;
+            let main = trainer.main();
+            weights::load(p, registry(&main.built), &mut main.tape)?;
+            trainer.sync_weights();
             if st.step > o.steps {
                 bail!("{}: checkpoint is at step {}, beyond --steps {}", p.display(), st.step, o.steps);
             }
@@ -583,22 +633,21 @@ fn run_inner(o: &Options) -> Result<Report> {
         }
     };
     let mut log = Log::open(o.log.as_deref(), o.resume.is_some())?;
-    let mut batch = Batch::new(h, w);
     let aug = Augment { enabled: o.augments() };
-    let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, ..Report::default() };
+    let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, replicas: replica_count, ..Report::default() };
     report.losses.reserve((o.steps - start) as usize);
     let metric = match o.net {
         NetKind::Flow => "epe",
         NetKind::Depth => "abs_rel",
     };
 
-    let validate = |tape: &mut Tape<'_, NODES>, batch: &mut Batch, step: u64, report: &mut Report, log: &mut Log| -> Result<()> {
+    let validate = |r: &mut Replica<'_>, step: u64, report: &mut Report, log: &mut Log| -> Result<()> {
         let Some(v) = &val else { return Ok(()) };
         let t0 = Instant::now();
         let mut sum = 0.0;
         for &k in &val_idx {
-            fill(v, k, need, batch)?;
-            sum += built.validate(tape, batch, h, w)?.0;
+            fill(v, k, need, &mut r.batch)?;
+            sum += r.built.validate(&mut r.tape, &mut r.batch, h, w)?.0;
         }
         let m = sum / val_idx.len() as f64;
         report.val.push((step, m));
@@ -610,17 +659,19 @@ fn run_inner(o: &Options) -> Result<Report> {
     };
 
     if start == 0 {
-        validate(&mut tape, &mut batch, 0, &mut report, &mut log)?;
+        validate(trainer.main(), 0, &mut report, &mut log)?;
     }
+    let mut samples = Vec::with_capacity(o.batch);
     let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, targets: target_set.as_ref() };
     let t_train = Instant::now();
     for step in start..o.steps {
         let t0 = Instant::now();
-        let (idx, l) = match train_step(&cx, &built, &mut tape, &mut losses, &mut adam, &mut batch, step) {
-            Ok(r) => r,
+        let l = match trainer.step(&cx, &mut adam, step, &mut samples) {
+            Ok(l) => l,
             Err(StepFailure::Other(e)) => return Err(e.context(format!("step {step}"))),
             Err(StepFailure::NonFinite { sample, what }) => {
-                let p = save_checkpoint(o, &built, &tape, &adam, step)?;
+                let main = trainer.main();
+                let p = save_checkpoint(o, &main.built, &main.tape, &adam, step)?;
                 bail!(
                     "step {step} (sample {sample}): {what}; stopped before updating the weights. The last good state (step {step}) is saved in {} (resume with --resume {0} after lowering --lr)",
                     p.display()
@@ -629,30 +680,37 @@ fn run_inner(o: &Options) -> Result<Report> {
         };
         let dt = t0.elapsed().as_secs_f64();
         report.losses.push(l);
-        report.scratch_used = report.scratch_used.max(tape.scratch_high_water());
+        report.scratch_used = report.scratch_used.max(trainer.main().tape.scratch_high_water());
         let s = step + 1;
-        log.line(serde_json::json!({"step": s, "sample": idx, "loss": l.total, "main": l.main, "aux": l.aux, "seconds": dt}))?;
+        let line = if o.batch == 1 {
+            serde_json::json!({"step": s, "sample": samples[0], "loss": l.total, "main": l.main, "aux": l.aux, "seconds": dt})
+        } else {
+            serde_json::json!({"step": s, "samples": samples, "loss": l.total, "main": l.main, "aux": l.aux, "seconds": dt})
+        };
+        log.line(line)?;
         if o.verbose && (s % 10 == 0 || s == o.steps) {
             eprintln!("ovo pretrain: step {s}/{}: loss {:.4} (main {:.4}, aux {:.4}), {:.2} s/step", o.steps, l.total, l.main, l.aux, dt);
         }
         if o.checkpoint_every > 0 && s % o.checkpoint_every == 0 && s < o.steps {
-            save_checkpoint(o, &built, &tape, &adam, s)?;
+            let main = trainer.main();
+            save_checkpoint(o, &main.built, &main.tape, &adam, s)?;
         }
         if o.val_every > 0 && s % o.val_every == 0 && s < o.steps {
-            validate(&mut tape, &mut batch, s, &mut report, &mut log)?;
+            validate(trainer.main(), s, &mut report, &mut log)?;
         }
     }
     let ran = o.steps - start;
     if ran > 0 {
         report.seconds_per_step = t_train.elapsed().as_secs_f64() / ran as f64;
-        validate(&mut tape, &mut batch, o.steps, &mut report, &mut log)?;
+        validate(trainer.main(), o.steps, &mut report, &mut log)?;
     }
-    save_checkpoint(o, &built, &tape, &adam, o.steps)?;
+    let main = trainer.main();
+    save_checkpoint(o, &main.built, &main.tape, &adam, o.steps)?;
     let md = [("format", "pytorch state_dict"), ("net", o.net.name()), ("producer", "ovo pretrain")];
     let steps = o.steps.to_string();
     let mut md: Vec<(&str, &str)> = md.to_vec();
     md.push(("step", &steps));
-    weights::save(&o.out, registry(&built), &tape, &md)?;
+    weights::save(&o.out, registry(&main.built), &main.tape, &md)?;
     if o.verbose {
         eprintln!("ovo pretrain: wrote {} and checkpoint {}", o.out.display(), o.checkpoint_path().display());
     }

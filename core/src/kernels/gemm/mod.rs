@@ -204,6 +204,70 @@ pub fn gemm_on(
     Ok(())
 }
 
+/// Rows of C one register tile of `path` covers: parallel row blocks are
+/// cut at multiples of it so that no task runs a padded edge tile that a
+/// sequential call would not.
+fn row_tile(path: GemmPath) -> usize {
+    match path {
+        GemmPath::Avx512 => 12,
+        GemmPath::Avx2 => 6,
+        GemmPath::Neon => 8,
+        GemmPath::Scalar => 1,
+    }
+}
+
+/// [`gemm`] with the rows of `c` split into blocks run as tasks on `exec`
+/// (the same bits whatever `exec` is: every `c[i][j]` is still one whole sum
+/// over `p` in order, computed by the same path). Each task packs into its
+/// worker's scratch; with one worker, or scratch shorter than [`PACK_LEN`],
+/// or a GEMM too small (under [`crate::exec::Executor::min_task_work`]
+/// multiply-adds a task) or too thin to be worth splitting, this is exactly
+/// [`gemm`] on `pack`. Errors are returned before anything is written.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_par(
+    exec: &dyn crate::exec::Executor,
+    a: MatRef,
+    b: MatRef,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+    pack: &mut [f32],
+) -> Result<(), GemmError> {
+    let path = best_path();
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    let tile = row_tile(path);
+    let tiles = m.div_ceil(tile);
+    let fmas = m.saturating_mul(k).saturating_mul(n);
+    #[allow(clippy::absurd_extreme_comparisons)]
+    let scratch_ok = exec.scratch_len() >= PACK_LEN;
+    let tasks = if scratch_ok { crate::exec::split_count(exec, fmas).min(tiles) } else { 1 };
+    if tasks <= 1 {
+        return gemm_on(path, a, b, c, ldc, accumulate, pack);
+    }
+    check(&a, &b, c, ldc)?;
+    #[allow(clippy::absurd_extreme_comparisons)]
+    if pack.len() < PACK_LEN {
+        return Err(GemmError::PackTooSmall);
+    }
+    let rows_per = tiles.div_ceil(tasks) * tile;
+    // Only the rows C really has: the slice may run past row m.
+    let used = ((m - 1) * ldc + n).min(c.len());
+    let failed = core::sync::atomic::AtomicBool::new(false);
+    crate::exec::for_each_part(exec, &mut c[..used], rows_per * ldc, &|i, part, scratch| {
+        let r0 = i * rows_per;
+        let rows = rows_per.min(m - r0);
+        let ai = MatRef { data: &a.data[r0 * a.rs..], rows, ..a };
+        if gemm_on(path, ai, b, part, ldc, accumulate, scratch).is_err() {
+            failed.store(true, core::sync::atomic::Ordering::Relaxed);
+        }
+    });
+    // Unreachable after the checks above; kept as a value, never a panic.
+    if failed.load(core::sync::atomic::Ordering::Relaxed) {
+        return Err(GemmError::OutOfBounds);
+    }
+    Ok(())
+}
+
 /// The reference implementation of the contract, needing no scratch; the
 /// fast paths are tested against it bit for bit.
 pub fn gemm_reference(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) -> Result<(), GemmError> {

@@ -53,7 +53,8 @@ impl<'a, const N: usize> Tape<'a, N> {
     pub fn unary(&mut self, kind: UnaryKind, x: TensorId) -> Result<TensorId, TapeError> {
         let nx = *self.node(x)?;
         let sx = nx.value;
-        self.push_activation(Op::Unary { kind, x }, nx.shape, &[x], 0, 0, |r, out, _, _| Ok(k::unary(kind, r.get(sx)?, out)?))
+        let exec = self.executor();
+        self.push_activation(Op::Unary { kind, x }, nx.shape, &[x], 0, 0, |r, out, _, _| Ok(k::unary_par(exec, kind, r.get(sx)?, out)?))
     }
 
     pub fn add_scalar(&mut self, x: TensorId, s: f32) -> Result<TensorId, TapeError> {
@@ -110,7 +111,8 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::Unary { kind, x } => {
             let vx = tape.spans(x)?.0;
             let vy = out.value;
-            tape.accumulate(x, 0, |r, gx, _| Ok(k::unary_grad(kind, r.get(vx)?, r.get(vy)?, r.get(g)?, gx)?))
+            let exec = tape.executor();
+            tape.accumulate(x, 0, |r, gx, _| Ok(k::unary_grad_par(exec, kind, r.get(vx)?, r.get(vy)?, r.get(g)?, gx)?))
         }
         _ => Err(TapeError::Internal),
     }

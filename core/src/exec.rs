@@ -1,0 +1,219 @@
+//! Parallel work, supplied by the caller, that cannot change a bit.
+//!
+//! The core owns no threads (it has none to own on a microcontroller). A
+//! kernel that can split its work hands independent tasks to an
+//! [`Executor`] the caller supplies: the shell's thread pool, or
+//! [`Sequential`], the default everywhere, which runs nothing in parallel.
+//!
+//! Why the result cannot depend on the executor: a task writes only its own
+//! disjoint part of the output (a block of GEMM rows, a range of pixels) and
+//! reads only inputs, and no sum is ever split across tasks. Every output
+//! element is therefore computed by the same instructions in the same order
+//! whichever thread runs its task, in whatever order the tasks run, and for
+//! any number of workers. Parallel kernels check everything before they
+//! hand out a task, so a task has nothing left to refuse.
+//!
+//! This module holds one of the core's two pieces of `unsafe` (the other is
+//! the GEMM's SIMD): [`for_each_part`] lends each task its own `&mut` part
+//! of one output slice. It is sound because [`Executor`] is an `unsafe
+//! trait` whose implementor promises to run each task index exactly once.
+
+use core::marker::PhantomData;
+
+/// One task as the executor hands it over.
+pub struct Task<'s> {
+    /// Which task, `0..tasks`.
+    pub index: usize,
+    /// Which worker runs it, `0..workers()`; no two tasks that run at the
+    /// same time share it (state kept per worker can be used without locks
+    /// being contended).
+    pub worker: usize,
+    /// This worker's scratch, `scratch_len()` elements, not shared with any
+    /// task running at the same time; its contents on entry are unspecified.
+    pub scratch: &'s mut [f32],
+}
+
+/// Runs independent tasks, possibly at the same time.
+///
+/// # Safety
+/// An implementation promises, for every call of [`Executor::run`]:
+/// - `task` is called exactly once for each index in `0..tasks`, and `run`
+///   returns only after every call has returned;
+/// - calls that overlap in time get different `worker` values, each below
+///   [`Executor::workers`], and non-overlapping `scratch` slices, each of
+///   [`Executor::scratch_len`] elements;
+/// - if a call panics, `run` still waits for all the others before it
+///   returns or unwinds.
+///
+/// The core relies on the first promise for memory safety: a task writes
+/// through a `&mut` part of an output that only its index owns.
+#[allow(unsafe_code)]
+pub unsafe trait Executor: Sync {
+    /// How many tasks may run at the same time (1: sequential).
+    fn workers(&self) -> usize;
+    /// f32 elements of per-worker scratch each task gets (0 if none). A
+    /// kernel that needs more runs sequentially on its own scratch instead.
+    fn scratch_len(&self) -> usize;
+    /// Multiply-adds (or elements, for kernels without them) below which a
+    /// task is not worth handing out: about what waking a worker costs.
+    /// Tests return 1 to make kernels split even tiny work.
+    fn min_task_work(&self) -> usize {
+        1 << 18
+    }
+    /// Runs `task` for every index in `0..tasks` (see the trait's contract).
+    fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync));
+}
+
+/// The executor that runs every task on the calling thread, in index order.
+/// Kernels never split work for it (it has one worker), so with it every
+/// kernel runs exactly its sequential code.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Sequential;
+
+/// A `Sequential` to point at where an `&'static dyn Executor` is wanted.
+pub static SEQUENTIAL: Sequential = Sequential;
+
+// SAFETY: indices in order, one at a time, on this thread; worker 0 only.
+#[allow(unsafe_code)]
+unsafe impl Executor for Sequential {
+    fn workers(&self) -> usize {
+        1
+    }
+    fn scratch_len(&self) -> usize {
+        0
+    }
+    fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync)) {
+        for index in 0..tasks {
+            task(Task { index, worker: 0, scratch: &mut [] });
+        }
+    }
+}
+
+/// A slice cut into consecutive parts of `part` elements (the last may be
+/// shorter), each of which can be borrowed mutably by the one task that owns
+/// its index.
+struct Parts<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    part: usize,
+    _borrow: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: a `Parts` only hands out disjoint `&mut [T]` (one per index, see
+// `get`), so sharing it between threads is sharing `&mut [T]` parts, which
+// is sound for `T: Send`.
+#[allow(unsafe_code)]
+unsafe impl<T: Send> Sync for Parts<'_, T> {}
+
+impl<'a, T> Parts<'a, T> {
+    fn new(data: &'a mut [T], part: usize) -> Self {
+        Parts { ptr: data.as_mut_ptr(), len: data.len(), part: part.max(1), _borrow: PhantomData }
+    }
+    fn count(&self) -> usize {
+        self.len.div_ceil(self.part)
+    }
+    /// Part `i` (empty past the end).
+    ///
+    /// # Safety
+    /// No two borrows of the same `i` may be alive at once.
+    #[allow(unsafe_code)]
+    unsafe fn get(&self, i: usize) -> &'a mut [T] {
+        let start = i.saturating_mul(self.part).min(self.len);
+        let end = start.saturating_add(self.part).min(self.len);
+        // SAFETY: `start..end` lies inside the borrowed slice; parts of
+        // different indices do not overlap, and the caller promises one
+        // borrow per index.
+        unsafe { core::slice::from_raw_parts_mut(self.ptr.add(start), end - start) }
+    }
+}
+
+/// What [`for_each_part`] runs: `(part index, the part, the worker's scratch)`.
+pub type PartTask<'f, T> = dyn Fn(usize, &mut [T], &mut [f32]) + Sync + 'f;
+
+/// What [`for_each_part_on_worker`] runs: `(part index, worker, the part)`.
+pub type WorkerPartTask<'f, T> = dyn Fn(usize, usize, &mut [T]) + Sync + 'f;
+
+/// Runs `f(i, part_i, scratch)` for every consecutive part of `part`
+/// elements of `data` (the last may be shorter; none if `data` is empty),
+/// on `exec`. Each part is borrowed by exactly one task.
+pub fn for_each_part<T: Send>(exec: &dyn Executor, data: &mut [T], part: usize, f: &PartTask<'_, T>) {
+    let parts = Parts::new(data, part);
+    exec.run(parts.count(), &|t: Task<'_>| {
+        // SAFETY: the executor's contract runs each index exactly once, so
+        // part `t.index` has exactly one borrower.
+        #[allow(unsafe_code)]
+        let p = unsafe { parts.get(t.index) };
+        f(t.index, p, t.scratch);
+    });
+}
+
+/// [`for_each_part`] whose `f(i, worker, part_i)` also learns which worker
+/// runs it, so that state kept per worker (one network replica each, say)
+/// can serve the task without contention.
+pub fn for_each_part_on_worker<T: Send>(exec: &dyn Executor, data: &mut [T], part: usize, f: &WorkerPartTask<'_, T>) {
+    let parts = Parts::new(data, part);
+    exec.run(parts.count(), &|t: Task<'_>| {
+        // SAFETY: as in `for_each_part`: one borrower per index.
+        #[allow(unsafe_code)]
+        let p = unsafe { parts.get(t.index) };
+        f(t.index, t.worker, p);
+    });
+}
+
+/// The number of tasks worth splitting `work` units (multiply-adds or
+/// elements) into on `exec`: one per worker, but none smaller than
+/// [`Executor::min_task_work`]; at least 1.
+pub fn split_count(exec: &dyn Executor, work: usize) -> usize {
+    exec.workers().min(work / exec.min_task_work().max(1)).max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Runs tasks in reverse order on worker 1 with scratch: a valid
+    /// executor that is not `Sequential`.
+    struct Reversed;
+    #[allow(unsafe_code)]
+    unsafe impl Executor for Reversed {
+        fn workers(&self) -> usize {
+            2
+        }
+        fn scratch_len(&self) -> usize {
+            4
+        }
+        fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync)) {
+            let mut s = [0.0f32; 4];
+            for index in (0..tasks).rev() {
+                task(Task { index, worker: 1, scratch: &mut s });
+            }
+        }
+    }
+
+    #[test]
+    fn every_element_is_in_exactly_one_part_whatever_the_order() {
+        for exec in [&Sequential as &dyn Executor, &Reversed] {
+            for (len, part) in [(10, 3), (9, 3), (1, 5), (0, 4), (7, 1)] {
+                let mut v = vec![0u32; len];
+                let calls = AtomicUsize::new(0);
+                for_each_part(exec, &mut v, part, &|i, p, _| {
+                    calls.fetch_add(1, Ordering::Relaxed);
+                    for (j, x) in p.iter_mut().enumerate() {
+                        *x += (i * part + j) as u32 + 1;
+                    }
+                });
+                assert_eq!(calls.load(Ordering::Relaxed), len.div_ceil(part));
+                assert_eq!(v, (1..=len as u32).collect::<Vec<_>>());
+            }
+        }
+    }
+
+    #[test]
+    fn split_count_respects_workers_and_minimum_size() {
+        assert_eq!(split_count(&Sequential, 1 << 30), 1);
+        assert_eq!(split_count(&Reversed, 1 << 30), 2);
+        assert_eq!(split_count(&Reversed, 1 << 18), 1);
+        assert_eq!(split_count(&Reversed, 0), 1);
+    }
+}

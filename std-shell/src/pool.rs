@@ -1,0 +1,291 @@
+//! The shell's [`Executor`]: a fixed pool of std threads that the core's
+//! kernels split their work over.
+//!
+//! The core guarantees that no result depends on the executor (see
+//! `ovo_core::exec`), so this pool only has to be correct and cheap: it
+//! starts its threads once, hands each `run` to them without allocating
+//! (one mutex, two condition variables, one atomic task counter), and the
+//! calling thread works as worker 0. Workers spin briefly before they sleep
+//! because a network step calls `run` hundreds of times back to back.
+
+use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+
+use anyhow::{bail, Context, Result};
+use ovo_core::exec::{Executor, Task};
+
+/// The job of one `run`, with its lifetime erased. It is only dereferenced
+/// between the `run` that publishes it and that `run`'s return, which
+/// waits until every worker has left the job (see `ThreadPool::run`).
+#[derive(Clone, Copy)]
+struct JobRef(*const (dyn Fn(Task<'_>) + Sync + 'static));
+
+// SAFETY: the pointee is `Sync` and outlives every use (see `JobRef`).
+#[allow(unsafe_code)]
+unsafe impl Send for JobRef {}
+
+struct State {
+    job: Option<JobRef>,
+    tasks: usize,
+    /// Workers (other than the caller) that have not yet left the job.
+    busy: usize,
+    panic: Option<Box<dyn std::any::Any + Send>>,
+    shutdown: bool,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    /// Bumped (under `state`) each time a job is published; workers spin on it.
+    generation: AtomicU64,
+    start: Condvar,
+    done: Condvar,
+    next: AtomicUsize,
+    /// Scratch of workers 1.. (the caller's is `ThreadPool::own`).
+    scratch: Vec<Mutex<Vec<f32>>>,
+}
+
+/// A pool of `threads - 1` std threads plus the caller.
+pub struct ThreadPool {
+    shared: Arc<Shared>,
+    own: Mutex<Vec<f32>>,
+    /// One `run` at a time: `Executor` is `Sync`, so two threads may call it.
+    running: Mutex<()>,
+    threads: usize,
+    scratch_len: usize,
+    handles: Vec<JoinHandle<()>>,
+    /// `run`s of more than one task so far (tests check that work was split).
+    split_runs: AtomicUsize,
+}
+
+/// Spins before a worker sleeps on the condition variable: about the gap
+/// between two kernels of a network step.
+const SPIN: u32 = 20_000;
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A task that panicked is reported by `run`; the data stays usable.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl ThreadPool {
+    /// A pool of `threads` workers (the caller included, so `threads - 1`
+    /// new threads), each with `scratch_len` f32 of scratch for its tasks.
+    pub fn new(threads: usize, scratch_len: usize) -> Result<ThreadPool> {
+        ThreadPool::with_stack(threads, scratch_len, 2 << 20)
+    }
+
+    /// [`ThreadPool::new`] whose threads get `stack` bytes of stack (the
+    /// pretraining replicas' tapes need the training thread's large one).
+    pub fn with_stack(threads: usize, scratch_len: usize, stack: usize) -> Result<ThreadPool> {
+        if threads == 0 {
+            bail!("--threads must be at least 1");
+        }
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State { job: None, tasks: 0, busy: 0, panic: None, shutdown: false }),
+            generation: AtomicU64::new(0),
+            start: Condvar::new(),
+            done: Condvar::new(),
+            next: AtomicUsize::new(0),
+            scratch: (1..threads).map(|_| Mutex::new(vec![0.0; scratch_len])).collect(),
+        });
+        let mut handles = Vec::with_capacity(threads - 1);
+        for w in 1..threads {
+            let s = Arc::clone(&shared);
+            let h = std::thread::Builder::new()
+                .name(format!("ovo-worker-{w}"))
+                .stack_size(stack)
+                .spawn(move || worker(&s, w))
+                .context("cannot start a worker thread")?;
+            handles.push(h);
+        }
+        Ok(ThreadPool { shared, own: Mutex::new(vec![0.0; scratch_len]), running: Mutex::new(()), threads, scratch_len, handles, split_runs: AtomicUsize::new(0) })
+    }
+
+    /// How many `run`s so far had more than one task.
+    pub fn split_runs(&self) -> usize {
+        self.split_runs.load(Ordering::Relaxed)
+    }
+
+    /// A pool sized for the core's kernels (GEMM packing scratch per worker).
+    pub fn for_kernels(threads: usize) -> Result<ThreadPool> {
+        ThreadPool::new(threads, ovo_core::kernels::gemm::PACK_LEN)
+    }
+}
+
+/// The machine's cores (1 if it cannot tell): the default `--threads`.
+pub fn default_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn run_tasks(job: JobRef, tasks: usize, next: &AtomicUsize, worker: usize, scratch: &mut [f32]) -> Option<Box<dyn std::any::Any + Send>> {
+    loop {
+        let index = next.fetch_add(1, Ordering::Relaxed);
+        if index >= tasks {
+            return None;
+        }
+        // SAFETY: the job is alive until every worker has left it (`JobRef`).
+        #[allow(unsafe_code)]
+        let f = unsafe { &*job.0 };
+        if let Err(p) = catch_unwind(AssertUnwindSafe(|| f(Task { index, worker, scratch: &mut *scratch }))) {
+            // Let the others finish their tasks; `run` re-raises.
+            next.store(usize::MAX / 2, Ordering::Relaxed);
+            return Some(p);
+        }
+    }
+}
+
+fn worker(s: &Shared, w: usize) {
+    let mut seen = 0u64;
+    loop {
+        let mut spins = 0;
+        while s.generation.load(Ordering::Acquire) == seen && spins < SPIN {
+            std::hint::spin_loop();
+            spins += 1;
+        }
+        let (job, tasks) = {
+            let mut st = lock(&s.state);
+            while s.generation.load(Ordering::Acquire) == seen && !st.shutdown {
+                st = s.start.wait(st).unwrap_or_else(|e| e.into_inner());
+            }
+            if st.shutdown {
+                return;
+            }
+            seen = s.generation.load(Ordering::Acquire);
+            match st.job {
+                Some(j) => (j, st.tasks),
+                None => continue,
+            }
+        };
+        let panic = {
+            let mut scratch = lock(&s.scratch[w - 1]);
+            run_tasks(job, tasks, &s.next, w, &mut scratch)
+        };
+        let mut st = lock(&s.state);
+        if panic.is_some() && st.panic.is_none() {
+            st.panic = panic;
+        }
+        st.busy -= 1;
+        if st.busy == 0 {
+            s.done.notify_all();
+        }
+    }
+}
+
+// SAFETY: each index is claimed once through one atomic counter and run by
+// whoever claimed it; the caller is worker 0 and pool thread `w` worker
+// `w`, each with its own scratch of `scratch_len`; `run` returns (or
+// re-raises a task's panic) only after every worker has left the job.
+#[allow(unsafe_code)]
+unsafe impl Executor for ThreadPool {
+    fn workers(&self) -> usize {
+        self.threads
+    }
+    fn scratch_len(&self) -> usize {
+        self.scratch_len
+    }
+    fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync)) {
+        let _one = lock(&self.running);
+        if tasks == 0 {
+            return;
+        }
+        let mut own = lock(&self.own);
+        if tasks > 1 {
+            self.split_runs.fetch_add(1, Ordering::Relaxed);
+        }
+        if self.threads == 1 || tasks == 1 {
+            for index in 0..tasks {
+                task(Task { index, worker: 0, scratch: &mut own });
+            }
+            return;
+        }
+        // SAFETY: only the lifetime is erased; see `JobRef` for why the
+        // pointer is not used past this call.
+        #[allow(unsafe_code)]
+        let job = JobRef(unsafe { std::mem::transmute::<*const (dyn Fn(Task<'_>) + Sync + '_), *const (dyn Fn(Task<'_>) + Sync + 'static)>(task) });
+        let s = &*self.shared;
+        {
+            let mut st = lock(&s.state);
+            st.job = Some(job);
+            st.tasks = tasks;
+            st.busy = self.threads - 1;
+            s.next.store(0, Ordering::Relaxed);
+            s.generation.fetch_add(1, Ordering::Release);
+            s.start.notify_all();
+        }
+        let mine = run_tasks(job, tasks, &s.next, 0, &mut own);
+        let theirs = {
+            let mut st = lock(&s.state);
+            while st.busy > 0 {
+                st = s.done.wait(st).unwrap_or_else(|e| e.into_inner());
+            }
+            st.job = None;
+            st.panic.take()
+        };
+        if let Some(p) = mine.or(theirs) {
+            resume_unwind(p);
+        }
+    }
+}
+
+impl Drop for ThreadPool {
+    fn drop(&mut self) {
+        {
+            let mut st = lock(&self.shared.state);
+            st.shutdown = true;
+            self.shared.generation.fetch_add(1, Ordering::Release);
+            self.shared.start.notify_all();
+        }
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ovo_core::exec::for_each_part;
+
+    #[test]
+    fn every_task_runs_once_on_a_worker_with_its_own_scratch() {
+        for threads in 1..=4 {
+            let pool = ThreadPool::new(threads, 8).unwrap();
+            for round in 0..200usize {
+                let mut v = vec![0usize; round % 37];
+                for_each_part(&pool, &mut v, 3, &|i, part, scratch| {
+                    assert_eq!(scratch.len(), 8);
+                    scratch.fill(i as f32);
+                    for x in part.iter_mut() {
+                        *x += i + 1;
+                    }
+                });
+                let want: Vec<usize> = (0..v.len()).map(|j| j / 3 + 1).collect();
+                assert_eq!(v, want, "threads {threads} round {round}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_panicking_task_is_raised_in_the_caller_and_the_pool_still_works() {
+        let pool = ThreadPool::new(3, 0).unwrap();
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            pool.run(16, &|t| {
+                if t.index == 5 {
+                    panic!("task 5 broke");
+                }
+            })
+        }));
+        assert!(r.is_err());
+        let count = AtomicUsize::new(0);
+        pool.run(16, &|_| {
+            count.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(count.load(Ordering::Relaxed), 16);
+    }
+
+    #[test]
+    fn zero_threads_is_a_clear_error() {
+        assert!(ThreadPool::new(0, 0).err().unwrap().to_string().contains("at least 1"));
+    }
+}
