@@ -160,6 +160,27 @@ pub fn for_each_part_on_worker<T: Send>(exec: &dyn Executor, data: &mut [T], par
     });
 }
 
+/// What [`for_each_part3`] runs: `(part index, part of a, of b, of c)`.
+pub type Part3Task<'f, T> = dyn Fn(usize, &mut [T], &mut [T], &mut [T]) + Sync + 'f;
+
+/// [`for_each_part`] over three slices of one length at once: task `i`
+/// gets part `i` of each (an optimiser updating values and two moments
+/// element by element). Slices of different lengths run nothing and give
+/// `false`.
+pub fn for_each_part3<T: Send>(exec: &dyn Executor, a: &mut [T], b: &mut [T], c: &mut [T], part: usize, f: &Part3Task<'_, T>) -> bool {
+    if a.len() != b.len() || a.len() != c.len() {
+        return false;
+    }
+    let (pa, pb, pc) = (Parts::new(a, part), Parts::new(b, part), Parts::new(c, part));
+    exec.run(pa.count(), &|t: Task<'_>| {
+        // SAFETY: as in `for_each_part`: one borrower per index, in each slice.
+        #[allow(unsafe_code)]
+        let (x, y, z) = unsafe { (pa.get(t.index), pb.get(t.index), pc.get(t.index)) };
+        f(t.index, x, y, z);
+    });
+    true
+}
+
 /// The number of tasks worth splitting `work` units (multiply-adds or
 /// elements) into on `exec`: one per worker, but none smaller than
 /// [`Executor::min_task_work`]; at least 1.

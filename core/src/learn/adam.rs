@@ -95,6 +95,12 @@ impl<'a> Adam<'a> {
     /// parameters add up to `param_len`, so nothing is updated on a
     /// mismatch.
     pub fn step<const N: usize>(&mut self, tape: &mut Tape<'_, N>) -> Result<(), AdamError> {
+        self.step_on(&crate::exec::SEQUENTIAL, tape)
+    }
+
+    /// [`Adam::step`] with each parameter's elements split over `exec`'s
+    /// workers (every element's update is independent: the same bits).
+    pub fn step_on<const N: usize>(&mut self, exec: &dyn crate::exec::Executor, tape: &mut Tape<'_, N>) -> Result<(), AdamError> {
         let mut found = 0usize;
         for k in 0..tape.param_count() {
             if let Some(id) = tape.param_id(k) {
@@ -110,6 +116,14 @@ impl<'a> Adam<'a> {
         let bias1 = 1.0 - libm::powf(c.beta1, t);
         let bias2_sqrt = libm::sqrtf(1.0 - libm::powf(c.beta2, t));
         let step_size = c.lr / bias1;
+        let update = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+            for (((pi, &gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *mi += (1.0 - c.beta1) * (gi - *mi);
+                *vi = c.beta2 * *vi + (1.0 - c.beta2) * gi * gi;
+                let denom = libm::sqrtf(*vi) / bias2_sqrt + c.eps;
+                *pi -= step_size * (*mi / denom);
+            }
+        };
         let mut offset = 0usize;
         for k in 0..tape.param_count() {
             let len = tape.param_id(k).and_then(|id| tape.shape(id).ok()).map(|s| s.numel()).unwrap_or(0);
@@ -117,12 +131,17 @@ impl<'a> Adam<'a> {
             offset += len;
             let Some((p, g)) = tape.param_value_grad_mut(k) else { continue };
             let (Some(m), Some(v)) = (self.m.get_mut(range.clone()), self.v.get_mut(range)) else { continue };
-            for (((pi, &gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                *mi += (1.0 - c.beta1) * (gi - *mi);
-                *vi = c.beta2 * *vi + (1.0 - c.beta2) * gi * gi;
-                let denom = libm::sqrtf(*vi) / bias2_sqrt + c.eps;
-                *pi -= step_size * (*mi / denom);
+            // About 8 cheap operations an element (one is a square root).
+            let tasks = crate::exec::split_count(exec, p.len().saturating_mul(8));
+            if tasks <= 1 {
+                update(p, g, m, v);
+                continue;
             }
+            let part = p.len().div_ceil(tasks).div_ceil(16) * 16;
+            crate::exec::for_each_part3(exec, p, m, v, part, &|i, pp, mp, vp| {
+                let s = i * part;
+                update(pp, &g[s..s + pp.len()], mp, vp);
+            });
         }
         Ok(())
     }

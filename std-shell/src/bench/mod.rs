@@ -7,6 +7,7 @@
 pub mod gemm;
 pub mod memory;
 pub mod nets;
+pub mod pretrain;
 
 /// Options every bench understands.
 #[derive(Clone, Copy, Debug)]
@@ -44,6 +45,10 @@ pub const BENCHES: &[Bench] = &[Bench {
     name: "memory",
     about: "caller memory of the per-frame loop of `ovo run` (networks, adaptation, odometry) at 128x416 and 192x256, planned and measured",
     run: memory::run,
+}, Bench {
+    name: "pretrain",
+    about: "pretraining samples/s of FlowNet-S 8 and DepthNet-0.5 at 128x416, batch 2, on 1 thread and on --threads threads, same bits",
+    run: pretrain::run,
 }];
 
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.

@@ -298,6 +298,8 @@ pub struct Report {
     pub val: Vec<(u64, f64)>,
     /// Mean wall time of a training step (seconds).
     pub seconds_per_step: f64,
+    /// Wall time of each step this run took, in order (seconds).
+    pub step_seconds: Vec<f64>,
     /// The tape's measured scratch high-water mark and its capacity (f32).
     pub scratch_used: usize,
     pub scratch_len: usize,
@@ -636,6 +638,7 @@ fn run_inner(o: &Options) -> Result<Report> {
     let aug = Augment { enabled: o.augments() };
     let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, replicas: replica_count, ..Report::default() };
     report.losses.reserve((o.steps - start) as usize);
+    report.step_seconds.reserve((o.steps - start) as usize);
     let metric = match o.net {
         NetKind::Flow => "epe",
         NetKind::Depth => "abs_rel",
@@ -680,6 +683,7 @@ fn run_inner(o: &Options) -> Result<Report> {
         };
         let dt = t0.elapsed().as_secs_f64();
         report.losses.push(l);
+        report.step_seconds.push(dt);
         report.scratch_used = report.scratch_used.max(trainer.main().tape.scratch_high_water());
         let s = step + 1;
         let line = if o.batch == 1 {

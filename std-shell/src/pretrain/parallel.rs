@@ -39,6 +39,12 @@ pub struct Replica<'m> {
     pub built: Built,
 }
 
+/// Elements one task of the weight copy moves.
+const COPY_PART: usize = 1 << 18;
+
+/// Elements of the batch gradient one summing task adds up.
+const SUM_PART: usize = 1 << 16;
+
 type Outcome = Option<Result<(usize, StepLoss), StepFailure>>;
 
 /// The replicas, the pool they run on and the per-sample gradients.
@@ -107,7 +113,12 @@ impl<'m> Trainer<'m> {
             for k in 0..main.tape.param_count() {
                 let (Some(id), Some(rid)) = (main.tape.param_id(k), r.tape.param_id(k)) else { continue };
                 if let (Ok(src), Ok(dst)) = (main.tape.value(id), r.tape.value_mut(rid)) {
-                    dst.copy_from_slice(src);
+                    if dst.len() == src.len() {
+                        ovo_core::exec::for_each_part(self.pool, dst, COPY_PART, &|i, d, _| {
+                            let s = i * COPY_PART;
+                            d.copy_from_slice(&src[s..s + d.len()]);
+                        });
+                    }
                 }
             }
         }
@@ -124,7 +135,8 @@ impl<'m> Trainer<'m> {
         if self.batch == 1 {
             let main = self.replicas[0].get_mut().unwrap_or_else(|e| e.into_inner());
             let (idx, l) = sample_step(cx, &main.built, &mut main.tape, &mut main.losses, &mut main.batch, step)?;
-            adam.step(&mut main.tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
+            let exec = main.tape.executor();
+            adam.step_on(exec, &mut main.tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
             samples.push(idx);
             return Ok(l);
         }
@@ -155,8 +167,29 @@ impl<'m> Trainer<'m> {
             }
         }
         let n = self.batch as f32;
+        // Sample 0's buffer becomes the sum, `((g_0 + g_1) + g_2) + ...` per
+        // element, split over the pool by elements (the order within an
+        // element is the sample order whatever the split).
+        let len = self.grad_len;
+        let (sum0, others) = self.grads.split_at_mut(len);
+        let others = &*others;
+        let add_rest = |i: usize, part: &mut [f32], _: &mut [f32]| {
+            let start = i * SUM_PART;
+            for (e, x) in part.iter_mut().enumerate() {
+                for j in 0..others.len() / len.max(1) {
+                    *x += others[j * len + start + e];
+                }
+            }
+        };
+        if self.replicas.len() > 1 {
+            ovo_core::exec::for_each_part(self.pool, sum0, SUM_PART, &add_rest);
+        } else {
+            for (i, part) in sum0.chunks_mut(SUM_PART).enumerate() {
+                add_rest(i, part, &mut []);
+            }
+        }
+        let many = self.replicas.len() > 1;
         let main = self.replicas[0].get_mut().unwrap_or_else(|e| e.into_inner());
-        let (grads, len) = (&self.grads, self.grad_len);
         let mut off = 0;
         for k in 0..main.tape.param_count() {
             // The trainable parameters, in the order `copy_grads_out` wrote them.
@@ -164,17 +197,16 @@ impl<'m> Trainer<'m> {
                 continue;
             }
             if let Some(g) = main.tape.param_id(k).and_then(|id| main.tape.param_grad_mut(id).ok()) {
-                for (e, x) in g.iter_mut().enumerate() {
-                    let mut s = grads[off + e];
-                    for j in 1..self.batch {
-                        s += grads[j * len + off + e];
-                    }
+                for (x, &s) in g.iter_mut().zip(&sum0[off..]) {
                     *x = s / n;
                 }
                 off += g.len();
             }
         }
-        adam.step(&mut main.tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
+        // The replicas' own kernels run sequentially; Adam and the copies
+        // have the pool to themselves.
+        let exec: &dyn Executor = if many { self.pool } else { main.tape.executor() };
+        adam.step_on(exec, &mut main.tape).map_err(|e| StepFailure::Other(anyhow!("Adam: {e:?}")))?;
         self.sync_weights();
         Ok(StepLoss { total: sum[0] / n, main: sum[1] / n, aux: sum[2] / n })
     }
