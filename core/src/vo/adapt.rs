@@ -1041,7 +1041,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
                 report.skipped = Some(Skip::NonFiniteGradient);
                 break;
             }
-            self.adam.as_mut().ok_or(AdaptError::AdaptationOff)?.step(&mut self.tape)?;
+            let exec = self.tape.executor();
+            self.adam.as_mut().ok_or(AdaptError::AdaptationOff)?.step_on(exec, &mut self.tape)?;
             report.steps += 1;
         }
         self.tape.reset();
