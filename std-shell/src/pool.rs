@@ -113,8 +113,13 @@ impl ThreadPool {
     }
 }
 
-/// The machine's cores (1 if it cannot tell): the default `--threads`.
+/// The default `--threads`: `OVO_THREADS` when it holds a positive number
+/// (how `ovo study` shares the cores between the runs it starts side by
+/// side), else the machine's cores (1 if it cannot tell).
 pub fn default_threads() -> usize {
+    if let Some(n) = std::env::var("OVO_THREADS").ok().and_then(|v| v.trim().parse::<usize>().ok()).filter(|&n| n > 0) {
+        return n;
+    }
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 

@@ -15,8 +15,9 @@ struct Args {
     /// Timed repetitions per measurement (best and median are reported).
     #[arg(long, default_value_t = 7, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     reps: u32,
-    /// Threads the core's kernels split their work over (default: the
-    /// machine's cores). Never changes a bit of a result, only the time.
+    /// Threads the core's kernels split their work over (default:
+    /// `OVO_THREADS` or the machine's cores). Never changes a bit of a
+    /// result, only the time.
     #[arg(long)]
     threads: Option<usize>,
 }

@@ -90,7 +90,7 @@ struct Args {
     /// in the checkpoint).
     #[arg(long, default_value_t = 1)]
     batch: usize,
-    /// Threads (default: the machine's cores): network replicas for a batch,
+    /// Threads (default: `OVO_THREADS` or the machine's cores): network replicas for a batch,
     /// else kernel workers. Never changes a bit of the result.
     #[arg(long)]
     threads: Option<usize>,

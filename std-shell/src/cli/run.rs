@@ -241,7 +241,7 @@ struct RunArgs {
     #[arg(long, default_value_t = 1)]
     filter_patch_radius: usize,
     /// Network mode: threads the networks' kernels split their work over
-    /// (default: the machine's cores). Never changes a bit of the result.
+    /// (default: `OVO_THREADS` or the machine's cores). Never changes a bit of the result.
     #[arg(long)]
     threads: Option<usize>,
 }

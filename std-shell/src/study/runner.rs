@@ -64,8 +64,21 @@ fn file_hash(path: &Path) -> Result<String> {
     Ok(format!("{h:016x}"))
 }
 
+/// Threads each run may use (`OVO_THREADS` of its process): the machine's
+/// cores shared by the `jobs` that run side by side. Set once by `execute`;
+/// a thread count never changes a result, so it is not part of a run's
+/// command (nor of what decides whether a finished run is reused).
+static THREADS_PER_JOB: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+
 fn run_process(cmd: &[String], stdout_to: &Path, log: &Path) -> std::result::Result<String, String> {
-    let out = Command::new(&cmd[0]).args(&cmd[1..]).output().map_err(|e| format!("cannot start {}: {e}", cmd[0]))?;
+    let mut command = Command::new(&cmd[0]);
+    command.args(&cmd[1..]);
+    if std::env::var_os("OVO_THREADS").is_none() {
+        if let Some(n) = THREADS_PER_JOB.get() {
+            command.env("OVO_THREADS", n.to_string());
+        }
+    }
+    let out = command.output().map_err(|e| format!("cannot start {}: {e}", cmd[0]))?;
     let _ = std::fs::write(log, &out.stderr);
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     let _ = std::fs::write(stdout_to, &stdout);
@@ -313,6 +326,7 @@ pub struct Outcome {
 
 pub fn execute(plan: &Plan, out: &Path, progs: &Programs, jobs: usize, reuse: Reuse) -> Result<Outcome> {
     let t0 = Instant::now();
+    let _ = THREADS_PER_JOB.set((crate::pool::default_threads() / jobs.max(1)).max(1));
     std::fs::create_dir_all(out).with_context(|| format!("cannot create the study folder {}", out.display()))?;
     if !progs.ovo.is_file() {
         bail!("ovo executable {} not found", progs.ovo.display());
