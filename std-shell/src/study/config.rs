@@ -290,8 +290,9 @@ fn plan(file: StudyFile, base: &Path) -> Result<Plan> {
     Ok(Plan { title: file.title.unwrap_or_else(|| "ovo study".into()), sequences, configs, peer, jobs, figure })
 }
 
-/// `tools/reference/classic_vo.py` in the working directory's checkout or
-/// in the one the executable was built in.
+/// `tools/reference/classic_vo.py` in the working directory's checkout, in
+/// the one the executable sits in (`target/...`), or in the source tree it
+/// was compiled from (a build with its target folder elsewhere).
 fn find_peer_script() -> Result<PathBuf> {
     let rel = Path::new("tools/reference/classic_vo.py");
     let mut tried = vec![rel.to_path_buf()];
@@ -307,6 +308,11 @@ fn find_peer_script() -> Result<PathBuf> {
             tried.push(p);
         }
     }
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    if source.is_file() {
+        return Ok(source);
+    }
+    tried.push(source);
     bail!("the peer's script tools/reference/classic_vo.py was not found (tried {}); set peer_script", tried.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))
 }
 
