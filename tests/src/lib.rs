@@ -25,4 +25,5 @@ pub fn shared_data() -> PathBuf {
 
 pub mod counting_alloc;
 pub mod faults;
+pub mod front_end;
 pub mod fuzz;

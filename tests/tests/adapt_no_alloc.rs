@@ -4,29 +4,13 @@
 //! to `NetFrontEnd::new`. A counting global allocator counts this thread's
 //! allocations inside the window; image decoding and setup stay outside.
 
-use ovo::datasets::{self, ColorMode};
-use ovo::vo_inputs::{planar_rgb, relative_pose_f32, to_core};
-use ovo_core::nn::depthnet::DepthNetConfig;
-use ovo_core::nn::flownet::FlowNetConfig;
-use ovo_core::refine::photometric::Camera;
 use ovo_core::tape::liveness::PlanBuf;
-use ovo_core::vo::adapt::{AdaptConfig, AdaptError, NetFrontEnd};
+use ovo_core::vo::adapt::{AdaptError, NetFrontEnd};
 
 use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
-
-/// The bundled indoor sequence and a small front end for it (2 GRU
-/// iterations, DepthNet's indoor range).
-fn indoor_front_end(h: usize, w: usize) -> (Box<dyn ovo::datasets::Sequence>, AdaptConfig) {
-    let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
-    let k = seq.intrinsics().resized(seq.native_size(), (w, h));
-    let mut d = DepthNetConfig::new(h, w, 0.5);
-    d.max_depth = 10.0;
-    let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
-    (seq, cfg)
-}
 
 #[test]
 fn per_frame_network_and_adaptation_path_allocates_nothing() {
@@ -36,20 +20,11 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
         std::thread::Builder::new()
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
-                let (seq, cfg) = indoor_front_end(h, w);
+                let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
                 let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                 let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
-                let mut images = Vec::new();
-                for i in 0..3 {
-                    let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();
-                    let mut v = vec![0.0; 3 * w * h];
-                    planar_rgb(&f.image, &mut v).unwrap();
-                    images.push(v);
-                }
                 let inv = vec![0.5f32; w * h];
-                let (p0, p2) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(2).unwrap().unwrap());
-                let pose = relative_pose_f32(&to_core(&p2), &to_core(&p0));
                 let mut steps = 0;
                 let n = allocations_during(|| {
                     fe.set_keyframe(&images[0]).unwrap();
@@ -79,7 +54,7 @@ fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
         std::thread::Builder::new()
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
-                let (seq, mut cfg) = indoor_front_end(h, w);
+                let ovo_tests::front_end::IndoorFrames { mut cfg, images, .. } = ovo_tests::front_end::indoor(h, w, 3);
                 let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                 let training = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
                 cfg.steps = 0;
@@ -90,13 +65,6 @@ fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
                 assert!(plan.total() < training.total());
                 let mut mem = vec![0.0f32; plan.total()];
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
-                let mut images = Vec::new();
-                for i in 0..3 {
-                    let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();
-                    let mut v = vec![0.0; 3 * w * h];
-                    planar_rgb(&f.image, &mut v).unwrap();
-                    images.push(v);
-                }
                 let mut warm = 0;
                 let n = allocations_during(|| {
                     fe.set_keyframe(&images[0]).unwrap();

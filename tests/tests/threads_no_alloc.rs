@@ -8,22 +8,17 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use ovo::datasets::{self, ColorMode};
 use ovo::pool::ThreadPool;
 use ovo::pretrain::augment::Augment;
 use ovo::pretrain::data::{self, Need};
 use ovo::pretrain::nets::{Batch, NODES};
 use ovo::pretrain::parallel::{Replica, Trainer};
 use ovo::pretrain::{self, NetKind, Options, StepContext};
-use ovo::vo_inputs::{planar_rgb, relative_pose_f32, to_core};
 use ovo_core::learn::adam::Adam;
 use ovo_core::learn::losses::{LossConfig, Losses};
-use ovo_core::nn::depthnet::DepthNetConfig;
-use ovo_core::nn::flownet::FlowNetConfig;
-use ovo_core::refine::photometric::Camera;
 use ovo_core::tape::liveness::PlanBuf;
 use ovo_core::tape::Tape;
-use ovo_core::vo::adapt::{AdaptConfig, NetFrontEnd};
+use ovo_core::vo::adapt::NetFrontEnd;
 
 struct Global;
 static COUNTING: AtomicBool = AtomicBool::new(false);
@@ -69,26 +64,13 @@ fn allocations_during(f: impl FnOnce()) -> usize {
 fn front_end_frames_on_a_pool_allocate_nothing() {
     const N: usize = 2048;
     let (h, w) = (64, 96);
-    let seq = datasets::open(&ovo_tests::fixtures().join("sequences/indoor-tum")).unwrap();
-    let k = seq.intrinsics().resized(seq.native_size(), (w, h));
-    let mut d = DepthNetConfig::new(h, w, 0.5);
-    d.max_depth = 10.0;
-    let cfg = AdaptConfig::new(FlowNetConfig::small(h, w, 2), d, Camera { fx: k.fx as f32, fy: k.fy as f32, cx: k.cx as f32, cy: k.cy as f32 });
+    let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
     let pool = ThreadPool::for_kernels(2).unwrap();
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
     let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
     fe.tape_and_registries().0.set_executor(&pool);
-    let mut images = Vec::new();
-    for i in 0..3 {
-        let f = seq.frame(i, ColorMode::Rgb, Some((w, h))).unwrap();
-        let mut v = vec![0.0; 3 * w * h];
-        planar_rgb(&f.image, &mut v).unwrap();
-        images.push(v);
-    }
     let inv = vec![0.5f32; w * h];
-    let (p0, p2) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(2).unwrap().unwrap());
-    let pose = relative_pose_f32(&to_core(&p2), &to_core(&p0));
     let mut steps = 0;
     let n = allocations_during(|| {
         fe.set_keyframe(&images[0]).unwrap();

@@ -16,7 +16,7 @@
 //! itself is the column matrix, and need no scratch.
 
 use super::gemm::{gemm_par, GemmError, MatRef};
-use crate::exec::{Executor, SEQUENTIAL};
+use crate::exec::Executor;
 use super::im2col::{col2im_par, im2col_rows_par, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
@@ -159,23 +159,10 @@ fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target
 /// Requires `x.len() == n*cin*h*w`, `w.len() == cout*cin*kh*kw`, `b` (if any)
 /// of length `cout`, `y.len() == n*cout*ho*wo`, `scratch.len() >=
 /// conv2d_scratch_len`, and `pack.len() >= gemm::PACK_LEN`. On error nothing
-/// meaningful is written.
-pub fn conv2d_forward(
-    p: &Conv2dParams,
-    x: &[f32],
-    w: &[f32],
-    b: Option<&[f32]>,
-    y: &mut [f32],
-    scratch: &mut [f32],
-    pack: &mut [f32],
-) -> Result<(), ConvError> {
-    forward_with(&SEQUENTIAL, p, x, w, b, y, scratch, pack, BUDGET)
-}
-
-/// [`conv2d_forward`] with its GEMMs split over `exec`'s workers (by rows
-/// of the output, so the bits are those of the sequential call).
+/// meaningful is written. The GEMMs split over `exec`'s workers by rows of
+/// the output, so the bits are those of [`crate::exec::Sequential`] whatever `exec` is.
 #[allow(clippy::too_many_arguments)]
-pub fn conv2d_forward_par(
+pub fn conv2d_forward(
     exec: &dyn Executor,
     p: &Conv2dParams,
     x: &[f32],
@@ -233,23 +220,6 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: 
 /// first for `x`'s columns (for `dw`), then for `w^T dy` (for `dx`).
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_backward(
-    p: &Conv2dParams,
-    x: &[f32],
-    w: &[f32],
-    dy: &[f32],
-    dx: Option<&mut [f32]>,
-    dw: Option<&mut [f32]>,
-    db: Option<&mut [f32]>,
-    scratch: &mut [f32],
-    pack: &mut [f32],
-) -> Result<(), ConvError> {
-    backward_with(&SEQUENTIAL, p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
-}
-
-/// [`conv2d_backward`] with its GEMMs split over `exec`'s workers (the same
-/// bits as the sequential call).
-#[allow(clippy::too_many_arguments)]
-pub fn conv2d_backward_par(
     exec: &dyn Executor,
     p: &Conv2dParams,
     x: &[f32],
@@ -351,6 +321,7 @@ fn backward_with(
 // The packing buffer is a Vec on purpose: PACK_LEN may grow past what fits on a stack.
 #[allow(clippy::useless_vec)]
 mod tests {
+    use crate::exec::SEQUENTIAL;
     use super::super::gemm::PACK_LEN;
     use super::super::im2col::testutil::*;
     use super::super::im2col::Padding;
@@ -431,7 +402,7 @@ mod tests {
             let mut y = vec![f32::NAN; p.y_len()];
             let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
             let mut pack = vec![0.0; PACK_LEN];
-            conv2d_forward(&p, &x, &w, bias.then_some(&b[..]), &mut y, &mut scratch, &mut pack).unwrap();
+            conv2d_forward(&SEQUENTIAL, &p, &x, &w, bias.then_some(&b[..]), &mut y, &mut scratch, &mut pack).unwrap();
             let wb = wide(&b);
             let want = naive(&p, &wide(&x), &wide(&w), bias.then_some(&wb[..]));
             assert_close(&format!("case {i} {p:?}"), &y, &want, 1e-5, 1e-5);
@@ -452,7 +423,7 @@ mod tests {
             let mut db = vec![0.25; p.cout];
             let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
             let mut pack = vec![0.0; PACK_LEN];
-            conv2d_backward(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw), bias.then_some(&mut db[..]), &mut scratch, &mut pack).unwrap();
+            conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw), bias.then_some(&mut db[..]), &mut scratch, &mut pack).unwrap();
             let bo = bias.then_some(&bd[..]);
             let shift = |v: Vec<f64>| v.into_iter().map(|d| d + 0.25).collect::<Vec<_>>();
             let fx = central_diff(&xd, 1e-3, |xv| dot(&naive(&p, xv, &wd, bo), &gd));
@@ -508,10 +479,10 @@ mod tests {
         let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
         let mut pack = vec![0.0; PACK_LEN];
         let mut dw_only = vec![0.0; p.w_len()];
-        conv2d_backward(&p, &x, &w, &g, None, Some(&mut dw_only), None, &mut scratch, &mut pack).unwrap();
+        conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, None, Some(&mut dw_only), None, &mut scratch, &mut pack).unwrap();
         let mut dw_all = vec![0.0; p.w_len()];
         let mut dx = vec![0.0; p.x_len()];
-        conv2d_backward(&p, &x, &w, &g, Some(&mut dx), Some(&mut dw_all), None, &mut scratch, &mut pack).unwrap();
+        conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw_all), None, &mut scratch, &mut pack).unwrap();
         assert_eq!(dw_only, dw_all);
     }
 
@@ -524,10 +495,10 @@ mod tests {
         let mut small = vec![0.0; conv2d_scratch_len(&p) - 1];
         let mut ok = vec![0.0; conv2d_scratch_len(&p)];
         let mut pack = vec![0.0; PACK_LEN];
-        assert_eq!(conv2d_forward(&p, &x, &w, None, &mut y, &mut small, &mut pack), Err(ConvError::ScratchTooSmall));
-        assert_eq!(conv2d_forward(&p, &x[1..], &w, None, &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
-        assert_eq!(conv2d_forward(&p, &x, &w, Some(&[0.0]), &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
+        assert_eq!(conv2d_forward(&SEQUENTIAL, &p, &x, &w, None, &mut y, &mut small, &mut pack), Err(ConvError::ScratchTooSmall));
+        assert_eq!(conv2d_forward(&SEQUENTIAL, &p, &x[1..], &w, None, &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
+        assert_eq!(conv2d_forward(&SEQUENTIAL, &p, &x, &w, Some(&[0.0]), &mut y, &mut ok, &mut pack), Err(ConvError::LengthMismatch));
         let bad = Conv2dParams { n: 0, ..p };
-        assert_eq!(conv2d_forward(&bad, &[], &w, None, &mut [], &mut ok, &mut pack), Err(ConvError::ZeroSize));
+        assert_eq!(conv2d_forward(&SEQUENTIAL, &bad, &[], &w, None, &mut [], &mut ok, &mut pack), Err(ConvError::ZeroSize));
     }
 }

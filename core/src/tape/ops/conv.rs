@@ -6,7 +6,7 @@
 //! activations alone.
 
 use super::Out;
-use crate::kernels::conv::{conv2d_backward_par, conv2d_forward_par, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams};
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::{ConvGeom, Padding};
 use crate::tape::node::{Op, Shape};
@@ -59,7 +59,7 @@ impl<'a, const N: usize> Tape<'a, N> {
                 Some(s) => Some(r.get(s)?),
                 None => None,
             };
-            Ok(conv2d_forward_par(exec, &p, r.get(sx)?, r.get(sw)?, bias, out, cols, pack)?)
+            Ok(conv2d_forward(exec, &p, r.get(sx)?, r.get(sw)?, bias, out, cols, pack)?)
         })
     }
 }
@@ -74,15 +74,15 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     if let Some(b) = b {
         tape.accumulate(b, work, |r, db, work| {
             let (c, pack) = work.split_at_mut(cols);
-            Ok(conv2d_backward_par(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, None, Some(db), c, pack)?)
+            Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, None, Some(db), c, pack)?)
         })?;
     }
     tape.accumulate(w, work, |r, dw, work| {
         let (c, pack) = work.split_at_mut(cols);
-        Ok(conv2d_backward_par(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, Some(dw), None, c, pack)?)
+        Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, None, Some(dw), None, c, pack)?)
     })?;
     tape.accumulate(x, work, |r, dx, work| {
         let (c, pack) = work.split_at_mut(cols);
-        Ok(conv2d_backward_par(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, Some(dx), None, None, c, pack)?)
+        Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, r.get(g)?, Some(dx), None, None, c, pack)?)
     })
 }
