@@ -1534,7 +1534,8 @@ pub fn auto_size(native: (usize, usize)) -> (usize, usize) {
 
 /// Where the shipped weights are looked for: `$OVO_WEIGHTS`, then
 /// `fixtures/weights` under the working directory, then the repository the
-/// executable was built in (`target/<profile>/ovo` -> `fixtures/weights`).
+/// executable sits in (`target/<profile>/ovo` -> `fixtures/weights`), then
+/// the source tree it was compiled from.
 pub fn shipped_weights(file: &str) -> Result<PathBuf> {
     let mut tried = Vec::new();
     if let Some(d) = std::env::var_os("OVO_WEIGHTS") {
@@ -1546,6 +1547,9 @@ pub fn shipped_weights(file: &str) -> Result<PathBuf> {
             tried.push(repo.join("fixtures/weights").join(file));
         }
     }
+    // The source tree this binary was compiled from (a build whose target
+    // folder is outside the checkout, CARGO_TARGET_DIR).
+    tried.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights").join(file));
     match tried.iter().find(|p| p.is_file()) {
         Some(p) => Ok(p.clone()),
         None => bail!(
