@@ -1726,14 +1726,15 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         mb(out.memory.buffers + out.memory.losses + out.memory.gauss_newton)
     );
     println!(
-        "timing     ms/frame: flow nets {:.1}, sparse tracker {:.1}, depth net {:.1}, tracking {:.1}, refinement {:.2}, adaptation {:.1} (setup {:.2} s)",
+        "timing     ms/frame: flow nets {:.1}, sparse tracker {:.1}, depth net {:.1}, tracking {:.1}, refinement {:.2}, adaptation {:.1} (setup {:.2} s; networks on {} thread(s))",
         tm(|s| s.flow),
         tm(|s| s.klt),
         tm(|s| s.depth),
         tm(|s| s.track),
         tm(|s| s.refine),
         tm(|s| s.adapt),
-        out.setup_seconds
+        out.setup_seconds,
+        opts.threads
     );
     if opts.oracle_flow {
         let e: Vec<f64> = out.flow_epe.iter().copied().filter(|v| v.is_finite()).collect();
