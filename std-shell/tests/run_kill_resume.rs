@@ -105,4 +105,16 @@ fn sigkill_halfway_leaves_every_finished_frame_and_resume_completes_the_same_run
     assert_eq!(read_tum(&killed).unwrap().poses.len(), 10);
     let (a, b) = (read_sidecar(&sidecar_path(&killed)).unwrap().1, read_sidecar(&sidecar_path(&full)).unwrap().1);
     assert_eq!(a, b, "resumed and uninterrupted runs differ");
+    // Another network option makes another run: resuming with it is
+    // refused, naming it (it used to continue silently).
+    let mut other = net(&killed);
+    other.extend(["--resume".into(), "--iters".into(), "4".into()]);
+    let out = ovo().args(&other).output().unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("different run") && e.contains("iters=4"), "{e}");
+    // The thread count is not part of the run: it changes no bit.
+    let mut threads = net(&killed);
+    threads.extend(["--resume".into(), "--threads".into(), "1".into()]);
+    run_ok(&threads.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert_eq!(read_sidecar(&sidecar_path(&killed)).unwrap().1, b, "a resume on 1 thread changed the run");
 }

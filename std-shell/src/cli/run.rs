@@ -708,7 +708,7 @@ fn solver_counts(tracks: &[Track]) -> Vec<(&'static str, usize)> {
 /// The sidecar's metadata line: what `--resume` checks before continuing
 /// (the same sequence, mode and frame sources).
 fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
-    format!(
+    let mut meta = format!(
         "ovo run: sequence={} flow={:?} depth={:?} size={} seed={} format={:?}",
         seq.name(),
         a.flow,
@@ -721,7 +721,33 @@ fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
         },
         a.seed,
         a.format
-    )
+    );
+    // Network mode: every option that changes the trajectory, so that
+    // `--resume` refuses to continue a run made with other ones (the
+    // thread count changes no bit and is left out).
+    if a.depth == DepthArg::Net {
+        meta.push_str(&format!(
+            " iters={} adapt={:?} adapt_steps={} lr={:e} gn_iters={} fb_threshold={} depth_width={} scene={:?} rds={} pu={} warm_start={} prior_sigma_scale={} filter_patch_radius={} force_pnp={} untrained={} flow_weights={:?} depth_weights={:?}",
+            a.iters,
+            a.adapt,
+            a.adapt_steps,
+            a.lr,
+            a.gn_iters,
+            a.fb_threshold,
+            a.depth_width,
+            a.scene,
+            !a.no_refined_depth_supervision,
+            !a.no_photometric_uncertainty,
+            !a.no_warm_start,
+            a.prior_sigma_scale,
+            a.filter_patch_radius,
+            a.force_pnp,
+            a.untrained,
+            a.flow_weights,
+            a.depth_weights,
+        ));
+    }
+    meta
 }
 
 /// The streaming outputs of `--out` (none without it) and, with
