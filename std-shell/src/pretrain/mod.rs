@@ -545,7 +545,7 @@ fn run_inner(o: &Options) -> Result<Report> {
                         _ => crate::cli::run::shipped_weights("depthnet-street.safetensors")?,
                     };
                     let width = if o.net == NetKind::Depth { o.width_mult } else { 0.5 };
-                    targets::harvest(&o.data, h, w, width, &prior, o.seed, o.verbose)?
+                    targets::harvest(&o.data, h, w, width, &prior, o.seed, o.threads, o.verbose)?
                 }
             };
             if let Some(dir) = &o.export_targets {

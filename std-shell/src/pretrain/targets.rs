@@ -78,7 +78,8 @@ fn planar(img: &crate::imageio::Image<f32>) -> Vec<f32> {
 /// Runs the odometry over every folder and keeps its measured frames.
 /// `depth_weights`: DepthNet for the keyframe priors (its metric scale is
 /// the targets' scale). Needs a large stack (the network front end).
-pub fn harvest(dirs: &[std::path::PathBuf], height: usize, width: usize, depth_width: f32, depth_weights: &Path, seed: u64, verbose: bool) -> Result<TargetSet> {
+#[allow(clippy::too_many_arguments)]
+pub fn harvest(dirs: &[std::path::PathBuf], height: usize, width: usize, depth_width: f32, depth_weights: &Path, seed: u64, threads: usize, verbose: bool) -> Result<TargetSet> {
     if height % 32 != 0 || width % 32 != 0 {
         bail!("--size {height}x{width}: the odometry's DepthNet needs multiples of 32");
     }
@@ -86,6 +87,7 @@ pub fn harvest(dirs: &[std::path::PathBuf], height: usize, width: usize, depth_w
     for (si, dir) in dirs.iter().enumerate() {
         let seq = datasets::open(dir).with_context(|| format!("self-supervised data {}", dir.display()))?;
         let mut opts = NetOptions::new((height, width), 8);
+        opts.threads = threads;
         opts.front_end = FrontEnd::Klt;
         opts.adapt_steps = 0;
         opts.harvest = true;
