@@ -109,7 +109,7 @@ impl ThreadPool {
 
     /// A pool sized for the core's kernels (GEMM packing scratch per worker).
     pub fn for_kernels(threads: usize) -> Result<ThreadPool> {
-        ThreadPool::new(threads, ovo_core::kernels::gemm::PACK_LEN)
+        ThreadPool::new(threads, ovo_core::kernels::gemm::PAR_SCRATCH_LEN)
     }
 }
 

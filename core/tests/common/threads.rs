@@ -24,7 +24,7 @@ impl Threads {
 
     /// `workers` threads, each with GEMM packing scratch.
     pub fn new(workers: usize) -> Threads {
-        Threads { workers, scratch_len: ovo_core::kernels::gemm::PACK_LEN, splits: AtomicUsize::new(0) }
+        Threads { workers, scratch_len: ovo_core::kernels::gemm::PAR_SCRATCH_LEN, splits: AtomicUsize::new(0) }
     }
 }
 

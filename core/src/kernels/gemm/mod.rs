@@ -216,13 +216,56 @@ fn row_tile(path: GemmPath) -> usize {
     }
 }
 
-/// [`gemm`] with the rows of `c` split into blocks run as tasks on `exec`
-/// (the same bits whatever `exec` is: every `c[i][j]` is still one whole sum
-/// over `p` in order, computed by the same path). Each task packs into its
-/// worker's scratch; with one worker, or scratch shorter than [`PACK_LEN`],
-/// or a GEMM too small (under [`crate::exec::Executor::min_task_work`]
-/// multiply-adds a task) or too thin to be worth splitting, this is exactly
-/// [`gemm`] on `pack`. Errors are returned before anything is written.
+/// Columns of C one register tile of `path` covers: column blocks are cut
+/// at multiples of it.
+fn col_tile(path: GemmPath) -> usize {
+    match path {
+        GemmPath::Avx512 => 32,
+        GemmPath::Avx2 => 16,
+        GemmPath::Neon => 12,
+        GemmPath::Scalar => 1,
+    }
+}
+
+/// f32 of per-worker scratch beyond [`PACK_LEN`] that lets [`gemm_par`]
+/// compute a column block of C on its own (1 MB).
+pub const PAR_BLOCK_LEN: usize = 1 << 18;
+
+/// Per-worker scratch with which [`gemm_par`] can split by rows and by
+/// columns: what an executor for the core's kernels should give each task.
+pub const PAR_SCRATCH_LEN: usize = PACK_LEN + PAR_BLOCK_LEN;
+
+/// C's base pointer, shared by column-block tasks that each touch only
+/// their own elements (see [`gemm_par`]).
+struct SharedC(*mut f32);
+
+// SAFETY: the tasks of one `gemm_par` call read and write disjoint
+// elements through it while the call holds `c` mutably.
+#[allow(unsafe_code)]
+unsafe impl Sync for SharedC {}
+
+impl SharedC {
+    fn at(&self, offset: usize) -> *mut f32 {
+        self.0.wrapping_add(offset)
+    }
+}
+
+/// [`gemm`] split into tasks on `exec`, with the same bits whatever `exec`
+/// is: every `c[i][j]` is still one whole sum over `p` in order, computed
+/// by the same path.
+///
+/// - A C with enough row tiles for the workers is split into row blocks;
+///   each task packs into its worker's scratch.
+/// - A short C (a few output channels over many pixels: row blocks would be
+///   one tile, or uneven) is split into column blocks: each task computes
+///   `A * B[:, block]` into its worker's scratch (beyond [`PACK_LEN`]; after
+///   copying the block of C there when accumulating) and copies it into C.
+///   This needs scratch of [`PAR_SCRATCH_LEN`].
+///
+/// With one worker, scratch shorter than [`PACK_LEN`], or a GEMM too small
+/// (under [`crate::exec::Executor::min_task_work`] multiply-adds a task),
+/// this is exactly [`gemm`] on `pack`. Errors are returned before anything
+/// is written.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_par(
     exec: &dyn crate::exec::Executor,
@@ -240,8 +283,8 @@ pub fn gemm_par(
     let fmas = m.saturating_mul(k).saturating_mul(n);
     #[allow(clippy::absurd_extreme_comparisons)]
     let scratch_ok = exec.scratch_len() >= PACK_LEN;
-    let tasks = if scratch_ok { crate::exec::split_count(exec, fmas).min(tiles) } else { 1 };
-    if tasks <= 1 {
+    let want = if scratch_ok { crate::exec::split_count(exec, fmas) } else { 1 };
+    if want <= 1 {
         return gemm_on(path, a, b, c, ldc, accumulate, pack);
     }
     check(&a, &b, c, ldc)?;
@@ -249,18 +292,60 @@ pub fn gemm_par(
     if pack.len() < PACK_LEN {
         return Err(GemmError::PackTooSmall);
     }
-    let rows_per = tiles.div_ceil(tasks) * tile;
-    // Only the rows C really has: the slice may run past row m.
-    let used = ((m - 1) * ldc + n).min(c.len());
+    let nr = col_tile(path);
+    let block_max = (exec.scratch_len().saturating_sub(PACK_LEN) / m.max(1)) / nr * nr;
+    let by_columns = tiles < 2 * want && block_max >= nr && n >= 2 * nr;
     let failed = core::sync::atomic::AtomicBool::new(false);
-    crate::exec::for_each_part(exec, &mut c[..used], rows_per * ldc, &|i, part, scratch| {
-        let r0 = i * rows_per;
-        let rows = rows_per.min(m - r0);
-        let ai = MatRef { data: &a.data[r0 * a.rs..], rows, ..a };
-        if gemm_on(path, ai, b, part, ldc, accumulate, scratch).is_err() {
-            failed.store(true, core::sync::atomic::Ordering::Relaxed);
-        }
-    });
+    let fail = || failed.store(true, core::sync::atomic::Ordering::Relaxed);
+    if by_columns {
+        let width = n.div_ceil(want).div_ceil(nr).saturating_mul(nr).min(block_max);
+        let base = SharedC(c.as_mut_ptr());
+        exec.run(n.div_ceil(width), &|t| {
+            let j0 = t.index * width;
+            let w = width.min(n - j0);
+            let (pk, rest) = t.scratch.split_at_mut(PACK_LEN.min(t.scratch.len()));
+            let Some(block) = rest.get_mut(..m * w) else { return fail() };
+            if accumulate {
+                for (i, row) in block.chunks_exact_mut(w).enumerate() {
+                    for (j, x) in row.iter_mut().enumerate() {
+                        // SAFETY: (i, j0 + j) lies in the checked extent of
+                        // `c` and belongs to this block only (one task per
+                        // index, the executor's contract).
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            *x = *base.at(i * ldc + j0 + j);
+                        }
+                    }
+                }
+            }
+            let bj = MatRef { data: &b.data[j0 * b.cs..], cols: w, ..b };
+            if gemm_on(path, a, bj, block, w, accumulate, pk).is_err() {
+                return fail();
+            }
+            for (i, row) in block.chunks_exact(w).enumerate() {
+                for (j, &x) in row.iter().enumerate() {
+                    // SAFETY: as above.
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        *base.at(i * ldc + j0 + j) = x;
+                    }
+                }
+            }
+        });
+    } else {
+        let tasks = want.min(tiles);
+        let rows_per = tiles.div_ceil(tasks) * tile;
+        // Only the rows C really has: the slice may run past row m.
+        let used = ((m - 1) * ldc + n).min(c.len());
+        crate::exec::for_each_part(exec, &mut c[..used], rows_per * ldc, &|i, part, scratch| {
+            let r0 = i * rows_per;
+            let rows = rows_per.min(m - r0);
+            let ai = MatRef { data: &a.data[r0 * a.rs..], rows, ..a };
+            if gemm_on(path, ai, b, part, ldc, accumulate, scratch).is_err() {
+                fail();
+            }
+        });
+    }
     // Unreachable after the checks above; kept as a value, never a panic.
     if failed.load(core::sync::atomic::Ordering::Relaxed) {
         return Err(GemmError::OutOfBounds);
