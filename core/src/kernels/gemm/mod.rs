@@ -303,6 +303,9 @@ pub fn gemm_par(
         exec.run(n.div_ceil(width), &|t| {
             let j0 = t.index * width;
             let w = width.min(n - j0);
+            // PACK_LEN is 0 on targets without a SIMD path (the `min` is
+            // then trivially true there).
+            #[allow(clippy::unnecessary_min_or_max)]
             let (pk, rest) = t.scratch.split_at_mut(PACK_LEN.min(t.scratch.len()));
             let Some(block) = rest.get_mut(..m * w) else { return fail() };
             if accumulate {
