@@ -191,7 +191,7 @@ pub fn split_count(exec: &dyn Executor, work: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::atomic::{AtomicUsize, Ordering};
+    use core::sync::atomic::{AtomicUsize, Ordering};
 
     /// Runs tasks in reverse order on worker 1 with scratch: a valid
     /// executor that is not `Sequential`.

@@ -37,3 +37,20 @@ pub fn indoor(h: usize, w: usize, n: usize) -> IndoorFrames {
     let (p0, p2) = (seq.gt_pose(0).unwrap().unwrap(), seq.gt_pose(2).unwrap().unwrap());
     IndoorFrames { cfg, images, pose_2_0: relative_pose_f32(&to_core(&p2), &to_core(&p0)) }
 }
+
+/// The per-frame path the allocation tests count: a keyframe on frame 0,
+/// then for every later frame FlowNet both ways, the targets (a constant
+/// inverse depth `inv` and `pose`) and 2 adaptation steps, then a new keyframe
+/// on frame 2. Returns the adaptation steps that ran. Allocates nothing
+/// itself (the caller counts allocations around it).
+pub fn adapt_over_frames<const N: usize>(fe: &mut ovo_core::vo::adapt::NetFrontEnd<'_, N>, images: &[Vec<f32>], inv: &[f32], pose: &[f32; 12]) -> usize {
+    let mut steps = 0;
+    fe.set_keyframe(&images[0]).unwrap();
+    for img in &images[1..] {
+        fe.flow(img).unwrap();
+        fe.set_targets(inv, pose).unwrap();
+        steps += fe.adapt(2).unwrap().steps;
+    }
+    fe.set_keyframe(&images[2]).unwrap();
+    steps
+}

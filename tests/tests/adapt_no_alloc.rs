@@ -26,15 +26,7 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
                 let inv = vec![0.5f32; w * h];
                 let mut steps = 0;
-                let n = allocations_during(|| {
-                    fe.set_keyframe(&images[0]).unwrap();
-                    for img in &images[1..] {
-                        fe.flow(img).unwrap();
-                        fe.set_targets(&inv, &pose).unwrap();
-                        steps += fe.adapt(2).unwrap().steps;
-                    }
-                    fe.set_keyframe(&images[2]).unwrap();
-                });
+                let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
                 assert_eq!(steps, 4, "every adaptation step ran");
                 assert_eq!(n, 0, "the per-frame path allocated {n} times");
             })

@@ -72,14 +72,7 @@ fn front_end_frames_on_a_pool_allocate_nothing() {
     fe.tape_and_registries().0.set_executor(&pool);
     let inv = vec![0.5f32; w * h];
     let mut steps = 0;
-    let n = allocations_during(|| {
-        fe.set_keyframe(&images[0]).unwrap();
-        for img in &images[1..] {
-            fe.flow(img).unwrap();
-            fe.set_targets(&inv, &pose).unwrap();
-            steps += fe.adapt(2).unwrap().steps;
-        }
-    });
+    let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
     assert_eq!(steps, 4, "every adaptation step ran");
     assert!(pool.split_runs() > 0, "no kernel was split: the pool was not used");
     assert_eq!(n, 0, "the per-frame path on 2 threads allocated {n} times");
