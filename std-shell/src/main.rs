@@ -13,6 +13,7 @@ commands:
   pnp          pose from 3D-2D correspondences
   eval         trajectory metrics (ATE, RPE, KITTI t_err/r_err)
   eval-depth   depth metrics against ground truth
+  eval-nets    FlowNet per frame gap (both ways, warm and cold) or DepthNet abs_rel on held-out sequences
   export       a sequence's frames as the networks see them, for peers
   pretrain     pretrain FlowNet or DepthNet on sequences with ground truth
   run          visual odometry over a sequence: networks with online adaptation
@@ -33,6 +34,7 @@ fn main() -> ExitCode {
         "pnp" => ovo::cli::pose::run_pnp(&args),
         "eval" => ovo::cli::eval::run_eval(&args),
         "eval-depth" => ovo::cli::eval::run_eval_depth(&args),
+        "eval-nets" => ovo::cli::eval_nets::run(&args),
         "export" => ovo::cli::export::run(&args),
         "pretrain" => ovo::cli::pretrain::run(&args),
         "run" => ovo::cli::run::run(&args),

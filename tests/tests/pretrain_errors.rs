@@ -89,7 +89,7 @@ fn backward_pairs_without_backward_flow_or_for_depthnet_are_refused() {
     o.height = 64;
     o.width = 192;
     o.backward_pairs = true;
-    assert!(err(&o).contains("--backward-pairs and --max-gap are for FlowNet"));
+    assert!(err(&o).contains("are for FlowNet (--net flow)"));
 }
 
 #[test]

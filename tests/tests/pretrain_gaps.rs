@@ -76,7 +76,7 @@ fn a_gap_beyond_the_limit_or_for_depthnet_is_refused() {
     o.net = NetKind::Depth;
     o.width = 192;
     o.max_gap = 2;
-    assert!(format!("{:#}", pretrain::run(&o).unwrap_err()).contains("--max-gap are for FlowNet"));
+    assert!(format!("{:#}", pretrain::run(&o).unwrap_err()).contains("are for FlowNet (--net flow)"));
 }
 
 #[test]
@@ -99,4 +99,86 @@ fn training_on_gap_pairs_lowers_the_loss_of_a_gap_pair() {
     let r = pretrain::run(&o).unwrap();
     let (first, last) = (r.losses[0].main, r.losses[11].main);
     assert!(last < 0.7 * first, "sequence loss on one 3-frame backward pair: {first} -> {last}");
+}
+
+/// `--warm-start` gives each pair the guess the odometry would give it: a
+/// forward pair k -> k+g starts from the (perturbed) truth of k -> k+g-1,
+/// a reversed pair t -> t-g from the forward truth splatted to frame t. On
+/// the bundled street sequence both guesses must be far closer to the
+/// pair's own truth at 1/8 resolution than a cold (zero) start is, and the
+/// backward one must have the backward sign.
+#[test]
+fn warm_starts_are_close_to_the_pairs_own_flow_both_ways() {
+    use ovo::pretrain::warm::{self, WarmBuffers};
+    // At the training size (the bundled 64x208 upsampled), where a 4-frame
+    // gap moves pixels by about a cell.
+    let (w, h) = (416, 128);
+    let set = data::load_set_gaps(&[street()], Need::Flow, w, h, true, 4).unwrap();
+    let (mut flow, mut valid) = (vec![0.0f32; 2 * w * h], vec![0.0f32; w * h]);
+    let mut truth = vec![0.0f32; 2 * (w / 8) * (h / 8)];
+    let mut wb = WarmBuffers::new(h, w);
+    for s in [Sample { sequence: 0, frame: 3, backward: false, gap: 4 }, Sample { sequence: 0, frame: 15, backward: true, gap: 4 }] {
+        data::sample_flow(&set.sequences[0], &s, w, h, &mut flow, &mut valid);
+        warm::downsample(&flow, &valid, h, w, &mut truth, &mut vec![0.0; (w / 8) * (h / 8)]);
+        // The first stream that does not draw a cold start.
+        let mut stream = 0;
+        loop {
+            warm::draw(&set, &s, &mut ovo_core::rng::Pcg32::new(3, stream), &mut wb);
+            if wb.on {
+                break;
+            }
+            stream += 1;
+        }
+        let half = truth.len() / 2;
+        let (mut err, mut cold) = (Vec::new(), Vec::new());
+        let (mut dot, mut norm) = (0.0f64, 0.0f64);
+        for q in 0..half {
+            err.push((wb.init[q] - truth[q]).hypot(wb.init[half + q] - truth[half + q]));
+            cold.push(truth[q].hypot(truth[half + q]));
+            dot += (wb.init[q] * truth[q] + wb.init[half + q] * truth[half + q]) as f64;
+            norm += (truth[q] * truth[q] + truth[half + q] * truth[half + q]) as f64;
+        }
+        // The guess's projection on the truth: its sign and overall scale.
+        let along = dot / norm;
+        assert!((0.6..1.3).contains(&along), "{s:?}: warm start is {along:.3} x the pair's flow along it");
+        err.sort_by(f32::total_cmp);
+        cold.sort_by(f32::total_cmp);
+        let (e, c) = (err[half / 2], cold[half / 2]);
+        eprintln!("{s:?}: warm start median error {e:.3} cells, cold {c:.3} cells, {along:.3} x the flow along it");
+        assert!(c > 0.5, "{s:?}: the pair should move ({c:.3} cells)");
+        assert!(e < 0.6 * c, "{s:?}: warm start median error {e:.3} cells against {c:.3} cold");
+    }
+    // A forward pair one frame apart has no earlier flow: always cold.
+    warm::draw(&set, &Sample { sequence: 0, frame: 3, backward: false, gap: 1 }, &mut ovo_core::rng::Pcg32::new(3, 0), &mut wb);
+    assert!(!wb.on);
+}
+
+/// `ovo eval-nets --net flow`'s table on the bundled street sequence
+/// (upsampled to the training size), shipped FlowNet: one row per gap, every
+/// value finite and in range, the first gap's forward query cold in both
+/// columns (the odometry has no earlier flow there), pixels moving further
+/// at longer gaps, and the network better than zero flow at every gap.
+#[test]
+fn gap_table_replays_the_odometrys_queries() {
+    use ovo::pretrain::gap_table::{self, GapOptions};
+    let weights = ovo_tests::fixtures().join("weights/flownet-street.safetensors");
+    let o = GapOptions { height: 128, width: 416, iters: 4, max_gap: 3, fb_threshold: 0.1, threads: 1 };
+    let rows = gap_table::evaluate(&weights, &[street()], &o).unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in &rows {
+        eprintln!("{r:?}");
+        assert!(r.pairs > 0);
+        for v in [r.forward_warm, r.forward_cold, r.backward_warm, r.backward_cold] {
+            assert!(v.is_finite() && v > 0.0 && v < r.median_flow, "gap {}: EPE {v} against a median flow of {}", r.gap, r.median_flow);
+        }
+        assert!((0.0..=1.0).contains(&r.fb_pass_warm) && (0.0..=1.0).contains(&r.fb_pass_cold));
+    }
+    assert_eq!(rows[0].forward_warm, rows[0].forward_cold);
+    assert!(rows[0].median_flow < rows[1].median_flow && rows[1].median_flow < rows[2].median_flow);
+    let mut bad = o.clone();
+    bad.max_gap = 0;
+    assert!(format!("{:#}", gap_table::evaluate(&weights, &[street()], &bad).unwrap_err()).contains("--max-gap"));
+    bad = o.clone();
+    bad.fb_threshold = f32::NAN;
+    assert!(format!("{:#}", gap_table::evaluate(&weights, &[street()], &bad).unwrap_err()).contains("--fb-threshold"));
 }

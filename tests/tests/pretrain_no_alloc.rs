@@ -1,6 +1,8 @@
 //! A pretraining step (sampling, augmentation, forward, loss, backward,
 //! Adam) allocates nothing once set up: counted with a global allocator
-//! (this thread only), for both networks, augmentation on.
+//! (this thread only), for both networks, augmentation on; FlowNet also
+//! with the odometry's warm starts and the photometric augmentation, on
+//! pairs both ways at several gaps.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -46,7 +48,10 @@ fn steps_allocate_nothing(net: NetKind, h: usize, w: usize) {
     o.width_mult = 0.25;
     o.seed = 3;
     let need = if net == NetKind::Flow { Need::Flow } else { Need::Depth };
-    let train = data::load_set(&[street], need, w, h).unwrap();
+    let flow = net == NetKind::Flow;
+    // FlowNet: pairs both ways up to 3 frames apart, so that warm starts of
+    // both kinds are drawn.
+    let train = if flow { data::load_set_gaps(&[street], need, w, h, true, 3).unwrap() } else { data::load_set(&[street], need, w, h).unwrap() };
     let cfg = pretrain::tape_config(&o).unwrap();
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
     let mut tape = Tape::<NODES>::new(&cfg, &mut mem).unwrap();
@@ -58,17 +63,22 @@ fn steps_allocate_nothing(net: NetKind, h: usize, w: usize) {
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
     let mut adam = Adam::new(&acfg, &mut amem).unwrap();
     let mut batch = Batch::new(h, w);
-    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true }, train: &train, targets: None };
+    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true, photometric: flow }, train: &train, warm_start: flow, targets: None };
     assert!(count() > at_start, "the counter sees the setup's allocations");
-    for step in 0..4 {
+    let mut warm = 0;
+    for step in 0..8 {
         let before = count();
         let r = pretrain::train_step(&cx, &built, &mut tape, &mut losses, &mut adam, &mut batch, step);
         let n = count() - before;
         let (_, l) = r.unwrap();
         assert!(l.total.is_finite());
         assert_eq!(n, 0, "{net:?} step {step} allocated {n} times");
+        warm += usize::from(batch.warm.on);
     }
-    assert_eq!(adam.steps(), 4);
+    assert_eq!(adam.steps(), 8);
+    if flow {
+        assert!(warm > 0, "no step was warm started");
+    }
 }
 
 fn on_big_stack(f: impl FnOnce() + Send + 'static) {

@@ -18,6 +18,7 @@ pub mod resize;
 pub mod sample;
 pub mod schur;
 pub mod se3;
+pub mod splat;
 
 /// Why a slice kernel refused to run (it then wrote nothing meaningful).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -79,6 +79,17 @@ impl<'a> Adam<'a> {
         Ok(Adam { config: *config, m, v, steps })
     }
 
+    /// Changes the learning rate of the next steps (a schedule); the
+    /// moments and the step count are untouched.
+    pub fn set_lr(&mut self, lr: f32) {
+        self.config.lr = lr;
+    }
+
+    /// The learning rate the next step uses.
+    pub fn lr(&self) -> f32 {
+        self.config.lr
+    }
+
     /// Steps taken so far.
     pub fn steps(&self) -> u32 {
         self.steps

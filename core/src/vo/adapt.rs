@@ -9,12 +9,15 @@
 //!
 //! 1. [`NetFrontEnd::flow`]: FlowNet (no gradients) gives F(k,t), warm
 //!    started from the previous frame's 1/8-resolution F(k,t-1), and
-//!    F(t,k) (cold start), both interleaved `[u, v]` for the odometry, plus
-//!    Gamma_t. Warm start: the source image of F(k,t-1) and F(k,t) is the
-//!    same keyframe, so F(k,t-1) is already defined on F(k,t)'s pixel grid
-//!    and is used as RAFT's `flow_init` as it is (RAFT forward-splats only
-//!    because its source frame moves on; here it does not). A new keyframe
-//!    resets it.
+//!    F(t,k), warm started from this F(k,t), both interleaved `[u, v]` for
+//!    the odometry, plus Gamma_t. Warm starts: the source image of
+//!    F(k,t-1) and F(k,t) is the same keyframe, so F(k,t-1) is already
+//!    defined on F(k,t)'s pixel grid and is used as RAFT's `flow_init` as
+//!    it is (RAFT forward-splats only because its source frame moves on;
+//!    here it does not). A new keyframe resets it, so F(k,k+1) starts cold.
+//!    F(t,k) lives on frame t's grid: its start is F(k,t) at 1/8, negated
+//!    and splatted to where it lands (`kernels::splat`;
+//!    `warm_start_backward`).
 //! 2. [`NetFrontEnd::set_keyframe`] (a frame that became a keyframe, and
 //!    the first frame): DepthNet (no gradients) gives D0_k and Sigma_k,
 //!    sanitised so the depth filter accepts them (non-finite values are
@@ -139,6 +142,9 @@ pub struct AdaptConfig {
     pub photometric_uncertainty: bool,
     /// RAFT warm start of F(k,t) from F(k,t-1).
     pub warm_start: bool,
+    /// Warm start of F(t,k) from this frame's F(k,t), negated and splatted
+    /// to frame t (`kernels::splat`).
+    pub warm_start_backward: bool,
     /// Gauss-Newton iterations that refine the filter's depth and the
     /// tracked pose before they become targets (0 = the filter's depth and
     /// the solver's pose as they are; module docs).
@@ -161,6 +167,7 @@ impl AdaptConfig {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
+            warm_start_backward: true,
             gn_iterations: 0,
         }
     }
@@ -357,6 +364,9 @@ pub struct NetFrontEnd<'m, const N: usize> {
     /// `[2, H/8, W/8]`: the warm start of this frame and the one produced.
     warm: &'m mut [f32],
     warm_next: &'m mut [f32],
+    /// `[2, H/8, W/8]`: F(t,k)'s warm start; `[H/8, W/8]` its splat weights.
+    warm_bwd: &'m mut [f32],
+    splat_weight: &'m mut [f32],
     target_inv: &'m mut [f32],
     target_mask: &'m mut [f32],
     target_flow: &'m mut [f32],
@@ -496,7 +506,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         };
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         // images k, t (3 each), flows (2 + 2), gamma, depth, sigma, targets (1 + 1 + 2 + 1).
-        let buffers = hw * (3 + 3 + 2 + 2 + 1 + 1 + 1 + 1 + 1 + 2 + 1) + 2 * low;
+        // warm starts: F(k,t-1), F(k,t) and F(t,k) at 1/8, and the splat's weights.
+        let buffers = hw * (3 + 3 + 2 + 2 + 1 + 1 + 1 + 1 + 1 + 2 + 1) + 3 * low + low / 2;
         let gauss_newton = match gn_config(cfg) {
             Some(g) => GaussNewton::memory_len(&g)?,
             None => 0,
@@ -569,6 +580,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             sigma: carve(&mut rest, hw)?,
             warm: carve(&mut rest, low)?,
             warm_next: carve(&mut rest, low)?,
+            warm_bwd: carve(&mut rest, low)?,
+            splat_weight: carve(&mut rest, low / 2)?,
             target_inv: carve(&mut rest, hw)?,
             target_mask: carve(&mut rest, hw)?,
             target_flow: carve(&mut rest, 2 * hw)?,
@@ -756,13 +769,18 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let img = Shape::nchw(1, 3, h, w);
         let mut non_finite = 0;
         for forward in [true, false] {
-            let warm = forward && warm_started;
+            let warm = if forward { warm_started } else { self.cfg.warm_start_backward };
+            if !forward && warm {
+                // F(k,t) at 1/8 was just written to warm_next.
+                crate::kernels::splat::backward_from_forward(self.warm_next, h / 8, w / 8, self.warm_bwd, self.splat_weight).map_err(|_| AdaptError::BadConfig("warm start buffers do not match the flow size"))?;
+            }
             let plan = if warm { self.plan_flow_warm } else { self.plan_flow_cold };
             non_finite += self.planned(plan, |fe| {
                 let (a, b) = if forward { (&*fe.image_k, &*fe.image_t) } else { (&*fe.image_t, &*fe.image_k) };
                 let ia = fe.tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
                 let ib = fe.tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
-                let init = if warm { Some(fe.tape.input(Shape::nchw(1, 2, h / 8, w / 8), fe.warm)?) } else { None };
+                let init_src: &[f32] = if forward { fe.warm } else { fe.warm_bwd };
+                let init = if warm { Some(fe.tape.input(Shape::nchw(1, 2, h / 8, w / 8), init_src)?) } else { None };
                 let out = fe.flownet.forward(&mut fe.tape, ia, ib, init)?;
                 let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
                 let planar = fe.tape.value(last)?;

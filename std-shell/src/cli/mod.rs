@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod eval_nets;
 pub mod export;
 pub mod keyframe_dump;
 pub mod pose;

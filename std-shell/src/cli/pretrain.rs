@@ -86,6 +86,20 @@ struct Args {
     /// one-frame flows), as the odometry's keyframe pairs are.
     #[arg(long, default_value_t = 1)]
     max_gap: usize,
+    /// FlowNet: start each pair from the warm start the odometry would give
+    /// it (k -> k+g from the perturbed ground truth of k -> k+g-1, a
+    /// reversed pair from the forward one splatted; 1 in 5 cold), so the GRU
+    /// learns to refine a guess.
+    #[arg(long)]
+    warm_start: bool,
+    /// FlowNet: photometric augmentation on top of the jitter and flip
+    /// (gamma, colour gains, blur; per image exposure and noise).
+    #[arg(long)]
+    augment_photometric: bool,
+    /// Learning-rate schedule: constant, or one-cycle (RAFT's: up from
+    /// lr/25 over the first 5% of the steps, then linearly down).
+    #[arg(long, value_parser = ["constant", "one-cycle"], default_value = "constant")]
+    lr_schedule: String,
     /// Samples a step, their gradients averaged (changes the result; recorded
     /// in the checkpoint).
     #[arg(long, default_value_t = 1)]
@@ -129,6 +143,9 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.fixed_sample = a.overfit;
     o.backward_pairs = a.backward_pairs;
     o.max_gap = a.max_gap;
+    o.warm_start = a.warm_start;
+    o.photometric = a.augment_photometric;
+    o.lr_schedule = if a.lr_schedule == "one-cycle" { pretrain::LrSchedule::OneCycle } else { pretrain::LrSchedule::Constant };
     o.verbose = !a.quiet;
     o.objective = if a.objective == "self-supervised" { pretrain::Objective::SelfSupervised } else { pretrain::Objective::Supervised };
     o.targets = a.targets;

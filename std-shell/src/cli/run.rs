@@ -211,6 +211,9 @@ struct RunArgs {
     /// No RAFT warm start of F(k,t) from F(k,t-1)
     #[arg(long)]
     no_warm_start: bool,
+    /// No warm start of F(t,k) from F(k,t) negated and splatted to frame t (F(t,k) starts from zero flow)
+    #[arg(long)]
+    no_backward_warm_start: bool,
     /// Gauss-Newton iterations refining the filter depth and pose before they supervise (0 = filter and solver as they are)
     #[arg(long, default_value_t = 0)]
     gn_iters: usize,
@@ -746,6 +749,10 @@ fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
             a.flow_weights,
             a.depth_weights,
         ));
+        // Written only when off, so runs made before the option resume.
+        if a.no_backward_warm_start {
+            meta.push_str(" warm_start_backward=false");
+        }
     }
     meta
 }
@@ -981,6 +988,8 @@ pub struct NetOptions {
     pub refined_depth_supervision: bool,
     pub photometric_uncertainty: bool,
     pub warm_start: bool,
+    /// Warm start of F(t,k) from F(k,t), splatted.
+    pub warm_start_backward: bool,
     /// Gauss-Newton refinement of the targets (0 = off).
     pub gn_iterations: usize,
     /// ORACLE flow for tracking (rigid flow from ground truth, `--flow gt
@@ -1040,6 +1049,7 @@ impl NetOptions {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
+            warm_start_backward: true,
             gn_iterations: 0,
             oracle_flow: false,
             front_end: FrontEnd::Net,
@@ -1223,6 +1233,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     acfg.refined_depth_supervision = opts.refined_depth_supervision;
     acfg.photometric_uncertainty = opts.photometric_uncertainty;
     acfg.warm_start = opts.warm_start;
+    acfg.warm_start_backward = opts.warm_start_backward;
     acfg.gn_iterations = opts.gn_iterations;
     let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
     let mut plans = vec![ovo_core::tape::liveness::PlanBuf::default(); NetFrontEnd::<NET_NODES>::plan_len(&acfg).map_err(ferr)?];
@@ -1616,6 +1627,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         refined_depth_supervision: !a.no_refined_depth_supervision,
         photometric_uncertainty: !a.no_photometric_uncertainty,
         warm_start: !a.no_warm_start,
+        warm_start_backward: !a.no_backward_warm_start,
         gn_iterations: a.gn_iters,
         oracle_flow: a.flow == FlowArg::Gt,
         front_end: match a.flow {
@@ -1688,7 +1700,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             "oracle": opts.oracle_flow, "oracle_flow_for_tracking": opts.oracle_flow, "sequence": seq.name(), "size": [out.size.0, out.size.1], "iters": a.iters,
             "untrained": untrained, "adapt_steps": opts.adapt_steps, "lr": a.lr,
             "refined_depth_supervision": opts.refined_depth_supervision, "photometric_uncertainty": opts.photometric_uncertainty,
-            "gauss_newton_iterations": opts.gn_iterations, "warm_start": opts.warm_start,
+            "gauss_newton_iterations": opts.gn_iterations, "warm_start": opts.warm_start, "warm_start_backward": opts.warm_start_backward,
             "frames": out.run.tracks.len(), "keyframes": keyframes,
             "solvers": solver_counts(&out.run.tracks).into_iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "adapted_frames": adapted, "adapt_skipped_frames": skipped, "no_pose_frames": no_pose,

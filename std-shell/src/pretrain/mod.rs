@@ -25,9 +25,13 @@
 pub mod augment;
 pub mod checkpoint;
 pub mod data;
+pub mod depth_table;
+pub mod gap_table;
 pub mod nets;
 pub mod parallel;
+pub mod schedule;
 pub mod targets;
+pub mod warm;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -47,6 +51,7 @@ use augment::Augment;
 use data::{Need, SampleSet};
 use nets::{Batch, Built, StepLoss, NODES};
 use parallel::{Replica, Trainer};
+pub use schedule::LrSchedule;
 
 use crate::pool::ThreadPool;
 
@@ -116,6 +121,13 @@ pub struct Options {
     pub backward_pairs: bool,
     /// FlowNet: pairs at every gap 1..=max_gap frames (1: consecutive only).
     pub max_gap: usize,
+    /// FlowNet: samples start from the warm starts the odometry gives
+    /// (`warm.rs`).
+    pub warm_start: bool,
+    /// FlowNet: the photometric augmentation (`augment.rs`).
+    pub photometric: bool,
+    /// How the learning rate moves over the steps (`--lr` is its peak).
+    pub lr_schedule: LrSchedule,
     /// Print progress to stderr.
     pub verbose: bool,
     pub objective: Objective,
@@ -165,6 +177,9 @@ impl Options {
             fixed_sample: None,
             backward_pairs: false,
             max_gap: 1,
+            warm_start: false,
+            photometric: false,
+            lr_schedule: LrSchedule::Constant,
             verbose: false,
             objective: Objective::Supervised,
             targets: None,
@@ -209,6 +224,17 @@ impl Options {
         if self.max_gap != 1 {
             s.push(("max_gap", self.max_gap.to_string()));
         }
+        // Each only when on, so that older checkpoints resume.
+        if self.warm_start {
+            s.push(("warm_start", "true".to_string()));
+        }
+        if self.photometric {
+            s.push(("photometric", "true".to_string()));
+        }
+        if self.lr_schedule != LrSchedule::Constant {
+            // The schedule's shape depends on the total: a resumed run must end where this one does.
+            s.push(("lr_schedule", format!("{}:{}", self.lr_schedule.name(), self.steps)));
+        }
         // Only when not 1, so that checkpoints from before `--batch` resume.
         if self.batch != 1 {
             s.push(("batch", self.batch.to_string()));
@@ -243,8 +269,8 @@ impl Options {
                 if !self.data.is_empty() && self.targets.is_some() {
                     bail!("give --data or --targets, not both (--targets already holds the samples)");
                 }
-                if self.backward_pairs || self.max_gap != 1 {
-                    bail!("--backward-pairs and --max-gap are for supervised FlowNet pairs; self-supervised pairs are the odometry's keyframe pairs");
+                if self.backward_pairs || self.max_gap != 1 || self.warm_start || self.photometric {
+                    bail!("--backward-pairs, --max-gap, --warm-start and --augment-photometric are for supervised FlowNet pairs; self-supervised pairs are the odometry's keyframe pairs");
                 }
             }
         }
@@ -275,8 +301,8 @@ impl Options {
                 }
             }
             NetKind::Depth => {
-                if self.backward_pairs || self.max_gap != 1 {
-                    bail!("--backward-pairs and --max-gap are for FlowNet (--net flow)");
+                if self.backward_pairs || self.max_gap != 1 || self.warm_start || self.photometric {
+                    bail!("--backward-pairs, --max-gap, --warm-start and --augment-photometric are for FlowNet (--net flow)");
                 }
                 if self.height < 32 || self.width < 32 || !self.height.is_multiple_of(32) || !self.width.is_multiple_of(32) {
                     bail!("--size {}x{}: DepthNet needs H and W multiples of 32 (e.g. 64x192, 128x416)", self.height, self.width);
@@ -398,6 +424,8 @@ pub struct StepContext<'s> {
     pub need: Need,
     pub augment: Augment,
     pub train: &'s SampleSet,
+    /// FlowNet samples start from the odometry's warm starts (`warm.rs`).
+    pub warm_start: bool,
     /// Self-supervised samples; when given they are trained on instead of `train`.
     pub targets: Option<&'s targets::TargetSet>,
 }
@@ -441,8 +469,20 @@ pub fn sample_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &m
         fill_targets(t, idx, batch).map_err(StepFailure::Other)?;
     } else {
         fill(cx.train, idx, cx.need, batch).map_err(StepFailure::Other)?;
+        batch.warm.on = false;
         match cx.need {
-            Need::Flow => cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid),
+            Need::Flow => {
+                // Draw order: sample, jitter and flip, warm start, photometric
+                // (each only when on, so older runs keep their bits).
+                let flipped = cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid);
+                if cx.warm_start {
+                    warm::draw(cx.train, &cx.train.samples[idx], &mut rng, &mut batch.warm);
+                    if batch.warm.on && flipped {
+                        warm::flip(&mut batch.warm.init, w / 8);
+                    }
+                }
+                cx.augment.photometric_pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.tmp);
+            }
             Need::Depth => cx.augment.frame(&mut rng, w, &mut batch.img1, &mut batch.depth),
         }
     }
@@ -635,7 +675,7 @@ fn run_inner(o: &Options) -> Result<Report> {
         }
     };
     let mut log = Log::open(o.log.as_deref(), o.resume.is_some())?;
-    let aug = Augment { enabled: o.augments() };
+    let aug = Augment { enabled: o.augments(), photometric: o.photometric };
     let mut report = Report { start_step: start, scratch_len: cfg.scratch_len, replicas: replica_count, ..Report::default() };
     report.losses.reserve((o.steps - start) as usize);
     report.step_seconds.reserve((o.steps - start) as usize);
@@ -665,10 +705,11 @@ fn run_inner(o: &Options) -> Result<Report> {
         validate(trainer.main(), 0, &mut report, &mut log)?;
     }
     let mut samples = Vec::with_capacity(o.batch);
-    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, targets: target_set.as_ref() };
+    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, warm_start: o.warm_start, targets: target_set.as_ref() };
     let t_train = Instant::now();
     for step in start..o.steps {
         let t0 = Instant::now();
+        adam.set_lr(o.lr_schedule.lr(o.lr, step, o.steps));
         let l = match trainer.step(&cx, &mut adam, step, &mut samples) {
             Ok(l) => l,
             Err(StepFailure::Other(e)) => return Err(e.context(format!("step {step}"))),

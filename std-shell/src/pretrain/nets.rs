@@ -70,12 +70,16 @@ pub struct Batch {
     /// Self-supervised: the rigid-flow target `[2, H, W]` and its mask.
     pub target_flow: Vec<f32>,
     pub flow_mask: Vec<f32>,
+    /// FlowNet's warm start of this sample (`warm.rs`; `warm.on` false: cold).
+    pub warm: super::warm::WarmBuffers,
+    /// `[H, W]` scratch (the photometric augmentation's blur).
+    pub tmp: Vec<f32>,
 }
 
 impl Batch {
     pub fn new(h: usize, w: usize) -> Batch {
         let hw = h * w;
-        Batch { img1: vec![0.0; 3 * hw], img2: vec![0.0; 3 * hw], flow: vec![0.0; 2 * hw], valid: vec![0.0; hw], depth: vec![0.0; hw], inv_depth: vec![0.0; hw], depth_mask: vec![0.0; hw], target_flow: vec![0.0; 2 * hw], flow_mask: vec![0.0; hw] }
+        Batch { img1: vec![0.0; 3 * hw], img2: vec![0.0; 3 * hw], flow: vec![0.0; 2 * hw], valid: vec![0.0; hw], depth: vec![0.0; hw], inv_depth: vec![0.0; hw], depth_mask: vec![0.0; hw], target_flow: vec![0.0; 2 * hw], flow_mask: vec![0.0; hw], warm: super::warm::WarmBuffers::new(h, w), tmp: vec![0.0; hw] }
     }
 }
 
@@ -98,7 +102,8 @@ impl Built {
             Built::Flow(net) => {
                 let i1 = tape.input_with(img, |v| scale255(v, &b.img1)).map_err(e("input"))?;
                 let i2 = tape.input_with(img, |v| scale255(v, &b.img2)).map_err(e("input"))?;
-                let out = net.forward(tape, i1, i2, None).map_err(e("FlowNet forward"))?;
+                let init = if b.warm.on { Some(tape.input(Shape::nchw(1, 2, h / 8, w / 8), &b.warm.init).map_err(e("input"))?) } else { None };
+                let out = net.forward(tape, i1, i2, init).map_err(e("FlowNet forward"))?;
                 let gt = tape.input(Shape::nchw(1, 2, h, w), &b.flow).map_err(e("input"))?;
                 let valid = tape.input(map, &b.valid).map_err(e("input"))?;
                 let seq = losses.sequence_loss(tape, &out.flows, gt, valid, RAFT_GAMMA, RAFT_MAX_FLOW).map_err(e("sequence loss"))?;
