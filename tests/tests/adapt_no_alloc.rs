@@ -20,15 +20,23 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
         std::thread::Builder::new()
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
-                let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
-                let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
-                let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
-                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
-                let inv = vec![0.5f32; w * h];
-                let mut steps = 0;
-                let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
-                assert_eq!(steps, 4, "every adaptation step ran");
-                assert_eq!(n, 0, "the per-frame path allocated {n} times");
+                let ovo_tests::front_end::IndoorFrames { mut cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
+                // F(t,k) cold (the default) and warm started from F(k,t) splatted.
+                let mut backward = Vec::new();
+                for warm_backward in [false, true] {
+                    cfg.warm_start_backward = warm_backward;
+                    let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+                    let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+                    let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
+                    let inv = vec![0.5f32; w * h];
+                    let mut steps = 0;
+                    let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
+                    assert_eq!(steps, 4, "every adaptation step ran");
+                    assert_eq!(n, 0, "the per-frame path allocated {n} times (backward warm start {warm_backward})");
+                    assert!(fe.flow_bwd().iter().all(|x| x.is_finite()));
+                    backward.push(fe.flow_bwd().to_vec());
+                }
+                assert_ne!(backward[0], backward[1], "the backward warm start changes F(t,k)");
             })
             .unwrap()
             .join()

@@ -103,7 +103,8 @@ fn training_on_gap_pairs_lowers_the_loss_of_a_gap_pair() {
 
 /// `--warm-start` gives each pair the guess the odometry would give it: a
 /// forward pair k -> k+g starts from the (perturbed) truth of k -> k+g-1,
-/// a reversed pair t -> t-g from the forward truth splatted to frame t. On
+/// and with `--warm-start-backward` a reversed pair t -> t-g from the
+/// forward truth splatted to frame t. On
 /// the bundled street sequence both guesses must be far closer to the
 /// pair's own truth at 1/8 resolution than a cold (zero) start is, and the
 /// backward one must have the backward sign.
@@ -123,7 +124,7 @@ fn warm_starts_are_close_to_the_pairs_own_flow_both_ways() {
         // The first stream that does not draw a cold start.
         let mut stream = 0;
         loop {
-            warm::draw(&set, &s, &mut ovo_core::rng::Pcg32::new(3, stream), &mut wb);
+            warm::draw(&set, &s, true, &mut ovo_core::rng::Pcg32::new(3, stream), &mut wb);
             if wb.on {
                 break;
             }
@@ -148,9 +149,14 @@ fn warm_starts_are_close_to_the_pairs_own_flow_both_ways() {
         assert!(c > 0.5, "{s:?}: the pair should move ({c:.3} cells)");
         assert!(e < 0.6 * c, "{s:?}: warm start median error {e:.3} cells against {c:.3} cold");
     }
-    // A forward pair one frame apart has no earlier flow: always cold.
-    warm::draw(&set, &Sample { sequence: 0, frame: 3, backward: false, gap: 1 }, &mut ovo_core::rng::Pcg32::new(3, 0), &mut wb);
+    // A forward pair one frame apart has no earlier flow: always cold; a
+    // reversed pair is cold unless asked for.
+    warm::draw(&set, &Sample { sequence: 0, frame: 3, backward: false, gap: 1 }, true, &mut ovo_core::rng::Pcg32::new(3, 0), &mut wb);
     assert!(!wb.on);
+    for stream in 0..8 {
+        warm::draw(&set, &Sample { sequence: 0, frame: 15, backward: true, gap: 4 }, false, &mut ovo_core::rng::Pcg32::new(3, stream), &mut wb);
+        assert!(!wb.on);
+    }
 }
 
 /// `ovo eval-nets --net flow`'s table on the bundled street sequence
@@ -171,9 +177,10 @@ fn gap_table_replays_the_odometrys_queries() {
         for v in [r.forward_warm, r.forward_cold, r.backward_warm, r.backward_cold] {
             assert!(v.is_finite() && v > 0.0 && v < r.median_flow, "gap {}: EPE {v} against a median flow of {}", r.gap, r.median_flow);
         }
-        assert!((0.0..=1.0).contains(&r.fb_pass_warm) && (0.0..=1.0).contains(&r.fb_pass_cold));
+        assert!([r.fb_pass, r.fb_pass_cold, r.fb_pass_splat].iter().all(|v| (0.0..=1.0).contains(v)));
     }
     assert_eq!(rows[0].forward_warm, rows[0].forward_cold);
+    assert_eq!(rows[0].fb_pass, rows[0].fb_pass_cold);
     assert!(rows[0].median_flow < rows[1].median_flow && rows[1].median_flow < rows[2].median_flow);
     let mut bad = o.clone();
     bad.max_gap = 0;

@@ -63,7 +63,7 @@ fn steps_allocate_nothing(net: NetKind, h: usize, w: usize) {
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
     let mut adam = Adam::new(&acfg, &mut amem).unwrap();
     let mut batch = Batch::new(h, w);
-    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true, photometric: flow }, train: &train, warm_start: flow, targets: None };
+    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true, photometric: flow }, train: &train, warm_start: flow, warm_start_backward: flow, targets: None };
     assert!(count() > at_start, "the counter sees the setup's allocations");
     let mut warm = 0;
     for step in 0..8 {

@@ -99,7 +99,7 @@ fn data_parallel_pretraining_steps_allocate_nothing(net: NetKind, h: usize, w: u
     let acfg = pretrain::adam_config(&o).unwrap();
     let mut amem = vec![0.0f32; Adam::memory_len(&acfg)];
     let mut adam = Adam::new(&acfg, &mut amem).unwrap();
-    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true, photometric: false }, train: &train, warm_start: false, targets: None };
+    let cx = StepContext { seed: o.seed, fixed_sample: None, width: w, height: h, need, augment: Augment { enabled: true, photometric: false }, train: &train, warm_start: false, warm_start_backward: false, targets: None };
     let mut samples = Vec::with_capacity(2);
     for step in 0..3 {
         let mut r = None;

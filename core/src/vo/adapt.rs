@@ -9,15 +9,16 @@
 //!
 //! 1. [`NetFrontEnd::flow`]: FlowNet (no gradients) gives F(k,t), warm
 //!    started from the previous frame's 1/8-resolution F(k,t-1), and
-//!    F(t,k), warm started from this F(k,t), both interleaved `[u, v]` for
-//!    the odometry, plus Gamma_t. Warm starts: the source image of
+//!    F(t,k) (cold, or with `warm_start_backward` from this F(k,t)), both
+//!    interleaved `[u, v]` for the odometry, plus Gamma_t. Warm starts: the source image of
 //!    F(k,t-1) and F(k,t) is the same keyframe, so F(k,t-1) is already
 //!    defined on F(k,t)'s pixel grid and is used as RAFT's `flow_init` as
 //!    it is (RAFT forward-splats only because its source frame moves on;
 //!    here it does not). A new keyframe resets it, so F(k,k+1) starts cold.
-//!    F(t,k) lives on frame t's grid: its start is F(k,t) at 1/8, negated
-//!    and splatted to where it lands (`kernels::splat`;
-//!    `warm_start_backward`).
+//!    F(t,k) lives on frame t's grid: its optional start is F(k,t) at 1/8,
+//!    negated and splatted to where it lands (`kernels::splat`;
+//!    `warm_start_backward`, off by default: it lets wrong flows pass the
+//!    forward-backward check).
 //! 2. [`NetFrontEnd::set_keyframe`] (a frame that became a keyframe, and
 //!    the first frame): DepthNet (no gradients) gives D0_k and Sigma_k,
 //!    sanitised so the depth filter accepts them (non-finite values are
@@ -143,7 +144,11 @@ pub struct AdaptConfig {
     /// RAFT warm start of F(k,t) from F(k,t-1).
     pub warm_start: bool,
     /// Warm start of F(t,k) from this frame's F(k,t), negated and splatted
-    /// to frame t (`kernels::splat`).
+    /// to frame t (`kernels::splat`). Off by default: a backward flow
+    /// started from the forward one agrees with it whether or not either is
+    /// right, which defeats the forward-backward check (measured in
+    /// docs/pretrain.md: ATE 0.66 -> 3.86 m on the bundled held-out street
+    /// sequence with the shipped FlowNet).
     pub warm_start_backward: bool,
     /// Gauss-Newton iterations that refine the filter's depth and the
     /// tracked pose before they become targets (0 = the filter's depth and
@@ -167,7 +172,7 @@ impl AdaptConfig {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
-            warm_start_backward: true,
+            warm_start_backward: false,
             gn_iterations: 0,
         }
     }

@@ -86,12 +86,17 @@ struct Args {
     /// one-frame flows), as the odometry's keyframe pairs are.
     #[arg(long, default_value_t = 1)]
     max_gap: usize,
-    /// FlowNet: start each pair from the warm start the odometry would give
-    /// it (k -> k+g from the perturbed ground truth of k -> k+g-1, a
-    /// reversed pair from the forward one splatted; 1 in 5 cold), so the GRU
-    /// learns to refine a guess.
+    /// FlowNet: start each forward pair k -> k+g from the warm start the
+    /// odometry gives it (the perturbed ground truth of k -> k+g-1; 1 in 5
+    /// cold), so the GRU learns to refine a guess. Reversed pairs start
+    /// cold, as the odometry's F(t,k) does.
     #[arg(long)]
     warm_start: bool,
+    /// FlowNet, with --warm-start: reversed pairs too, from the forward
+    /// truth splatted (as `ovo run --backward-warm-start`; measured to
+    /// defeat the forward-backward check, docs/pretrain.md).
+    #[arg(long)]
+    warm_start_backward: bool,
     /// FlowNet: photometric augmentation on top of the jitter and flip
     /// (gamma, colour gains, blur; per image exposure and noise).
     #[arg(long)]
@@ -144,6 +149,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.backward_pairs = a.backward_pairs;
     o.max_gap = a.max_gap;
     o.warm_start = a.warm_start;
+    o.warm_start_backward = a.warm_start_backward;
     o.photometric = a.augment_photometric;
     o.lr_schedule = if a.lr_schedule == "one-cycle" { pretrain::LrSchedule::OneCycle } else { pretrain::LrSchedule::Constant };
     o.verbose = !a.quiet;

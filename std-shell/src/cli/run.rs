@@ -211,9 +211,9 @@ struct RunArgs {
     /// No RAFT warm start of F(k,t) from F(k,t-1)
     #[arg(long)]
     no_warm_start: bool,
-    /// No warm start of F(t,k) from F(k,t) negated and splatted to frame t (F(t,k) starts from zero flow)
+    /// Warm start F(t,k) from F(k,t) negated and splatted to frame t (default: from zero flow). Measured to make the forward-backward check pass wrong flows (docs/pretrain.md)
     #[arg(long)]
-    no_backward_warm_start: bool,
+    backward_warm_start: bool,
     /// Gauss-Newton iterations refining the filter depth and pose before they supervise (0 = filter and solver as they are)
     #[arg(long, default_value_t = 0)]
     gn_iters: usize,
@@ -749,9 +749,9 @@ fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
             a.flow_weights,
             a.depth_weights,
         ));
-        // Written only when off, so runs made before the option resume.
-        if a.no_backward_warm_start {
-            meta.push_str(" warm_start_backward=false");
+        // Written only when on, so runs made before the option resume.
+        if a.backward_warm_start {
+            meta.push_str(" warm_start_backward=true");
         }
     }
     meta
@@ -1049,7 +1049,7 @@ impl NetOptions {
             refined_depth_supervision: true,
             photometric_uncertainty: true,
             warm_start: true,
-            warm_start_backward: true,
+            warm_start_backward: false,
             gn_iterations: 0,
             oracle_flow: false,
             front_end: FrontEnd::Net,
@@ -1627,7 +1627,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         refined_depth_supervision: !a.no_refined_depth_supervision,
         photometric_uncertainty: !a.no_photometric_uncertainty,
         warm_start: !a.no_warm_start,
-        warm_start_backward: !a.no_backward_warm_start,
+        warm_start_backward: a.backward_warm_start,
         gn_iterations: a.gn_iters,
         oracle_flow: a.flow == FlowArg::Gt,
         front_end: match a.flow {

@@ -2,20 +2,22 @@
 //!
 //! The odometry holds a keyframe `k` and asks, for every later frame `t`
 //! until the next keyframe, for F(k,t) warm started from its F(k,t-1)
-//! (cold at t = k+1) and for F(t,k) warm started from that F(k,t),
-//! negated and splatted (`ovo_core::kernels::splat`, as `vo::adapt`
-//! does). This replays that on sequences with ground truth, keyframes
-//! every `max_gap` frames, so every gap 1..=max_gap is asked equally often,
-//! and reports per gap:
+//! (cold at t = k+1) and for F(t,k) cold (with `ovo run
+//! --backward-warm-start`, from that F(k,t) negated and splatted,
+//! `ovo_core::kernels::splat`). This replays that on sequences with
+//! ground truth, keyframes every `max_gap` frames, so every gap
+//! 1..=max_gap is asked equally often, and reports per gap:
 //!
-//! - the mean end-point error of each direction, warm started as above and
-//!   cold (both from zero flow), against the ground truth chained along
-//!   each pixel's path (`data::sample_flow`), mean over each pair's valid
-//!   pixels then over the pairs;
+//! - the mean end-point error of F(k,t) warm and cold and of F(t,k) cold
+//!   and splat-warm, against the ground truth chained along each pixel's
+//!   path (`data::sample_flow`), mean over each pair's valid pixels then
+//!   over the pairs;
 //! - the share of keyframe pixels that pass the odometry's
 //!   forward-backward check, `|F(t,k)(p + F(k,t)(p)) + F(k,t)(p)| <
 //!   threshold` with F(t,k) sampled bilinearly, over all `H x W` pixels
-//!   (a pixel whose F(k,t) leaves the image fails), warm and cold;
+//!   (a pixel whose F(k,t) leaves the image fails): as `ovo run` asks
+//!   (forward warm, backward cold), both cold, and forward warm with the
+//!   splat-warm backward;
 //! - the median ground-truth flow of the gap (how far pixels move).
 
 use std::path::{Path, PathBuf};
@@ -51,10 +53,14 @@ pub struct GapRow {
     pub median_flow: f64,
     pub forward_warm: f64,
     pub forward_cold: f64,
+    /// F(t,k) warm started from F(k,t) splatted.
     pub backward_warm: f64,
     pub backward_cold: f64,
-    pub fb_pass_warm: f64,
+    /// Forward warm, backward cold: what `ovo run` checks.
+    pub fb_pass: f64,
     pub fb_pass_cold: f64,
+    /// Forward warm, backward splat-warm.
+    pub fb_pass_splat: f64,
 }
 
 /// The network's outputs for one query.
@@ -144,7 +150,7 @@ fn median_flow(gt: &[f32], valid: &[f32], scratch: &mut Vec<f64>) -> f64 {
 #[derive(Default)]
 struct Acc {
     n: usize,
-    sums: [f64; 7],
+    sums: [f64; 8],
 }
 
 fn check(o: &GapOptions) -> Result<()> {
@@ -191,7 +197,7 @@ pub fn evaluate(weights_file: &Path, dirs: &[PathBuf], o: &GapOptions) -> Result
         .enumerate()
         .map(|(i, a)| {
             let m = |k: usize| if a.n > 0 { a.sums[k] / a.n as f64 } else { f64::NAN };
-            GapRow { gap: i + 1, pairs: a.n, median_flow: m(0), forward_warm: m(1), forward_cold: m(2), backward_warm: m(3), backward_cold: m(4), fb_pass_warm: m(5), fb_pass_cold: m(6) }
+            GapRow { gap: i + 1, pairs: a.n, median_flow: m(0), forward_warm: m(1), forward_cold: m(2), backward_warm: m(3), backward_cold: m(4), fb_pass: m(5), fb_pass_cold: m(6), fb_pass_splat: m(7) }
         })
         .collect())
 }
@@ -230,7 +236,8 @@ fn table_of_sequence(r: &mut Runner<'_>, seq: &SequenceData, o: &GapOptions, acc
             };
             let acc = &mut accs[g - 1];
             acc.n += 1;
-            let vals = [median_flow(&gt_f, &val_f, &mut scratch), a, b, c, d, fb_pass(&fw.flow, &bw.flow, h, w, o.fb_threshold), fb_pass(&fc.flow, &bc.flow, h, w, o.fb_threshold)];
+            let thr = o.fb_threshold;
+            let vals = [median_flow(&gt_f, &val_f, &mut scratch), a, b, c, d, fb_pass(&fw.flow, &bc.flow, h, w, thr), fb_pass(&fc.flow, &bc.flow, h, w, thr), fb_pass(&fw.flow, &bw.flow, h, w, thr)];
             for (s, v) in acc.sums.iter_mut().zip(vals) {
                 *s += v;
             }
@@ -243,20 +250,21 @@ fn table_of_sequence(r: &mut Runner<'_>, seq: &SequenceData, o: &GapOptions, acc
 /// The table as markdown.
 pub fn markdown(rows: &[GapRow], threshold: f32) -> String {
     let mut s = format!(
-        "| gap | pairs | median flow (px) | forward EPE, warm | forward EPE, cold | backward EPE, warm | backward EPE, cold | pass {threshold} px f-b check, warm | cold |\n|---|---|---|---|---|---|---|---|---|\n"
+        "| gap | pairs | median flow (px) | forward EPE, warm | forward EPE, cold | backward EPE, cold | backward EPE, splat-warm | pass {threshold} px f-b check (ovo run) | both cold | backward splat-warm |\n|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}% | {:.2}% |\n",
+            "| {} | {} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}% | {:.2}% | {:.2}% |\n",
             r.gap,
             r.pairs,
             r.median_flow,
             r.forward_warm,
             r.forward_cold,
-            r.backward_warm,
             r.backward_cold,
-            100.0 * r.fb_pass_warm,
-            100.0 * r.fb_pass_cold
+            r.backward_warm,
+            100.0 * r.fb_pass,
+            100.0 * r.fb_pass_cold,
+            100.0 * r.fb_pass_splat
         ));
     }
     s

@@ -124,6 +124,9 @@ pub struct Options {
     /// FlowNet: samples start from the warm starts the odometry gives
     /// (`warm.rs`).
     pub warm_start: bool,
+    /// FlowNet: reversed samples too (`warm.rs`: off, as the odometry's
+    /// F(t,k) starts cold).
+    pub warm_start_backward: bool,
     /// FlowNet: the photometric augmentation (`augment.rs`).
     pub photometric: bool,
     /// How the learning rate moves over the steps (`--lr` is its peak).
@@ -178,6 +181,7 @@ impl Options {
             backward_pairs: false,
             max_gap: 1,
             warm_start: false,
+            warm_start_backward: false,
             photometric: false,
             lr_schedule: LrSchedule::Constant,
             verbose: false,
@@ -227,6 +231,9 @@ impl Options {
         // Each only when on, so that older checkpoints resume.
         if self.warm_start {
             s.push(("warm_start", "true".to_string()));
+        }
+        if self.warm_start_backward {
+            s.push(("warm_start_backward", "true".to_string()));
         }
         if self.photometric {
             s.push(("photometric", "true".to_string()));
@@ -279,6 +286,9 @@ impl Options {
         let export_only = self.objective == Objective::SelfSupervised && self.export_targets.is_some();
         if self.steps == 0 && !export_only {
             bail!("--steps must be at least 1");
+        }
+        if self.warm_start_backward && !self.warm_start {
+            bail!("--warm-start-backward extends --warm-start to the reversed pairs: give both");
         }
         if self.batch == 0 || self.batch > MAX_BATCH {
             bail!("--batch must be 1..={MAX_BATCH}, got {}", self.batch);
@@ -426,6 +436,8 @@ pub struct StepContext<'s> {
     pub train: &'s SampleSet,
     /// FlowNet samples start from the odometry's warm starts (`warm.rs`).
     pub warm_start: bool,
+    /// Reversed samples too.
+    pub warm_start_backward: bool,
     /// Self-supervised samples; when given they are trained on instead of `train`.
     pub targets: Option<&'s targets::TargetSet>,
 }
@@ -476,7 +488,7 @@ pub fn sample_step<const N: usize>(cx: &StepContext<'_>, built: &Built, tape: &m
                 // (each only when on, so older runs keep their bits).
                 let flipped = cx.augment.pair(&mut rng, w, &mut batch.img1, &mut batch.img2, &mut batch.flow, &mut batch.valid);
                 if cx.warm_start {
-                    warm::draw(cx.train, &cx.train.samples[idx], &mut rng, &mut batch.warm);
+                    warm::draw(cx.train, &cx.train.samples[idx], cx.warm_start_backward, &mut rng, &mut batch.warm);
                     if batch.warm.on && flipped {
                         warm::flip(&mut batch.warm.init, w / 8);
                     }
@@ -705,7 +717,7 @@ fn run_inner(o: &Options) -> Result<Report> {
         validate(trainer.main(), 0, &mut report, &mut log)?;
     }
     let mut samples = Vec::with_capacity(o.batch);
-    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, warm_start: o.warm_start, targets: target_set.as_ref() };
+    let cx = StepContext { seed: o.seed, fixed_sample: o.fixed_sample, width: w, height: h, need, augment: aug, train: &train, warm_start: o.warm_start, warm_start_backward: o.warm_start_backward, targets: target_set.as_ref() };
     let t_train = Instant::now();
     for step in start..o.steps {
         let t0 = Instant::now();

@@ -2,15 +2,25 @@
 //! them (`--warm-start`).
 //!
 //! The odometry asks for F(k,t) with `flow_init` = its own F(k,t-1) at 1/8
-//! resolution (cold at t = k+1, after a new keyframe), and for F(t,k) with
-//! `flow_init` = that F(k,t), negated and splatted to frame t
-//! (`ovo_core::kernels::splat`). A network that only ever saw cold starts
-//! has not learnt to refine a guess. So a supervised sample `k -> k+g`
-//! starts from the ground truth of `k -> k+g-1` (none at g = 1), and a
-//! reversed sample `t -> t-g` from the splat of the ground truth of
-//! `t-g -> t`, both through [`perturb`]: the odometry's guesses are a
-//! network's, not the truth. One sample in [`COLD_FRACTION`] starts cold
-//! anyway, so cold queries stay trained.
+//! resolution (cold at t = k+1, after a new keyframe), and for F(t,k) cold
+//! (or, with `ovo run --backward-warm-start`, from that F(k,t) negated and
+//! splatted to frame t, `ovo_core::kernels::splat`). A network that only
+//! ever saw cold starts has not learnt to refine a guess. So a supervised
+//! sample `k -> k+g` starts from the ground truth of `k -> k+g-1` (none at
+//! g = 1), through [`perturb`]: the odometry's guesses are a network's,
+//! not the truth. One sample in [`COLD_FRACTION`] starts cold anyway, so
+//! cold queries stay trained. Reversed samples start cold, as the
+//! odometry's F(t,k) does, unless `backward` (`--warm-start-backward`)
+//! gives them the splat of the perturbed forward truth `t-g -> t`.
+//!
+//! Why the backward query stays cold (measured, `docs/pretrain.md`): a
+//! backward flow started from the forward one agrees with it whether or
+//! not either is right, and the forward-backward check is the odometry's
+//! only evidence that a correspondence is right. Trained that way (2000
+//! steps), the share of pixels passing the 0.1 px check rose from 1% to
+//! 5-12% while the backward EPE at a 4-frame gap was 7.0 px warm against
+//! 5.3 px cold, and `ovo run` on the bundled held-out street sequence went
+//! from ATE 0.66 m to 3.86 m with the shipped FlowNet.
 //!
 //! The ground truth reaches 1/8 resolution as the mean of each 8x8 block's
 //! valid pixels, divided by 8 (RAFT's `flow_init` unit is a 1/8 cell);
@@ -111,12 +121,13 @@ pub fn flip(low: &mut [f32], w8: usize) {
 }
 
 /// Draws the warm start of sample `s` into `wb.init` (module docs) and sets
-/// `wb.on`. Draws nothing from `rng` for a sample that cannot be warm
-/// started (forward, gap 1). Allocates nothing.
-pub fn draw(set: &SampleSet, s: &Sample, rng: &mut Pcg32, wb: &mut WarmBuffers) {
+/// `wb.on`; reversed samples only with `backward`. Draws nothing from `rng`
+/// for a sample that cannot be warm started (forward at gap 1, reversed
+/// without `backward`). Allocates nothing.
+pub fn draw(set: &SampleSet, s: &Sample, backward: bool, rng: &mut Pcg32, wb: &mut WarmBuffers) {
     let (h, w) = (set.height, set.width);
     wb.on = false;
-    if !s.backward && s.gap == 1 {
+    if (!s.backward && s.gap == 1) || (s.backward && !backward) {
         return;
     }
     if rng.next_f32() < COLD_FRACTION {
