@@ -189,3 +189,25 @@ fn gap_table_replays_the_odometrys_queries() {
     bad.fb_threshold = f32::NAN;
     assert!(format!("{:#}", gap_table::evaluate(&weights, &[street()], &bad).unwrap_err()).contains("--fb-threshold"));
 }
+
+/// `flownet-street-gaps.safetensors` was fine-tuned for the odometry's
+/// keyframe gaps: on the bundled street sequence (never trained on,
+/// upsampled to 128x416), past the first gap its warm-started F(k,t) and its
+/// cold F(t,k) must beat the shipped default's, the backward flow by far
+/// (docs/pretrain.md, "FlowNet for the odometry's queries").
+#[test]
+fn gaps_flownet_beats_the_default_one_past_the_first_gap() {
+    use ovo::pretrain::gap_table::{self, GapOptions};
+    let dir = ovo_tests::fixtures().join("weights");
+    let o = GapOptions { height: 128, width: 416, iters: 8, max_gap: 4, fb_threshold: 0.1, threads: 2 };
+    let old = gap_table::evaluate(&dir.join("flownet-street.safetensors"), &[street()], &o).unwrap();
+    let new = gap_table::evaluate(&dir.join("flownet-street-gaps.safetensors"), &[street()], &o).unwrap();
+    for (a, b) in old.iter().zip(&new) {
+        eprintln!("gap {}: F(k,t) warm {:.2} -> {:.2}, F(t,k) cold {:.2} -> {:.2}", a.gap, a.forward_warm, b.forward_warm, a.backward_cold, b.backward_cold);
+    }
+    for g in 2..=4 {
+        let (a, b) = (&old[g - 1], &new[g - 1]);
+        assert!(b.forward_warm < a.forward_warm, "gap {g}: F(k,t) warm {:.2} against {:.2}", b.forward_warm, a.forward_warm);
+        assert!(b.backward_cold < 0.8 * a.backward_cold, "gap {g}: F(t,k) cold {:.2} against {:.2}", b.backward_cold, a.backward_cold);
+    }
+}
