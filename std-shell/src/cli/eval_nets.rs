@@ -36,15 +36,8 @@ struct Args {
     /// Weights (default: the shipped flownet-street / depthnet-street file).
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// Network input size HxW (FlowNet: multiples of 8; DepthNet: of 32).
-    #[arg(long, default_value = "128x416")]
-    size: String,
-    /// FlowNet GRU iterations.
-    #[arg(long, default_value_t = 8)]
-    iters: usize,
-    /// DepthNet width multiplier.
-    #[arg(long, default_value_t = 0.5)]
-    width: f32,
+    #[command(flatten)]
+    shape: super::NetShapeArgs,
     /// FlowNet: a keyframe every K frames, so gaps 1..=K.
     #[arg(long, default_value_t = 6)]
     max_gap: usize,
@@ -65,7 +58,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     if let Some(out) = &a.curves {
         return curves(out, &a.point, &a.title);
     }
-    let (height, width) = pretrain::parse_size(&a.size)?;
+    let (height, width) = pretrain::parse_size(&a.shape.size)?;
     let threads = a.threads.unwrap_or_else(crate::pool::default_threads);
     let flow = a.net == "flow";
     let weights = match a.weights {
@@ -74,12 +67,12 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     };
     let data: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();
     let json = if flow {
-        let o = gap_table::GapOptions { height, width, iters: a.iters, max_gap: a.max_gap, fb_threshold: a.fb_threshold, threads };
+        let o = gap_table::GapOptions { height, width, iters: a.shape.iters, max_gap: a.max_gap, fb_threshold: a.fb_threshold, threads };
         let rows = gap_table::evaluate(&weights, &a.data, &o)?;
         print!("{}", gap_table::markdown(&rows, o.fb_threshold));
-        serde_json::json!({"net": "flow", "weights": weights.display().to_string(), "data": data, "size": [height, width], "iters": a.iters, "max_gap": a.max_gap, "fb_threshold": a.fb_threshold, "rows": rows})
+        serde_json::json!({"net": "flow", "weights": weights.display().to_string(), "data": data, "size": [height, width], "iters": a.shape.iters, "max_gap": a.max_gap, "fb_threshold": a.fb_threshold, "rows": rows})
     } else {
-        let rows = depth_table::evaluate(&weights, &a.data, height, width, a.width, threads)?;
+        let rows = depth_table::evaluate(&weights, &a.data, height, width, a.shape.width, threads)?;
         println!("| sequence | frames | abs_rel (metric) | abs_rel (median-scaled) |\n|---|---|---|---|");
         for r in &rows {
             println!("| {} | {} | {:.4} | {:.4} |", r.sequence, r.frames, r.abs_rel_metric, r.abs_rel_median_scaled);
@@ -87,7 +80,7 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
         let n = rows.len() as f64;
         let (m, s) = (rows.iter().map(|r| r.abs_rel_metric).sum::<f64>() / n, rows.iter().map(|r| r.abs_rel_median_scaled).sum::<f64>() / n);
         println!("| mean of {} | | {m:.4} | {s:.4} |", rows.len());
-        serde_json::json!({"net": "depth", "weights": weights.display().to_string(), "data": data, "size": [height, width], "width": a.width, "rows": rows, "mean_abs_rel_metric": m, "mean_abs_rel_median_scaled": s})
+        serde_json::json!({"net": "depth", "weights": weights.display().to_string(), "data": data, "size": [height, width], "width": a.shape.width, "rows": rows, "mean_abs_rel_metric": m, "mean_abs_rel_median_scaled": s})
     };
     if let Some(p) = a.json {
         std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n").map_err(|e| anyhow::anyhow!("cannot write {}: {e}", p.display()))?;

@@ -13,6 +13,20 @@ pub mod progress;
 pub mod run_log;
 pub mod study;
 
+/// The network shape options `ovo pretrain` and `ovo eval-nets` share.
+#[derive(clap::Args, Debug)]
+pub struct NetShapeArgs {
+    /// Network input size HxW (FlowNet: multiples of 8; DepthNet: of 32).
+    #[arg(long, default_value = "128x416")]
+    pub size: String,
+    /// FlowNet GRU iterations.
+    #[arg(long, default_value_t = 8)]
+    pub iters: usize,
+    /// DepthNet width multiplier.
+    #[arg(long, default_value_t = 0.5)]
+    pub width: f32,
+}
+
 /// Parses a subcommand's arguments with clap: `--help` and `--version` are
 /// printed and end the command successfully (`None`); any other parse
 /// error is returned without clap's "error: " prefix (main adds its own).

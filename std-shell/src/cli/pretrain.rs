@@ -38,15 +38,8 @@ struct Args {
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-4)]
     lr: f32,
-    /// Training size HxW (FlowNet: multiples of 8; DepthNet: of 32).
-    #[arg(long, default_value = "128x416")]
-    size: String,
-    /// FlowNet GRU iterations.
-    #[arg(long, default_value_t = 8)]
-    iters: usize,
-    /// DepthNet width multiplier.
-    #[arg(long, default_value_t = 0.5)]
-    width: f32,
+    #[command(flatten)]
+    shape: super::NetShapeArgs,
     /// Seed of the initial weights, the sampling and the augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -122,7 +115,7 @@ struct Args {
 pub fn run(args: &[String]) -> anyhow::Result<()> {
     let Some(a) = super::parse_args::<Args>(args)? else { return Ok(()) };
     let net = if a.net == "flow" { NetKind::Flow } else { NetKind::Depth };
-    let (height, width) = pretrain::parse_size(&a.size)?;
+    let (height, width) = pretrain::parse_size(&a.shape.size)?;
     let export_only = a.steps == 0 && a.export_targets.is_some();
     let out = match (a.out.clone(), export_only) {
         (Some(p), _) => p,
@@ -134,8 +127,8 @@ pub fn run(args: &[String]) -> anyhow::Result<()> {
     o.lr = a.lr;
     o.height = height;
     o.width = width;
-    o.iters = a.iters;
-    o.width_mult = a.width;
+    o.iters = a.shape.iters;
+    o.width_mult = a.shape.width;
     o.seed = a.seed;
     o.init = a.init;
     o.resume = a.resume;
