@@ -3,7 +3,10 @@
 //! the same output bits with the liveness plan on an inference tape as
 //! today's bump-allocated tape does, in at most a quarter of its arena; the
 //! tape's measured high-water mark equals the plan's peak; and a graph
-//! that differs from its plan is an error value.
+//! that differs from its plan is an error value. Training with the
+//! gradients planned by liveness (`Tape::set_grad_plan`) gives every
+//! parameter gradient and every audited value of the unplanned step, bit
+//! for bit, in less scratch.
 
 use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
 use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
@@ -239,6 +242,96 @@ fn a_graph_that_differs_from_its_plan_is_an_error() {
     assert!(flownet::inference_plan(&cfg, false, &mut short).is_err());
 }
 
+/// One training step (forward, a loss of one weighted sum per output with
+/// seeded weights, backward) on a fresh tape: the audit chain over every
+/// forward value and gradient, every parameter's gradient bits, the
+/// scratch high-water mark and the gradient plan's (peak, sum).
+fn training_step(
+    depth: bool,
+    tape_cfg: &ovo_core::tape::TapeConfig,
+    grad_bufs: Option<&mut [PlanBuf]>,
+) -> (u64, Vec<Option<Vec<u32>>>, usize, Option<(usize, usize)>) {
+    use ovo_core::audit::HashChain;
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(tape_cfg)];
+    let mut chain = HashChain::default();
+    let (grads, high, gp) = {
+        let mut tape = Tape::<NODES>::new(tape_cfg, &mut mem).unwrap();
+        tape.set_grad_plan(grad_bufs);
+        let outs: Vec<TensorId> = if depth {
+            let net = DepthNet::new(&mut tape, &DepthNetConfig::new(H, W, 0.5), 6).unwrap();
+            tape.reset();
+            tape.set_audit(Some(&mut chain));
+            let img = tape.input(Shape::nchw(1, 3, H, W), &image(1, 1.0)).unwrap();
+            let o = net.forward(&mut tape, img).unwrap();
+            o.disp.into_iter().chain([o.depth, o.sigma]).collect()
+        } else {
+            let net = FlowNet::new(&mut tape, &FlowNetConfig::small(H, W, 8), 5).unwrap();
+            tape.reset();
+            tape.set_audit(Some(&mut chain));
+            let (a, b) = (image(1, 255.0), image(2, 255.0));
+            flow_outputs(&mut tape, &net, &a, &b, None).unwrap()
+        };
+        let mut rng = Pcg32::new(9, 0);
+        let mut loss = None;
+        for x in outs {
+            let shape = tape.shape(x).unwrap();
+            let w: Vec<f32> = (0..shape.numel()).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let w = tape.input(shape, &w).unwrap();
+            let t = tape.weighted_sum(x, w).unwrap();
+            loss = Some(match loss {
+                Some(l) => tape.add(l, t).unwrap(),
+                None => t,
+            });
+        }
+        tape.backward(loss.unwrap()).unwrap();
+        let grads = (0..tape.param_count())
+            .map(|k| tape.grad(tape.param_id(k).unwrap()).ok().map(|g| g.iter().map(|v| v.to_bits()).collect()))
+            .collect();
+        let _ = tape.take_audit();
+        (grads, tape.scratch_high_water(), tape.grad_plan_peak())
+    };
+    (chain.hash, grads, high, gp)
+}
+
+#[test]
+fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
+    for depth in [false, true] {
+        let name = if depth { "DepthNet-0.5" } else { "FlowNet-S 8" };
+        let (bump, planned_len) = if depth {
+            let c = DepthNetConfig::new(H, W, 0.5);
+            (depthnet::plan(&c, true).unwrap(), depthnet::training_plan_len(&c).unwrap())
+        } else {
+            let c = FlowNetConfig::small(H, W, 8);
+            (flownet::plan(&c, true).unwrap(), flownet::training_plan_len(&c).unwrap())
+        };
+        let mut bufs = vec![PlanBuf::default(); planned_len];
+        let plan = if depth {
+            depthnet::training_plan(&DepthNetConfig::new(H, W, 0.5), &mut bufs).unwrap()
+        } else {
+            flownet::training_plan(&FlowNetConfig::small(H, W, 8), &mut bufs).unwrap()
+        };
+        let (hash0, grads0, high0, _) = training_step(depth, &bump.tape, None);
+        let mut tape_bufs = vec![PlanBuf::default(); planned_len];
+        let (hash1, grads1, high1, gp) = training_step(depth, &plan.tape, Some(&mut tape_bufs));
+        let (peak, sum) = gp.unwrap();
+        println!(
+            "{name} {H}x{W} training scratch: one gradient per node {:.1} MB (plan {:.1}), planned gradients {:.1} MB (plan {:.1}); gradients live at once {:.1} of {:.1} MB",
+            mb(high0),
+            mb(bump.tape.scratch_len),
+            mb(high1),
+            mb(plan.tape.scratch_len),
+            mb(peak),
+            mb(sum)
+        );
+        assert_eq!(hash0, hash1, "{name}: audited values and gradients differ");
+        assert!(grads0 == grads1, "{name}: parameter gradients differ in bits");
+        assert!(grads1.iter().filter(|g| g.is_some()).count() > 10, "{name}: trained parameters");
+        assert!(high1 <= plan.tape.scratch_len && plan.tape.scratch_len as f64 <= 1.15 * high1 as f64, "{name}: plan {} vs used {high1}", plan.tape.scratch_len);
+        assert!(plan.tape.scratch_len < bump.tape.scratch_len, "{name}: the plan saves nothing");
+        assert!(2 * peak <= sum, "{name}: live gradients {peak} of {sum}");
+    }
+}
+
 /// Where FlowNet-S 8's training memory at 128x416 goes (the numbers in
 /// docs/bench.md, "Training"): forward outputs by op kind, split into the
 /// encoders (before the first GRU iteration) and the 8 iterations, and the
@@ -297,4 +390,61 @@ fn flownet_training_memory_breakdown() {
         total[usize::from(*in_gru)] += n;
     }
     println!("forward outputs: encoders {:.1} MB, 8 iterations {:.1} MB; gradients reported by backward {:.1} MB", mb(total[0]), mb(total[1]), mb(tally.grads));
+}
+
+/// What is live at DepthNet-0.5's inference peak at 128x416 (docs/bench.md,
+/// "Inference planned by liveness"): the plan's peak against the most f32
+/// live at one node (a lower bound of any placement), and the buffers live
+/// there by op. Prints; run with `--ignored --nocapture`.
+#[test]
+#[ignore]
+fn depthnet_inference_peak_breakdown() {
+    use ovo_core::audit::{AuditSink, Phase, Record};
+    #[derive(Default)]
+    struct Kinds(Vec<(u32, &'static str, Vec<usize>)>);
+    impl AuditSink for Kinds {
+        fn record(&mut self, r: &Record<'_>) {
+            if r.phase == Phase::Forward {
+                self.0.push((r.index, r.kind, r.dims.to_vec()));
+            }
+        }
+    }
+    let cfg = DepthNetConfig::new(H, W, 0.5);
+    let mut bufs = vec![PlanBuf::default(); depthnet::inference_plan_len(&cfg).unwrap()];
+    let plan = depthnet::inference_plan(&cfg, &mut bufs).unwrap();
+    let mut kinds = Kinds::default();
+    let params;
+    {
+        let mut mem = vec![0.0f32; plan.memory_len()];
+        let mut tape = Tape::<NODES>::new_inference(&plan.tape, &mut mem).unwrap();
+        let net = DepthNet::new(&mut tape, &cfg, 5).unwrap();
+        params = tape.param_count();
+        tape.reset();
+        tape.set_plan(Some(plan.live.schedule().unwrap())).unwrap();
+        tape.set_audit(Some(&mut kinds));
+        let img = tape.input(Shape::nchw(1, 3, H, W), &image(1, 1.0)).unwrap();
+        net.forward(&mut tape, img).unwrap();
+        let _ = tape.take_audit();
+    }
+    let n = plan.live.nodes();
+    let live_at = |t: u32| -> Vec<(usize, usize)> {
+        (0..2 * n)
+            .filter_map(|k| plan.live.buf(k).map(|b| (k, *b)))
+            .filter(|(_, b)| b.len > 0 && b.first <= t && t <= b.last)
+            .map(|(k, b)| (k, b.len))
+            .collect()
+    };
+    let (mut best, mut at) = (0, 0);
+    for t in 0..n as u32 {
+        let s: usize = live_at(t).iter().map(|x| x.1).sum();
+        if s > best {
+            (best, at) = (s, t);
+        }
+    }
+    println!("DepthNet-0.5 {H}x{W}: plan peak {:.2} MB, most live at one node {:.2} MB (node {at})", mb(plan.live.peak()), mb(best));
+    for (k, len) in live_at(at) {
+        let node = k / 2;
+        let (_, kind, dims) = kinds.0.iter().find(|r| r.0 as usize == node + params).cloned().unwrap_or((0, "?", vec![]));
+        println!("  node {node:4} {:9} {kind:18} {dims:?} {:.2} MB", if k % 2 == 0 { "output" } else { "workspace" }, mb(len));
+    }
 }

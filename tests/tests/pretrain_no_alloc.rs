@@ -54,7 +54,9 @@ fn steps_allocate_nothing(net: NetKind, h: usize, w: usize) {
     let train = if flow { data::load_set_gaps(&[street], need, w, h, true, 3).unwrap() } else { data::load_set(&[street], need, w, h).unwrap() };
     let cfg = pretrain::tape_config(&o).unwrap();
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
+    let mut grad_plan = vec![ovo_core::tape::liveness::PlanBuf::default(); pretrain::grad_plan_len()];
     let mut tape = Tape::<NODES>::new(&cfg, &mut mem).unwrap();
+    tape.set_grad_plan(Some(&mut grad_plan));
     let built = pretrain::build(&o, &mut tape).unwrap();
     let lcfg = LossConfig { batch: 1, channels: 3, height: h, width: w };
     let mut lmem = vec![0.0f32; Losses::memory_len(&lcfg).unwrap()];

@@ -89,9 +89,11 @@ fn data_parallel_pretraining_steps_allocate_nothing(net: NetKind, h: usize, w: u
     let pool = ThreadPool::with_stack(2, 0, 64 << 20).unwrap();
     let mut mems: Vec<Vec<f32>> = (0..2).map(|_| vec![0.0f32; Tape::<NODES>::memory_len(&cfg)]).collect();
     let mut lmems: Vec<Vec<f32>> = (0..2).map(|_| vec![0.0f32; Losses::memory_len(&lcfg).unwrap()]).collect();
+    let mut gmems: Vec<Vec<ovo_core::tape::liveness::PlanBuf>> = (0..2).map(|_| vec![Default::default(); pretrain::grad_plan_len()]).collect();
     let mut replicas = Vec::new();
-    for (m, l) in mems.iter_mut().zip(lmems.iter_mut()) {
+    for ((m, l), g) in mems.iter_mut().zip(lmems.iter_mut()).zip(gmems.iter_mut()) {
         let mut tape = Tape::<NODES>::new(&cfg, m).unwrap();
+        tape.set_grad_plan(Some(g));
         let built = pretrain::build(&o, &mut tape).unwrap();
         replicas.push(Replica { tape, losses: Losses::new(&lcfg, l).unwrap(), batch: Batch::new(h, w), built });
     }

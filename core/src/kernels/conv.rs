@@ -125,10 +125,15 @@ fn tiling(g: &ConvGeom, budget: Budget) -> (usize, usize) {
 }
 
 fn scratch_for(g: &ConvGeom, budget: Budget) -> usize {
-    let (rows, chans) = tiling(g, budget);
-    let band = g.col_rows().saturating_mul(rows).saturating_mul(g.out_w());
+    let (_, chans) = tiling(g, budget);
     let group = chans.saturating_mul(g.kh * g.kw).saturating_mul(g.col_cols());
-    band.max(group)
+    band_for(g, budget).max(group)
+}
+
+/// The forward's part of [`scratch_for`]: one band of output rows' columns.
+fn band_for(g: &ConvGeom, budget: Budget) -> usize {
+    let (rows, _) = tiling(g, budget);
+    g.col_rows().saturating_mul(rows).saturating_mul(g.out_w())
 }
 
 /// f32 elements of column scratch that [`conv2d_forward`] and [`conv2d_backward`]
@@ -142,13 +147,27 @@ pub fn conv2d_scratch_len(p: &Conv2dParams) -> usize {
     }
 }
 
+/// f32 elements of column scratch that [`conv2d_forward`] alone needs: one
+/// band of the column matrix. Backward's `dx` pass works on channel groups,
+/// which for a wide kernel over a large image need far more than a band (a
+/// 5x5 head at 128x416: 1.33 M f32 against 0.25 M), so an inference step,
+/// which never runs backward, plans only this. The band, and so the bits,
+/// are the same with either length.
+pub fn conv2d_forward_scratch_len(p: &Conv2dParams) -> usize {
+    if p.geom.is_pointwise() {
+        0
+    } else {
+        band_for(&p.geom, BUDGET)
+    }
+}
+
 /// Checks the lengths and that `scratch` holds the columns for `target`.
-fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target: Budget) -> Result<(), ConvError> {
+fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], need: fn(&ConvGeom, Budget) -> usize, target: Budget) -> Result<(), ConvError> {
     p.check()?;
     if x.len() != p.x_len() || w.len() != p.w_len() {
         return Err(ConvError::LengthMismatch);
     }
-    if !p.geom.is_pointwise() && scratch.len() < scratch_for(&p.geom, target) {
+    if !p.geom.is_pointwise() && scratch.len() < need(&p.geom, target) {
         return Err(ConvError::ScratchTooSmall);
     }
     Ok(())
@@ -158,7 +177,7 @@ fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], target
 ///
 /// Requires `x.len() == n*cin*h*w`, `w.len() == cout*cin*kh*kw`, `b` (if any)
 /// of length `cout`, `y.len() == n*cout*ho*wo`, `scratch.len() >=
-/// conv2d_scratch_len`, and `pack.len() >= gemm::PACK_LEN`. On error nothing
+/// conv2d_forward_scratch_len`, and `pack.len() >= gemm::PACK_LEN`. On error nothing
 /// meaningful is written. The GEMMs split over `exec`'s workers by rows of
 /// the output, so the bits are those of [`crate::exec::Sequential`] whatever `exec` is.
 #[allow(clippy::too_many_arguments)]
@@ -177,7 +196,7 @@ pub fn conv2d_forward(
 
 #[allow(clippy::too_many_arguments)]
 fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch, target)?;
+    check_lengths(p, x, w, scratch, band_for, target)?;
     if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
     }
@@ -248,7 +267,7 @@ fn backward_with(
     pack: &mut [f32],
     target: Budget,
 ) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch, target)?;
+    check_lengths(p, x, w, scratch, scratch_for, target)?;
     if dy.len() != p.y_len()
         || dx.as_ref().is_some_and(|d| d.len() != p.x_len())
         || dw.as_ref().is_some_and(|d| d.len() != p.w_len())

@@ -14,7 +14,7 @@ use super::graph::{Graph, Planner};
 use super::layers::{BasicBlock, BatchNorm, Conv, ConvSpec};
 use super::registry::{join_index, name, Registry};
 use super::{finish_inference, InferencePlan, NetPlan, NnError};
-use crate::tape::liveness::{LivePlan, PlanBuf};
+use crate::tape::liveness::{GradPlan, LivePlan, PlanBuf};
 use crate::tape::{Shape, Tape, TapeConfig, TensorId};
 
 /// Size and shape of a DepthNet.
@@ -205,7 +205,24 @@ impl DepthNet<TensorId> {
 /// The memory of a DepthNet step (inference, or a training step with one
 /// weighted sum per output as the loss; see `flownet::plan`).
 pub fn plan(config: &DepthNetConfig, training: bool) -> Result<NetPlan, NnError> {
-    let mut p = Planner::new(training);
+    plan_on(Planner::new(training), config, training)
+}
+
+/// A training step (as [`plan`]) on a tape whose gradients are planned by
+/// liveness (`Tape::set_grad_plan`): its scratch holds the peak of live
+/// gradients instead of one per node. The plan is recorded into `grads`
+/// (at least [`training_plan_len`] entries).
+pub fn training_plan(config: &DepthNetConfig, grads: &mut [PlanBuf]) -> Result<NetPlan, NnError> {
+    plan_on(Planner::training(GradPlan::new(grads)), config, true)
+}
+
+/// Entries of the `PlanBuf` slice [`training_plan`] (and the tape's
+/// gradient plan for the same step) needs.
+pub fn training_plan_len(config: &DepthNetConfig) -> Result<usize, NnError> {
+    Ok(GradPlan::buffers_for(plan(config, true)?.nodes))
+}
+
+fn plan_on(mut p: Planner<'_>, config: &DepthNetConfig, training: bool) -> Result<NetPlan, NnError> {
     let net = DepthNet::build(&mut p, config)?;
     let img = p.input_with(Shape::nchw(1, 3, config.height, config.width), |_| {})?;
     let out = net.forward(&mut p, img)?;

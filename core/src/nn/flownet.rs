@@ -15,7 +15,7 @@ use super::graph::{Graph, Planner};
 use super::layers::{Bottleneck, Conv, ConvGru, ConvSpec};
 use super::registry::{join, join_index, name, Registry};
 use super::{finish_inference, InferencePlan, NetPlan, NnError};
-use crate::tape::liveness::{LivePlan, PlanBuf};
+use crate::tape::liveness::{GradPlan, LivePlan, PlanBuf};
 use crate::tape::{Shape, Tape, TapeConfig, TensorId};
 
 /// Most GRU iterations one forward pass returns flows for.
@@ -247,7 +247,24 @@ impl FlowNet<TensorId> {
 /// per output (as the fixtures' loss), and backward. A caller whose loss
 /// needs more adds its own scratch on top.
 pub fn plan(config: &FlowNetConfig, training: bool) -> Result<NetPlan, NnError> {
-    let mut p = Planner::new(training);
+    plan_on(Planner::new(training), config, training)
+}
+
+/// A training step (as [`plan`]) on a tape whose gradients are planned by
+/// liveness (`Tape::set_grad_plan`): its scratch holds the peak of live
+/// gradients instead of one per node. The plan is recorded into `grads`
+/// (at least [`training_plan_len`] entries).
+pub fn training_plan(config: &FlowNetConfig, grads: &mut [PlanBuf]) -> Result<NetPlan, NnError> {
+    plan_on(Planner::training(GradPlan::new(grads)), config, true)
+}
+
+/// Entries of the `PlanBuf` slice [`training_plan`] (and the tape's
+/// gradient plan for the same step) needs.
+pub fn training_plan_len(config: &FlowNetConfig) -> Result<usize, NnError> {
+    Ok(GradPlan::buffers_for(plan(config, true)?.nodes))
+}
+
+fn plan_on(mut p: Planner<'_>, config: &FlowNetConfig, training: bool) -> Result<NetPlan, NnError> {
     let net = FlowNet::build(&mut p, config)?;
     let img = Shape::nchw(1, 3, config.height, config.width);
     let i1 = p.input_with(img, |_| {})?;

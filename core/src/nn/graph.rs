@@ -16,7 +16,7 @@
 //! [`Planner::finish`] places the buffers, and a tape following that plan
 //! (`Tape::set_plan`) needs the peak of live tensors, not their sum.
 
-use crate::kernels::conv::{conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
 use crate::kernels::corr::{corr_volume_scratch_len, CorrLookup, CorrShape};
 use crate::kernels::elementwise::UnaryKind;
 use crate::kernels::gemm::PACK_LEN;
@@ -24,7 +24,7 @@ use crate::kernels::im2col::ConvGeom;
 use crate::kernels::maxpool::MaxPoolParams;
 use crate::kernels::pool::Planes;
 use crate::tape::ops::conv::ConvOptions;
-use crate::tape::liveness::LivePlan;
+use crate::tape::liveness::{GradPlan, LivePlan};
 use crate::tape::{Shape, Tape, TapeError, TensorId};
 
 /// What a network builder can do. `Id` is a tensor handle.
@@ -195,6 +195,9 @@ pub struct Planner<'p> {
     grad_enabled: bool,
     /// Set by [`Planner::inference`]: the liveness plan being recorded.
     live: Option<LivePlan<'p>>,
+    /// Set by [`Planner::training`]: the gradients' liveness plan, as
+    /// `Tape::backward` makes it under `Tape::set_grad_plan`.
+    grad_plan: Option<GradPlan<'p>>,
     /// Parameter f32 elements.
     param_elems: usize,
     /// Persistent f32 (parameters and their gradients).
@@ -217,12 +220,24 @@ impl<'p> Planner<'p> {
     /// Plans a step for a tape from `Tape::new`: with gradients (training)
     /// or without (inference on a bump-allocated scratch).
     pub fn new(grad_enabled: bool) -> Planner<'p> {
-        Planner { grad_enabled, live: None, param_elems: 0, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
+        Planner { grad_enabled, live: None, grad_plan: None, param_elems: 0, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
     }
     /// Plans an inference step for a tape from `Tape::new_inference`
     /// (parameters without gradients) and records its liveness into `plan`.
     pub fn inference(plan: LivePlan<'p>) -> Planner<'p> {
         Planner { live: Some(plan), ..Planner::new(false) }
+    }
+    /// Plans a training step for a tape whose gradients are planned by
+    /// liveness (`Tape::set_grad_plan`): `backward` then needs the peak of
+    /// live gradients, recorded into `grads` (one entry per node), instead
+    /// of their sum.
+    pub fn training(grads: GradPlan<'p>) -> Planner<'p> {
+        Planner { grad_plan: Some(grads), ..Planner::new(true) }
+    }
+    /// The gradient plan of a [`Planner::training`] planner (placed once
+    /// `backward` has been recorded).
+    pub fn grad_plan(&self) -> Option<&GradPlan<'p>> {
+        self.grad_plan.as_ref()
     }
     /// Places the recorded liveness plan and hands it back (`PlanMismatch`
     /// for a planner made with `new`).
@@ -276,6 +291,15 @@ impl<'p> Planner<'p> {
             plan.record(act, numel, work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
             for x in inputs.iter().filter(|x| !x.param) {
                 plan.read(x.index - self.params, act)?;
+            }
+        }
+        if let Some(gp) = self.grad_plan.as_mut() {
+            let act = index - self.params;
+            gp.record(act, if rg { numel } else { 0 })?;
+            if rg {
+                for x in inputs.iter().filter(|x| !x.param && x.requires_grad) {
+                    gp.consumed(x.index - self.params, act)?;
+                }
             }
         }
         let keep = numel.checked_add(if rg { saved } else { 0 }).ok_or(TapeError::ScratchFull)?;
@@ -356,13 +380,14 @@ impl<'p> Graph for Planner<'p> {
         let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
         let p = Conv2dParams { n, cout, geom };
         p.check()?;
-        let work = conv2d_scratch_len(&p) + PACK_LEN;
+        let work = conv2d_forward_scratch_len(&p) + PACK_LEN;
+        let back_work = conv2d_scratch_len(&p) + PACK_LEN;
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
         let mut inputs = heapless::Vec::<PlanId, 3>::new();
         inputs.extend([x, w].into_iter().chain(b));
-        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, work, &inputs)
+        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, back_work, &inputs)
     }
     fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(x.shape, &[x], 0, 0, 0)
@@ -468,7 +493,14 @@ impl<'p> Graph for Planner<'p> {
         if !loss.requires_grad {
             return Err(TapeError::NoGradient);
         }
-        let top = self.top.saturating_add(self.grads);
+        let grads = match self.grad_plan.as_mut() {
+            Some(gp) => {
+                gp.truncate(loss.index.saturating_sub(self.params) + 1);
+                gp.assign()?
+            }
+            None => self.grads,
+        };
+        let top = self.top.saturating_add(grads);
         self.high = self.high.max(top.saturating_add(self.back_work));
         Ok(())
     }

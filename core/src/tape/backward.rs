@@ -23,6 +23,9 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         if !ln.requires_grad {
             return Err(TapeError::NoGradient);
         }
+        if self.grad_plan.is_some() {
+            return self.backward_planned(li);
+        }
         // Plan the gradient buffers before touching anything, so a scratch
         // shortage leaves the tape as it was.
         let mut top = self.scratch_top;
@@ -69,6 +72,96 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
                 continue;
             }
             let grad = node.grad.ok_or(TapeError::Internal)?;
+            let kind = match node.role {
+                Role::Param { .. } => "param",
+                Role::Input => "input",
+                Role::Activation => node.op.name(),
+            };
+            self.report(i, Phase::Backward, kind, node.shape, grad);
+            if node.op == Op::Leaf {
+                continue;
+            }
+            let out = Out { value: node.value, grad, saved: node.saved, shape: node.shape };
+            ops::backward(self, node.op, out)?;
+        }
+        Ok(())
+    }
+
+    /// `backward` with the gradient buffers placed by liveness
+    /// ([`GradPlan`](super::liveness::GradPlan)): planned from this step's graph before anything is
+    /// written, each zeroed where its first contribution is made (the
+    /// backward of its last consumer, or its own when it has none), in the
+    /// same reverse order and with the same kernels, so every gradient is
+    /// the same bits as without the plan.
+    fn backward_planned(&mut self, li: usize) -> Result<(), TapeError> {
+        let params = self.params;
+        let Some(gp) = self.grad_plan.as_mut() else { return Err(TapeError::Internal) };
+        gp.clear();
+        for k in params..=li {
+            let node = self.nodes.get(k).ok_or(TapeError::Internal)?;
+            let len = if node.requires_grad { node.shape.numel() } else { 0 };
+            gp.record(k - params, len)?;
+            if !node.requires_grad {
+                continue;
+            }
+            for x in node.op.inputs().iter() {
+                let xi = x.index as usize;
+                if xi >= params && self.nodes.get(xi).is_some_and(|n| n.requires_grad) {
+                    gp.consumed(xi - params, k - params)?;
+                }
+            }
+            if node.role == Role::Input {
+                gp.keep(k - params)?;
+            }
+        }
+        let peak = gp.assign()?;
+        let base = if self.grads_planned { self.grad_base } else { self.scratch_top };
+        let end = base.checked_add(peak).ok_or(TapeError::ScratchFull)?;
+        if end > self.mem.len() {
+            return Err(TapeError::ScratchFull);
+        }
+        for k in params..=li {
+            let (off, len, _) = gp.grad(k - params).ok_or(TapeError::Internal)?;
+            let node = self.nodes.get_mut(k).ok_or(TapeError::Internal)?;
+            node.grad = if node.requires_grad { Some(Span { off: base + off, len }) } else { None };
+        }
+        for k in 0..params {
+            if let Some(s) = self.nodes.get(k).and_then(|n| n.grad) {
+                self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
+            }
+        }
+        self.scratch_top = end;
+        self.high_water = self.high_water.max(end - self.persistent_len);
+        self.grads_planned = true;
+        self.grad_base = base;
+
+        for i in (0..=li).rev() {
+            let node: Node = *self.nodes.get(i).ok_or(TapeError::Internal)?;
+            if !node.requires_grad {
+                continue;
+            }
+            let grad = node.grad.ok_or(TapeError::Internal)?;
+            if i >= params {
+                let born_here = |t: &Self, x: usize| -> Result<bool, TapeError> {
+                    let gp = t.grad_plan.as_ref().ok_or(TapeError::Internal)?;
+                    Ok(gp.grad(x - params).ok_or(TapeError::Internal)?.2 == i - params)
+                };
+                if born_here(self, i)? {
+                    self.mem.get_mut(grad.off..grad.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                    if i == li {
+                        *self.mem.get_mut(grad.off).ok_or(TapeError::Internal)? = 1.0;
+                    }
+                }
+                for x in node.op.inputs().iter() {
+                    let xi = x.index as usize;
+                    let Some(xn) = self.nodes.get(xi).copied() else { return Err(TapeError::Internal) };
+                    if xi < params || !xn.requires_grad || !born_here(self, xi)? {
+                        continue;
+                    }
+                    let s = xn.grad.ok_or(TapeError::Internal)?;
+                    self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                }
+            }
             let kind = match node.role {
                 Role::Param { .. } => "param",
                 Role::Input => "input",

@@ -167,70 +167,9 @@ impl<'p> LivePlan<'p> {
         }
         let n = 2 * self.nodes;
         let bufs = self.bufs.get_mut(..n).ok_or(TapeError::PlanFull)?;
-        // Largest first; ties by the earlier writer, then by slot: a total order.
-        bufs.sort_unstable_by(|a, b| {
-            b.len
-                .cmp(&a.len)
-                .then(a.first.cmp(&b.first))
-                .then(a.id.cmp(&b.id))
-        });
-        let mut head = NONE;
-        let mut peak = 0usize;
-        for k in 0..n {
-            let Some(&b) = bufs.get(k) else {
-                return Err(TapeError::Internal);
-            };
-            if b.len == 0 {
-                // Sorted by size: the rest are empty too.
-                break;
-            }
-            // Walk the placed buffers in offset order; skip those whose
-            // lifetime does not meet this one; take the first gap that fits.
-            let mut off = 0usize;
-            let mut prev = NONE;
-            let mut at = head;
-            while at != NONE {
-                let p = *bufs.get(at as usize).ok_or(TapeError::Internal)?;
-                let meets = p.first <= b.last && b.first <= p.last;
-                if meets {
-                    if p.off >= off.checked_add(b.len).ok_or(TapeError::PlanFull)? {
-                        break;
-                    }
-                    off = off.max(p.off.checked_add(p.len).ok_or(TapeError::PlanFull)?);
-                }
-                at = p.next;
-            }
-            // Insert into the offset-ordered list after the last buffer at or below `off`.
-            let mut cur = head;
-            while cur != NONE {
-                let p = *bufs.get(cur as usize).ok_or(TapeError::Internal)?;
-                if p.off > off {
-                    break;
-                }
-                prev = cur;
-                cur = p.next;
-            }
-            let me = u32::try_from(k).map_err(|_| TapeError::PlanFull)?;
-            let slot = bufs.get_mut(k).ok_or(TapeError::Internal)?;
-            slot.off = off;
-            slot.next = cur;
-            if prev == NONE {
-                head = me;
-            } else {
-                bufs.get_mut(prev as usize).ok_or(TapeError::Internal)?.next = me;
-            }
-            peak = peak.max(off.checked_add(b.len).ok_or(TapeError::PlanFull)?);
-        }
-        bufs.sort_unstable_by_key(|b| b.id);
-        for b in bufs.iter_mut() {
-            b.next = NONE;
-            if b.len == 0 {
-                b.off = 0;
-            }
-        }
-        self.peak = peak;
+        self.peak = place(bufs)?;
         self.assigned = true;
-        Ok(peak)
+        Ok(self.peak)
     }
 
     /// Checks that no two buffers whose lifetimes meet overlap in memory
@@ -239,21 +178,7 @@ impl<'p> LivePlan<'p> {
         if !self.assigned {
             return Err(TapeError::PlanMismatch);
         }
-        let bufs = self.bufs.get(..2 * self.nodes).ok_or(TapeError::Internal)?;
-        for (i, a) in bufs.iter().enumerate() {
-            if a.off.saturating_add(a.len) > self.peak {
-                return Err(TapeError::Internal);
-            }
-            for b in bufs.iter().skip(i + 1) {
-                let meets = a.first <= b.last && b.first <= a.last;
-                let overlap =
-                    a.len > 0 && b.len > 0 && a.off < b.off + b.len && b.off < a.off + a.len;
-                if meets && overlap {
-                    return Err(TapeError::Internal);
-                }
-            }
-        }
-        Ok(())
+        verify(self.bufs.get(..2 * self.nodes).ok_or(TapeError::Internal)?, self.peak)
     }
 
     /// The placed plan for `Tape::set_plan` (`PlanMismatch` before `assign`).
@@ -284,6 +209,218 @@ impl<'p> LivePlan<'p> {
     /// Buffer `k` (for reports and tests).
     pub fn buf(&self, k: usize) -> Option<&PlanBuf> {
         self.bufs.get(k).filter(|_| k < 2 * self.nodes)
+    }
+}
+
+/// The greedy rule (module docs): buffers in decreasing size (ties: the
+/// earlier writer, then the slot), each at the lowest offset that overlaps
+/// no already placed buffer whose lifetime meets its own. Leaves `bufs` in
+/// slot order with their offsets and returns the peak.
+fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
+    bufs.sort_unstable_by(|a, b| {
+        b.len
+            .cmp(&a.len)
+            .then(a.first.cmp(&b.first))
+            .then(a.id.cmp(&b.id))
+    });
+    let mut head = NONE;
+    let mut peak = 0usize;
+    for k in 0..bufs.len() {
+        let Some(&b) = bufs.get(k) else {
+            return Err(TapeError::Internal);
+        };
+        if b.len == 0 {
+            // Sorted by size: the rest are empty too.
+            break;
+        }
+        // Walk the placed buffers in offset order; skip those whose
+        // lifetime does not meet this one; take the first gap that fits.
+        let mut off = 0usize;
+        let mut prev = NONE;
+        let mut at = head;
+        while at != NONE {
+            let p = *bufs.get(at as usize).ok_or(TapeError::Internal)?;
+            let meets = p.first <= b.last && b.first <= p.last;
+            if meets {
+                if p.off >= off.checked_add(b.len).ok_or(TapeError::PlanFull)? {
+                    break;
+                }
+                off = off.max(p.off.checked_add(p.len).ok_or(TapeError::PlanFull)?);
+            }
+            at = p.next;
+        }
+        // Insert into the offset-ordered list after the last buffer at or below `off`.
+        let mut cur = head;
+        while cur != NONE {
+            let p = *bufs.get(cur as usize).ok_or(TapeError::Internal)?;
+            if p.off > off {
+                break;
+            }
+            prev = cur;
+            cur = p.next;
+        }
+        let me = u32::try_from(k).map_err(|_| TapeError::PlanFull)?;
+        let slot = bufs.get_mut(k).ok_or(TapeError::Internal)?;
+        slot.off = off;
+        slot.next = cur;
+        if prev == NONE {
+            head = me;
+        } else {
+            bufs.get_mut(prev as usize).ok_or(TapeError::Internal)?.next = me;
+        }
+        peak = peak.max(off.checked_add(b.len).ok_or(TapeError::PlanFull)?);
+    }
+    bufs.sort_unstable_by_key(|b| b.id);
+    for b in bufs.iter_mut() {
+        b.next = NONE;
+        if b.len == 0 {
+            b.off = 0;
+        }
+    }
+    Ok(peak)
+}
+
+/// No two buffers whose lifetimes meet overlap, and all end below `peak`.
+fn verify(bufs: &[PlanBuf], peak: usize) -> Result<(), TapeError> {
+    for (i, a) in bufs.iter().enumerate() {
+        if a.off.saturating_add(a.len) > peak {
+            return Err(TapeError::Internal);
+        }
+        for b in bufs.iter().skip(i + 1) {
+            let meets = a.first <= b.last && b.first <= a.last;
+            let overlap = a.len > 0 && b.len > 0 && a.off < b.off + b.len && b.off < a.off + a.len;
+            if meets && overlap {
+                return Err(TapeError::Internal);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The gradient buffers of one reverse pass, placed by liveness.
+///
+/// Node `i`'s gradient is first written by the backward of its last
+/// consumer (the highest index, the first to run in reverse) and last read
+/// by its own backward; in forward indices its lifetime is therefore
+/// `[i, last consumer]`, an interval like a forward output's, and the same
+/// greedy rule places both. Two gradients that meet only at node `c` are
+/// `c`'s own (read by its backward) and an input's (written by it): they
+/// must not overlap, and the closed intervals say so. A gradient the
+/// caller reads after the pass (an input made with a gradient) lives to
+/// the end of the reverse pass, which is forward index 0: `[0, last
+/// consumer]`.
+///
+/// Without this every gradient is kept to the end of the pass, so training
+/// needs one buffer per activation on top of the activations themselves;
+/// with it, the peak of gradients live at once (issue 15: most of them die
+/// as soon as their node's backward has run). One entry per node, in
+/// caller memory ([`GradPlan::buffers_for`]); nothing allocates.
+#[derive(Debug)]
+pub struct GradPlan<'p> {
+    bufs: &'p mut [PlanBuf],
+    nodes: usize,
+    peak: usize,
+    assigned: bool,
+}
+
+impl<'p> GradPlan<'p> {
+    /// Entries a reverse pass over `nodes` nodes needs.
+    pub fn buffers_for(nodes: usize) -> usize {
+        nodes
+    }
+
+    /// An empty plan over `bufs` (room for `bufs.len()` nodes).
+    pub fn new(bufs: &'p mut [PlanBuf]) -> GradPlan<'p> {
+        GradPlan { bufs, nodes: 0, peak: 0, assigned: false }
+    }
+
+    /// Forgets every node, to plan another pass in the same memory.
+    pub fn clear(&mut self) {
+        self.nodes = 0;
+        self.peak = 0;
+        self.assigned = false;
+    }
+
+    /// Nodes recorded so far.
+    pub fn nodes(&self) -> usize {
+        self.nodes
+    }
+
+    /// Gradient f32 the pass needs at once (after [`Self::assign`]).
+    pub fn peak(&self) -> usize {
+        self.peak
+    }
+
+    /// Sum of every gradient's length: what keeping them all would take.
+    pub fn total_len(&self) -> usize {
+        self.bufs.iter().take(self.nodes).fold(0usize, |a, b| a.saturating_add(b.len))
+    }
+
+    /// Records node `index` (the next one) with a gradient of `len` f32
+    /// (0: the node needs none).
+    pub fn record(&mut self, index: usize, len: usize) -> Result<(), TapeError> {
+        if index != self.nodes || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let i = u32::try_from(index).map_err(|_| TapeError::PlanFull)?;
+        if i >= KEEP {
+            return Err(TapeError::PlanFull);
+        }
+        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE };
+        self.nodes += 1;
+        Ok(())
+    }
+
+    /// The backward of node `by` adds into node `index`'s gradient.
+    pub fn consumed(&mut self, index: usize, by: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || by < index || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let by = u32::try_from(by).map_err(|_| TapeError::PlanFull)?;
+        let b = self.bufs.get_mut(index).ok_or(TapeError::PlanFull)?;
+        b.last = b.last.max(by);
+        Ok(())
+    }
+
+    /// Node `index`'s gradient is read by the caller after the pass.
+    pub fn keep(&mut self, index: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        self.bufs.get_mut(index).ok_or(TapeError::PlanFull)?.first = 0;
+        Ok(())
+    }
+
+    /// Keeps the first `nodes` nodes only (those up to the loss).
+    pub fn truncate(&mut self, nodes: usize) {
+        if !self.assigned {
+            self.nodes = self.nodes.min(nodes);
+        }
+    }
+
+    /// Places every gradient and returns the peak. O(n^2) in the nodes.
+    pub fn assign(&mut self) -> Result<usize, TapeError> {
+        if !self.assigned {
+            let bufs = self.bufs.get_mut(..self.nodes).ok_or(TapeError::PlanFull)?;
+            self.peak = place(bufs)?;
+            self.assigned = true;
+        }
+        Ok(self.peak)
+    }
+
+    /// Node `index`'s gradient: offset in the gradient region, length, and
+    /// the node whose backward writes it first (where it must be zeroed).
+    pub fn grad(&self, index: usize) -> Option<(usize, usize, usize)> {
+        let b = self.bufs.get(index).filter(|_| self.assigned && index < self.nodes)?;
+        Some((b.off, b.len, b.last as usize))
+    }
+
+    /// Checks that no two gradients whose lifetimes meet overlap.
+    pub fn verify(&self) -> Result<(), TapeError> {
+        if !self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        verify(self.bufs.get(..self.nodes).ok_or(TapeError::Internal)?, self.peak)
     }
 }
 
@@ -381,6 +518,58 @@ mod tests {
             assert!(peak >= sum_live_max);
             assert!(peak <= p.total_len());
         }
+    }
+
+    /// Random graphs: no two gradients whose lifetimes meet share memory,
+    /// a kept gradient meets every earlier one, and the peak is at least
+    /// the most gradient live at one node and at most their sum.
+    #[test]
+    fn random_gradient_plans_never_overlap_live_gradients() {
+        let mut rng = Pcg32::new(12, 0);
+        for _ in 0..50 {
+            let n = 1 + (rng.next_u32() % 60) as usize;
+            let mut bufs = vec![PlanBuf::default(); n];
+            let mut g = GradPlan::new(&mut bufs);
+            for i in 0..n {
+                g.record(i, (rng.next_u32() % 50) as usize).unwrap();
+                for _ in 0..2 {
+                    if i > 0 {
+                        let j = (rng.next_u32() as usize) % i;
+                        g.consumed(j, i).unwrap();
+                    }
+                }
+                if rng.next_u32().is_multiple_of(10) {
+                    g.keep(i).unwrap();
+                }
+            }
+            let mut most_live = 0;
+            for t in 0..n {
+                let live: usize = (0..n)
+                    .map(|k| g.bufs[k])
+                    .filter(|b| (b.first as usize) <= t && t <= b.last as usize)
+                    .map(|b| b.len)
+                    .sum();
+                most_live = most_live.max(live);
+            }
+            let peak = g.assign().unwrap();
+            g.verify().unwrap();
+            assert!(peak >= most_live && peak <= g.total_len());
+        }
+    }
+
+    #[test]
+    fn a_gradient_read_by_no_later_node_lives_at_its_own_node_only() {
+        let mut bufs = [PlanBuf::default(); 3];
+        let mut g = GradPlan::new(&mut bufs);
+        for i in 0..3 {
+            g.record(i, 10).unwrap();
+        }
+        g.consumed(0, 1).unwrap();
+        assert_eq!(g.consumed(2, 1), Err(TapeError::PlanMismatch), "a consumer comes after");
+        // 0 lives over [0, 1], 1 over [1, 1], 2 over [2, 2]: 2 can reuse 0's span.
+        assert_eq!(g.assign().unwrap(), 20);
+        assert_eq!(g.grad(0).map(|b| b.2), Some(1));
+        assert_eq!(g.grad(2).map(|b| b.2), Some(2));
     }
 
     #[test]

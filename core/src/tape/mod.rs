@@ -60,7 +60,7 @@ use crate::kernels::resize::ResizeError;
 use crate::kernels::sample::SampleError;
 use crate::kernels::KernelError;
 use arena::{carve, carve2, prefix, Reader};
-use liveness::Schedule;
+use liveness::{GradPlan, PlanBuf, Schedule};
 use node::Node;
 
 /// Why a tape call failed. After a failed op the tape is unchanged.
@@ -202,6 +202,13 @@ pub struct Tape<'a, const MAX_NODES: usize> {
     param_grads: bool,
     /// The liveness plan of the current inference step, if any.
     plan: Option<Schedule<'a>>,
+    /// Where `backward` plans its gradient buffers by liveness, if anywhere.
+    grad_plan: Option<GradPlan<'a>>,
+    /// This step's `backward` reused activation gradients: reading one is `Freed`.
+    grads_planned: bool,
+    /// Where this step's planned gradients start (a second `backward` in
+    /// the same step places them there again).
+    grad_base: usize,
     step: u32,
     audit: Option<&'a mut (dyn AuditSink + Send)>,
     /// Where kernels that can split their work run it ([`crate::exec`]):
@@ -234,6 +241,9 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             grad_enabled: true,
             param_grads: true,
             plan: None,
+            grad_plan: None,
+            grads_planned: false,
+            grad_base: 0,
             step: 0,
             audit: None,
             exec: &SEQUENTIAL,
@@ -279,6 +289,24 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         Ok(())
     }
 
+    /// Makes every later [`Tape::backward`] plan its gradient buffers by
+    /// liveness in `bufs` (at least [`GradPlan::buffers_for`] the nodes up
+    /// to the loss, parameters excluded), or, with `None`, keep one buffer
+    /// per node to the end of the pass as before. The gradients are the
+    /// same bits either way; what changes is that an activation's gradient
+    /// is gone once its node's backward has run (reading it is `Freed`),
+    /// and the scratch the pass takes is the peak of live gradients, not
+    /// their sum. Parameters' and inputs' gradients stay readable.
+    pub fn set_grad_plan(&mut self, bufs: Option<&'a mut [PlanBuf]>) {
+        self.grad_plan = bufs.map(GradPlan::new);
+    }
+
+    /// Gradient f32 the last planned `backward` placed at once (0 without
+    /// a gradient plan), and what keeping every gradient would have taken.
+    pub fn grad_plan_peak(&self) -> Option<(usize, usize)> {
+        self.grad_plan.as_ref().map(|p| (p.peak(), p.total_len()))
+    }
+
     /// Whether a liveness plan is installed.
     pub fn planned(&self) -> bool {
         self.plan.is_some()
@@ -300,6 +328,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     pub fn reset(&mut self) {
         self.nodes.truncate(self.params);
         self.scratch_top = self.persistent_len;
+        self.grads_planned = false;
         // Generation 0 marks parameters, so activations never use it.
         self.step = self.step.wrapping_add(1).max(1);
     }
@@ -491,6 +520,9 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         let node = self.node(id)?;
         if !node.requires_grad {
             return Err(TapeError::NoGradient);
+        }
+        if self.grads_planned && node.role == Role::Activation {
+            return Err(TapeError::Freed);
         }
         let s = node.grad.ok_or(TapeError::NoGradient)?;
         self.mem.get(s.off..s.end()).ok_or(TapeError::Internal)

@@ -142,6 +142,24 @@ fn a_second_backward_in_the_same_step_gives_the_same_gradients() {
 }
 
 #[test]
+fn a_second_planned_backward_in_the_same_step_gives_the_same_gradients() {
+    use super::liveness::PlanBuf;
+    let mut mem = [0.0f32; 320];
+    let mut bufs = [PlanBuf::default(); 8];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    tape.set_grad_plan(Some(&mut bufs));
+    let x = tape.input_with_grad(Shape::vector(3), &[0.5, -1.0, 2.0]).unwrap();
+    let y = tape.sigmoid(x).unwrap();
+    let l = tape.weighted_sum(y, x).unwrap();
+    tape.backward(l).unwrap();
+    let first: [f32; 3] = tape.grad(x).unwrap().try_into().unwrap();
+    let used = tape.scratch_used();
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(x).unwrap(), &first);
+    assert_eq!(tape.scratch_used(), used, "gradient buffers are placed again where they were");
+}
+
+#[test]
 fn reshape_keeps_the_elements_and_passes_gradients_back() {
     let mut mem = [0.0f32; 320];
     let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
@@ -153,4 +171,63 @@ fn reshape_keeps_the_elements_and_passes_gradients_back() {
     let l = tape.weighted_sum(m, w).unwrap();
     tape.backward(l).unwrap();
     assert_eq!(tape.grad(x).unwrap(), &[1.0, -1.0, 2.0, -2.0, 3.0, -3.0]);
+}
+
+/// A graph with branches, a reused tensor and a parameter: the same
+/// gradient bits with and without a gradient plan, in less scratch, and
+/// an activation's gradient is `Freed` afterwards while the input's and
+/// the parameter's stay readable.
+#[test]
+fn planned_gradients_are_the_same_bits_in_less_scratch() {
+    use super::liveness::PlanBuf;
+    let cfg = TapeConfig { persistent_len: 64, scratch_len: 1024 };
+    let mut out = [([0u32; 8], [0u32; 8], 0usize); 2];
+    for (k, planned) in [false, true].into_iter().enumerate() {
+        let mut mem = [0.0f32; 64 + 1024];
+        let mut bufs = [PlanBuf::default(); 16];
+        let mut tape = Tape::<24>::new(&cfg, &mut mem).unwrap();
+        if planned {
+            tape.set_grad_plan(Some(&mut bufs));
+        }
+        let p = tape.param(Shape::vector(8)).unwrap();
+        tape.value_mut(p).unwrap().copy_from_slice(&[0.5, -1.5, 2.0, 0.25, -0.75, 1.0, 3.0, -2.0]);
+        // Two steps: the second's gradients land on memory the first left dirty.
+        for step in 0..2 {
+            tape.reset();
+            let data = [0.1 * step as f32 + 0.3, -0.2, 0.7, 1.1, -0.9, 0.05, 0.6, -1.3];
+            let x = tape.input_with_grad(Shape::vector(8), &data).unwrap();
+            let y = tape.mul(x, p).unwrap();
+            let z = tape.tanh(y).unwrap();
+            let u = tape.add(z, x).unwrap();
+            let v = tape.sigmoid(u).unwrap();
+            let w = tape.mul(v, z).unwrap();
+            let ww = tape.mul(w, w).unwrap();
+            let l = tape.sum(ww).unwrap();
+            tape.backward(l).unwrap();
+            let bits = |g: &[f32]| -> [u32; 8] { core::array::from_fn(|i| g[i].to_bits()) };
+            out[k] = (bits(tape.grad(x).unwrap()), bits(tape.grad(p).unwrap()), tape.scratch_high_water());
+            let freed = if planned { Err(TapeError::Freed) } else { Ok(()) };
+            assert_eq!(tape.grad(z).map(|_| ()), freed, "planned {planned}");
+        }
+    }
+    assert_eq!(out[0].0, out[1].0, "input gradient");
+    assert_eq!(out[0].1, out[1].1, "parameter gradient");
+    assert!(out[1].2 < out[0].2, "scratch {} vs {}", out[1].2, out[0].2);
+}
+
+#[test]
+fn a_gradient_plan_too_small_is_an_error_and_leaves_the_tape_usable() {
+    use super::liveness::PlanBuf;
+    let mut mem = [0.0f32; 320];
+    let mut bufs = [PlanBuf::default(); 2];
+    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+    tape.set_grad_plan(Some(&mut bufs));
+    let x = tape.input_with_grad(Shape::vector(3), &[1.0, -2.0, 0.5]).unwrap();
+    let sq = tape.mul(x, x).unwrap();
+    let s = tape.add(sq, x).unwrap();
+    let l = tape.sum(s).unwrap();
+    assert_eq!(tape.backward(l), Err(TapeError::PlanFull));
+    tape.set_grad_plan(None);
+    tape.backward(l).unwrap();
+    assert_eq!(tape.grad(x).unwrap(), &[3.0, -3.0, 2.0]);
 }

@@ -100,7 +100,7 @@ use crate::nn::registry::Registry;
 use crate::nn::NnError;
 use crate::refine::gauss_newton::{GaussNewton, GaussNewtonConfig, GaussNewtonError, GaussNewtonInputs};
 use crate::refine::photometric::{Camera, Pose};
-use crate::tape::liveness::{PlanBuf, Schedule};
+use crate::tape::liveness::{GradPlan, PlanBuf, Schedule};
 use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
 
 /// Most adaptation steps per frame.
@@ -394,8 +394,14 @@ pub struct MemoryPlan {
     /// scratch: one adaptation step, or with `steps = 0` the largest
     /// liveness peak of the inference steps.
     pub tape: TapeConfig,
-    /// Liveness-plan entries (`PlanBuf`, not f32) of the three inference steps.
+    /// Liveness-plan entries (`PlanBuf`, not f32): the three inference
+    /// steps', then (when adapting) one per node of the adaptation step for
+    /// its gradients' plan (`Tape::set_grad_plan`).
     pub plan_bufs: usize,
+    /// The networks' training step as planned: gradient f32 live at once
+    /// under the gradient plan, and what one buffer per node would take.
+    pub grad_peak: usize,
+    pub grad_sum: usize,
     /// Liveness peaks (f32) of FlowNet warm started, cold, and DepthNet.
     pub flow_warm_peak: usize,
     pub flow_cold_peak: usize,
@@ -483,23 +489,41 @@ fn inference_plans<'p>(cfg: &AdaptConfig, plans: &'p mut [PlanBuf]) -> Result<In
 impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// Liveness-plan entries (`PlanBuf`) `plan` and `new` need.
     pub fn plan_len(cfg: &AdaptConfig) -> Result<usize, AdaptError> {
+        let (inference, grads) = Self::plan_split(cfg)?;
+        Ok(inference.saturating_add(grads))
+    }
+
+    /// `PlanBuf` entries of the inference plans and of the gradient plan.
+    fn plan_split(cfg: &AdaptConfig) -> Result<(usize, usize), AdaptError> {
         cfg.check()?;
         let (lf, ld) = plan_lens(cfg)?;
-        Ok(2 * lf + ld)
+        let grads = if cfg.steps == 0 {
+            0
+        } else {
+            let mut p = Planner::new(true);
+            nn_step(&mut p, cfg)?;
+            GradPlan::buffers_for(p.nodes().saturating_add(LOSS_NODES))
+        };
+        Ok((2 * lf + ld, grads))
     }
 
     /// The sizes `new` will carve (module docs: Memory); plans the three
     /// inference steps into `plans` (at least [`Self::plan_len`] entries)
     /// to know their peaks.
     pub fn plan(cfg: &AdaptConfig, plans: &mut [PlanBuf]) -> Result<MemoryPlan, AdaptError> {
-        cfg.check()?;
-        let ip = inference_plans(cfg, plans)?;
+        let (n_inference, n_grads) = Self::plan_split(cfg)?;
+        let plan_bufs = n_inference.saturating_add(n_grads);
+        if plans.len() < plan_bufs {
+            return Err(AdaptError::PlanTooSmall { needed: plan_bufs, got: plans.len() });
+        }
+        let (ip_bufs, grad_bufs) = plans.split_at_mut(n_inference);
+        let ip = inference_plans(cfg, ip_bufs)?;
         let (flow_warm_peak, flow_cold_peak, depth_peak) = (ip.flow_warm.tape.scratch_len, ip.flow_cold.tape.scratch_len, ip.depth.tape.scratch_len);
         let live_peak = flow_warm_peak.max(flow_cold_peak).max(depth_peak);
-        let plan_bufs = Self::plan_len(cfg)?;
         let inference_only = cfg.steps == 0;
-        let mut p = Planner::new(true);
+        let mut p = if inference_only { Planner::new(true) } else { Planner::training(GradPlan::new(grad_bufs.get_mut(..n_grads).ok_or(AdaptError::BadConfig("plan split"))?)) };
         nn_step(&mut p, cfg)?;
+        let (grad_peak, grad_sum) = p.grad_plan().map_or((0, 0), |g| (g.peak(), g.total_len()));
         let hw = cfg.pixels();
         let param_len = p.param_len();
         let (tape, adam, losses) = if inference_only {
@@ -521,7 +545,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let acts = ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()).max(ip.depth.live.nodes());
         let inference_nodes = p.param_count().saturating_add(acts);
         let nodes = if inference_only { inference_nodes } else { p.nodes().saturating_add(LOSS_NODES).max(inference_nodes) };
-        Ok(MemoryPlan { tape, plan_bufs, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
+        Ok(MemoryPlan { tape, plan_bufs, grad_peak, grad_sum, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
     }
 
     /// f32 `new` needs (plans into `plans`, see [`Self::plan`]).
@@ -554,11 +578,17 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         };
         let hw = cfg.pixels();
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
-        let ip = inference_plans(cfg, plans)?;
+        let (n_inference, n_grads) = Self::plan_split(cfg)?;
+        let (ip_bufs, grad_bufs) = plans.split_at_mut(n_inference);
+        let ip = inference_plans(cfg, ip_bufs)?;
         let plan_flow_warm = ip.flow_warm.live.into_schedule()?;
         let plan_flow_cold = ip.flow_cold.live.into_schedule()?;
         let plan_depth = ip.depth.live.into_schedule()?;
         let mut tape = if plan.inference_only { Tape::<N>::new_inference(&plan.tape, tape_mem)? } else { Tape::<N>::new(&plan.tape, tape_mem)? };
+        if !plan.inference_only {
+            let grad_bufs = grad_bufs.get_mut(..n_grads).ok_or(AdaptError::BadConfig("plan split"))?;
+            tape.set_grad_plan(Some(grad_bufs));
+        }
         let flownet = FlowNet::build(&mut tape, &cfg.flow)?;
         let depthnet = DepthNet::build(&mut tape, &cfg.depth)?;
         flownet.registry.initialise(&mut tape, seed)?;

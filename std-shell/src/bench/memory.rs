@@ -138,6 +138,7 @@ fn measure_all() -> Result<Report> {
                 "front_end_bytes": 4 * p.total(), "tape_persistent_bytes": 4 * p.tape.persistent_len, "tape_scratch_bytes": 4 * p.tape.scratch_len,
                 "adam_bytes": 4 * p.adam, "losses_bytes": 4 * p.losses, "gauss_newton_bytes": 4 * p.gauss_newton, "buffers_bytes": 4 * p.buffers,
                 "liveness_plan_bytes": c.plan_bytes,
+                "gradients_live_bytes": 4 * p.grad_peak, "gradients_sum_bytes": 4 * p.grad_sum,
                 "flow_warm_peak_bytes": 4 * p.flow_warm_peak, "flow_cold_peak_bytes": 4 * p.flow_cold_peak, "depth_peak_bytes": 4 * p.depth_peak,
                 "odometry_bytes": 4 * odo_f32, "odometry_struct_bytes": odo_struct, "front_end_struct_bytes": fe_struct, "image_bytes": image,
                 "total_bytes": total,

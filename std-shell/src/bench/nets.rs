@@ -22,6 +22,12 @@
 //! beside the plan, and its outputs are compared bit for bit with the
 //! bump-allocated forward.
 //!
+//! Training is also run with its gradients planned by liveness
+//! (`Tape::set_grad_plan`): the same step on a tape sized by
+//! `Planner::training`, timed the same way; its arena (weights and
+//! gradients + the measured high-water mark) is reported, and every
+//! parameter gradient is compared bit for bit with the unplanned step's.
+//!
 //! `OVO_BENCH_NETS=<substring>` runs only the cases whose label contains it
 //! (e.g. `DepthNet`, `FlowNet-S 12`, `192x256`), for profiling.
 
@@ -30,7 +36,7 @@ use std::time::Instant;
 use anyhow::{anyhow, Result};
 use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
 use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
-use ovo_core::tape::liveness::{LivePlan, PlanBuf};
+use ovo_core::tape::liveness::{GradPlan, LivePlan, PlanBuf};
 use ovo_core::nn::graph::{Graph, Planner};
 use ovo_core::nn::NnError;
 use ovo_core::rng::Pcg32;
@@ -135,7 +141,15 @@ fn libm_powf(b: f32, e: i32) -> f32 {
 
 /// Memory, nodes and forward FLOP of one step, from the planner.
 fn plan(net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
-    let mut p = Planner::new(train);
+    plan_on(Planner::new(train), net, h, w, train)
+}
+
+/// [`plan`] of a training step whose gradients are planned by liveness (into `grads`).
+fn plan_planned_grads(net: Net, h: usize, w: usize, grads: &mut [PlanBuf]) -> Result<TapeConfig> {
+    Ok(plan_on(Planner::training(GradPlan::new(grads)), net, h, w, true)?.0)
+}
+
+fn plan_on(mut p: Planner<'_>, net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
     let built = build(&mut p, net, h, w).map_err(|e| anyhow!("{e:?}"))?;
     let (loss, _) = step(&mut p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
     if let Some(l) = loss {
@@ -168,6 +182,12 @@ struct Row {
     live_measured: usize,
     live_same_bits: bool,
     planned_train: usize,
+    /// Training with the gradients planned by liveness: time, arena
+    /// (persistent + measured high-water), and whether every parameter
+    /// gradient equals the unplanned step's.
+    grad_planned: (f64, f64),
+    grad_planned_arena: usize,
+    grad_planned_same_bits: bool,
     nodes: usize,
     params: usize,
 }
@@ -258,6 +278,38 @@ fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Resu
     drop(live_tape);
     let (tt, _) = time(&mut tape, true)?;
     let peak_train_scratch = tape.scratch_high_water();
+    let param_grads = |tape: &Tape<'_, NODES>| -> Vec<Option<Vec<u32>>> {
+        (0..tape.param_count())
+            .map(|k| tape.param_id(k).and_then(|id| tape.grad(id).ok()).map(|g| g.iter().map(|x| x.to_bits()).collect()))
+            .collect()
+    };
+    let want_grads = param_grads(&tape);
+    drop(tape);
+
+    // The same training step with its gradients planned by liveness.
+    let mut grad_bufs = vec![PlanBuf::default(); GradPlan::buffers_for(nodes)];
+    let cfg_planned = plan_planned_grads(net, h, w, &mut grad_bufs)?;
+    let mut gp_mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg_planned)];
+    let mut gp_tape = Tape::<NODES>::new(&cfg_planned, &mut gp_mem).map_err(|e| anyhow!("{e:?}"))?;
+    gp_tape.set_executor(pool);
+    gp_tape.set_grad_plan(Some(&mut grad_bufs));
+    let gp_built = match net {
+        Net::Flow(iters) => Built::Flow(FlowNet::new(&mut gp_tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
+        Net::Depth => Built::Depth(DepthNet::new(&mut gp_tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
+    };
+    let mut gp_times = Vec::with_capacity(reps);
+    for k in 0..=reps {
+        gp_tape.reset();
+        let t0 = Instant::now();
+        let (loss, _) = step(&mut gp_tape, &gp_built, Some((&a, &b)), h, w, true).map_err(|e| anyhow!("{e:?}"))?;
+        gp_tape.backward(loss.ok_or_else(|| anyhow!("no loss"))?).map_err(|e| anyhow!("{e:?}"))?;
+        let dt = t0.elapsed().as_secs_f64();
+        if k > 0 {
+            gp_times.push(dt);
+        }
+    }
+    let grad_planned_same_bits = param_grads(&gp_tape) == want_grads;
+    let grad_planned_arena = gp_tape.persistent_used() + gp_tape.scratch_high_water();
     Ok(Row {
         net,
         h,
@@ -272,6 +324,9 @@ fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Resu
         live_measured,
         live_same_bits,
         planned_train: cfg_train.persistent_len + cfg_train.scratch_len,
+        grad_planned: best_median(gp_times),
+        grad_planned_arena,
+        grad_planned_same_bits,
         nodes,
         params,
     })
@@ -296,7 +351,7 @@ pub fn run(opt: &Options) -> Result<Report> {
     }
     let mb = |f32s: usize| f32s as f64 * 4.0 / 1e6;
     let mut text = format!("{} thread(s) for the core's kernels\n", opt.threads);
-    text.push_str("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits\n");
+    text.push_str("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits   planned-grads fwd+bwd ms  train arena MB  same bits\n");
     let mut results = Vec::new();
     for r in &rows {
         let iters = match r.net {
@@ -306,7 +361,7 @@ pub fn run(opt: &Options) -> Result<Report> {
         let gflop = r.flops as f64 / 1e9;
         let gps = gflop / r.fwd.0;
         text.push_str(&format!(
-            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}   {:8.1}        {:6.1} ({:6.1})     {}\n",
+            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}   {:8.1}        {:6.1} ({:6.1})     {:3}         {:8.1} ({:8.1})     {:7.1}      {}\n",
             r.net.label(),
             iters.map(|i| i.to_string()).unwrap_or_else(|| "-".into()),
             r.h,
@@ -323,6 +378,10 @@ pub fn run(opt: &Options) -> Result<Report> {
             mb(r.live_arena),
             mb(r.live_measured),
             if r.live_same_bits { "yes" } else { "NO" },
+            1e3 * r.grad_planned.0,
+            1e3 * r.grad_planned.1,
+            mb(r.grad_planned_arena),
+            if r.grad_planned_same_bits { "yes" } else { "NO" },
         ));
         results.push(json!({
             "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": opt.threads,
@@ -336,6 +395,8 @@ pub fn run(opt: &Options) -> Result<Report> {
             "liveness_forward_ms_best": 1e3 * r.live.0, "liveness_forward_ms_median": 1e3 * r.live.1,
             "liveness_arena_mb_forward": mb(r.live_arena), "liveness_arena_mb_forward_measured": mb(r.live_measured),
             "liveness_same_bits": r.live_same_bits,
+            "grad_planned_forward_backward_ms_best": 1e3 * r.grad_planned.0, "grad_planned_forward_backward_ms_median": 1e3 * r.grad_planned.1,
+            "grad_planned_arena_mb_train": mb(r.grad_planned_arena), "grad_planned_same_bits": r.grad_planned_same_bits,
         }));
     }
     text.push_str("(forward+backward GFLOP/s in the JSON counts backward as 2x forward)\n");

@@ -44,6 +44,7 @@ use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
 use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
 use ovo_core::nn::NetPlan;
 use ovo_core::rng::Pcg32;
+use ovo_core::tape::liveness::{GradPlan, PlanBuf};
 use ovo_core::tape::{Tape, TapeConfig};
 
 use crate::weights;
@@ -385,16 +386,27 @@ fn loss_scratch(net: NetKind, h: usize, w: usize, iters: usize) -> usize {
     }
 }
 
+/// The network's training step as planned with its gradients placed by
+/// liveness (the trainer's tapes plan them: [`grad_plan_len`]).
 fn plan_for(o: &Options) -> Result<NetPlan> {
+    let mut bufs = vec![PlanBuf::default(); grad_plan_len()];
     match o.net {
-        NetKind::Flow => flownet::plan(&FlowNetConfig::small(o.height, o.width, o.iters), true),
-        NetKind::Depth => depthnet::plan(&DepthNetConfig::new(o.height, o.width, o.width_mult), true),
+        NetKind::Flow => flownet::training_plan(&FlowNetConfig::small(o.height, o.width, o.iters), &mut bufs),
+        NetKind::Depth => depthnet::training_plan(&DepthNetConfig::new(o.height, o.width, o.width_mult), &mut bufs),
     }
     .map_err(|e| anyhow!("network configuration: {e:?}"))
 }
 
+/// `PlanBuf` entries a training tape's gradient plan needs
+/// (`Tape::set_grad_plan`): one per node the trainer's tape can hold.
+/// [`tape_config`] sizes the scratch for a tape that plans its gradients.
+pub fn grad_plan_len() -> usize {
+    GradPlan::buffers_for(NODES)
+}
+
 /// The training tape's sizes: the network's plan plus the losses' scratch
-/// (and a check that the nodes fit [`NODES`]).
+/// (and a check that the nodes fit [`NODES`]), for a tape whose gradients
+/// are planned by liveness in [`grad_plan_len`] entries.
 pub fn tape_config(o: &Options) -> Result<TapeConfig> {
     let plan = plan_for(o)?;
     let loss_nodes = 64 * o.iters + 256;
@@ -653,9 +665,11 @@ fn run_inner(o: &Options) -> Result<Report> {
     let loss_len = Losses::memory_len(&lcfg).map_err(|e| anyhow!("losses: {e:?}"))?;
     let mut mems: Vec<Vec<f32>> = (0..replica_count).map(|_| vec![0.0f32; Tape::<NODES>::memory_len(&cfg)]).collect();
     let mut lmems: Vec<Vec<f32>> = (0..replica_count).map(|_| vec![0.0f32; loss_len]).collect();
+    let mut gmems: Vec<Vec<PlanBuf>> = (0..replica_count).map(|_| vec![PlanBuf::default(); grad_plan_len()]).collect();
     let mut replicas = Vec::with_capacity(replica_count);
-    for (mem, lmem) in mems.iter_mut().zip(lmems.iter_mut()) {
+    for ((mem, lmem), gmem) in mems.iter_mut().zip(lmems.iter_mut()).zip(gmems.iter_mut()) {
         let mut tape = Tape::<NODES>::new(&cfg, mem).map_err(|e| anyhow!("tape: {e:?}"))?;
+        tape.set_grad_plan(Some(gmem));
         if replica_count == 1 {
             tape.set_executor(&pool);
         }

@@ -6,7 +6,7 @@
 //! activations alone.
 
 use super::Out;
-use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::{ConvGeom, Padding};
 use crate::tape::node::{Op, Shape};
@@ -43,7 +43,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let p = Conv2dParams { n, cout, geom };
         p.check()?;
         let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
-        let work = conv2d_scratch_len(&p) + PACK_LEN;
+        // The forward needs one band of columns; backward plans its own.
+        let cols_len = conv2d_forward_scratch_len(&p);
+        let work = cols_len + PACK_LEN;
         let (sx, sw) = (nx.value, nw.value);
         let exec = self.executor();
         let mut inputs = [x, w, x];
@@ -54,7 +56,7 @@ impl<'a, const N: usize> Tape<'a, N> {
             2
         };
         self.push_activation(Op::Conv2d { x, w, b, p }, shape, inputs.get(..count).unwrap_or(&[]), 0, work, |r, out, _, work| {
-            let (cols, pack) = work.split_at_mut(conv2d_scratch_len(&p));
+            let (cols, pack) = work.split_at_mut(cols_len);
             let bias = match sb {
                 Some(s) => Some(r.get(s)?),
                 None => None,
