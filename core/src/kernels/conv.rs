@@ -191,13 +191,32 @@ pub fn conv2d_forward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    forward_with(exec, p, x, w, b, y, scratch, pack, BUDGET)
+    forward_with(exec, p, x, w, Start::Bias(b), y, scratch, pack, BUDGET)
+}
+
+/// `y += conv(x, w)`: the GEMM continues each output's sum from the value
+/// `y` holds, term after term in the contract's order. Because a
+/// convolution's column rows are channel-major, `conv2d(concat([a, b]), w,
+/// bias)` is, bit for bit, `conv2d_forward(a, w[:, ..ca], bias)` followed
+/// by `conv2d_forward_onto(b, w[:, ca..])`: the same terms in the same
+/// order, without the concatenated input in memory. Lengths as
+/// [`conv2d_forward`].
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_forward_onto(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], y: &mut [f32], scratch: &mut [f32], pack: &mut [f32]) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, Start::Keep, y, scratch, pack, BUDGET)
+}
+
+/// Where a forward's sums start: at the bias (or 0), or at what `y` holds.
+#[derive(Clone, Copy)]
+enum Start<'b> {
+    Bias(Option<&'b [f32]>),
+    Keep,
 }
 
 #[allow(clippy::too_many_arguments)]
-fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
+fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], start: Start<'_>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
     check_lengths(p, x, w, scratch, band_for, target)?;
-    if y.len() != p.y_len() || b.is_some_and(|b| b.len() != p.cout) {
+    if y.len() != p.y_len() || matches!(start, Start::Bias(Some(b)) if b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
     }
     let g = &p.geom;
@@ -205,13 +224,14 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: 
     let (band_rows, _) = tiling(g, target);
     let wm = MatRef::row_major(w, p.cout, k);
     for (xn, yn) in x.chunks_exact(g.input_len()).zip(y.chunks_exact_mut(p.cout * hw)) {
-        match b {
-            Some(b) => {
+        match start {
+            Start::Bias(Some(b)) => {
                 for (row, &bias) in yn.chunks_exact_mut(hw).zip(b) {
                     row.fill(bias);
                 }
             }
-            None => yn.fill(0.0),
+            Start::Bias(None) => yn.fill(0.0),
+            Start::Keep => {}
         }
         if g.is_pointwise() {
             gemm_par(exec, wm, MatRef::row_major(xn, k, hw), yn, hw, true, pack)?;
@@ -477,7 +497,7 @@ mod tests {
                 }
                 let mut scratch = vec![f32::NAN; scratch_for(&p.geom, target)];
                 let mut y = vec![f32::NAN; p.y_len()];
-                forward_with(&SEQUENTIAL, &p, &x, &w, Some(&b), &mut y, &mut scratch, pack, target).unwrap();
+                forward_with(&SEQUENTIAL, &p, &x, &w, Start::Bias(Some(&b)), &mut y, &mut scratch, pack, target).unwrap();
                 let (mut dx, mut dw, mut db) = (vec![0.5; p.x_len()], vec![0.5; p.w_len()], vec![0.5; p.cout]);
                 backward_with(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
                 [y, dx, dw, db].map(|v| v.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())

@@ -168,11 +168,10 @@ impl<Id: Copy> DepthNet<Id> {
         for (j, i) in (0..5usize).rev().enumerate() {
             let y = self.upconv[2 * j].apply(g, x)?;
             let y = g.elu(y)?;
-            let mut y = g.upsample_nearest2(y)?;
-            if i > 0 {
-                y = g.concat(&[y, feats[i - 1]])?;
-            }
-            let y = self.upconv[2 * j + 1].apply(g, y)?;
+            let y = g.upsample_nearest2(y)?;
+            // Monodepth2 concatenates the skip feature; the convolution is
+            // taken over both parts without building the concatenation.
+            let y = if i > 0 { self.upconv[2 * j + 1].apply_cat(g, y, feats[i - 1])? } else { self.upconv[2 * j + 1].apply(g, y)? };
             x = g.elu(y)?;
             if i < 4 {
                 let d = self.dispconv[i].apply(g, x)?;

@@ -45,6 +45,8 @@ pub trait Graph {
     /// A copy of `x` without a gradient path.
     fn detach(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
     fn conv2d(&mut self, x: Self::Id, w: Self::Id, b: Option<Self::Id>, opt: ConvOptions) -> Result<Self::Id, TapeError>;
+    /// `acc + conv2d(x, w)`, summed onto `acc` (`Tape::conv2d_onto`).
+    fn conv2d_onto(&mut self, acc: Self::Id, x: Self::Id, w: Self::Id, opt: ConvOptions) -> Result<Self::Id, TapeError>;
     fn unary(&mut self, kind: UnaryKind, x: Self::Id) -> Result<Self::Id, TapeError>;
     fn add(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
     fn sub(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
@@ -120,6 +122,9 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     }
     fn conv2d(&mut self, x: TensorId, w: TensorId, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
         Tape::conv2d(self, x, w, b, opt)
+    }
+    fn conv2d_onto(&mut self, acc: TensorId, x: TensorId, w: TensorId, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        Tape::conv2d_onto(self, acc, x, w, opt)
     }
     fn unary(&mut self, kind: UnaryKind, x: TensorId) -> Result<TensorId, TapeError> {
         Tape::unary(self, kind, x)
@@ -388,6 +393,26 @@ impl<'p> Graph for Planner<'p> {
         let mut inputs = heapless::Vec::<PlanId, 3>::new();
         inputs.extend([x, w].into_iter().chain(b));
         self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, back_work, &inputs)
+    }
+    fn conv2d_onto(&mut self, acc: PlanId, x: PlanId, w: PlanId, opt: ConvOptions) -> Result<PlanId, TapeError> {
+        let [n, cin, h, wd] = x.shape.as_nchw()?;
+        let [cout, wcin, kh, kw] = w.shape.as_nchw()?;
+        if wcin != cin {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
+        let p = Conv2dParams { n, cout, geom };
+        p.check()?;
+        let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
+        if acc.shape != shape {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let work = conv2d_forward_scratch_len(&p) + PACK_LEN;
+        let back_work = conv2d_scratch_len(&p) + PACK_LEN;
+        let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
+        self.flops = self.flops.saturating_add(macs.saturating_mul(2));
+        let rg = self.rg(&[acc, x, w]);
+        self.push(shape, rg, 0, work, back_work, &[acc, x, w])
     }
     fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(x.shape, &[x], 0, 0, 0)

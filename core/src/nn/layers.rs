@@ -62,6 +62,22 @@ impl<Id: Copy> Conv<Id> {
     pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, x: Id) -> Result<Id, TapeError> {
         g.conv2d(x, self.w, self.b, self.opt)
     }
+
+    /// `self.apply(g, concat([a, b]))`, to the bit, without the
+    /// concatenated tensor: the weight's channels for `a` and for `b` are
+    /// sliced off (small copies), `a`'s convolution starts from the bias
+    /// and `b`'s continues each sum where it stopped (`Graph::conv2d_onto`).
+    /// A U-Net decoder concatenates a full-resolution skip feature; not
+    /// materialising the concatenation is what keeps DepthNet's inference
+    /// peak low (docs/bench.md).
+    pub fn apply_cat<G: Graph<Id = Id>>(&self, g: &mut G, a: Id, b: Id) -> Result<Id, TapeError> {
+        let ca = g.shape_of(a)?.as_nchw()?[1];
+        let cb = g.shape_of(b)?.as_nchw()?[1];
+        let wa = g.slice_channels(self.w, 0, ca)?;
+        let wb = g.slice_channels(self.w, ca, cb)?;
+        let y = g.conv2d(a, wa, self.b, self.opt)?;
+        g.conv2d_onto(y, b, wb, self.opt)
+    }
 }
 
 /// `BatchNorm2d` in eval mode: `(x - mean) / sqrt(var + eps) * weight + bias`

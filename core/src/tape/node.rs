@@ -118,6 +118,7 @@ pub enum Op {
     MatMul { a: TensorId, b: TensorId },
     Solve { a: TensorId, b: TensorId },
     Conv2d { x: TensorId, w: TensorId, b: Option<TensorId>, p: Conv2dParams },
+    Conv2dOnto { acc: TensorId, x: TensorId, w: TensorId, p: Conv2dParams },
     InstanceNorm { x: TensorId, eps: f32 },
     AvgPool2 { x: TensorId },
     MaxPool2d { x: TensorId, p: MaxPoolParams },
@@ -188,6 +189,7 @@ impl Op {
             Op::MatMul { .. } => "matmul",
             Op::Solve { .. } => "solve",
             Op::Conv2d { .. } => "conv2d",
+            Op::Conv2dOnto { .. } => "conv2d_onto",
             Op::InstanceNorm { .. } => "instance_norm",
             Op::AvgPool2 { .. } => "avg_pool2",
             Op::MaxPool2d { .. } => "max_pool2d",
@@ -233,6 +235,7 @@ impl Op {
             | Op::Diff { x, .. } => Inputs::of(&[x]),
             Op::Conv2d { x, w, b: Some(b), .. } => Inputs::of(&[x, w, b]),
             Op::Conv2d { x, w, b: None, .. } => Inputs::of(&[x, w]),
+            Op::Conv2dOnto { acc, x, w, .. } => Inputs::of(&[acc, x, w]),
             Op::Concat { inputs, count } => Inputs::of(inputs.get(..count as usize).unwrap_or(&[])),
         }
     }

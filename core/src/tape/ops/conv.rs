@@ -6,7 +6,7 @@
 //! activations alone.
 
 use super::Out;
-use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_forward_onto, conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::{ConvGeom, Padding};
 use crate::tape::node::{Op, Shape};
@@ -66,8 +66,54 @@ impl<'a, const N: usize> Tape<'a, N> {
     }
 }
 
+impl<'a, const N: usize> Tape<'a, N> {
+    /// `acc + conv2d(x, w)` without bias, summed onto `acc` in the GEMM's
+    /// order (`kernels::conv::conv2d_forward_onto`): `conv2d(concat([a,
+    /// b]), w, bias)` is `conv2d_onto(conv2d(a, w[:, ..ca], bias), b, w[:,
+    /// ca..])` to the bit, forward and backward, and the concatenated input
+    /// never exists. `acc` has the convolution's output shape.
+    pub fn conv2d_onto(&mut self, acc: TensorId, x: TensorId, w: TensorId, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        let (na, nx, nw) = (*self.node(acc)?, *self.node(x)?, *self.node(w)?);
+        let [n, cin, h, wd] = nx.shape.as_nchw()?;
+        let [cout, wcin, kh, kw] = nw.shape.as_nchw()?;
+        if wcin != cin {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
+        let p = Conv2dParams { n, cout, geom };
+        p.check()?;
+        let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
+        if na.shape != shape {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let cols_len = conv2d_forward_scratch_len(&p);
+        let work = cols_len + PACK_LEN;
+        let (sa, sx, sw) = (na.value, nx.value, nw.value);
+        let exec = self.executor();
+        self.push_activation(Op::Conv2dOnto { acc, x, w, p }, shape, &[acc, x, w], 0, work, |r, out, _, work| {
+            out.copy_from_slice(r.get(sa)?);
+            let (cols, pack) = work.split_at_mut(cols_len);
+            Ok(conv2d_forward_onto(exec, &p, r.get(sx)?, r.get(sw)?, out, cols, pack)?)
+        })
+    }
+}
+
 pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
-    let Op::Conv2d { x, w, b, p } = op else { return Err(TapeError::Internal) };
+    let (x, w, b, p) = match op {
+        Op::Conv2d { x, w, b, p } => (x, w, b, p),
+        Op::Conv2dOnto { acc, x, w, p } => {
+            // d acc = dy: the sum continued from acc's values term by term.
+            let g = out.grad;
+            tape.accumulate(acc, 0, |r, da, _| {
+                for (d, &v) in da.iter_mut().zip(r.get(g)?) {
+                    *d += v;
+                }
+                Ok(())
+            })?;
+            (x, w, None, p)
+        }
+        _ => return Err(TapeError::Internal),
+    };
     let g = out.grad;
     let (vx, vw) = (tape.spans(x)?.0, tape.spans(w)?.0);
     let cols = conv2d_scratch_len(&p);

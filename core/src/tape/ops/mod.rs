@@ -40,7 +40,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::Concat { .. } | Op::SliceChannels { .. } | Op::Reshape { .. } => shape::backward(tape, op, out),
         Op::Sum { .. } | Op::Mean { .. } | Op::WeightedSum { .. } => reduce::backward(tape, op, out),
         Op::MatMul { .. } | Op::Solve { .. } => linalg::backward(tape, op, out),
-        Op::Conv2d { .. } => conv::backward(tape, op, out),
+        Op::Conv2d { .. } | Op::Conv2dOnto { .. } => conv::backward(tape, op, out),
         Op::GridSample { .. } => sample::backward(tape, op, out),
         Op::CorrVolume { .. } | Op::CorrPyramid { .. } | Op::CorrLookup { .. } => corr::backward(tape, op, out),
         Op::InstanceNorm { .. } => norm::backward(tape, op, out),
