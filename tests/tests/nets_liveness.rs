@@ -434,13 +434,11 @@ fn depthnet_inference_peak_breakdown() {
             .map(|(k, b)| (k, b.len))
             .collect()
     };
-    let (mut best, mut at) = (0, 0);
-    for t in 0..n as u32 {
-        let s: usize = live_at(t).iter().map(|x| x.1).sum();
-        if s > best {
-            (best, at) = (s, t);
-        }
-    }
+    let mut sums: Vec<(usize, u32)> = (0..n as u32).map(|t| (live_at(t).iter().map(|x| x.1).sum(), t)).collect();
+    sums.sort_by(|a, b| b.cmp(a));
+    let (best, at) = sums[0];
+    let top: Vec<String> = sums.iter().take(6).map(|(s, t)| format!("node {t} {:.2} MB", mb(*s))).collect();
+    println!("most live nodes: {}", top.join(", "));
     println!("DepthNet-0.5 {H}x{W}: plan peak {:.2} MB, most live at one node {:.2} MB (node {at})", mb(plan.live.peak()), mb(best));
     for (k, len) in live_at(at) {
         let node = k / 2;

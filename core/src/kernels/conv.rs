@@ -108,6 +108,30 @@ struct Budget {
 
 const BUDGET: Budget = Budget { cols: COLS_TARGET, min_band: MIN_BAND };
 
+/// How a forward call cuts its columns. Neither choice changes a bit (the
+/// bands only partition the outputs); they trade time against memory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Columns {
+    /// Bands of up to [`COLS_TARGET`] f32 and at least 1024 pixels: the
+    /// fastest cut (measured), used by training steps.
+    Fast,
+    /// Bands of up to 64 Ki f32 and at least 256 pixels: an inference step
+    /// planned by liveness needs its peak of live tensors, and at a U-Net's
+    /// skip connections a convolution's workspace is the largest part of it
+    /// (DepthNet-0.5 at 128x416: 1.9 MB of columns and packing at its
+    /// peak with `Fast`, 0.5 MB with `Lean`).
+    Lean,
+}
+
+impl Columns {
+    fn budget(self) -> Budget {
+        match self {
+            Columns::Fast => BUDGET,
+            Columns::Lean => Budget { cols: 1 << 16, min_band: 256 },
+        }
+    }
+}
+
 /// How a convolution is cut: output rows per band (forward, `dw`) and input
 /// channels per group (`dx`), for a column budget of `target` f32.
 fn tiling(g: &ConvGeom, budget: Budget) -> (usize, usize) {
@@ -153,11 +177,25 @@ pub fn conv2d_scratch_len(p: &Conv2dParams) -> usize {
 /// 5x5 head at 128x416: 1.33 M f32 against 0.25 M), so an inference step,
 /// which never runs backward, plans only this. The band, and so the bits,
 /// are the same with either length.
-pub fn conv2d_forward_scratch_len(p: &Conv2dParams) -> usize {
+pub fn conv2d_forward_scratch_len(p: &Conv2dParams, cut: Columns) -> usize {
     if p.geom.is_pointwise() {
         0
     } else {
-        band_for(&p.geom, BUDGET)
+        band_for(&p.geom, cut.budget())
+    }
+}
+
+/// f32 of GEMM packing scratch [`conv2d_forward`] (and
+/// [`conv2d_forward_onto`]) needs: that of its largest product, one band of
+/// columns (`gemm::pack_len`), far below `gemm::PACK_LEN` for a band of a
+/// few hundred pixels. Backward's products are larger; it takes `PACK_LEN`.
+pub fn conv2d_forward_pack_len(p: &Conv2dParams, cut: Columns) -> usize {
+    let g = &p.geom;
+    if g.is_pointwise() {
+        crate::kernels::gemm::pack_len(p.cout, g.col_cols(), g.col_rows())
+    } else {
+        let (rows, _) = tiling(g, cut.budget());
+        crate::kernels::gemm::pack_len(p.cout, rows.saturating_mul(g.out_w()), g.col_rows())
     }
 }
 
@@ -177,7 +215,7 @@ fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], need: 
 ///
 /// Requires `x.len() == n*cin*h*w`, `w.len() == cout*cin*kh*kw`, `b` (if any)
 /// of length `cout`, `y.len() == n*cout*ho*wo`, `scratch.len() >=
-/// conv2d_forward_scratch_len`, and `pack.len() >= gemm::PACK_LEN`. On error nothing
+/// conv2d_forward_scratch_len`, and `pack.len() >= conv2d_forward_pack_len`. On error nothing
 /// meaningful is written. The GEMMs split over `exec`'s workers by rows of
 /// the output, so the bits are those of [`crate::exec::Sequential`] whatever `exec` is.
 #[allow(clippy::too_many_arguments)]
@@ -194,16 +232,24 @@ pub fn conv2d_forward(
     forward_with(exec, p, x, w, Start::Bias(b), y, scratch, pack, BUDGET)
 }
 
+/// [`conv2d_forward`] cut as `cut` says (the same bits either way);
+/// `scratch` and `pack` sized by [`conv2d_forward_scratch_len`] and
+/// [`conv2d_forward_pack_len`] for the same `cut`.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_forward_cut(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, Start::Bias(b), y, scratch, pack, cut.budget())
+}
+
 /// `y += conv(x, w)`: the GEMM continues each output's sum from the value
 /// `y` holds, term after term in the contract's order. Because a
 /// convolution's column rows are channel-major, `conv2d(concat([a, b]), w,
 /// bias)` is, bit for bit, `conv2d_forward(a, w[:, ..ca], bias)` followed
 /// by `conv2d_forward_onto(b, w[:, ca..])`: the same terms in the same
 /// order, without the concatenated input in memory. Lengths as
-/// [`conv2d_forward`].
+/// [`conv2d_forward_cut`].
 #[allow(clippy::too_many_arguments)]
-pub fn conv2d_forward_onto(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], y: &mut [f32], scratch: &mut [f32], pack: &mut [f32]) -> Result<(), ConvError> {
-    forward_with(exec, p, x, w, Start::Keep, y, scratch, pack, BUDGET)
+pub fn conv2d_forward_onto(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, Start::Keep, y, scratch, pack, cut.budget())
 }
 
 /// Where a forward's sums start: at the bias (or 0), or at what `y` holds.

@@ -16,7 +16,7 @@
 //! [`Planner::finish`] places the buffers, and a tape following that plan
 //! (`Tape::set_plan`) needs the peak of live tensors, not their sum.
 
-use crate::kernels::conv::{conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_forward_pack_len, conv2d_forward_scratch_len, conv2d_scratch_len, Columns, Conv2dParams};
 use crate::kernels::corr::{corr_volume_scratch_len, CorrLookup, CorrShape};
 use crate::kernels::elementwise::UnaryKind;
 use crate::kernels::gemm::PACK_LEN;
@@ -288,12 +288,20 @@ impl<'p> Planner<'p> {
     /// Mirrors `Tape::push_op`; `back_work` is the op's largest backward
     /// workspace, `inputs` what the op reads (for the liveness plan).
     fn push(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, back_work: usize, inputs: &[PlanId]) -> Result<PlanId, TapeError> {
+        self.push_with(shape, rg, saved, work, work, back_work, inputs)
+    }
+
+    /// [`Self::push`] with the workspace the op takes under a liveness plan
+    /// (`live_work`: a convolution cuts its columns leaner there) apart
+    /// from the one it takes on a bump-allocated tape (`work`).
+    #[allow(clippy::too_many_arguments)]
+    fn push_with(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, live_work: usize, back_work: usize, inputs: &[PlanId]) -> Result<PlanId, TapeError> {
         let numel = shape.numel();
         let index = self.nodes;
         if let Some(plan) = self.live.as_mut() {
             // Plan nodes count from the first non-parameter node.
             let act = index - self.params;
-            plan.record(act, numel, work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
+            plan.record(act, numel, live_work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
             for x in inputs.iter().filter(|x| !x.param) {
                 plan.read(x.index - self.params, act)?;
             }
@@ -385,14 +393,15 @@ impl<'p> Graph for Planner<'p> {
         let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
         let p = Conv2dParams { n, cout, geom };
         p.check()?;
-        let work = conv2d_forward_scratch_len(&p) + PACK_LEN;
+        let work = conv2d_forward_scratch_len(&p, Columns::Fast) + conv2d_forward_pack_len(&p, Columns::Fast);
+        let live_work = conv2d_forward_scratch_len(&p, Columns::Lean) + conv2d_forward_pack_len(&p, Columns::Lean);
         let back_work = conv2d_scratch_len(&p) + PACK_LEN;
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
         let mut inputs = heapless::Vec::<PlanId, 3>::new();
         inputs.extend([x, w].into_iter().chain(b));
-        self.push(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, back_work, &inputs)
+        self.push_with(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, live_work, back_work, &inputs)
     }
     fn conv2d_onto(&mut self, acc: PlanId, x: PlanId, w: PlanId, opt: ConvOptions) -> Result<PlanId, TapeError> {
         let [n, cin, h, wd] = x.shape.as_nchw()?;
@@ -407,12 +416,13 @@ impl<'p> Graph for Planner<'p> {
         if acc.shape != shape {
             return Err(TapeError::ShapeMismatch);
         }
-        let work = conv2d_forward_scratch_len(&p) + PACK_LEN;
+        let work = conv2d_forward_scratch_len(&p, Columns::Fast) + conv2d_forward_pack_len(&p, Columns::Fast);
+        let live_work = conv2d_forward_scratch_len(&p, Columns::Lean) + conv2d_forward_pack_len(&p, Columns::Lean);
         let back_work = conv2d_scratch_len(&p) + PACK_LEN;
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[acc, x, w]);
-        self.push(shape, rg, 0, work, back_work, &[acc, x, w])
+        self.push_with(shape, rg, 0, work, live_work, back_work, &[acc, x, w])
     }
     fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(x.shape, &[x], 0, 0, 0)

@@ -73,9 +73,10 @@ impl<Id: Copy> Conv<Id> {
     pub fn apply_cat<G: Graph<Id = Id>>(&self, g: &mut G, a: Id, b: Id) -> Result<Id, TapeError> {
         let ca = g.shape_of(a)?.as_nchw()?[1];
         let cb = g.shape_of(b)?.as_nchw()?[1];
+        // Each slice right before its convolution: only one is live at a time.
         let wa = g.slice_channels(self.w, 0, ca)?;
-        let wb = g.slice_channels(self.w, ca, cb)?;
         let y = g.conv2d(a, wa, self.b, self.opt)?;
+        let wb = g.slice_channels(self.w, ca, cb)?;
         g.conv2d_onto(y, b, wb, self.opt)
     }
 }

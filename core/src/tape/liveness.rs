@@ -7,9 +7,11 @@
 //! reader, and its temporary workspace plus the saved values that no-grad
 //! throws away, live during the node only); [`LivePlan::assign`] places
 //! them with a greedy rule in the style of TensorFlow Lite Micro's memory
-//! planner: buffers in decreasing size (ties: earlier node first), each at
-//! the lowest offset that overlaps no already placed buffer whose lifetime
-//! intersects its own. The scratch a step needs is then the peak of live
+//! planner: buffers one after another, each at the lowest offset that
+//! overlaps no already placed buffer whose lifetime intersects its own,
+//! in three orders (decreasing size as TFLM does, decreasing size times
+//! lifetime, increasing first node), keeping the order with the lowest
+//! peak. The scratch a step needs is then close to the peak of live
 //! tensors ([`LivePlan::peak`]), not their sum.
 //!
 //! The plan lives in caller memory (`&mut [PlanBuf]`, [`LivePlan::buffers_for`]
@@ -212,17 +214,62 @@ impl<'p> LivePlan<'p> {
     }
 }
 
-/// The greedy rule (module docs): buffers in decreasing size (ties: the
-/// earlier writer, then the slot), each at the lowest offset that overlaps
-/// no already placed buffer whose lifetime meets its own. Leaves `bufs` in
-/// slot order with their offsets and returns the peak.
+/// Orders in which [`place`] tries to place the buffers. Greedy placement
+/// is a heuristic: which order reaches the lowest peak depends on the
+/// graph (DepthNet's skip tensors against FlowNet's chains), so every one
+/// is tried and the lowest peak is kept (the earliest order on a tie).
+const ORDERS: [Order; 3] = [Order::Size, Order::Area, Order::Start];
+
+#[derive(Clone, Copy)]
+enum Order {
+    /// Decreasing size (TensorFlow Lite Micro's greedy planner).
+    Size,
+    /// Decreasing size times lifetime.
+    Area,
+    /// Increasing first node, larger first among equals.
+    Start,
+}
+
+fn sort(bufs: &mut [PlanBuf], order: Order) {
+    let area = |b: &PlanBuf| (b.len as u128) * (u128::from(b.last.min(KEEP - 1) - b.first) + 1);
+    match order {
+        Order::Size => bufs.sort_unstable_by(|a, b| b.len.cmp(&a.len).then(a.first.cmp(&b.first)).then(a.id.cmp(&b.id))),
+        Order::Area => bufs.sort_unstable_by(|a, b| area(b).cmp(&area(a)).then(b.len.cmp(&a.len)).then(a.id.cmp(&b.id))),
+        Order::Start => bufs.sort_unstable_by(|a, b| a.first.cmp(&b.first).then(b.len.cmp(&a.len)).then(a.id.cmp(&b.id))),
+    }
+}
+
+/// Greedy placement (module docs): each buffer, in the order of every
+/// [`ORDERS`] entry in turn, at the lowest offset that overlaps no already
+/// placed buffer whose lifetime meets its own; the order with the lowest
+/// peak is kept. Leaves `bufs` in slot order with their offsets and
+/// returns the peak. Deterministic: the orders are total.
 fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
-    bufs.sort_unstable_by(|a, b| {
-        b.len
-            .cmp(&a.len)
-            .then(a.first.cmp(&b.first))
-            .then(a.id.cmp(&b.id))
-    });
+    let mut best: Option<(usize, usize)> = None;
+    for (k, &order) in ORDERS.iter().enumerate() {
+        sort(bufs, order);
+        let peak = place_in_order(bufs)?;
+        if best.is_none_or(|(p, _)| peak < p) {
+            best = Some((peak, k));
+        }
+    }
+    let (_, k) = best.ok_or(TapeError::Internal)?;
+    let order = *ORDERS.get(k).ok_or(TapeError::Internal)?;
+    sort(bufs, order);
+    let peak = place_in_order(bufs)?;
+    bufs.sort_unstable_by_key(|b| b.id);
+    for b in bufs.iter_mut() {
+        b.next = NONE;
+        if b.len == 0 {
+            b.off = 0;
+        }
+    }
+    Ok(peak)
+}
+
+/// Places `bufs` in their current order (first fit below the buffers
+/// already placed whose lifetimes meet) and returns the peak.
+fn place_in_order(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
     let mut head = NONE;
     let mut peak = 0usize;
     for k in 0..bufs.len() {
@@ -230,8 +277,7 @@ fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
             return Err(TapeError::Internal);
         };
         if b.len == 0 {
-            // Sorted by size: the rest are empty too.
-            break;
+            continue;
         }
         // Walk the placed buffers in offset order; skip those whose
         // lifetime does not meet this one; take the first gap that fits.
@@ -269,13 +315,6 @@ fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
             bufs.get_mut(prev as usize).ok_or(TapeError::Internal)?.next = me;
         }
         peak = peak.max(off.checked_add(b.len).ok_or(TapeError::PlanFull)?);
-    }
-    bufs.sort_unstable_by_key(|b| b.id);
-    for b in bufs.iter_mut() {
-        b.next = NONE;
-        if b.len == 0 {
-            b.off = 0;
-        }
     }
     Ok(peak)
 }

@@ -32,6 +32,33 @@ pub(super) const B_LEN: usize = 256 * 1024;
 const ALIGN_SLACK: usize = 16;
 /// Total scratch: see [`super::PACK_LEN`].
 pub(super) const PACK_LEN: usize = ALIGN_SLACK + A_LEN + B_LEN;
+/// Bounds of every path's blocking ([`Micro::CHECK`] holds each path to
+/// them), so that [`pack_len_for`] is one figure for all paths.
+const MR_MAX: usize = 12;
+const NR_MAX: usize = 32;
+const MC_MAX: usize = 192;
+const KC_MAX: usize = 256;
+const NC_MAX: usize = 1024;
+
+/// f32 of the packed A panels an `m x k` A needs on any path: at most
+/// `MC` rows padded to the register tile, times `KC` terms; rounded to 16
+/// so that the B panels after it stay 64-byte aligned.
+fn a_len_for(m: usize, k: usize) -> usize {
+    let a = (m.min(MC_MAX) + MR_MAX).saturating_mul(k.min(KC_MAX)).min(A_LEN);
+    a.div_ceil(16).saturating_mul(16).min(A_LEN)
+}
+
+/// f32 of the packed B panel a `k x n` B needs on any path.
+fn b_len_for(n: usize, k: usize) -> usize {
+    (n.min(NC_MAX) + NR_MAX).saturating_mul(k.min(KC_MAX)).min(B_LEN)
+}
+
+/// Packing scratch an `m x k` by `k x n` product needs on any path: a
+/// small GEMM (a convolution's band of a few hundred pixels, a thin head)
+/// needs far less than [`PACK_LEN`], which is the largest blocking's.
+pub(super) fn pack_len_for(m: usize, n: usize, k: usize) -> usize {
+    ALIGN_SLACK + a_len_for(m, k) + b_len_for(n, k)
+}
 /// Largest B (elements) read in place for a thin A whatever its height:
 /// about 1 MB, which a per-core L2 holds.
 const IN_PLACE_MAX_B: usize = 256 * 1024;
@@ -65,6 +92,11 @@ pub(super) trait Micro {
             && Self::MR > 0
             && Self::NR > 0
             && Self::KC > 0
+            && Self::MR <= MR_MAX
+            && Self::NR <= NR_MAX
+            && Self::MC <= MC_MAX
+            && Self::KC <= KC_MAX
+            && Self::NC <= NC_MAX
     );
 
     /// `tile[r][j] = (load ? tile[r][j] : 0) + sum_p a[p][r] * b[p][j]`, one
@@ -112,7 +144,7 @@ pub(super) trait Micro {
 
 /// `c = [c +] a * b` through the blocked loop nest of `K`; shapes and
 /// bounds were checked by the caller, `k > 0`, `m > 0`, `n > 0`,
-/// `pack.len() >= PACK_LEN`.
+/// `pack.len() >= pack_len_for(m, n, k)`.
 ///
 /// # Safety
 /// The CPU has the features `K::tile` needs.
@@ -122,7 +154,10 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usi
     let () = K::CHECK;
     let (m, k, n) = (a.rows, a.cols, b.cols);
     let off = pack.as_ptr().align_offset(64).min(ALIGN_SLACK);
-    let (apack, bpack) = pack[off..off + A_LEN + B_LEN].split_at_mut(A_LEN);
+    // Panels sized for this product (`pack_len_for`); every path's blocking
+    // is within the bounds those lengths are computed from.
+    let a_len = a_len_for(m, k);
+    let (apack, bpack) = pack[off..off + a_len + b_len_for(n, k)].split_at_mut(a_len);
     // With at most MR rows every strip of B meets one register tile only, so
     // packing it buys no reuse: row-major B is then read in place when it is
     // small enough to be cached anyway or A is so thin that the copy would

@@ -85,7 +85,7 @@ pub enum GemmError {
     ShapeMismatch,
     /// A view or `c` points past the end of its slice.
     OutOfBounds,
-    /// The packing buffer is shorter than [`PACK_LEN`].
+    /// The packing buffer is shorter than [`pack_len`] of the product.
     PackTooSmall,
     /// [`gemm_on`] was asked for a path this CPU or target does not have.
     PathUnavailable,
@@ -101,6 +101,21 @@ pub const PACK_LEN: usize = blocked::PACK_LEN;
 /// See the x86_64/aarch64 definition: no SIMD path here, so no scratch.
 #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
 pub const PACK_LEN: usize = 0;
+
+/// f32 elements of packing scratch a [`gemm`] of an `m x k` A by a `k x n`
+/// B needs on any path: at most [`PACK_LEN`], and much less for a small
+/// product (the panels are sized to it). A caller that plans its memory
+/// per call (the tape's convolutions) passes this much; 0 on targets
+/// without a SIMD path.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+pub fn pack_len(m: usize, n: usize, k: usize) -> usize {
+    blocked::pack_len_for(m, n, k)
+}
+/// See the x86_64/aarch64 definition.
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+pub fn pack_len(_m: usize, _n: usize, _k: usize) -> usize {
+    0
+}
 
 /// An implementation of the same contract; all give identical bits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -151,8 +166,9 @@ pub fn best_path() -> GemmPath {
 
 /// `c = [c +] a * b` where `c` is row-major `a.rows x b.cols` with row stride `ldc`.
 ///
-/// `pack` is scratch of at least [`PACK_LEN`] elements (its contents on
-/// return are unspecified). Errors are returned before anything is written.
+/// `pack` is scratch of at least [`pack_len`]`(a.rows, b.cols, a.cols)`
+/// elements ([`PACK_LEN`] fits any shape; its contents on return are
+/// unspecified). Errors are returned before anything is written.
 pub fn gemm(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) -> Result<(), GemmError> {
     gemm_on(best_path(), a, b, c, ldc, accumulate, pack)
 }
@@ -169,9 +185,7 @@ pub fn gemm_on(
     pack: &mut [f32],
 ) -> Result<(), GemmError> {
     check(&a, &b, c, ldc)?;
-    // Always false where PACK_LEN is 0 (targets without the blocked path).
-    #[allow(clippy::absurd_extreme_comparisons)]
-    if pack.len() < PACK_LEN {
+    if pack.len() < pack_len(a.rows, b.cols, a.cols) {
         return Err(GemmError::PackTooSmall);
     }
     if !path.available() {
@@ -288,8 +302,7 @@ pub fn gemm_par(
         return gemm_on(path, a, b, c, ldc, accumulate, pack);
     }
     check(&a, &b, c, ldc)?;
-    #[allow(clippy::absurd_extreme_comparisons)]
-    if pack.len() < PACK_LEN {
+    if pack.len() < pack_len(m, n, k) {
         return Err(GemmError::PackTooSmall);
     }
     let nr = col_tile(path);

@@ -64,8 +64,11 @@ fn check_shape(m: usize, k: usize, n: usize, la: Layout, lb: Layout, accumulate:
     gemm_reference(a, b, &mut want, ldc, accumulate).unwrap();
     // NaN scratch: a kernel that read packing it had not written would show.
     // The offset varies the scratch's alignment (the driver aligns panels).
-    let mut pack = vec![f32::NAN; PACK_LEN + 3];
-    let pack = &mut pack[(seed % 4) as usize..][..PACK_LEN];
+    // Exactly the product's `pack_len`: the panels are sized to the shape.
+    let need = pack_len(m, n, k);
+    assert!(need <= PACK_LEN);
+    let mut pack = vec![f32::NAN; need + 3];
+    let pack = &mut pack[(seed % 4) as usize..][..need];
     for path in PATHS.into_iter().filter(|p| p.available()) {
         let mut got = c0.clone();
         gemm_on(path, a, b, &mut got, ldc, accumulate, pack).unwrap();
@@ -211,7 +214,7 @@ fn bad_shapes_and_short_buffers_are_errors_and_write_nothing() {
         assert_eq!(gemm_reference(a, b, &mut c[..clen], ldc, false), Err(err), "case {i} reference");
     }
     // (Targets without a SIMD path need no scratch: PACK_LEN = 0.)
-    if let Some(short) = PACK_LEN.checked_sub(1) {
+    if let Some(short) = pack_len(a.rows, b.cols, a.cols).checked_sub(1) {
         assert_eq!(gemm(a, b, &mut c, 5, false, &mut pack[..short]), Err(GemmError::PackTooSmall));
         assert!(c.iter().all(|&x| x == 9.0));
     }

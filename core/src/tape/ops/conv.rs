@@ -6,7 +6,7 @@
 //! activations alone.
 
 use super::Out;
-use crate::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_forward_onto, conv2d_forward_scratch_len, conv2d_scratch_len, Conv2dParams};
+use crate::kernels::conv::{conv2d_backward, conv2d_forward_cut, conv2d_forward_onto, conv2d_forward_pack_len, conv2d_forward_scratch_len, conv2d_scratch_len, Columns, Conv2dParams};
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::{ConvGeom, Padding};
 use crate::tape::node::{Op, Shape};
@@ -44,8 +44,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         p.check()?;
         let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
         // The forward needs one band of columns; backward plans its own.
-        let cols_len = conv2d_forward_scratch_len(&p);
-        let work = cols_len + PACK_LEN;
+        let cut = self.columns();
+        let cols_len = conv2d_forward_scratch_len(&p, cut);
+        let work = cols_len + conv2d_forward_pack_len(&p, cut);
         let (sx, sw) = (nx.value, nw.value);
         let exec = self.executor();
         let mut inputs = [x, w, x];
@@ -61,7 +62,7 @@ impl<'a, const N: usize> Tape<'a, N> {
                 Some(s) => Some(r.get(s)?),
                 None => None,
             };
-            Ok(conv2d_forward(exec, &p, r.get(sx)?, r.get(sw)?, bias, out, cols, pack)?)
+            Ok(conv2d_forward_cut(exec, &p, r.get(sx)?, r.get(sw)?, bias, out, cols, pack, cut)?)
         })
     }
 }
@@ -86,15 +87,29 @@ impl<'a, const N: usize> Tape<'a, N> {
         if na.shape != shape {
             return Err(TapeError::ShapeMismatch);
         }
-        let cols_len = conv2d_forward_scratch_len(&p);
-        let work = cols_len + PACK_LEN;
+        let cut = self.columns();
+        let cols_len = conv2d_forward_scratch_len(&p, cut);
+        let work = cols_len + conv2d_forward_pack_len(&p, cut);
         let (sa, sx, sw) = (na.value, nx.value, nw.value);
         let exec = self.executor();
         self.push_activation(Op::Conv2dOnto { acc, x, w, p }, shape, &[acc, x, w], 0, work, |r, out, _, work| {
             out.copy_from_slice(r.get(sa)?);
             let (cols, pack) = work.split_at_mut(cols_len);
-            Ok(conv2d_forward_onto(exec, &p, r.get(sx)?, r.get(sw)?, out, cols, pack)?)
+            Ok(conv2d_forward_onto(exec, &p, r.get(sx)?, r.get(sw)?, out, cols, pack, cut)?)
         })
+    }
+}
+
+impl<const N: usize> Tape<'_, N> {
+    /// How convolutions cut their columns: lean under a liveness plan
+    /// (inference's memory is its peak, which a convolution's workspace
+    /// can set), fast otherwise. The bits are the same.
+    fn columns(&self) -> Columns {
+        if self.planned() {
+            Columns::Lean
+        } else {
+            Columns::Fast
+        }
     }
 }
 
