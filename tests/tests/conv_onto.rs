@@ -1,6 +1,7 @@
 //! `conv2d_onto` (a convolution whose sums continue from a tensor's values)
 //! lets a convolution over `concat([a, b])` run without the concatenation:
-//! `conv2d(a, w[:, ..ca], bias)` then `conv2d_onto(that, b, w[:, ca..])`.
+//! `conv2d_part(a, w, 0, bias)` then `conv2d_onto(that, b, w, ca)`, both
+//! reading their channels of the one weight in place.
 //! It is only worth having if it is the same computation, so this checks
 //! bit equality with the concatenating path, forward and every gradient
 //! (both inputs, the weight, the bias), over geometries that exercise the
@@ -59,10 +60,8 @@ fn run(c: &Case, split: bool, threads: usize) -> [Vec<u32>; 5] {
     let xa = t.input_with_grad(Shape::nchw(1, c.ca, c.h, c.w), &a).unwrap();
     let xb = t.input_with_grad(Shape::nchw(1, c.cb, c.h, c.w), &b).unwrap();
     let y: TensorId = if split {
-        let wa = t.slice_channels(pw, 0, c.ca).unwrap();
-        let wb = t.slice_channels(pw, c.ca, c.cb).unwrap();
-        let y0 = t.conv2d(xa, wa, Some(pb), opt).unwrap();
-        t.conv2d_onto(y0, xb, wb, opt).unwrap()
+        let y0 = t.conv2d_part(xa, pw, 0, Some(pb), opt).unwrap();
+        t.conv2d_onto(y0, xb, pw, c.ca, opt).unwrap()
     } else {
         let x = t.concat(&[xa, xb]).unwrap();
         t.conv2d(x, pw, Some(pb), opt).unwrap()
@@ -106,7 +105,11 @@ fn conv_onto_refuses_an_accumulator_of_another_shape() {
     let w = t.input(Shape::nchw(3, 2, 3, 3), &[0.1; 54]).unwrap();
     let acc = t.input(Shape::nchw(1, 3, 6, 5), &[0.0; 90]).unwrap();
     let opt = ConvOptions { stride: 1, pad: 1, padding: Padding::Zeros };
-    assert_eq!(t.conv2d_onto(acc, x, w, opt).map(|_| ()), Err(ovo_core::tape::TapeError::ShapeMismatch));
+    assert_eq!(t.conv2d_onto(acc, x, w, 0, opt).map(|_| ()), Err(ovo_core::tape::TapeError::ShapeMismatch));
+    // Channels past the weight's are refused too.
+    let acc = t.input(Shape::nchw(1, 3, 6, 6), &[0.0; 108]).unwrap();
+    assert_eq!(t.conv2d_onto(acc, x, w, 1, opt).map(|_| ()), Err(ovo_core::tape::TapeError::ShapeMismatch));
+    assert!(t.conv2d_onto(acc, x, w, 0, opt).is_ok());
 }
 
 /// DepthNet-0.5's inference step at 128x416 records no concatenation (its

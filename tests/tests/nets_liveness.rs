@@ -440,6 +440,13 @@ fn depthnet_inference_peak_breakdown() {
     let top: Vec<String> = sums.iter().take(6).map(|(s, t)| format!("node {t} {:.2} MB", mb(*s))).collect();
     println!("most live nodes: {}", top.join(", "));
     println!("DepthNet-0.5 {H}x{W}: plan peak {:.2} MB, most live at one node {:.2} MB (node {at})", mb(plan.live.peak()), mb(best));
+    for k in 0..2 * n {
+        let b = *plan.live.buf(k).unwrap();
+        if b.len > 0 && b.off + b.len == plan.live.peak() {
+            let live: usize = live_at(b.first).iter().map(|x| x.1).sum();
+            println!("  sets the peak: node {} {} [{}, {}] at {:.2} MB + {:.2} MB (live at node {}: {:.2} MB)", k / 2, if k % 2 == 0 { "output" } else { "workspace" }, b.first, b.last, mb(b.off), mb(b.len), b.first, mb(live));
+        }
+    }
     for (k, len) in live_at(at) {
         let node = k / 2;
         let (_, kind, dims) = kinds.0.iter().find(|r| r.0 as usize == node + params).cloned().unwrap_or((0, "?", vec![]));

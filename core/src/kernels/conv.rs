@@ -30,6 +30,26 @@ pub struct Conv2dParams {
     pub geom: ConvGeom,
 }
 
+/// Which input channels of a wider weight a convolution reads: the weight
+/// is `[cout, total, kh, kw]` and the convolution uses channels `first ..
+/// first + geom.cin` of it, read in place (its rows are strided views),
+/// and `dw` is the gradient of the whole weight, of which only those
+/// channels are touched. [`WeightPart::whole`] is the plain convolution.
+/// With `conv2d_forward_onto` it takes a convolution over a concatenated
+/// input without the concatenation or a copy of the weight's halves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WeightPart {
+    pub first: usize,
+    pub total: usize,
+}
+
+impl WeightPart {
+    /// All `cin` channels of a `[cout, cin, kh, kw]` weight.
+    pub const fn whole(cin: usize) -> WeightPart {
+        WeightPart { first: 0, total: cin }
+    }
+}
+
 /// Why a convolution call was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvError {
@@ -200,9 +220,11 @@ pub fn conv2d_forward_pack_len(p: &Conv2dParams, cut: Columns) -> usize {
 }
 
 /// Checks the lengths and that `scratch` holds the columns for `target`.
-fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], scratch: &[f32], need: fn(&ConvGeom, Budget) -> usize, target: Budget) -> Result<(), ConvError> {
+fn check_lengths(p: &Conv2dParams, x: &[f32], w: &[f32], wp: WeightPart, scratch: &[f32], need: fn(&ConvGeom, Budget) -> usize, target: Budget) -> Result<(), ConvError> {
     p.check()?;
-    if x.len() != p.x_len() || w.len() != p.w_len() {
+    let kk = p.geom.kh * p.geom.kw;
+    let w_len = p.cout.checked_mul(wp.total).and_then(|v| v.checked_mul(kk)).ok_or(ConvError::ZeroSize)?;
+    if x.len() != p.x_len() || w.len() != w_len || wp.first.checked_add(p.geom.cin).is_none_or(|e| e > wp.total) {
         return Err(ConvError::LengthMismatch);
     }
     if !p.geom.is_pointwise() && scratch.len() < need(&p.geom, target) {
@@ -229,27 +251,28 @@ pub fn conv2d_forward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    forward_with(exec, p, x, w, Start::Bias(b), y, scratch, pack, BUDGET)
+    forward_with(exec, p, x, w, WeightPart::whole(p.geom.cin), Start::Bias(b), y, scratch, pack, BUDGET)
 }
 
 /// [`conv2d_forward`] cut as `cut` says (the same bits either way);
 /// `scratch` and `pack` sized by [`conv2d_forward_scratch_len`] and
 /// [`conv2d_forward_pack_len`] for the same `cut`.
 #[allow(clippy::too_many_arguments)]
-pub fn conv2d_forward_cut(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
-    forward_with(exec, p, x, w, Start::Bias(b), y, scratch, pack, cut.budget())
+pub fn conv2d_forward_cut(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp: WeightPart, b: Option<&[f32]>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, wp, Start::Bias(b), y, scratch, pack, cut.budget())
 }
 
 /// `y += conv(x, w)`: the GEMM continues each output's sum from the value
 /// `y` holds, term after term in the contract's order. Because a
 /// convolution's column rows are channel-major, `conv2d(concat([a, b]), w,
-/// bias)` is, bit for bit, `conv2d_forward(a, w[:, ..ca], bias)` followed
-/// by `conv2d_forward_onto(b, w[:, ca..])`: the same terms in the same
+/// bias)` is, bit for bit, `conv2d_forward_cut(a, w, channels ..ca, bias)`
+/// followed by `conv2d_forward_onto(b, w, channels ca..)` ([`WeightPart`]):
+/// the same terms in the same
 /// order, without the concatenated input in memory. Lengths as
 /// [`conv2d_forward_cut`].
 #[allow(clippy::too_many_arguments)]
-pub fn conv2d_forward_onto(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
-    forward_with(exec, p, x, w, Start::Keep, y, scratch, pack, cut.budget())
+pub fn conv2d_forward_onto(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp: WeightPart, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], cut: Columns) -> Result<(), ConvError> {
+    forward_with(exec, p, x, w, wp, Start::Keep, y, scratch, pack, cut.budget())
 }
 
 /// Where a forward's sums start: at the bias (or 0), or at what `y` holds.
@@ -260,15 +283,17 @@ enum Start<'b> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], start: Start<'_>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch, band_for, target)?;
+fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp: WeightPart, start: Start<'_>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
+    check_lengths(p, x, w, wp, scratch, band_for, target)?;
     if y.len() != p.y_len() || matches!(start, Start::Bias(Some(b)) if b.len() != p.cout) {
         return Err(ConvError::LengthMismatch);
     }
     let g = &p.geom;
     let (k, hw, wo, ho) = (g.col_rows(), g.col_cols(), g.out_w(), g.out_h());
     let (band_rows, _) = tiling(g, target);
-    let wm = MatRef::row_major(w, p.cout, k);
+    let kk = g.kh * g.kw;
+    // Rows of the weight's part: `k` of the row's `total * kk` values.
+    let wm = MatRef { data: w.get(wp.first * kk..).ok_or(ConvError::LengthMismatch)?, rows: p.cout, cols: k, rs: wp.total * kk, cs: 1 };
     for (xn, yn) in x.chunks_exact(g.input_len()).zip(y.chunks_exact_mut(p.cout * hw)) {
         match start {
             Start::Bias(Some(b)) => {
@@ -316,7 +341,27 @@ pub fn conv2d_backward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), ConvError> {
-    backward_with(exec, p, x, w, dy, dx, dw, db, scratch, pack, BUDGET)
+    backward_with(exec, p, x, w, WeightPart::whole(p.geom.cin), dy, dx, dw, db, scratch, pack, BUDGET)
+}
+
+/// [`conv2d_backward`] of a convolution over part of a wider weight's
+/// input channels ([`WeightPart`]): `dw` is the whole weight's gradient,
+/// of which only the part's channels are accumulated into.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_backward_part(
+    exec: &dyn Executor,
+    p: &Conv2dParams,
+    x: &[f32],
+    w: &[f32],
+    wp: WeightPart,
+    dy: &[f32],
+    dx: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
+    db: Option<&mut [f32]>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), ConvError> {
+    backward_with(exec, p, x, w, wp, dy, dx, dw, db, scratch, pack, BUDGET)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -325,6 +370,7 @@ fn backward_with(
     p: &Conv2dParams,
     x: &[f32],
     w: &[f32],
+    wp: WeightPart,
     dy: &[f32],
     mut dx: Option<&mut [f32]>,
     mut dw: Option<&mut [f32]>,
@@ -333,10 +379,10 @@ fn backward_with(
     pack: &mut [f32],
     target: Budget,
 ) -> Result<(), ConvError> {
-    check_lengths(p, x, w, scratch, scratch_for, target)?;
+    check_lengths(p, x, w, wp, scratch, scratch_for, target)?;
     if dy.len() != p.y_len()
         || dx.as_ref().is_some_and(|d| d.len() != p.x_len())
-        || dw.as_ref().is_some_and(|d| d.len() != p.w_len())
+        || dw.as_ref().is_some_and(|d| d.len() != w.len())
         || db.as_ref().is_some_and(|d| d.len() != p.cout)
     {
         return Err(ConvError::LengthMismatch);
@@ -354,15 +400,20 @@ fn backward_with(
             *acc = s;
         }
     }
-    let wt = MatRef::row_major(w, p.cout, k).t();
-    let (band_rows, group) = tiling(g, target);
     let (ho, wo, kk) = (g.out_h(), g.out_w(), g.kh * g.kw);
+    // The part's rows within the whole weight (and its gradient): row
+    // stride `wld`, starting `w0` values in.
+    let (w0, wld) = (wp.first * kk, wp.total * kk);
+    let wpart = w.get(w0..).ok_or(ConvError::LengthMismatch)?;
+    let wt = MatRef { data: wpart, rows: p.cout, cols: k, rs: wld, cs: 1 }.t();
+    let (band_rows, group) = tiling(g, target);
     for (i, dyn_) in dy.chunks_exact(p.cout * hw).enumerate() {
         let xn = &x[i * il..(i + 1) * il];
         let dym = MatRef::row_major(dyn_, p.cout, hw);
         if let Some(dw) = dw.as_deref_mut() {
+            let dw = dw.get_mut(w0..).ok_or(ConvError::LengthMismatch)?;
             if g.is_pointwise() {
-                gemm_par(exec, dym, MatRef::row_major(xn, k, hw).t(), dw, k, true, pack)?;
+                gemm_par(exec, dym, MatRef::row_major(xn, k, hw).t(), dw, wld, true, pack)?;
             } else {
                 // dw += dy[:, band] cols[:, band]^T, bands in pixel order.
                 let mut oy0 = 0;
@@ -372,7 +423,7 @@ fn backward_with(
                     let c = &mut scratch[..k * n];
                     im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
                     let dyb = MatRef { data: &dyn_[oy0 * wo..], rows: p.cout, cols: n, rs: hw, cs: 1 };
-                    gemm_par(exec, dyb, MatRef::row_major(c, k, n).t(), dw, k, true, pack)?;
+                    gemm_par(exec, dyb, MatRef::row_major(c, k, n).t(), dw, wld, true, pack)?;
                     oy0 = oy1;
                 }
             }
@@ -389,7 +440,7 @@ fn backward_with(
                 while c0 < g.cin {
                     let c1 = (c0 + group).min(g.cin);
                     let rows = (c1 - c0) * kk;
-                    let wg = MatRef { data: &w[c0 * kk..], rows, cols: p.cout, rs: 1, cs: k };
+                    let wg = MatRef { data: &wpart[c0 * kk..], rows, cols: p.cout, rs: 1, cs: wld };
                     let c = &mut scratch[..rows * hw];
                     gemm_par(exec, wg, dym, c, hw, false, pack)?;
                     let sub = ConvGeom { cin: c1 - c0, ..*g };
@@ -543,9 +594,9 @@ mod tests {
                 }
                 let mut scratch = vec![f32::NAN; scratch_for(&p.geom, target)];
                 let mut y = vec![f32::NAN; p.y_len()];
-                forward_with(&SEQUENTIAL, &p, &x, &w, Start::Bias(Some(&b)), &mut y, &mut scratch, pack, target).unwrap();
+                forward_with(&SEQUENTIAL, &p, &x, &w, WeightPart::whole(p.geom.cin), Start::Bias(Some(&b)), &mut y, &mut scratch, pack, target).unwrap();
                 let (mut dx, mut dw, mut db) = (vec![0.5; p.x_len()], vec![0.5; p.w_len()], vec![0.5; p.cout]);
-                backward_with(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
+                backward_with(&SEQUENTIAL, &p, &x, &w, WeightPart::whole(p.geom.cin), &g, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, pack, target).unwrap();
                 [y, dx, dw, db].map(|v| v.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
             };
             let whole = run(usize::MAX, &mut pack);

@@ -45,8 +45,10 @@ pub trait Graph {
     /// A copy of `x` without a gradient path.
     fn detach(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
     fn conv2d(&mut self, x: Self::Id, w: Self::Id, b: Option<Self::Id>, opt: ConvOptions) -> Result<Self::Id, TapeError>;
-    /// `acc + conv2d(x, w)`, summed onto `acc` (`Tape::conv2d_onto`).
-    fn conv2d_onto(&mut self, acc: Self::Id, x: Self::Id, w: Self::Id, opt: ConvOptions) -> Result<Self::Id, TapeError>;
+    /// `conv2d` over channels `first..` of a wider weight (`Tape::conv2d_part`).
+    fn conv2d_part(&mut self, x: Self::Id, w: Self::Id, first: usize, b: Option<Self::Id>, opt: ConvOptions) -> Result<Self::Id, TapeError>;
+    /// `acc + conv2d(x, w's channels first..)`, summed onto `acc` (`Tape::conv2d_onto`).
+    fn conv2d_onto(&mut self, acc: Self::Id, x: Self::Id, w: Self::Id, first: usize, opt: ConvOptions) -> Result<Self::Id, TapeError>;
     fn unary(&mut self, kind: UnaryKind, x: Self::Id) -> Result<Self::Id, TapeError>;
     fn add(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
     fn sub(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
@@ -123,8 +125,11 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     fn conv2d(&mut self, x: TensorId, w: TensorId, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
         Tape::conv2d(self, x, w, b, opt)
     }
-    fn conv2d_onto(&mut self, acc: TensorId, x: TensorId, w: TensorId, opt: ConvOptions) -> Result<TensorId, TapeError> {
-        Tape::conv2d_onto(self, acc, x, w, opt)
+    fn conv2d_part(&mut self, x: TensorId, w: TensorId, first: usize, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        Tape::conv2d_part(self, x, w, first, b, opt)
+    }
+    fn conv2d_onto(&mut self, acc: TensorId, x: TensorId, w: TensorId, first: usize, opt: ConvOptions) -> Result<TensorId, TapeError> {
+        Tape::conv2d_onto(self, acc, x, w, first, opt)
     }
     fn unary(&mut self, kind: UnaryKind, x: TensorId) -> Result<TensorId, TapeError> {
         Tape::unary(self, kind, x)
@@ -385,9 +390,15 @@ impl<'p> Graph for Planner<'p> {
         self.push(x.shape, false, 0, 0, 0, &[x])
     }
     fn conv2d(&mut self, x: PlanId, w: PlanId, b: Option<PlanId>, opt: ConvOptions) -> Result<PlanId, TapeError> {
+        if w.shape.as_nchw()?[1] != x.shape.as_nchw()?[1] {
+            return Err(TapeError::ShapeMismatch);
+        }
+        self.conv2d_part(x, w, 0, b, opt)
+    }
+    fn conv2d_part(&mut self, x: PlanId, w: PlanId, first: usize, b: Option<PlanId>, opt: ConvOptions) -> Result<PlanId, TapeError> {
         let [n, cin, h, wd] = x.shape.as_nchw()?;
         let [cout, wcin, kh, kw] = w.shape.as_nchw()?;
-        if wcin != cin || b.is_some_and(|b| b.shape.dims() != [cout]) {
+        if first.checked_add(cin).is_none_or(|e| e > wcin) || b.is_some_and(|b| b.shape.dims() != [cout]) {
             return Err(TapeError::ShapeMismatch);
         }
         let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
@@ -403,10 +414,10 @@ impl<'p> Graph for Planner<'p> {
         inputs.extend([x, w].into_iter().chain(b));
         self.push_with(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, live_work, back_work, &inputs)
     }
-    fn conv2d_onto(&mut self, acc: PlanId, x: PlanId, w: PlanId, opt: ConvOptions) -> Result<PlanId, TapeError> {
+    fn conv2d_onto(&mut self, acc: PlanId, x: PlanId, w: PlanId, first: usize, opt: ConvOptions) -> Result<PlanId, TapeError> {
         let [n, cin, h, wd] = x.shape.as_nchw()?;
         let [cout, wcin, kh, kw] = w.shape.as_nchw()?;
-        if wcin != cin {
+        if first.checked_add(cin).is_none_or(|e| e > wcin) {
             return Err(TapeError::ShapeMismatch);
         }
         let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
@@ -422,7 +433,15 @@ impl<'p> Graph for Planner<'p> {
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[acc, x, w]);
-        self.push_with(shape, rg, 0, work, live_work, back_work, &[acc, x, w])
+        let id = self.push_with(shape, rg, 0, work, live_work, back_work, &[acc, x, w])?;
+        // Under a liveness plan the sums may continue in the accumulator's
+        // own span when nothing reads it later (`LivePlan::alias`).
+        if let Some(plan) = self.live.as_mut() {
+            if !acc.param && acc.index >= self.params {
+                plan.alias(id.index - self.params, acc.index - self.params)?;
+            }
+        }
+        Ok(id)
     }
     fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(x.shape, &[x], 0, 0, 0)

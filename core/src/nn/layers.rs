@@ -64,20 +64,20 @@ impl<Id: Copy> Conv<Id> {
     }
 
     /// `self.apply(g, concat([a, b]))`, to the bit, without the
-    /// concatenated tensor: the weight's channels for `a` and for `b` are
-    /// sliced off (small copies), `a`'s convolution starts from the bias
-    /// and `b`'s continues each sum where it stopped (`Graph::conv2d_onto`).
+    /// concatenated tensor: `a`'s convolution reads the weight's first
+    /// channels and starts from the bias, `b`'s reads the rest in place and
+    /// continues each sum where it stopped (`Graph::conv2d_onto`).
     /// A U-Net decoder concatenates a full-resolution skip feature; not
     /// materialising the concatenation is what keeps DepthNet's inference
     /// peak low (docs/bench.md).
     pub fn apply_cat<G: Graph<Id = Id>>(&self, g: &mut G, a: Id, b: Id) -> Result<Id, TapeError> {
         let ca = g.shape_of(a)?.as_nchw()?[1];
         let cb = g.shape_of(b)?.as_nchw()?[1];
-        // Each slice right before its convolution: only one is live at a time.
-        let wa = g.slice_channels(self.w, 0, ca)?;
-        let y = g.conv2d(a, wa, self.b, self.opt)?;
-        let wb = g.slice_channels(self.w, ca, cb)?;
-        g.conv2d_onto(y, b, wb, self.opt)
+        if ca + cb != g.shape_of(self.w)?.as_nchw()?[1] {
+            return Err(TapeError::ShapeMismatch);
+        }
+        let y = g.conv2d_part(a, self.w, 0, self.b, self.opt)?;
+        g.conv2d_onto(y, b, self.w, ca, self.opt)
     }
 }
 

@@ -8,10 +8,10 @@
 //! throws away, live during the node only); [`LivePlan::assign`] places
 //! them with a greedy rule in the style of TensorFlow Lite Micro's memory
 //! planner: buffers one after another, each at the lowest offset that
-//! overlaps no already placed buffer whose lifetime intersects its own,
-//! in three orders (decreasing size as TFLM does, decreasing size times
-//! lifetime, increasing first node), keeping the order with the lowest
-//! peak. The scratch a step needs is then close to the peak of live
+//! overlaps no already placed buffer whose lifetime intersects its own
+//! (or in the smallest such gap), in three orders (decreasing size as
+//! TFLM does, decreasing size times lifetime, increasing first node),
+//! keeping the strategy with the lowest peak. The scratch a step needs is then close to the peak of live
 //! tensors ([`LivePlan::peak`]), not their sum.
 //!
 //! The plan lives in caller memory (`&mut [PlanBuf]`, [`LivePlan::buffers_for`]
@@ -40,6 +40,9 @@ pub struct PlanBuf {
     id: u32,
     /// Next placed buffer in offset order (during `assign`).
     next: u32,
+    /// 1 + the slot of the buffer whose span this output takes (0: none;
+    /// see [`LivePlan::alias`]).
+    alias: u32,
 }
 
 const NONE: u32 = u32::MAX;
@@ -126,6 +129,7 @@ impl<'p> LivePlan<'p> {
             off: 0,
             id: 2 * i,
             next: NONE,
+            alias: 0,
         };
         *self.slot(2 * index + 1)? = PlanBuf {
             len: work_len,
@@ -134,6 +138,7 @@ impl<'p> LivePlan<'p> {
             off: 0,
             id: 2 * i + 1,
             next: NONE,
+            alias: 0,
         };
         self.nodes += 1;
         Ok(())
@@ -161,6 +166,25 @@ impl<'p> LivePlan<'p> {
         Ok(())
     }
 
+    /// Node `index`'s output may be written over node `input`'s (an op
+    /// that updates its input in place: `conv2d_onto` continues the sums its
+    /// accumulator holds). [`Self::assign`] gives both one span when
+    /// `index` is the input's last reader, and keeps them apart otherwise.
+    /// Both outputs must have the same length.
+    pub fn alias(&mut self, index: usize, input: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || input >= index || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let t = u32::try_from(2 * input + 1).map_err(|_| TapeError::PlanFull)?;
+        let want = self.slot(2 * input)?.len;
+        let b = self.slot(2 * index)?;
+        if b.len != want {
+            return Err(TapeError::PlanMismatch);
+        }
+        b.alias = t;
+        Ok(())
+    }
+
     /// Places every buffer (module docs) and returns the peak. O(n^2) in
     /// the buffers, run once at setup.
     pub fn assign(&mut self) -> Result<usize, TapeError> {
@@ -169,7 +193,38 @@ impl<'p> LivePlan<'p> {
         }
         let n = 2 * self.nodes;
         let bufs = self.bufs.get_mut(..n).ok_or(TapeError::PlanFull)?;
+        // An alias whose input dies where it is written takes the input's
+        // span: the input's (root's) lifetime grows to cover it and the
+        // alias is not placed on its own. Slots ascend, so a chain's root
+        // is resolved before its members.
+        for k in (0..n).step_by(2) {
+            let b = *bufs.get(k).ok_or(TapeError::Internal)?;
+            if b.alias == 0 {
+                continue;
+            }
+            let t = (b.alias - 1) as usize;
+            let input = *bufs.get(t).ok_or(TapeError::Internal)?;
+            if input.last != b.first {
+                bufs.get_mut(k).ok_or(TapeError::Internal)?.alias = 0;
+                continue;
+            }
+            let mut root = t;
+            while let Some(r) = bufs.get(root).filter(|r| r.alias != 0) {
+                root = (r.alias - 1) as usize;
+            }
+            bufs.get_mut(root).ok_or(TapeError::Internal)?.last = b.last;
+            bufs.get_mut(k).ok_or(TapeError::Internal)?.len = 0;
+        }
         self.peak = place(bufs)?;
+        for k in (0..n).step_by(2) {
+            let b = *bufs.get(k).ok_or(TapeError::Internal)?;
+            if b.alias != 0 {
+                let t = *bufs.get((b.alias - 1) as usize).ok_or(TapeError::Internal)?;
+                let slot = bufs.get_mut(k).ok_or(TapeError::Internal)?;
+                slot.off = t.off;
+                slot.len = t.len;
+            }
+        }
         self.assigned = true;
         Ok(self.peak)
     }
@@ -214,11 +269,18 @@ impl<'p> LivePlan<'p> {
     }
 }
 
-/// Orders in which [`place`] tries to place the buffers. Greedy placement
-/// is a heuristic: which order reaches the lowest peak depends on the
-/// graph (DepthNet's skip tensors against FlowNet's chains), so every one
-/// is tried and the lowest peak is kept (the earliest order on a tie).
-const ORDERS: [Order; 3] = [Order::Size, Order::Area, Order::Start];
+/// The strategies [`place`] tries. Greedy placement is a heuristic: which
+/// order and which choice of gap reach the lowest peak depends on the
+/// graph (DepthNet's long-lived skip tensors against FlowNet's chains), so
+/// every one is tried and the lowest peak kept (the earliest on a tie).
+const STRATEGIES: [(Order, Fit); 6] = [
+    (Order::Size, Fit::First),
+    (Order::Size, Fit::Best),
+    (Order::Area, Fit::First),
+    (Order::Area, Fit::Best),
+    (Order::Start, Fit::First),
+    (Order::Start, Fit::Best),
+];
 
 #[derive(Clone, Copy)]
 enum Order {
@@ -230,8 +292,17 @@ enum Order {
     Start,
 }
 
+/// Which free gap a buffer takes.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Fit {
+    /// The lowest that is large enough.
+    First,
+    /// The smallest that is large enough (the lowest among equals).
+    Best,
+}
+
 fn sort(bufs: &mut [PlanBuf], order: Order) {
-    let area = |b: &PlanBuf| (b.len as u128) * (u128::from(b.last.min(KEEP - 1) - b.first) + 1);
+    let area = |b: &PlanBuf| (b.len as u128) * (u128::from(b.last.min(KEEP - 1).saturating_sub(b.first)) + 1);
     match order {
         Order::Size => bufs.sort_unstable_by(|a, b| b.len.cmp(&a.len).then(a.first.cmp(&b.first)).then(a.id.cmp(&b.id))),
         Order::Area => bufs.sort_unstable_by(|a, b| area(b).cmp(&area(a)).then(b.len.cmp(&a.len)).then(a.id.cmp(&b.id))),
@@ -239,24 +310,31 @@ fn sort(bufs: &mut [PlanBuf], order: Order) {
     }
 }
 
-/// Greedy placement (module docs): each buffer, in the order of every
-/// [`ORDERS`] entry in turn, at the lowest offset that overlaps no already
-/// placed buffer whose lifetime meets its own; the order with the lowest
-/// peak is kept. Leaves `bufs` in slot order with their offsets and
-/// returns the peak. Deterministic: the orders are total.
+/// Buffers below this many f32 (64 KB) may be placed in a region of their
+/// own above the others: a per-channel vector whose lifetime spans a
+/// hand-over between large tensors otherwise takes the slot above all of
+/// them (measured: DepthNet's batch-norm scales set its peak at 5.11 MB
+/// where 4.4 MB are live).
+const SMALL: usize = 1 << 14;
+
+/// Greedy placement (module docs): each buffer, in the order of a
+/// strategy, in a free gap of the buffers already placed whose lifetimes
+/// meet its own; every [`STRATEGIES`] entry is tried, with and without
+/// the small buffers ([`SMALL`]) in a region of their own, and the lowest
+/// peak kept. Leaves `bufs` in slot order with their offsets and returns
+/// the peak. Deterministic: the orders are total and ties go to the first.
 fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
-    let mut best: Option<(usize, usize)> = None;
-    for (k, &order) in ORDERS.iter().enumerate() {
-        sort(bufs, order);
-        let peak = place_in_order(bufs)?;
-        if best.is_none_or(|(p, _)| peak < p) {
-            best = Some((peak, k));
+    let mut best: Option<(usize, usize, bool)> = None;
+    for (k, &strategy) in STRATEGIES.iter().enumerate() {
+        for split in [false, true] {
+            let peak = place_with(bufs, strategy, split)?;
+            if best.is_none_or(|(p, _, _)| peak < p) {
+                best = Some((peak, k, split));
+            }
         }
     }
-    let (_, k) = best.ok_or(TapeError::Internal)?;
-    let order = *ORDERS.get(k).ok_or(TapeError::Internal)?;
-    sort(bufs, order);
-    let peak = place_in_order(bufs)?;
+    let (_, k, split) = best.ok_or(TapeError::Internal)?;
+    let peak = place_with(bufs, *STRATEGIES.get(k).ok_or(TapeError::Internal)?, split)?;
     bufs.sort_unstable_by_key(|b| b.id);
     for b in bufs.iter_mut() {
         b.next = NONE;
@@ -267,9 +345,32 @@ fn place(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
     Ok(peak)
 }
 
-/// Places `bufs` in their current order (first fit below the buffers
-/// already placed whose lifetimes meet) and returns the peak.
-fn place_in_order(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
+/// One strategy; with `split` the small buffers go above the others.
+fn place_with(bufs: &mut [PlanBuf], (order, fit): (Order, Fit), split: bool) -> Result<usize, TapeError> {
+    sort(bufs, order);
+    if !split {
+        return place_in_order(bufs, fit);
+    }
+    // A stable partition keeps the strategy's order within each part.
+    let mut small = 0;
+    for i in 0..bufs.len() {
+        if bufs.get(i).is_some_and(|b| b.len < SMALL) {
+            small += 1;
+        } else if small > 0 {
+            bufs.get_mut(i - small..=i).ok_or(TapeError::Internal)?.rotate_right(1);
+        }
+    }
+    let (large, rest) = bufs.split_at_mut(bufs.len() - small);
+    let base = place_in_order(large, fit)?;
+    let top = place_in_order(rest, fit)?;
+    for b in rest.iter_mut() {
+        b.off = b.off.checked_add(base).ok_or(TapeError::PlanFull)?;
+    }
+    base.checked_add(top).ok_or(TapeError::PlanFull)
+}
+
+/// Places `bufs` in their current order and returns the peak.
+fn place_in_order(bufs: &mut [PlanBuf], fit: Fit) -> Result<usize, TapeError> {
     let mut head = NONE;
     let mut peak = 0usize;
     for k in 0..bufs.len() {
@@ -279,23 +380,33 @@ fn place_in_order(bufs: &mut [PlanBuf]) -> Result<usize, TapeError> {
         if b.len == 0 {
             continue;
         }
-        // Walk the placed buffers in offset order; skip those whose
-        // lifetime does not meet this one; take the first gap that fits.
-        let mut off = 0usize;
-        let mut prev = NONE;
+        // Walk the placed buffers in offset order, skipping those whose
+        // lifetime does not meet this one: the gaps between the rest are
+        // free for it; take the first (or the smallest) that fits, else the
+        // end.
+        let mut end = 0usize;
+        let mut chosen: Option<(usize, usize)> = None;
         let mut at = head;
         while at != NONE {
             let p = *bufs.get(at as usize).ok_or(TapeError::Internal)?;
             let meets = p.first <= b.last && b.first <= p.last;
             if meets {
-                if p.off >= off.checked_add(b.len).ok_or(TapeError::PlanFull)? {
-                    break;
+                if p.off >= end.checked_add(b.len).ok_or(TapeError::PlanFull)? {
+                    let gap = p.off - end;
+                    if chosen.is_none_or(|(_, g)| fit == Fit::Best && gap < g) {
+                        chosen = Some((end, gap));
+                    }
+                    if fit == Fit::First {
+                        break;
+                    }
                 }
-                off = off.max(p.off.checked_add(p.len).ok_or(TapeError::PlanFull)?);
+                end = end.max(p.off.checked_add(p.len).ok_or(TapeError::PlanFull)?);
             }
             at = p.next;
         }
+        let off = chosen.map_or(end, |(o, _)| o);
         // Insert into the offset-ordered list after the last buffer at or below `off`.
+        let mut prev = NONE;
         let mut cur = head;
         while cur != NONE {
             let p = *bufs.get(cur as usize).ok_or(TapeError::Internal)?;
@@ -325,7 +436,11 @@ fn verify(bufs: &[PlanBuf], peak: usize) -> Result<(), TapeError> {
         if a.off.saturating_add(a.len) > peak {
             return Err(TapeError::Internal);
         }
-        for b in bufs.iter().skip(i + 1) {
+        if a.alias != 0 {
+            // Shares its input's span by design; the input's lifetime covers it.
+            continue;
+        }
+        for b in bufs.iter().skip(i + 1).filter(|b| b.alias == 0) {
             let meets = a.first <= b.last && b.first <= a.last;
             let overlap = a.len > 0 && b.len > 0 && a.off < b.off + b.len && b.off < a.off + a.len;
             if meets && overlap {
@@ -405,7 +520,7 @@ impl<'p> GradPlan<'p> {
         if i >= KEEP {
             return Err(TapeError::PlanFull);
         }
-        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE };
+        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0 };
         self.nodes += 1;
         Ok(())
     }
@@ -487,6 +602,11 @@ impl<'p> Schedule<'p> {
             Some(b) if i < self.nodes => b.last == KEEP || (b.last as usize) >= at,
             _ => false,
         }
+    }
+    /// Whether node `i`'s output is written over its input's span
+    /// ([`LivePlan::alias`] taken by `assign`).
+    pub(crate) fn aliased(&self, i: usize) -> bool {
+        matches!(self.bufs.get(2 * i), Some(b) if i < self.nodes && b.alias != 0)
     }
     /// Whether node `i`'s output is kept to the end of the step.
     pub(crate) fn kept(&self, i: usize) -> bool {

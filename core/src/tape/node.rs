@@ -117,8 +117,10 @@ pub enum Op {
     WeightedSum { x: TensorId, w: TensorId },
     MatMul { a: TensorId, b: TensorId },
     Solve { a: TensorId, b: TensorId },
-    Conv2d { x: TensorId, w: TensorId, b: Option<TensorId>, p: Conv2dParams },
-    Conv2dOnto { acc: TensorId, x: TensorId, w: TensorId, p: Conv2dParams },
+    /// `first`: the weight's first input channel read (`Tape::conv2d_part`);
+    /// a `u32` so that the node stays as small as before it existed.
+    Conv2d { x: TensorId, w: TensorId, b: Option<TensorId>, p: Conv2dParams, first: u32 },
+    Conv2dOnto { acc: TensorId, x: TensorId, w: TensorId, p: Conv2dParams, first: u32 },
     InstanceNorm { x: TensorId, eps: f32 },
     AvgPool2 { x: TensorId },
     MaxPool2d { x: TensorId, p: MaxPoolParams },

@@ -172,6 +172,10 @@ fn check(o: &GapOptions) -> Result<()> {
 /// The table for `weights` over the sequences `dirs` (each needs
 /// ground-truth flow both ways: ovo-synth output).
 pub fn evaluate(weights_file: &Path, dirs: &[PathBuf], o: &GapOptions) -> Result<Vec<GapRow>> {
+    super::on_large_stack(|| evaluate_here(weights_file, dirs, o))
+}
+
+fn evaluate_here(weights_file: &Path, dirs: &[PathBuf], o: &GapOptions) -> Result<Vec<GapRow>> {
     check(o)?;
     if dirs.is_empty() {
         bail!("no --data sequence given");
