@@ -108,10 +108,14 @@ pub const MAX_STEPS: usize = 8;
 
 /// Scratch f32 per pixel reserved for the online loss on top of the
 /// networks' planned training step (constants, masks, rigid flow, the
-/// photometric warp, smoothness maps and their gradients). The losses'
-/// bench measured about 313 per pixel for the RGB online loss; `new`
-/// checks the whole budget by rehearsal.
-pub const LOSS_SCRATCH_PER_PIXEL: usize = 512;
+/// photometric warp, smoothness maps and their gradients). With every
+/// gradient kept to the end of the step the losses' bench measured about
+/// 313 per pixel for the RGB online loss; with the gradients planned by
+/// liveness the rehearsal measures 150 (`ovo bench memory`: 321.4 MB used
+/// against the networks' 289.4 MB plan at 128x416, 296.7 against 267.0 at
+/// 192x256, with and without the Gauss-Newton layer), so 224 leaves half
+/// again as much. `new` checks the whole budget by rehearsal.
+pub const LOSS_SCRATCH_PER_PIXEL: usize = 224;
 
 /// Tape nodes reserved for the online loss (the losses' bench: 163).
 pub const LOSS_NODES: usize = 512;

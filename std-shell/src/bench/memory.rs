@@ -118,7 +118,7 @@ fn measure_all() -> Result<Report> {
             mb(image)
         ));
         text.push_str("  front end                tape weights(+grads)  scratch  Adam  loss+GN+buffers  plans   total run   scratch high-water\n");
-        for c in [case("adapt on", h, w, 2, 0, true)?, case("adapt on + GN 3", h, w, 2, 3, false)?, case("adapt off (liveness)", h, w, 0, 0, true)?] {
+        for c in [case("adapt on", h, w, 2, 0, true)?, case("adapt on + GN 3", h, w, 2, 3, true)?, case("adapt off (liveness)", h, w, 0, 0, true)?] {
             let p = &c.plan;
             let total = 4 * p.total() + c.plan_bytes + 4 * odo_f32 + odo_struct + fe_struct + image;
             let hw = c.measured.map(|(b, m)| format!("{:.1} of {:.1} MB planned{}", mb(4 * m), mb(4 * b), if b == m { " (equal)" } else { "" })).unwrap_or_else(|| "not built".into());
