@@ -77,16 +77,18 @@
 //! frame buffers. `new` rehearses one adaptation step (forward, loss,
 //! backward, no update) on constant inputs and fails if the scratch or the
 //! node budget is too small, so the per-frame path cannot run out of
-//! memory: shapes, not values, decide what it uses. Measured at 128x416
-//! (FlowNet-S 8 iterations, DepthNet-0.5): 737 MB in all (weights and
-//! gradients 37, Adam 37, scratch budget 659 of which the rehearsal used
-//! 597, frame buffers 5); FlowNet's training step alone plans 471 MB of
-//! scratch, DepthNet's 90. At 64x96: 150 MB. FlowNet and DepthNet
-//! inference (`flow`, `set_keyframe`) run under liveness plans kept in a
-//! second caller slice ([`NetFrontEnd::plan_len`] `PlanBuf`s); with
-//! `steps = 0` the tape holds the weights without gradients and the largest
-//! liveness peak, and there is no Adam or loss memory: about 41 MB at 128x416
-//! (`ovo bench memory`, whose high-water mark equals that plan).
+//! memory: shapes, not values, decide what it uses. The tape plans its
+//! gradients by liveness (`Tape::set_grad_plan`, in the second caller
+//! slice below), so a gradient's buffer is reused once its node's backward
+//! has run. Measured at 128x416 (FlowNet-S 8 iterations, DepthNet-0.5,
+//! `ovo bench memory`): 418 MB in all (weights and gradients 37, Adam 37,
+//! scratch budget 337 of which the rehearsal used 321, frame buffers 5).
+//! FlowNet and DepthNet inference (`flow`, `set_keyframe`) run under
+//! liveness plans kept in a second caller slice ([`NetFrontEnd::plan_len`]
+//! `PlanBuf`s, with the gradient plan); with `steps = 0` the tape holds the
+//! weights without gradients and the largest liveness peak, and there is
+//! no Adam or loss memory: about 36 MB at 128x416 (`ovo bench memory`,
+//! whose high-water mark equals that plan).
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
