@@ -81,13 +81,13 @@
 //! gradients by liveness (`Tape::set_grad_plan`, in the second caller
 //! slice below), so a gradient's buffer is reused once its node's backward
 //! has run. Measured at 128x416 (FlowNet-S 8 iterations, DepthNet-0.5,
-//! `ovo bench memory`): 418 MB in all (weights and gradients 37, Adam 37,
+//! `ovo bench memory`): 415 MB in all (weights and gradients 37, Adam 37,
 //! scratch budget 337 of which the rehearsal used 321, frame buffers 5).
 //! FlowNet and DepthNet inference (`flow`, `set_keyframe`) run under
 //! liveness plans kept in a second caller slice ([`NetFrontEnd::plan_len`]
 //! `PlanBuf`s, with the gradient plan); with `steps = 0` the tape holds the
 //! weights without gradients and the largest liveness peak, and there is
-//! no Adam or loss memory: about 36 MB at 128x416 (`ovo bench memory`,
+//! no Adam or loss memory: about 35 MB at 128x416 (`ovo bench memory`,
 //! whose high-water mark equals that plan).
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
