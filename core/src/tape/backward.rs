@@ -72,17 +72,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
                 continue;
             }
             let grad = node.grad.ok_or(TapeError::Internal)?;
-            let kind = match node.role {
-                Role::Param { .. } => "param",
-                Role::Input => "input",
-                Role::Activation => node.op.name(),
-            };
-            self.report(i, Phase::Backward, kind, node.shape, grad);
-            if node.op == Op::Leaf {
-                continue;
-            }
-            let out = Out { value: node.value, grad, saved: node.saved, shape: node.shape };
-            ops::backward(self, node.op, out)?;
+            self.backward_node(i, node, grad)?;
         }
         Ok(())
     }
@@ -162,18 +152,24 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
                     self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
                 }
             }
-            let kind = match node.role {
-                Role::Param { .. } => "param",
-                Role::Input => "input",
-                Role::Activation => node.op.name(),
-            };
-            self.report(i, Phase::Backward, kind, node.shape, grad);
-            if node.op == Op::Leaf {
-                continue;
-            }
-            let out = Out { value: node.value, grad, saved: node.saved, shape: node.shape };
-            ops::backward(self, node.op, out)?;
+            self.backward_node(i, node, grad)?;
         }
         Ok(())
+    }
+
+    /// One node of the reverse loop: reports its (complete) gradient to the
+    /// audit sink and passes it back to its inputs.
+    fn backward_node(&mut self, i: usize, node: Node, grad: Span) -> Result<(), TapeError> {
+        let kind = match node.role {
+            Role::Param { .. } => "param",
+            Role::Input => "input",
+            Role::Activation => node.op.name(),
+        };
+        self.report(i, Phase::Backward, kind, node.shape, grad);
+        if node.op == Op::Leaf {
+            return Ok(());
+        }
+        let out = Out { value: node.value, grad, saved: node.saved, shape: node.shape };
+        ops::backward(self, node.op, out)
     }
 }

@@ -517,7 +517,7 @@ impl<'p> GradPlan<'p> {
             return Err(TapeError::PlanMismatch);
         }
         let i = u32::try_from(index).map_err(|_| TapeError::PlanFull)?;
-        if i >= KEEP {
+        if i == KEEP {
             return Err(TapeError::PlanFull);
         }
         *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0 };

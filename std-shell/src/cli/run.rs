@@ -97,24 +97,26 @@ pub enum FormatArg {
 /// Runs the odometry (correspondences, essential/PnP, scale, depth filter,
 /// keyframes) over a sequence.
 ///
-/// NET MODE (`--flow net --depth net`): FlowNet and DepthNet at `--size`
-/// produce the inputs and, with `--adapt on`, learn online after every
-/// tracked frame (2 Adam steps, lr 1e-4, betas 0.9/0.99). Without
-/// `--flow-weights`/`--depth-weights` the networks are UNTRAINED (seeded
-/// init) and the poses are poor: untrained flow passes no correspondence
-/// check, every frame takes the fallback pose, and adaptation (which needs
-/// a measured pose) never starts.
+/// DEFAULT (`--flow auto --depth net`): the shipped FlowNet and DepthNet
+/// (`--flow-weights`/`--depth-weights` to use others, `--untrained` for
+/// seeded ones) produce the inputs and, with `--adapt on` (the default),
+/// learn online after every tracked frame. Per frame the correspondences
+/// come from FlowNet where enough of them pass its forward-backward check,
+/// else from the sparse tracker (pyramidal Lucas-Kanade); the per-frame
+/// report says which served each frame and which solver measured it.
+/// `--flow net` uses FlowNet alone, `--flow klt` the tracker alone.
 ///
 /// ORACLE FLOW, NETWORK DEPTH (`--flow gt --depth net`): the odometry
 /// tracks on ground-truth rigid flow while both networks run and adapt on
 /// its poses (FlowNet's error against the oracle flow is reported); this
-/// exercises the online-learning loop before trained weights exist.
+/// exercises the online-learning loop on exact correspondences.
 ///
-/// ORACLE MODE (default): flow and depth from the sequence's ground truth
-/// (ovo-synth output or any sequence with depth and poses); they test the
-/// back end, not the method. Flow `gt` is the rigid flow from ground-truth
-/// depth and poses; depth `gt-noisy` multiplies ground truth by a global
-/// scale and a smooth random field.
+/// ORACLE MODE (`--flow gt --depth gt` or `gt-noisy`, only by asking):
+/// flow and depth from the sequence's ground truth (ovo-synth output or any
+/// sequence with depth and poses); they test the back end, not the method.
+/// Flow `gt` is the rigid flow from ground-truth depth and poses; depth
+/// `gt-noisy` multiplies ground truth by a global scale and a smooth random
+/// field.
 #[derive(Parser, Debug)]
 #[command(name = "run", bin_name = "ovo run")]
 struct RunArgs {

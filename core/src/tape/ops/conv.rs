@@ -35,13 +35,8 @@ impl<'a, const N: usize> Tape<'a, N> {
     /// part); its gradient lands in those channels of `w`'s.
     pub fn conv2d_part(&mut self, x: TensorId, w: TensorId, first: usize, b: Option<TensorId>, opt: ConvOptions) -> Result<TensorId, TapeError> {
         let (nx, nw) = (*self.node(x)?, *self.node(w)?);
-        let [n, cin, h, wd] = nx.shape.as_nchw()?;
-        let [cout, wcin, kh, kw] = nw.shape.as_nchw()?;
-        if first.checked_add(cin).is_none_or(|e| e > wcin) {
-            return Err(TapeError::ShapeMismatch);
-        }
-        let wp = WeightPart { first, total: wcin };
-        let first32 = u32::try_from(first).map_err(|_| TapeError::BadParam)?;
+        let (p, wp, first32) = part_params(nx.shape, nw.shape, first, opt)?;
+        let cout = p.cout;
         let sb = match b {
             Some(b) => {
                 let nb = *self.node(b)?;
@@ -52,10 +47,7 @@ impl<'a, const N: usize> Tape<'a, N> {
             }
             None => None,
         };
-        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
-        let p = Conv2dParams { n, cout, geom };
-        p.check()?;
-        let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
+        let shape = Shape::nchw(p.n, cout, p.geom.out_h(), p.geom.out_w());
         // The forward needs one band of columns; backward plans its own.
         let cut = self.columns();
         let cols_len = conv2d_forward_scratch_len(&p, cut);
@@ -89,17 +81,8 @@ impl<'a, const N: usize> Tape<'a, N> {
     /// `acc` has the convolution's output shape.
     pub fn conv2d_onto(&mut self, acc: TensorId, x: TensorId, w: TensorId, first: usize, opt: ConvOptions) -> Result<TensorId, TapeError> {
         let (na, nx, nw) = (*self.node(acc)?, *self.node(x)?, *self.node(w)?);
-        let [n, cin, h, wd] = nx.shape.as_nchw()?;
-        let [cout, wcin, kh, kw] = nw.shape.as_nchw()?;
-        if first.checked_add(cin).is_none_or(|e| e > wcin) {
-            return Err(TapeError::ShapeMismatch);
-        }
-        let wp = WeightPart { first, total: wcin };
-        let first32 = u32::try_from(first).map_err(|_| TapeError::BadParam)?;
-        let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
-        let p = Conv2dParams { n, cout, geom };
-        p.check()?;
-        let shape = Shape::nchw(n, cout, geom.out_h(), geom.out_w());
+        let (p, wp, first32) = part_params(nx.shape, nw.shape, first, opt)?;
+        let shape = Shape::nchw(p.n, p.cout, p.geom.out_h(), p.geom.out_w());
         if na.shape != shape {
             return Err(TapeError::ShapeMismatch);
         }
@@ -133,6 +116,21 @@ impl<const N: usize> Tape<'_, N> {
             Columns::Fast
         }
     }
+}
+
+/// The convolution of `x [n, cin, h, w]` over channels `first .. first +
+/// cin` of `w [cout, total, kh, kw]`: its parameters, the weight part, and
+/// `first` as the node stores it.
+fn part_params(xs: Shape, ws: Shape, first: usize, opt: ConvOptions) -> Result<(Conv2dParams, WeightPart, u32), TapeError> {
+    let [n, cin, h, wd] = xs.as_nchw()?;
+    let [cout, total, kh, kw] = ws.as_nchw()?;
+    if first.checked_add(cin).is_none_or(|e| e > total) {
+        return Err(TapeError::ShapeMismatch);
+    }
+    let geom = ConvGeom { cin, h, w: wd, kh, kw, stride: opt.stride, pad: opt.pad, padding: opt.padding };
+    let p = Conv2dParams { n, cout, geom };
+    p.check()?;
+    Ok((p, WeightPart { first, total }, u32::try_from(first).map_err(|_| TapeError::BadParam)?))
 }
 
 pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
