@@ -9,7 +9,7 @@
 mod threads;
 
 use ovo_core::exec::{Executor, SEQUENTIAL};
-use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams};
+use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams, WeightPart};
 use ovo_core::kernels::gemm::{gemm, gemm_par, MatRef, PACK_LEN};
 use ovo_core::kernels::im2col::{ConvGeom, Padding};
 use ovo_core::rng::Pcg32;
@@ -86,7 +86,7 @@ fn conv_par_forward_and_backward_give_the_sequential_bits() {
             let mut y = vec![f32::NAN; p.y_len()];
             conv2d_forward(exec, &p, &x, &wt, Some(&b), &mut y, &mut scratch, &mut pack).unwrap();
             let (mut dx, mut dw, mut db) = (values(p.x_len(), s + 4), values(p.w_len(), s + 5), values(cout, s + 6));
-            conv2d_backward(exec, &p, &x, &wt, &dy, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, &mut pack).unwrap();
+            conv2d_backward(exec, &p, &x, &wt, WeightPart::whole(p.geom.cin), &dy, Some(&mut dx), Some(&mut dw), Some(&mut db), &mut scratch, &mut pack).unwrap();
             [bits(&y), bits(&dx), bits(&dw), bits(&db)]
         };
         let want = run(&SEQUENTIAL);

@@ -294,3 +294,19 @@ mod tests {
         assert!(ThreadPool::new(0, 0).err().unwrap().to_string().contains("at least 1"));
     }
 }
+
+/// Runs `f` on a thread named `name` with a `stack` byte stack and returns
+/// its result. A tape keeps its nodes inline (8192 of them are about
+/// 1.8 MB) and the front end is built on the stack before it is boxed, more
+/// than a test harness thread's 2 MiB holds beside the caller's frames.
+pub fn on_large_stack<T: Send>(name: &str, stack: usize, f: impl FnOnce() -> anyhow::Result<T> + Send) -> anyhow::Result<T> {
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .name(name.into())
+            .stack_size(stack)
+            .spawn_scoped(s, f)
+            .map_err(|e| anyhow::anyhow!("cannot start the {name} thread: {e}"))?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the {name} thread panicked (a bug)"))?
+    })
+}

@@ -328,27 +328,11 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
 /// Requires the lengths of [`conv2d_forward`], with `dy` of `y`'s length, `dx`
 /// of `x`'s, `dw` of `w`'s and `db` of `cout`. The column scratch is reused:
 /// first for `x`'s columns (for `dw`), then for `w^T dy` (for `dx`).
+/// `wp` names the input channels of `w` the convolution reads
+/// ([`WeightPart::whole`] for a plain convolution); `dw` is the whole
+/// weight's gradient, of which only those channels are accumulated into.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_backward(
-    exec: &dyn Executor,
-    p: &Conv2dParams,
-    x: &[f32],
-    w: &[f32],
-    dy: &[f32],
-    dx: Option<&mut [f32]>,
-    dw: Option<&mut [f32]>,
-    db: Option<&mut [f32]>,
-    scratch: &mut [f32],
-    pack: &mut [f32],
-) -> Result<(), ConvError> {
-    backward_with(exec, p, x, w, WeightPart::whole(p.geom.cin), dy, dx, dw, db, scratch, pack, BUDGET)
-}
-
-/// [`conv2d_backward`] of a convolution over part of a wider weight's
-/// input channels ([`WeightPart`]): `dw` is the whole weight's gradient,
-/// of which only the part's channels are accumulated into.
-#[allow(clippy::too_many_arguments)]
-pub fn conv2d_backward_part(
     exec: &dyn Executor,
     p: &Conv2dParams,
     x: &[f32],
@@ -559,7 +543,7 @@ mod tests {
             let mut db = vec![0.25; p.cout];
             let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
             let mut pack = vec![0.0; PACK_LEN];
-            conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw), bias.then_some(&mut db[..]), &mut scratch, &mut pack).unwrap();
+            conv2d_backward(&SEQUENTIAL, &p, &x, &w, WeightPart::whole(p.geom.cin), &g, Some(&mut dx), Some(&mut dw), bias.then_some(&mut db[..]), &mut scratch, &mut pack).unwrap();
             let bo = bias.then_some(&bd[..]);
             let shift = |v: Vec<f64>| v.into_iter().map(|d| d + 0.25).collect::<Vec<_>>();
             let fx = central_diff(&xd, 1e-3, |xv| dot(&naive(&p, xv, &wd, bo), &gd));
@@ -615,10 +599,10 @@ mod tests {
         let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
         let mut pack = vec![0.0; PACK_LEN];
         let mut dw_only = vec![0.0; p.w_len()];
-        conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, None, Some(&mut dw_only), None, &mut scratch, &mut pack).unwrap();
+        conv2d_backward(&SEQUENTIAL, &p, &x, &w, WeightPart::whole(p.geom.cin), &g, None, Some(&mut dw_only), None, &mut scratch, &mut pack).unwrap();
         let mut dw_all = vec![0.0; p.w_len()];
         let mut dx = vec![0.0; p.x_len()];
-        conv2d_backward(&SEQUENTIAL, &p, &x, &w, &g, Some(&mut dx), Some(&mut dw_all), None, &mut scratch, &mut pack).unwrap();
+        conv2d_backward(&SEQUENTIAL, &p, &x, &w, WeightPart::whole(p.geom.cin), &g, Some(&mut dx), Some(&mut dw_all), None, &mut scratch, &mut pack).unwrap();
         assert_eq!(dw_only, dw_all);
     }
 

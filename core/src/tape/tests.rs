@@ -128,35 +128,24 @@ fn frozen_parameters_get_no_gradient_and_adam_leaves_them() {
 
 #[test]
 fn a_second_backward_in_the_same_step_gives_the_same_gradients() {
-    let mut mem = [0.0f32; 320];
-    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
-    let x = tape.input_with_grad(Shape::vector(3), &[0.5, -1.0, 2.0]).unwrap();
-    let y = tape.sigmoid(x).unwrap();
-    let l = tape.weighted_sum(y, x).unwrap();
-    tape.backward(l).unwrap();
-    let first: [f32; 3] = tape.grad(x).unwrap().try_into().unwrap();
-    let used = tape.scratch_used();
-    tape.backward(l).unwrap();
-    assert_eq!(tape.grad(x).unwrap(), &first);
-    assert_eq!(tape.scratch_used(), used, "gradient buffers are reused");
-}
-
-#[test]
-fn a_second_planned_backward_in_the_same_step_gives_the_same_gradients() {
     use super::liveness::PlanBuf;
-    let mut mem = [0.0f32; 320];
-    let mut bufs = [PlanBuf::default(); 8];
-    let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
-    tape.set_grad_plan(Some(&mut bufs));
-    let x = tape.input_with_grad(Shape::vector(3), &[0.5, -1.0, 2.0]).unwrap();
-    let y = tape.sigmoid(x).unwrap();
-    let l = tape.weighted_sum(y, x).unwrap();
-    tape.backward(l).unwrap();
-    let first: [f32; 3] = tape.grad(x).unwrap().try_into().unwrap();
-    let used = tape.scratch_used();
-    tape.backward(l).unwrap();
-    assert_eq!(tape.grad(x).unwrap(), &first);
-    assert_eq!(tape.scratch_used(), used, "gradient buffers are placed again where they were");
+    for planned in [false, true] {
+        let mut mem = [0.0f32; 320];
+        let mut bufs = [PlanBuf::default(); 8];
+        let mut tape = Tape::<16>::new(&CFG, &mut mem).unwrap();
+        if planned {
+            tape.set_grad_plan(Some(&mut bufs));
+        }
+        let x = tape.input_with_grad(Shape::vector(3), &[0.5, -1.0, 2.0]).unwrap();
+        let y = tape.sigmoid(x).unwrap();
+        let l = tape.weighted_sum(y, x).unwrap();
+        tape.backward(l).unwrap();
+        let first: [f32; 3] = tape.grad(x).unwrap().try_into().unwrap();
+        let used = tape.scratch_used();
+        tape.backward(l).unwrap();
+        assert_eq!(tape.grad(x).unwrap(), &first, "planned {planned}");
+        assert_eq!(tape.scratch_used(), used, "gradient buffers are reused (planned {planned})");
+    }
 }
 
 #[test]

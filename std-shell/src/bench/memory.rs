@@ -90,15 +90,7 @@ fn case(label: &'static str, h: usize, w: usize, steps: usize, gn: usize, build:
 /// Runs on a thread with a large stack: the front end keeps its tape nodes
 /// inline and is built on the stack before it is boxed (as `ovo run`).
 pub fn run(_opt: &Options) -> Result<Report> {
-    std::thread::scope(|s| {
-        std::thread::Builder::new()
-            .name("ovo-bench-memory".into())
-            .stack_size(256 << 20)
-            .spawn_scoped(s, measure_all)
-            .map_err(|e| anyhow!("cannot start the bench thread: {e}"))?
-            .join()
-            .map_err(|_| anyhow!("the bench thread panicked (a bug)"))?
-    })
+    crate::pool::on_large_stack("ovo-bench-memory", 256 << 20, measure_all)
 }
 
 fn measure_all() -> Result<Report> {

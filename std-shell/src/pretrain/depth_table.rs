@@ -28,7 +28,7 @@ pub struct DepthRow {
 /// abs_rel of `weights` (DepthNet at `width_mult`, run at `h x w`) per
 /// sequence, ground truth in the network's depth range.
 pub fn evaluate(weights_file: &Path, dirs: &[PathBuf], h: usize, w: usize, width_mult: f32, threads: usize) -> Result<Vec<DepthRow>> {
-    super::on_large_stack(|| evaluate_here(weights_file, dirs, h, w, width_mult, threads))
+    crate::pool::on_large_stack("ovo-nets", 64 << 20, || evaluate_here(weights_file, dirs, h, w, width_mult, threads))
 }
 
 fn evaluate_here(weights_file: &Path, dirs: &[PathBuf], h: usize, w: usize, width_mult: f32, threads: usize) -> Result<Vec<DepthRow>> {

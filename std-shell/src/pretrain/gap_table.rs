@@ -172,7 +172,7 @@ fn check(o: &GapOptions) -> Result<()> {
 /// The table for `weights` over the sequences `dirs` (each needs
 /// ground-truth flow both ways: ovo-synth output).
 pub fn evaluate(weights_file: &Path, dirs: &[PathBuf], o: &GapOptions) -> Result<Vec<GapRow>> {
-    super::on_large_stack(|| evaluate_here(weights_file, dirs, o))
+    crate::pool::on_large_stack("ovo-nets", 64 << 20, || evaluate_here(weights_file, dirs, o))
 }
 
 fn evaluate_here(weights_file: &Path, dirs: &[PathBuf], o: &GapOptions) -> Result<Vec<GapRow>> {

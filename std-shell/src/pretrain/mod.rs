@@ -397,21 +397,6 @@ fn plan_for(o: &Options) -> Result<NetPlan> {
     .map_err(|e| anyhow!("network configuration: {e:?}"))
 }
 
-/// Runs `f` on a thread with a 64 MiB stack: a tape keeps its [`NODES`]
-/// nodes inline (about 1.8 MB), more than a test harness thread's 2 MiB
-/// stack holds beside the caller's frames.
-pub(crate) fn on_large_stack<T: Send>(f: impl FnOnce() -> Result<T> + Send) -> Result<T> {
-    std::thread::scope(|s| {
-        std::thread::Builder::new()
-            .name("ovo-nets".into())
-            .stack_size(64 << 20)
-            .spawn_scoped(s, f)
-            .map_err(|e| anyhow!("cannot start a thread: {e}"))?
-            .join()
-            .map_err(|_| anyhow!("the evaluation thread panicked (a bug)"))?
-    })
-}
-
 /// `PlanBuf` entries a training tape's gradient plan needs
 /// (`Tape::set_grad_plan`): one per node the trainer's tape can hold.
 /// [`tape_config`] sizes the scratch for a tape that plans its gradients.

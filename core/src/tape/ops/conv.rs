@@ -6,7 +6,7 @@
 //! activations alone.
 
 use super::Out;
-use crate::kernels::conv::{conv2d_backward_part, conv2d_forward_cut, conv2d_forward_onto, conv2d_forward_pack_len, conv2d_forward_scratch_len, conv2d_scratch_len, Columns, Conv2dParams, WeightPart};
+use crate::kernels::conv::{conv2d_backward, conv2d_forward_cut, conv2d_forward_onto, conv2d_forward_pack_len, conv2d_forward_scratch_len, conv2d_scratch_len, Columns, Conv2dParams, WeightPart};
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::{ConvGeom, Padding};
 use crate::tape::node::{Op, Shape};
@@ -158,15 +158,15 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     if let Some(b) = b {
         tape.accumulate(b, work, |r, db, work| {
             let (c, pack) = work.split_at_mut(cols);
-            Ok(conv2d_backward_part(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, None, None, Some(db), c, pack)?)
+            Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, None, None, Some(db), c, pack)?)
         })?;
     }
     tape.accumulate(w, work, |r, dw, work| {
         let (c, pack) = work.split_at_mut(cols);
-        Ok(conv2d_backward_part(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, None, Some(dw), None, c, pack)?)
+        Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, None, Some(dw), None, c, pack)?)
     })?;
     tape.accumulate(x, work, |r, dx, work| {
         let (c, pack) = work.split_at_mut(cols);
-        Ok(conv2d_backward_part(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, Some(dx), None, None, c, pack)?)
+        Ok(conv2d_backward(exec, &p, r.get(vx)?, r.get(vw)?, wp, r.get(g)?, Some(dx), None, None, c, pack)?)
     })
 }
