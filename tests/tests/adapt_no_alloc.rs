@@ -13,7 +13,7 @@ use ovo_tests::counting_alloc::{allocations_during, CountingAllocator};
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
-fn per_frame_network_and_adaptation_path_allocates_nothing() {
+fn per_frame_network_and_adaptation_path_allocates_nothing_and_its_high_water_is_the_plan() {
     const N: usize = 2048;
     let (h, w) = (64, 96);
     std::thread::scope(|s| {
@@ -34,6 +34,10 @@ fn per_frame_network_and_adaptation_path_allocates_nothing() {
                     assert_eq!(steps, 4, "every adaptation step ran");
                     assert_eq!(n, 0, "the per-frame path allocated {n} times (backward warm start {warm_backward})");
                     assert!(fe.flow_bwd().iter().all(|x| x.is_finite()));
+                    // The plan follows the very step a frame records
+                    // (networks, online loss, backward): not a bound, the mark.
+                    let (budget, _, high_water) = fe.budget();
+                    assert_eq!(high_water, budget, "measured high-water mark vs plan (backward warm start {warm_backward})");
                     backward.push(fe.flow_bwd().to_vec());
                 }
                 assert_ne!(backward[0], backward[1], "the backward warm start changes F(t,k)");

@@ -242,8 +242,8 @@ fn a_graph_that_differs_from_its_plan_is_an_error() {
     assert!(flownet::inference_plan(&cfg, false, &mut short).is_err());
 }
 
-/// One training step (forward, a loss of one weighted sum per output with
-/// seeded weights, backward) on a fresh tape: the audit chain over every
+/// One training step (forward, FlowNet warm started, a loss of one
+/// weighted sum per output with seeded weights, backward) on a fresh tape: the audit chain over every
 /// forward value and gradient, every parameter's gradient bits, the
 /// scratch high-water mark and the gradient plan's (peak, sum).
 fn training_step(
@@ -269,7 +269,9 @@ fn training_step(
             tape.reset();
             tape.set_audit(Some(&mut chain));
             let (a, b) = (image(1, 255.0), image(2, 255.0));
-            flow_outputs(&mut tape, &net, &a, &b, None).unwrap()
+            // Warm started, as `training_plan` plans the step.
+            let warm = vec![0.5f32; 2 * (H / 8) * (W / 8)];
+            flow_outputs(&mut tape, &net, &a, &b, Some(&warm)).unwrap()
         };
         let mut rng = Pcg32::new(9, 0);
         let mut loss = None;
@@ -326,7 +328,7 @@ fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
         assert_eq!(hash0, hash1, "{name}: audited values and gradients differ");
         assert!(grads0 == grads1, "{name}: parameter gradients differ in bits");
         assert!(grads1.iter().filter(|g| g.is_some()).count() > 10, "{name}: trained parameters");
-        assert!(high1 <= plan.tape.scratch_len && plan.tape.scratch_len as f64 <= 1.15 * high1 as f64, "{name}: plan {} vs used {high1}", plan.tape.scratch_len);
+        assert_eq!(high1, plan.tape.scratch_len, "{name}: measured high-water mark vs plan");
         assert!(plan.tape.scratch_len < bump.tape.scratch_len, "{name}: the plan saves nothing");
         assert!(2 * peak <= sum, "{name}: live gradients {peak} of {sum}");
     }

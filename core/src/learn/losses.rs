@@ -66,11 +66,17 @@
 //!
 //! [`Losses::memory_len`] f32 of workspace, where constants (pixel grids,
 //! rays, ones) and masks are built before being copied onto the tape. The
-//! tape needs scratch for a few dozen tensors of the map sizes: measure it
-//! with `Tape::scratch_high_water`.
+//! tape needs scratch for a few dozen tensors of the map sizes. The terms
+//! of the online loss (`photometric_nll`, `depth_nll`, `smoothness`,
+//! `flow_l1`) are written against [`Graph`], so a
+//! [`Planner`](crate::nn::graph::Planner) follows them (with
+//! [`Losses::planning`], which has no workspace) and the front end's plan
+//! is exact; the others (`rigid_flow`, `sequence_loss`, `online`) run on a
+//! tape only: measure them with `Tape::scratch_high_water`.
 
 use crate::kernels::diff::DiffAxis;
 use crate::kernels::sample::SamplePadding;
+use crate::nn::graph::Graph;
 use crate::refine::photometric::{warp_point, Camera, Pose, EDGE_SLACK};
 use crate::tape::{Shape, Tape, TapeError, TensorId, MAX_CONCAT};
 
@@ -226,8 +232,18 @@ pub struct Losses<'m> {
 }
 
 /// `[n, c, h, w]` of a tensor.
-fn nchw<const N: usize>(t: &Tape<'_, N>, id: TensorId) -> Result<[usize; 4], LossError> {
-    t.shape(id)?.as_nchw().map_err(|_| LossError::ShapeMismatch)
+fn nchw<G: Graph>(t: &G, id: G::Id) -> Result<[usize; 4], LossError> {
+    t.shape_of(id)?.as_nchw().map_err(|_| LossError::ShapeMismatch)
+}
+
+/// `1 / count` of a count a tape made, or 1 on a planner (which knows no
+/// count, and whose step has the same shapes whatever the count is).
+fn inverse_count_of<G: Graph>(count: usize) -> Result<f32, LossError> {
+    if G::COMPUTES {
+        inverse_count(count)
+    } else {
+        Ok(1.0)
+    }
 }
 
 /// `1 / count` of the valid entries of `mask`, or `NoValidPixels`.
@@ -255,13 +271,27 @@ impl<'m> Losses<'m> {
         Ok(Losses { cfg: *cfg, work })
     }
 
+    /// Losses without workspace, for a [`Planner`](crate::nn::graph::Planner)
+    /// to follow: it records the constants as inputs and never builds them.
+    /// On a tape, a constant from these losses is `MemoryTooSmall`.
+    pub fn planning(cfg: &LossConfig) -> Result<Losses<'static>, LossError> {
+        Self::memory_len(cfg)?;
+        Ok(Losses { cfg: *cfg, work: &mut [] })
+    }
+
     pub fn config(&self) -> &LossConfig {
         &self.cfg
     }
 
-    /// A constant built in the workspace by `fill`, then copied onto the tape.
-    fn constant<const N: usize>(&mut self, tape: &mut Tape<'_, N>, shape: Shape, fill: impl FnOnce(&Tape<'_, N>, &mut [f32]) -> Result<(), LossError>) -> Result<TensorId, LossError> {
-        let w = self.work.get_mut(..shape.numel()).ok_or(LossError::ShapeMismatch)?;
+    /// A constant built in the workspace by `fill`, then copied onto the
+    /// tape; a planner records the input without building it (nor needs
+    /// the workspace).
+    fn constant<G: Graph>(&mut self, tape: &mut G, shape: Shape, fill: impl FnOnce(&G, &mut [f32]) -> Result<(), LossError>) -> Result<G::Id, LossError> {
+        if !G::COMPUTES {
+            return Ok(tape.input_with(shape, |_| {})?);
+        }
+        let got = self.work.len();
+        let w = self.work.get_mut(..shape.numel()).ok_or(LossError::MemoryTooSmall { needed: shape.numel(), got })?;
         fill(tape, w)?;
         Ok(tape.input(shape, w)?)
     }
@@ -277,7 +307,7 @@ impl<'m> Losses<'m> {
 
     /// Repeats a one-channel `[n, 1, h, w]` map `c` times along the channels
     /// (`c <= 4`); a `c`-channel map passes unchanged.
-    fn repeat_channels<const N: usize>(tape: &mut Tape<'_, N>, x: TensorId, c: usize) -> Result<TensorId, LossError> {
+    fn repeat_channels<G: Graph>(tape: &mut G, x: G::Id, c: usize) -> Result<G::Id, LossError> {
         let [_, cx, _, _] = nchw(tape, x)?;
         if cx == c {
             return Ok(x);
@@ -292,7 +322,7 @@ impl<'m> Losses<'m> {
     /// Edge-aware smoothness of `g [n, cg, h, w]` (`cg <= 4`) against the
     /// edges of `image [n, ci, h, w]` (module docs), optionally of
     /// `g / (mean_hw g + 1e-7)`. Needs `h, w >= 2`.
-    pub fn smoothness<const N: usize>(&mut self, tape: &mut Tape<'_, N>, g: TensorId, image: TensorId, normalise: bool) -> Result<TensorId, LossError> {
+    pub fn smoothness<G: Graph>(&mut self, tape: &mut G, g: G::Id, image: G::Id, normalise: bool) -> Result<G::Id, LossError> {
         let [n, cg, h, w] = nchw(tape, g)?;
         let [ni, ci, hi, wi] = nchw(tape, image)?;
         if ni != n || hi != h || wi != w || cg == 0 || cg > MAX_CONCAT || ci == 0 || ci > MAX_CONCAT || h < 2 || w < 2 {
@@ -345,19 +375,22 @@ impl<'m> Losses<'m> {
         total.ok_or(LossError::Tape(TapeError::Internal))
     }
 
-    /// Valid entries of a mask tensor.
-    fn count<const N: usize>(tape: &Tape<'_, N>, mask: TensorId) -> Result<usize, LossError> {
-        Ok(tape.value(mask)?.iter().filter(|&&m| m != 0.0).count())
+    /// Valid entries of a mask tensor (0 on a planner).
+    fn count<G: Graph>(tape: &G, mask: G::Id) -> Result<usize, LossError> {
+        if !G::COMPUTES {
+            return Ok(0);
+        }
+        Ok(tape.values(mask)?.iter().filter(|&&m| m != 0.0).count())
     }
 
     /// `mean_valid |target - inv_depth| / sigma + log sigma` over the pixels
     /// where `mask != 0`; all four `[n, 1, h, w]` (one shape).
-    pub fn depth_nll<const N: usize>(&mut self, tape: &mut Tape<'_, N>, inv_depth: TensorId, sigma: TensorId, target: TensorId, mask: TensorId) -> Result<TensorId, LossError> {
-        let s = tape.shape(inv_depth)?;
-        if tape.shape(sigma)? != s || tape.shape(target)? != s || tape.shape(mask)? != s {
+    pub fn depth_nll<G: Graph>(&mut self, tape: &mut G, inv_depth: G::Id, sigma: G::Id, target: G::Id, mask: G::Id) -> Result<G::Id, LossError> {
+        let s = tape.shape_of(inv_depth)?;
+        if tape.shape_of(sigma)? != s || tape.shape_of(target)? != s || tape.shape_of(mask)? != s {
             return Err(LossError::ShapeMismatch);
         }
-        let scale = inverse_count(Self::count(tape, mask)?)?;
+        let scale = inverse_count_of::<G>(Self::count(tape, mask)?)?;
         let rho = tape.select(inv_depth, mask, 0.0)?;
         let tgt = tape.select(target, mask, 0.0)?;
         // Masked entries: |0 - 0| / 1 + log 1 = 0 exactly.
@@ -374,12 +407,12 @@ impl<'m> Losses<'m> {
     /// `mean_valid |flow - target|` over the (pixel, channel) entries of
     /// the pixels where `mask [n, 1, h, w] != 0`; `flow` and `target`
     /// `[n, 2, h, w]`.
-    pub fn flow_l1<const N: usize>(&mut self, tape: &mut Tape<'_, N>, flow: TensorId, target: TensorId, mask: TensorId) -> Result<TensorId, LossError> {
+    pub fn flow_l1<G: Graph>(&mut self, tape: &mut G, flow: G::Id, target: G::Id, mask: G::Id) -> Result<G::Id, LossError> {
         let [n, c, h, w] = nchw(tape, flow)?;
         if c != 2 || nchw(tape, target)? != [n, 2, h, w] || nchw(tape, mask)? != [n, 1, h, w] {
             return Err(LossError::ShapeMismatch);
         }
-        let scale = inverse_count(2 * Self::count(tape, mask)?)?;
+        let scale = inverse_count_of::<G>(2 * Self::count(tape, mask)?)?;
         let mask2 = tape.concat(&[mask, mask])?;
         let f = tape.select(flow, mask2, 0.0)?;
         let t = tape.select(target, mask2, 0.0)?;
@@ -390,7 +423,7 @@ impl<'m> Losses<'m> {
     }
 
     /// Pixel coordinates `[n, 2, h, w]` (x plane then y plane per image).
-    fn pixel_grid<const N: usize>(&mut self, tape: &mut Tape<'_, N>, n: usize, h: usize, w: usize) -> Result<TensorId, LossError> {
+    fn pixel_grid<G: Graph>(&mut self, tape: &mut G, n: usize, h: usize, w: usize) -> Result<G::Id, LossError> {
         self.constant(tape, Shape::nchw(n, 2, h, w), |_, d| {
             let hw = h * w;
             for (k, v) in d.iter_mut().enumerate() {
@@ -407,15 +440,7 @@ impl<'m> Losses<'m> {
     /// [n, 1, h, w]`. A pixel is valid when `extra_mask != 0`, `p + flow`
     /// is finite and inside the image grown by [`EDGE_SLACK`], and in
     /// every channel `I_k` is finite and Gamma finite and `> 0`.
-    pub fn photometric_nll<const N: usize>(
-        &mut self,
-        tape: &mut Tape<'_, N>,
-        image_k: TensorId,
-        image_t: TensorId,
-        flow: TensorId,
-        gamma: TensorId,
-        extra_mask: Option<TensorId>,
-    ) -> Result<TensorId, LossError> {
+    pub fn photometric_nll<G: Graph>(&mut self, tape: &mut G, image_k: G::Id, image_t: G::Id, flow: G::Id, gamma: G::Id, extra_mask: Option<G::Id>) -> Result<G::Id, LossError> {
         let [n, c, h, w] = nchw(tape, image_k)?;
         let [_, cg, _, _] = nchw(tape, gamma)?;
         if nchw(tape, image_t)? != [n, c, h, w] || nchw(tape, flow)? != [n, 2, h, w] || nchw(tape, gamma)? != [n, cg, h, w] || !(cg == 1 || cg == c) {
@@ -428,7 +453,7 @@ impl<'m> Losses<'m> {
             return Err(LossError::ShapeMismatch);
         }
         self.fits(n, h, w)?;
-        if !tape.value(image_t)?.iter().all(|v| v.is_finite()) {
+        if G::COMPUTES && !tape.values(image_t)?.iter().all(|v| v.is_finite()) {
             return Err(LossError::NonFiniteImage);
         }
         let hw = h * w;
@@ -438,9 +463,9 @@ impl<'m> Losses<'m> {
         // Per-pixel validity, written once per channel of the images.
         let mut valid = 0usize;
         let mask_c = self.constant(tape, Shape::nchw(n, c, h, w), |t, d| {
-            let (cv, ik, gm) = (t.value(coords)?, t.value(image_k)?, t.value(gamma)?);
+            let (cv, ik, gm) = (t.values(coords)?, t.values(image_k)?, t.values(gamma)?);
             let extra = match extra_mask {
-                Some(m) => Some(t.value(m)?),
+                Some(m) => Some(t.values(m)?),
                 None => None,
             };
             let at = |s: &[f32], i: usize| s.get(i).copied().unwrap_or(f32::NAN);
@@ -466,7 +491,7 @@ impl<'m> Losses<'m> {
             }
             Ok(())
         })?;
-        let scale = inverse_count(valid * c)?;
+        let scale = inverse_count_of::<G>(valid * c)?;
         // Sample at sanitised coordinates (masked pixels read (0, 0)).
         let first = tape.slice_channels(mask_c, 0, 1)?;
         let mask2 = tape.concat(&[first, first])?;

@@ -8,7 +8,13 @@
 //! gradients, and tracks the transient kernel workspace (im2col columns,
 //! GEMM packing) on top, as `Tape::push_op`, `Tape::accumulate` and
 //! `Tape::backward` do. The result is an upper bound of the tape's
-//! high-water mark (tests check it is also close).
+//! high-water mark; for a step whose gradients are planned by liveness
+//! (`Planner::training`) it is the mark itself, as tests measure for both
+//! networks' training steps and the front end's adaptation step (networks
+//! and online loss, `learn::losses` being written against this trait too).
+//! Code that reads values to build a constant (a mask, a count of valid
+//! pixels) asks [`Graph::COMPUTES`] and records only the constant's shape
+//! when planning.
 //!
 //! [`Planner::inference`] also records, per node, its output and workspace
 //! length and the last node that reads it (outputs the caller reads are
@@ -18,11 +24,13 @@
 
 use crate::kernels::conv::{conv2d_forward_pack_len, conv2d_forward_scratch_len, conv2d_scratch_len, Columns, Conv2dParams};
 use crate::kernels::corr::{corr_volume_scratch_len, CorrLookup, CorrShape};
+use crate::kernels::diff::{diff_shape, DiffAxis};
 use crate::kernels::elementwise::UnaryKind;
 use crate::kernels::gemm::PACK_LEN;
 use crate::kernels::im2col::ConvGeom;
 use crate::kernels::maxpool::MaxPoolParams;
 use crate::kernels::pool::Planes;
+use crate::kernels::sample::{GridSampleParams, SamplePadding};
 use crate::tape::ops::conv::ConvOptions;
 use crate::tape::liveness::{GradPlan, LivePlan};
 use crate::tape::{Shape, Tape, TapeError, TensorId};
@@ -30,6 +38,13 @@ use crate::tape::{Shape, Tape, TapeError, TensorId};
 /// What a network builder can do. `Id` is a tensor handle.
 pub trait Graph {
     type Id: Copy;
+    /// Whether the builder computes values ([`Tape`]) or only follows
+    /// shapes ([`Planner`]): code that reads values to build a constant
+    /// (a mask, a count) skips that work when planning.
+    const COMPUTES: bool;
+
+    /// A tensor's values (`NoValues` on a planner, see [`Graph::COMPUTES`]).
+    fn values(&self, x: Self::Id) -> Result<&[f32], TapeError>;
 
     /// A trainable parameter (zero-filled on a tape).
     fn param(&mut self, shape: Shape) -> Result<Self::Id, TapeError>;
@@ -68,6 +83,16 @@ pub trait Graph {
     fn weighted_sum(&mut self, x: Self::Id, w: Self::Id) -> Result<Self::Id, TapeError>;
     /// `mean(x)`, a scalar.
     fn mean(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
+    /// `sum(x)`, a scalar.
+    fn sum(&mut self, x: Self::Id) -> Result<Self::Id, TapeError>;
+    /// `x` where `mask != 0`, else `fill` (`Tape::select`).
+    fn select(&mut self, x: Self::Id, mask: Self::Id, fill: f32) -> Result<Self::Id, TapeError>;
+    /// Forward differences along `axis` (`Tape::diff`).
+    fn diff(&mut self, x: Self::Id, axis: DiffAxis) -> Result<Self::Id, TapeError>;
+    /// `a [m, k] @ b [k, n]`.
+    fn matmul(&mut self, a: Self::Id, b: Self::Id) -> Result<Self::Id, TapeError>;
+    /// Bilinear sampling of `x` at pixel coordinates (`Tape::grid_sample`).
+    fn grid_sample(&mut self, x: Self::Id, coords: Self::Id, padding: SamplePadding) -> Result<Self::Id, TapeError>;
     /// Reverse pass from a scalar.
     fn backward(&mut self, loss: Self::Id) -> Result<(), TapeError>;
     /// Marks `x` as an output the caller reads after the step: a liveness
@@ -92,6 +117,15 @@ pub trait Graph {
     fn sqrt(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
         self.unary(UnaryKind::Sqrt, x)
     }
+    fn abs(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Abs, x)
+    }
+    fn log(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Log, x)
+    }
+    fn exp(&mut self, x: Self::Id) -> Result<Self::Id, TapeError> {
+        self.unary(UnaryKind::Exp, x)
+    }
     fn mul_scalar(&mut self, x: Self::Id, s: f32) -> Result<Self::Id, TapeError> {
         self.unary(UnaryKind::MulScalar(s), x)
     }
@@ -102,6 +136,11 @@ pub trait Graph {
 
 impl<'a, const N: usize> Graph for Tape<'a, N> {
     type Id = TensorId;
+    const COMPUTES: bool = true;
+
+    fn values(&self, x: TensorId) -> Result<&[f32], TapeError> {
+        self.value(x)
+    }
 
     fn param(&mut self, shape: Shape) -> Result<TensorId, TapeError> {
         Tape::param(self, shape)
@@ -178,6 +217,21 @@ impl<'a, const N: usize> Graph for Tape<'a, N> {
     }
     fn mean(&mut self, x: TensorId) -> Result<TensorId, TapeError> {
         Tape::mean(self, x)
+    }
+    fn sum(&mut self, x: TensorId) -> Result<TensorId, TapeError> {
+        Tape::sum(self, x)
+    }
+    fn select(&mut self, x: TensorId, mask: TensorId, fill: f32) -> Result<TensorId, TapeError> {
+        Tape::select(self, x, mask, fill)
+    }
+    fn diff(&mut self, x: TensorId, axis: DiffAxis) -> Result<TensorId, TapeError> {
+        Tape::diff(self, x, axis)
+    }
+    fn matmul(&mut self, a: TensorId, b: TensorId) -> Result<TensorId, TapeError> {
+        Tape::matmul(self, a, b)
+    }
+    fn grid_sample(&mut self, x: TensorId, coords: TensorId, padding: SamplePadding) -> Result<TensorId, TapeError> {
+        Tape::grid_sample(self, x, coords, padding)
     }
     fn backward(&mut self, loss: TensorId) -> Result<(), TapeError> {
         Tape::backward(self, loss)
@@ -354,6 +408,11 @@ impl<'p> Planner<'p> {
 
 impl<'p> Graph for Planner<'p> {
     type Id = PlanId;
+    const COMPUTES: bool = false;
+
+    fn values(&self, _x: PlanId) -> Result<&[f32], TapeError> {
+        Err(TapeError::NoValues)
+    }
 
     fn param(&mut self, shape: Shape) -> Result<PlanId, TapeError> {
         if self.nodes != self.params {
@@ -542,6 +601,39 @@ impl<'p> Graph for Planner<'p> {
     }
     fn mean(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
         self.op(Shape::scalar(), &[x], 0, 0, 0)
+    }
+    fn sum(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        self.op(Shape::scalar(), &[x], 0, 0, 0)
+    }
+    fn select(&mut self, x: PlanId, mask: PlanId, _fill: f32) -> Result<PlanId, TapeError> {
+        if x.shape != mask.shape {
+            return Err(TapeError::ShapeMismatch);
+        }
+        // The gradient flows to `x` only; the mask is read forward and back.
+        let rg = self.rg(&[x]);
+        self.push(x.shape, rg, 0, 0, 0, &[x, mask])
+    }
+    fn diff(&mut self, x: PlanId, axis: DiffAxis) -> Result<PlanId, TapeError> {
+        let [n, c, h, w] = x.shape.as_nchw()?;
+        let o = diff_shape(Planes { count: n.saturating_mul(c), h, w }, axis)?;
+        self.op(Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, 0)
+    }
+    fn matmul(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+        let [m, ka] = a.shape.as_matrix()?;
+        let [kb, n] = b.shape.as_matrix()?;
+        if ka != kb {
+            return Err(TapeError::ShapeMismatch);
+        }
+        self.op(Shape::matrix(m, n), &[a, b], 0, PACK_LEN, PACK_LEN)
+    }
+    fn grid_sample(&mut self, x: PlanId, coords: PlanId, padding: SamplePadding) -> Result<PlanId, TapeError> {
+        let [n, c, h, w] = x.shape.as_nchw()?;
+        let [cn, two, ho, wo] = coords.shape.as_nchw()?;
+        if cn != n || two != 2 {
+            return Err(TapeError::ShapeMismatch);
+        }
+        GridSampleParams { n, c, h, w, ho, wo, padding }.lengths()?;
+        self.op(Shape::nchw(n, c, ho, wo), &[x, coords], 0, 0, 0)
     }
     fn backward(&mut self, loss: PlanId) -> Result<(), TapeError> {
         if !loss.requires_grad {

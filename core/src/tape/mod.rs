@@ -119,6 +119,9 @@ pub enum TapeError {
     /// The tensor's span was handed to another tensor after its planned
     /// last reader (a read the plan did not record).
     Freed,
+    /// A [`Planner`](crate::nn::graph::Planner) follows shapes only and has
+    /// no values to read (see `Graph::COMPUTES`).
+    NoValues,
     /// A span escaped its region: a bug in the tape, reported rather than
     /// turned into a panic.
     Internal,

@@ -72,17 +72,22 @@
 //!
 //! One caller slice ([`NetFrontEnd::memory_len`]): the tape (both networks'
 //! parameters and gradients, and a scratch region sized by the planner for
-//! one training step of both networks plus [`LOSS_SCRATCH_PER_PIXEL`] f32
-//! per pixel for the loss), Adam's moments, the losses' workspace and the
-//! frame buffers. `new` rehearses one adaptation step (forward, loss,
-//! backward, no update) on constant inputs and fails if the scratch or the
-//! node budget is too small, so the per-frame path cannot run out of
+//! one adaptation step), Adam's moments, the losses' workspace and the
+//! frame buffers. The step is written once, against [`Graph`]
+//! (`record_step`: both forward passes and the online loss), and the
+//! [`Planner`] follows that very function before anything runs, so the
+//! scratch plan is the step's memory, not a bound: the tape's high-water
+//! mark equals it (`adapt_no_alloc.rs`, `ovo bench memory`). `new` still
+//! rehearses one adaptation step (forward, loss, backward, no update, and
+//! the Gauss-Newton refinement, which runs without gradients and is not
+//! planned: it needs far less than the step) on constant inputs and fails
+//! if anything does not fit, so the per-frame path cannot run out of
 //! memory: shapes, not values, decide what it uses. The tape plans its
 //! gradients by liveness (`Tape::set_grad_plan`, in the second caller
 //! slice below), so a gradient's buffer is reused once its node's backward
 //! has run. Measured at 128x416 (FlowNet-S 8 iterations, DepthNet-0.5,
-//! `ovo bench memory`): 415 MB in all (weights and gradients 37, Adam 37,
-//! scratch budget 337 of which the rehearsal used 321, frame buffers 5).
+//! `ovo bench memory`): 400 MB in all (weights and gradients 37, Adam 37,
+//! scratch 321.4 planned and used, frame buffers 5).
 //! FlowNet and DepthNet inference (`flow`, `set_keyframe`) run under
 //! liveness plans kept in a second caller slice ([`NetFrontEnd::plan_len`]
 //! `PlanBuf`s, with the gradient plan); with `steps = 0` the tape holds the
@@ -107,20 +112,6 @@ use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
 
 /// Most adaptation steps per frame.
 pub const MAX_STEPS: usize = 8;
-
-/// Scratch f32 per pixel reserved for the online loss on top of the
-/// networks' planned training step (constants, masks, rigid flow, the
-/// photometric warp, smoothness maps and their gradients). With every
-/// gradient kept to the end of the step the losses' bench measured about
-/// 313 per pixel for the RGB online loss; with the gradients planned by
-/// liveness the rehearsal measures 150 (`ovo bench memory`: 321.4 MB used
-/// against the networks' 289.4 MB plan at 128x416, 296.7 against 267.0 at
-/// 192x256, with and without the Gauss-Newton layer), so 224 leaves half
-/// again as much. `new` checks the whole budget by rehearsal.
-pub const LOSS_SCRATCH_PER_PIXEL: usize = 224;
-
-/// Tape nodes reserved for the online loss (the losses' bench: 163).
-pub const LOSS_NODES: usize = 512;
 
 /// Range DepthNet's Sigma is clamped to before it seeds the depth filter
 /// (whose seeds need a finite, normal `sigma^2`).
@@ -442,28 +433,97 @@ fn carve<'m>(rest: &mut &'m mut [f32], n: usize) -> Result<&'m mut [f32], AdaptE
     Ok(a)
 }
 
-fn nn_step<G: Graph>(g: &mut G, cfg: &AdaptConfig) -> Result<(), NnError> {
-    let f = FlowNet::build(g, &cfg.flow)?;
-    let d = DepthNet::build(g, &cfg.depth)?;
-    let (h, w) = (cfg.flow.height, cfg.flow.width);
-    let img = Shape::nchw(1, 3, h, w);
-    let i1 = g.input_with(img, |_| {})?;
-    let i2 = g.input_with(img, |_| {})?;
-    let fi = g.input_with(Shape::nchw(1, 2, h / 8, w / 8), |_| {})?;
-    let fo = f.forward(g, i1, i2, Some(fi))?;
-    let dout = d.forward(g, i1)?;
-    let last = fo.flows.last().copied().ok_or(NnError::InputShape)?;
-    let mut loss = None;
-    for x in [last, fo.gamma, dout.disp[0], dout.sigma] {
-        let wgt = g.input_with(g.shape_of(x)?, |_| {})?;
-        let term = g.weighted_sum(x, wgt)?;
-        loss = Some(match loss {
-            Some(l) => g.add(l, term)?,
-            None => term,
-        });
-    }
-    g.backward(loss.ok_or(NnError::InputShape)?)?;
+/// One adaptation step planned: both networks built, the forward passes
+/// and the online loss recorded (warm started when the front end warm
+/// starts, its largest step) and the backward, by the very function a
+/// frame runs ([`record_step`]), so the plan is that step's memory.
+fn plan_step(p: &mut Planner<'_>, cfg: &AdaptConfig) -> Result<(), AdaptError> {
+    let f = FlowNet::build(p, &cfg.flow)?;
+    let d = DepthNet::build(p, &cfg.depth)?;
+    let mut losses = Losses::planning(&loss_config(cfg))?;
+    let terms = record_step(p, cfg, &f, &d, &mut losses, Step::Plan { warm: cfg.warm_start })?;
+    p.backward(terms.total)?;
     Ok(())
+}
+
+/// The buffers one recorded adaptation step reads.
+struct StepData<'b> {
+    image_k: &'b [f32],
+    image_t: &'b [f32],
+    /// F(k,t-1) at 1/8 resolution, when the step is warm started.
+    warm: Option<&'b [f32]>,
+    target_inv: &'b [f32],
+    target_mask: &'b [f32],
+    target_flow: &'b [f32],
+    target_flow_mask: &'b [f32],
+}
+
+/// What [`record_step`] records: a frame's step from its buffers, or the
+/// shapes of one for a planner.
+enum Step<'s, 'b> {
+    Run(&'s StepData<'b>),
+    Plan { warm: bool },
+}
+
+impl<'b> Step<'_, 'b> {
+    /// An input of `shape` from `pick`'s buffer (a planner records the shape).
+    fn input<G: Graph>(&self, g: &mut G, shape: Shape, pick: impl FnOnce(&StepData<'b>) -> &'b [f32]) -> Result<G::Id, TapeError> {
+        match self {
+            Step::Run(d) => g.input(shape, pick(d)),
+            Step::Plan { .. } => g.input_with(shape, |_| {}),
+        }
+    }
+    fn warm(&self) -> bool {
+        match self {
+            Step::Run(d) => d.warm.is_some(),
+            Step::Plan { warm } => *warm,
+        }
+    }
+}
+
+/// The forward passes with gradients and the online loss (module docs),
+/// on a tape for a frame or on a planner for the memory plan.
+fn record_step<G: Graph>(g: &mut G, c: &AdaptConfig, flownet: &FlowNet<G::Id>, depthnet: &DepthNet<G::Id>, losses: &mut Losses<'_>, step: Step<'_, '_>) -> Result<Terms<G::Id>, AdaptError> {
+    let (h, w) = (c.flow.height, c.flow.width);
+    let img = Shape::nchw(1, 3, h, w);
+    let map = Shape::nchw(1, 1, h, w);
+    let ik = step.input(g, img, |d| d.image_k)?;
+    let it = step.input(g, img, |d| d.image_t)?;
+    let ik255 = g.mul_scalar(ik, 255.0)?;
+    let it255 = g.mul_scalar(it, 255.0)?;
+    let init = if step.warm() { Some(step.input(g, Shape::nchw(1, 2, h / 8, w / 8), |d| d.warm.unwrap_or(&[]))?) } else { None };
+    let fo = flownet.forward(g, ik255, it255, init)?;
+    let flow = fo.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
+    let gamma = if c.photometric_uncertainty { fo.gamma } else { g.input_with(map, |v| v.fill(1.0))? };
+    let dout = depthnet.forward(g, ik)?;
+    let (min_disp, max_disp) = (1.0 / c.depth.max_depth, 1.0 / c.depth.min_depth);
+    let rho = g.mul_scalar(dout.disp[0], max_disp - min_disp)?;
+    let rho = g.add_scalar(rho, min_disp)?;
+    let wts = c.weights;
+    let photometric = losses.photometric_nll(g, ik, it, flow, gamma, None)?;
+    let mut total = g.mul_scalar(photometric, wts.photometric)?;
+    let depth_nll = if c.refined_depth_supervision {
+        let target = step.input(g, map, |d| d.target_inv)?;
+        let mask = step.input(g, map, |d| d.target_mask)?;
+        let nll = losses.depth_nll(g, rho, dout.sigma, target, mask)?;
+        let term = g.mul_scalar(nll, wts.depth)?;
+        total = g.add(total, term)?;
+        Some(nll)
+    } else {
+        None
+    };
+    let depth_smoothness = losses.smoothness(g, rho, ik, true)?;
+    let term = g.mul_scalar(depth_smoothness, wts.depth * wts.depth_smoothness)?;
+    total = g.add(total, term)?;
+    let target_flow = step.input(g, Shape::nchw(1, 2, h, w), |d| d.target_flow)?;
+    let flow_mask = step.input(g, map, |d| d.target_flow_mask)?;
+    let flow_l1 = losses.flow_l1(g, flow, target_flow, flow_mask)?;
+    let term = g.mul_scalar(flow_l1, wts.flow)?;
+    total = g.add(total, term)?;
+    let flow_smoothness = losses.smoothness(g, flow, ik, false)?;
+    let term = g.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
+    total = g.add(total, term)?;
+    Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
 }
 
 /// The three liveness plans carved from the caller's slice, placed.
@@ -507,8 +567,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             0
         } else {
             let mut p = Planner::new(true);
-            nn_step(&mut p, cfg)?;
-            GradPlan::buffers_for(p.nodes().saturating_add(LOSS_NODES))
+            plan_step(&mut p, cfg)?;
+            GradPlan::buffers_for(p.nodes())
         };
         Ok((2 * lf + ld, grads))
     }
@@ -528,15 +588,14 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let live_peak = flow_warm_peak.max(flow_cold_peak).max(depth_peak);
         let inference_only = cfg.steps == 0;
         let mut p = if inference_only { Planner::new(true) } else { Planner::training(GradPlan::new(grad_bufs.get_mut(..n_grads).ok_or(AdaptError::BadConfig("plan split"))?)) };
-        nn_step(&mut p, cfg)?;
+        plan_step(&mut p, cfg)?;
         let (grad_peak, grad_sum) = p.grad_plan().map_or((0, 0), |g| (g.peak(), g.total_len()));
         let hw = cfg.pixels();
         let param_len = p.param_len();
         let (tape, adam, losses) = if inference_only {
             (TapeConfig { persistent_len: param_len, scratch_len: live_peak }, 0, 0)
         } else {
-            let loss_scratch = hw.checked_mul(LOSS_SCRATCH_PER_PIXEL).ok_or(AdaptError::BadConfig("image too large"))?;
-            let scratch_len = p.scratch_len().saturating_add(loss_scratch).max(live_peak);
+            let scratch_len = p.scratch_len().max(live_peak);
             (TapeConfig { persistent_len: p.persistent_len(), scratch_len }, Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len)), Losses::memory_len(&loss_config(cfg))?)
         };
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
@@ -550,7 +609,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         // Both networks' parameters come first on the one tape; plan nodes count after them.
         let acts = ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()).max(ip.depth.live.nodes());
         let inference_nodes = p.param_count().saturating_add(acts);
-        let nodes = if inference_only { inference_nodes } else { p.nodes().saturating_add(LOSS_NODES).max(inference_nodes) };
+        let nodes = if inference_only { inference_nodes } else { p.nodes().max(inference_nodes) };
         Ok(MemoryPlan { tape, plan_bufs, grad_peak, grad_sum, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
     }
 
@@ -984,55 +1043,23 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     }
 
     /// Records the forward passes with gradients and the online loss.
-    fn record_loss(&mut self) -> Result<Terms, AdaptError> {
-        let c = self.cfg;
-        let (h, w) = (c.flow.height, c.flow.width);
-        let img = Shape::nchw(1, 3, h, w);
-        let map = Shape::nchw(1, 1, h, w);
+    fn record_loss(&mut self) -> Result<Terms<TensorId>, AdaptError> {
         self.tape.reset();
         self.tape.set_grad_enabled(true);
-        let t = &mut self.tape;
-        let ik = t.input(img, self.image_k)?;
-        let it = t.input(img, self.image_t)?;
-        let ik255 = t.mul_scalar(ik, 255.0)?;
-        let it255 = t.mul_scalar(it, 255.0)?;
-        let init = if self.warm_valid { Some(t.input(Shape::nchw(1, 2, h / 8, w / 8), self.warm)?) } else { None };
-        let fo = self.flownet.forward(t, ik255, it255, init)?;
-        let flow = fo.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
-        let gamma = if c.photometric_uncertainty { fo.gamma } else { t.input_with(map, |v| v.fill(1.0))? };
-        let dout = self.depthnet.forward(t, ik)?;
-        let (min_disp, max_disp) = (1.0 / c.depth.max_depth, 1.0 / c.depth.min_depth);
-        let rho = t.mul_scalar(dout.disp[0], max_disp - min_disp)?;
-        let rho = t.add_scalar(rho, min_disp)?;
-        let wts = c.weights;
-        let losses = self.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
-        let photometric = losses.photometric_nll(t, ik, it, flow, gamma, None)?;
-        let mut total = t.mul_scalar(photometric, wts.photometric)?;
-        let depth_nll = if c.refined_depth_supervision {
-            let target = t.input(map, self.target_inv)?;
-            let mask = t.input(map, self.target_mask)?;
-            let nll = losses.depth_nll(t, rho, dout.sigma, target, mask)?;
-            let term = t.mul_scalar(nll, wts.depth)?;
-            total = t.add(total, term)?;
-            Some(nll)
-        } else {
-            None
+        let data = StepData {
+            image_k: self.image_k,
+            image_t: self.image_t,
+            warm: if self.warm_valid { Some(&*self.warm) } else { None },
+            target_inv: self.target_inv,
+            target_mask: self.target_mask,
+            target_flow: self.target_flow,
+            target_flow_mask: self.target_flow_mask,
         };
-        let depth_smoothness = losses.smoothness(t, rho, ik, true)?;
-        let term = t.mul_scalar(depth_smoothness, wts.depth * wts.depth_smoothness)?;
-        total = t.add(total, term)?;
-        let target_flow = t.input(Shape::nchw(1, 2, h, w), self.target_flow)?;
-        let flow_mask = t.input(map, self.target_flow_mask)?;
-        let flow_l1 = losses.flow_l1(t, flow, target_flow, flow_mask)?;
-        let term = t.mul_scalar(flow_l1, wts.flow)?;
-        total = t.add(total, term)?;
-        let flow_smoothness = losses.smoothness(t, flow, ik, false)?;
-        let term = t.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
-        total = t.add(total, term)?;
-        Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
+        let losses = self.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
+        record_step(&mut self.tape, &self.cfg, &self.flownet, &self.depthnet, losses, Step::Run(&data))
     }
 
-    fn values(&self, terms: &Terms) -> Result<LossValues, AdaptError> {
+    fn values(&self, terms: &Terms<TensorId>) -> Result<LossValues, AdaptError> {
         let s = |id: TensorId| -> Result<f32, AdaptError> { Ok(self.tape.value(id)?.first().copied().unwrap_or(f32::NAN)) };
         Ok(LossValues {
             total: s(terms.total)?,
@@ -1111,13 +1138,13 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
 
 /// The loss tensors of one recorded step.
 #[derive(Clone, Copy, Debug)]
-struct Terms {
-    total: TensorId,
-    photometric: TensorId,
-    depth_nll: Option<TensorId>,
-    depth_smoothness: TensorId,
-    flow_l1: TensorId,
-    flow_smoothness: TensorId,
+struct Terms<Id> {
+    total: Id,
+    photometric: Id,
+    depth_nll: Option<Id>,
+    depth_smoothness: Id,
+    flow_l1: Id,
+    flow_smoothness: Id,
 }
 
 fn gn_config(cfg: &AdaptConfig) -> Option<GaussNewtonConfig> {
