@@ -250,6 +250,7 @@ fn training_step(
     depth: bool,
     tape_cfg: &ovo_core::tape::TapeConfig,
     grad_bufs: Option<&mut [PlanBuf]>,
+    values: Option<ovo_core::tape::liveness::Schedule<'_>>,
 ) -> (u64, Vec<Option<Vec<u32>>>, usize, Option<(usize, usize)>) {
     use ovo_core::audit::HashChain;
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(tape_cfg)];
@@ -260,6 +261,7 @@ fn training_step(
         let outs: Vec<TensorId> = if depth {
             let net = DepthNet::new(&mut tape, &DepthNetConfig::new(H, W, 0.5), 6).unwrap();
             tape.reset();
+            tape.set_plan(values).unwrap();
             tape.set_audit(Some(&mut chain));
             let img = tape.input(Shape::nchw(1, 3, H, W), &image(1, 1.0)).unwrap();
             let o = net.forward(&mut tape, img).unwrap();
@@ -267,6 +269,7 @@ fn training_step(
         } else {
             let net = FlowNet::new(&mut tape, &FlowNetConfig::small(H, W, 8), 5).unwrap();
             tape.reset();
+            tape.set_plan(values).unwrap();
             tape.set_audit(Some(&mut chain));
             let (a, b) = (image(1, 255.0), image(2, 255.0));
             // Warm started, as `training_plan` plans the step.
@@ -312,9 +315,9 @@ fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
         } else {
             flownet::training_plan(&FlowNetConfig::small(H, W, 8), &mut bufs).unwrap()
         };
-        let (hash0, grads0, high0, _) = training_step(depth, &bump.tape, None);
+        let (hash0, grads0, high0, _) = training_step(depth, &bump.tape, None, None);
         let mut tape_bufs = vec![PlanBuf::default(); planned_len];
-        let (hash1, grads1, high1, gp) = training_step(depth, &plan.tape, Some(&mut tape_bufs));
+        let (hash1, grads1, high1, gp) = training_step(depth, &plan.tape, Some(&mut tape_bufs), None);
         let (peak, sum) = gp.unwrap();
         println!(
             "{name} {H}x{W} training scratch: one gradient per node {:.1} MB (plan {:.1}), planned gradients {:.1} MB (plan {:.1}); gradients live at once {:.1} of {:.1} MB",
@@ -331,6 +334,50 @@ fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
         assert_eq!(high1, plan.tape.scratch_len, "{name}: measured high-water mark vs plan");
         assert!(plan.tape.scratch_len < bump.tape.scratch_len, "{name}: the plan saves nothing");
         assert!(2 * peak <= sum, "{name}: live gradients {peak} of {sum}");
+    }
+}
+
+/// Both the gradients and the forward values planned by liveness
+/// (`Planner::training_live`): a value lives until its last forward or
+/// backward reader. The same bits as the bump-allocated step, less scratch,
+/// and the measured high-water mark is the plan.
+#[test]
+fn training_with_values_and_gradients_planned_by_liveness_same_bits_less_scratch() {
+    for depth in [false, true] {
+        let name = if depth { "DepthNet-0.5" } else { "FlowNet-S 8" };
+        let (grads_plan, values_len) = if depth {
+            let c = DepthNetConfig::new(H, W, 0.5);
+            (depthnet::training_plan_len(&c).unwrap(), depthnet::training_live_plan_len(&c).unwrap())
+        } else {
+            let c = FlowNetConfig::small(H, W, 8);
+            (flownet::training_plan_len(&c).unwrap(), flownet::training_live_plan_len(&c).unwrap())
+        };
+        let mut planner_grads = vec![PlanBuf::default(); grads_plan];
+        let mut planned = vec![PlanBuf::default(); grads_plan];
+        let gplan = if depth { depthnet::training_plan(&DepthNetConfig::new(H, W, 0.5), &mut planned).unwrap() } else { flownet::training_plan(&FlowNetConfig::small(H, W, 8), &mut planned).unwrap() };
+        let mut values = vec![PlanBuf::default(); values_len];
+        let (plan, live) = if depth {
+            depthnet::training_live_plan(&DepthNetConfig::new(H, W, 0.5), &mut planner_grads, &mut values).unwrap()
+        } else {
+            flownet::training_live_plan(&FlowNetConfig::small(H, W, 8), &mut planner_grads, &mut values).unwrap()
+        };
+        live.verify().unwrap();
+        let bump = if depth { depthnet::plan(&DepthNetConfig::new(H, W, 0.5), true).unwrap() } else { flownet::plan(&FlowNetConfig::small(H, W, 8), true).unwrap() };
+        let (hash0, grads0, _, _) = training_step(depth, &bump.tape, None, None);
+        let mut tape_bufs = vec![PlanBuf::default(); grads_plan];
+        let (hash1, grads1, high1, _) = training_step(depth, &plan.tape, Some(&mut tape_bufs), Some(live.schedule().unwrap()));
+        println!(
+            "{name} {H}x{W} training scratch: gradients planned {:.1} MB, values and gradients planned {:.1} MB (plan {:.1}; values' peak {:.1} of {:.1} MB)",
+            mb(gplan.tape.scratch_len),
+            mb(high1),
+            mb(plan.tape.scratch_len),
+            mb(live.peak()),
+            mb(live.total_len())
+        );
+        assert_eq!(hash0, hash1, "{name}: audited values and gradients differ");
+        assert!(grads0 == grads1, "{name}: parameter gradients differ in bits");
+        assert_eq!(high1, plan.tape.scratch_len, "{name}: measured high-water mark vs plan");
+        assert!(plan.tape.scratch_len < gplan.tape.scratch_len, "{name}: planning the values saves nothing");
     }
 }
 

@@ -215,8 +215,11 @@ fn unary_one(kind: UnaryKind, x: f32) -> f32 {
 #[inline]
 fn unary_d(kind: UnaryKind, x: f32, y: f32, g: f32) -> f32 {
     match kind {
+        // From the output: `relu(x) > 0` exactly when `x > 0` (NaN and -0
+        // included), so the bits are those of the input's test, and the
+        // input need not be kept for backward.
         UnaryKind::Relu => {
-            if x > 0.0 {
+            if y > 0.0 {
                 g
             } else {
                 0.0
@@ -313,6 +316,30 @@ pub fn unary_grad(kind: UnaryKind, x: &[f32], y: &[f32], g: &[f32], gx: &mut [f3
         K::MulScalar(s) => map(gx, x, y, g, |a, b, c| unary_d(K::MulScalar(s), a, b, c)),
     }
     Ok(())
+}
+
+impl UnaryKind {
+    /// Which of `(x, y)` (input, output) the gradient of `kind` reads; the
+    /// other slice passed to [`unary_grad`] is only length-checked. A
+    /// training step keeps for backward only what is read (`nn::graph`).
+    pub fn grad_reads(self) -> (bool, bool) {
+        use UnaryKind as K;
+        match self {
+            K::Relu | K::Sigmoid | K::Tanh | K::Exp | K::Sqrt => (false, true),
+            K::Elu => (true, true),
+            K::Softplus | K::Log | K::Abs | K::Square => (true, false),
+            K::AddScalar(_) | K::MulScalar(_) => (false, false),
+        }
+    }
+}
+
+impl BinaryKind {
+    /// Whether the gradients of `kind` read the operands' values (`Add`
+    /// and `Sub` pass `g` through; their operand slices are only
+    /// length-checked).
+    pub fn grad_reads_values(self) -> bool {
+        matches!(self, BinaryKind::Mul | BinaryKind::Div)
+    }
 }
 
 /// Relative cost of one element of `kind` (a transcendental is about 16

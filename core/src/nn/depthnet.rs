@@ -222,9 +222,35 @@ pub fn training_plan_len(config: &DepthNetConfig) -> Result<usize, NnError> {
 }
 
 fn plan_on(mut p: Planner<'_>, config: &DepthNetConfig, training: bool) -> Result<NetPlan, NnError> {
-    let net = DepthNet::build(&mut p, config)?;
+    record_plan(&mut p, config, training)?;
+    Ok(net_plan(&p))
+}
+
+fn net_plan(p: &Planner<'_>) -> NetPlan {
+    NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() }
+}
+
+/// A training step (as [`plan`]) whose gradients and forward values are
+/// both placed by liveness ([`Planner::training_live`]): `grads` and
+/// `values` at least [`training_plan_len`] and [`training_live_plan_len`]
+/// entries. The returned plan is placed; a tape follows it with
+/// `Tape::set_plan(Some(plan.schedule()?))` and a gradient plan of its own.
+pub fn training_live_plan<'v>(config: &DepthNetConfig, grads: &'v mut [PlanBuf], values: &'v mut [PlanBuf]) -> Result<(NetPlan, LivePlan<'v>), NnError> {
+    let mut p = Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
+    record_plan(&mut p, config, true)?;
+    let np = net_plan(&p);
+    Ok((np, p.finish()?))
+}
+
+/// Entries of the `values` slice of [`training_live_plan`].
+pub fn training_live_plan_len(config: &DepthNetConfig) -> Result<usize, NnError> {
+    Ok(LivePlan::buffers_for(plan(config, true)?.nodes))
+}
+
+fn record_plan(p: &mut Planner<'_>, config: &DepthNetConfig, training: bool) -> Result<(), NnError> {
+    let net = DepthNet::build(p, config)?;
     let img = p.input_with(Shape::nchw(1, 3, config.height, config.width), |_| {})?;
-    let out = net.forward(&mut p, img)?;
+    let out = net.forward(p, img)?;
     if training {
         let mut loss = None;
         for x in out.disp.into_iter().chain([out.depth, out.sigma]) {
@@ -237,7 +263,7 @@ fn plan_on(mut p: Planner<'_>, config: &DepthNetConfig, training: bool) -> Resul
         }
         p.backward(loss.ok_or(NnError::InputShape)?)?;
     }
-    Ok(NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() })
+    Ok(())
 }
 
 /// f32 elements a tape for one DepthNet step needs (see [`plan`]).

@@ -265,12 +265,38 @@ pub fn training_plan_len(config: &FlowNetConfig) -> Result<usize, NnError> {
 }
 
 fn plan_on(mut p: Planner<'_>, config: &FlowNetConfig, training: bool) -> Result<NetPlan, NnError> {
-    let net = FlowNet::build(&mut p, config)?;
+    record_plan(&mut p, config, training)?;
+    Ok(net_plan(&p))
+}
+
+fn net_plan(p: &Planner<'_>) -> NetPlan {
+    NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() }
+}
+
+/// A training step (as [`plan`]) whose gradients and forward values are
+/// both placed by liveness ([`Planner::training_live`]): `grads` and
+/// `values` at least [`training_plan_len`] and [`training_live_plan_len`]
+/// entries. The returned plan is placed; a tape follows it with
+/// `Tape::set_plan(Some(plan.schedule()?))` and a gradient plan of its own.
+pub fn training_live_plan<'v>(config: &FlowNetConfig, grads: &'v mut [PlanBuf], values: &'v mut [PlanBuf]) -> Result<(NetPlan, LivePlan<'v>), NnError> {
+    let mut p = Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
+    record_plan(&mut p, config, true)?;
+    let np = net_plan(&p);
+    Ok((np, p.finish()?))
+}
+
+/// Entries of the `values` slice of [`training_live_plan`].
+pub fn training_live_plan_len(config: &FlowNetConfig) -> Result<usize, NnError> {
+    Ok(LivePlan::buffers_for(plan(config, true)?.nodes))
+}
+
+fn record_plan(p: &mut Planner<'_>, config: &FlowNetConfig, training: bool) -> Result<(), NnError> {
+    let net = FlowNet::build(p, config)?;
     let img = Shape::nchw(1, 3, config.height, config.width);
     let i1 = p.input_with(img, |_| {})?;
     let i2 = p.input_with(img, |_| {})?;
     let fi = p.input_with(Shape::nchw(1, 2, config.height / 8, config.width / 8), |_| {})?;
-    let out = net.forward(&mut p, i1, i2, Some(fi))?;
+    let out = net.forward(p, i1, i2, Some(fi))?;
     if training {
         let mut parts = heapless::Vec::<_, { MAX_ITERS + 2 }>::new();
         parts.extend(out.flows.iter().copied());
@@ -287,7 +313,7 @@ fn plan_on(mut p: Planner<'_>, config: &FlowNetConfig, training: bool) -> Result
         }
         p.backward(loss.ok_or(NnError::InputShape)?)?;
     }
-    Ok(NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() })
+    Ok(())
 }
 
 /// f32 elements a tape for one FlowNet step needs (see [`plan`]).

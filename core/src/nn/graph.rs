@@ -278,13 +278,22 @@ pub struct Planner<'p> {
     params: usize,
     /// Forward multiply-adds x 2 of the convolutions and the correlation volume.
     flops: u64,
+    /// What the next recorded op's backward reads: bit `k` its input `k`,
+    /// [`OWN`] its own output (and saved values). Set by an op that reads
+    /// less than everything, consumed (back to [`ALL`]) by `push_with`.
+    back_reads: u8,
 }
+
+/// Backward-read mask bit of an op's own output (`Planner::back_reads`).
+const OWN: u8 = 0x80;
+/// The conservative mask: every input and the output.
+const ALL: u8 = 0xff;
 
 impl<'p> Planner<'p> {
     /// Plans a step for a tape from `Tape::new`: with gradients (training)
     /// or without (inference on a bump-allocated scratch).
     pub fn new(grad_enabled: bool) -> Planner<'p> {
-        Planner { grad_enabled, live: None, grad_plan: None, param_elems: 0, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0 }
+        Planner { grad_enabled, live: None, grad_plan: None, param_elems: 0, persistent: 0, top: 0, high: 0, grads: 0, back_work: 0, nodes: 0, params: 0, flops: 0, back_reads: ALL }
     }
     /// Plans an inference step for a tape from `Tape::new_inference`
     /// (parameters without gradients) and records its liveness into `plan`.
@@ -297,6 +306,20 @@ impl<'p> Planner<'p> {
     /// of their sum.
     pub fn training(grads: GradPlan<'p>) -> Planner<'p> {
         Planner { grad_plan: Some(grads), ..Planner::new(true) }
+    }
+    /// Plans a training step whose gradients (`grads`) and forward values
+    /// (`values`, a [`LivePlan::training`] plan) are both placed by
+    /// liveness: a value lives until its last reader, forward or backward
+    /// (each op declares what its backward reads), so an output that only
+    /// the forward pass reads (a convolution's output under a norm or an
+    /// activation that differentiates from its own output, the operands of
+    /// an addition) does not hold memory through the reverse pass. The
+    /// tape follows both (`Tape::set_plan`, `Tape::set_grad_plan`).
+    pub fn training_live(grads: GradPlan<'p>, values: LivePlan<'p>) -> Result<Planner<'p>, TapeError> {
+        if !values.is_training() {
+            return Err(TapeError::PlanMismatch);
+        }
+        Ok(Planner { live: Some(values), grad_plan: Some(grads), ..Planner::new(true) })
     }
     /// The gradient plan of a [`Planner::training`] planner (placed once
     /// `backward` has been recorded).
@@ -357,12 +380,29 @@ impl<'p> Planner<'p> {
     fn push_with(&mut self, shape: Shape, rg: bool, saved: usize, work: usize, live_work: usize, back_work: usize, inputs: &[PlanId]) -> Result<PlanId, TapeError> {
         let numel = shape.numel();
         let index = self.nodes;
+        let back = core::mem::replace(&mut self.back_reads, ALL);
         if let Some(plan) = self.live.as_mut() {
             // Plan nodes count from the first non-parameter node.
             let act = index - self.params;
-            plan.record(act, numel, live_work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
+            if plan.is_training() {
+                // What backward reads stays with the output (as on a bump tape).
+                let (out, temp) = if rg { (numel.checked_add(saved), Some(live_work)) } else { (Some(numel), live_work.checked_add(saved)) };
+                plan.record(act, out.ok_or(TapeError::ScratchFull)?, temp.ok_or(TapeError::ScratchFull)?)?;
+            } else {
+                plan.record(act, numel, live_work.checked_add(saved).ok_or(TapeError::ScratchFull)?)?;
+            }
             for x in inputs.iter().filter(|x| !x.param) {
                 plan.read(x.index - self.params, act)?;
+            }
+            if plan.is_training() && rg {
+                for (k, x) in inputs.iter().enumerate() {
+                    if !x.param && (k >= 7 || back & (1 << k) != 0) {
+                        plan.read_back(x.index - self.params, act)?;
+                    }
+                }
+                if back & OWN != 0 || saved > 0 {
+                    plan.read_back(act, act)?;
+                }
             }
         }
         if let Some(gp) = self.grad_plan.as_mut() {
@@ -400,8 +440,10 @@ impl<'p> Planner<'p> {
         }
     }
 
-    fn binary(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
+    /// An elementwise op whose backward reads `back` (a mask, see `back_reads`).
+    fn binary(&mut self, a: PlanId, b: PlanId, back: u8) -> Result<PlanId, TapeError> {
         Self::same_or_channel(a.shape, b.shape)?;
+        self.back_reads = back;
         self.op(a.shape, &[a, b], 0, 0, 0)
     }
 }
@@ -419,12 +461,12 @@ impl<'p> Graph for Planner<'p> {
             return Err(TapeError::ParamAfterActivations);
         }
         let index = self.nodes;
-        let per = if self.live.is_some() { 1 } else { 2 };
+        let per = if self.live.is_some() && !self.grad_enabled { 1 } else { 2 };
         self.persistent = shape.numel().checked_mul(per).and_then(|n| n.checked_add(self.persistent)).ok_or(TapeError::PersistentFull)?;
         self.param_elems = self.param_elems.saturating_add(shape.numel());
         self.nodes += 1;
         self.params += 1;
-        Ok(PlanId { index, shape, requires_grad: self.live.is_none(), param: true, corr: None })
+        Ok(PlanId { index, shape, requires_grad: self.live.is_none() || self.grad_enabled, param: true, corr: None })
     }
     fn freeze(&mut self, mut p: PlanId) -> Result<PlanId, TapeError> {
         if !p.param {
@@ -471,6 +513,8 @@ impl<'p> Graph for Planner<'p> {
         let rg = self.rg(&[x, w]) || (self.grad_enabled && b.is_some_and(|b| b.requires_grad));
         let mut inputs = heapless::Vec::<PlanId, 3>::new();
         inputs.extend([x, w].into_iter().chain(b));
+        // Backward reads the input and the weight, not the output.
+        self.back_reads = 0b011;
         self.push_with(Shape::nchw(n, cout, geom.out_h(), geom.out_w()), rg, 0, work, live_work, back_work, &inputs)
     }
     fn conv2d_onto(&mut self, acc: PlanId, x: PlanId, w: PlanId, first: usize, opt: ConvOptions) -> Result<PlanId, TapeError> {
@@ -492,6 +536,7 @@ impl<'p> Graph for Planner<'p> {
         let macs = (p.y_len() as u64).saturating_mul(geom.col_rows() as u64);
         self.flops = self.flops.saturating_add(macs.saturating_mul(2));
         let rg = self.rg(&[acc, x, w]);
+        self.back_reads = 0b110;
         let id = self.push_with(shape, rg, 0, work, live_work, back_work, &[acc, x, w])?;
         // Under a liveness plan the sums may continue in the accumulator's
         // own span when nothing reads it later (`LivePlan::alias`).
@@ -502,36 +547,44 @@ impl<'p> Graph for Planner<'p> {
         }
         Ok(id)
     }
-    fn unary(&mut self, _kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
+    fn unary(&mut self, kind: UnaryKind, x: PlanId) -> Result<PlanId, TapeError> {
+        let (rx, ry) = kind.grad_reads();
+        self.back_reads = u8::from(rx) | if ry { OWN } else { 0 };
         self.op(x.shape, &[x], 0, 0, 0)
     }
     fn add(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
-        self.binary(a, b)
+        // A broadcast operand (a per-channel vector) is read, as the tape does.
+        self.binary(a, b, if b.shape == a.shape { 0 } else { 0b10 })
     }
     fn sub(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
-        self.binary(a, b)
+        self.binary(a, b, if b.shape == a.shape { 0 } else { 0b10 })
     }
     fn mul(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
-        self.binary(a, b)
+        self.binary(a, b, 0b11)
     }
     fn div(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
-        self.binary(a, b)
+        self.binary(a, b, 0b11)
     }
     fn instance_norm(&mut self, x: PlanId, _eps: f32) -> Result<PlanId, TapeError> {
         let [n, c, _, _] = x.shape.as_nchw()?;
+        // Backward reads its output and the saved statistics only.
+        self.back_reads = OWN;
         self.op(x.shape, &[x], n.saturating_mul(c).saturating_mul(2), 0, 0)
     }
     fn max_pool2d(&mut self, x: PlanId, k: usize, stride: usize, pad: usize) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
         let o = MaxPoolParams { planes: Planes { count: n.saturating_mul(c), h, w }, k, stride, pad }.out()?;
+        self.back_reads = 0b1;
         self.op(Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, 0)
     }
     fn upsample_nearest2(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
+        self.back_reads = 0;
         self.op(Shape::nchw(n, c, h.saturating_mul(2), w.saturating_mul(2)), &[x], 0, 0, 0)
     }
     fn resize_bilinear(&mut self, x: PlanId, out_h: usize, out_w: usize, _ac: bool) -> Result<PlanId, TapeError> {
         let [n, c, _, _] = x.shape.as_nchw()?;
+        self.back_reads = 0;
         self.op(Shape::nchw(n, c, out_h, out_w), &[x], 0, 0, 0)
     }
     fn concat(&mut self, parts: &[PlanId]) -> Result<PlanId, TapeError> {
@@ -552,6 +605,7 @@ impl<'p> Graph for Planner<'p> {
             c = d.get(1).copied().unwrap_or(0).checked_add(c).ok_or(TapeError::ShapeMismatch)?;
         }
         dims[1] = c;
+        self.back_reads = 0;
         self.op(Shape::new(&dims[..rank])?, parts, 0, 0, 0)
     }
     fn slice_channels(&mut self, x: PlanId, start: usize, len: usize) -> Result<PlanId, TapeError> {
@@ -559,12 +613,14 @@ impl<'p> Graph for Planner<'p> {
         if len == 0 || start.checked_add(len).is_none_or(|e| e > c) {
             return Err(TapeError::BadParam);
         }
+        self.back_reads = 0;
         self.op(Shape::nchw(n, len, h, w), &[x], 0, 0, 0)
     }
     fn reshape(&mut self, x: PlanId, shape: Shape) -> Result<PlanId, TapeError> {
         if x.shape.numel() != shape.numel() {
             return Err(TapeError::ShapeMismatch);
         }
+        self.back_reads = 0;
         self.op(shape, &[x], 0, 0, 0)
     }
     fn corr_pyramid(&mut self, f1: PlanId, f2: PlanId, levels: usize) -> Result<PlanId, TapeError> {
@@ -579,6 +635,7 @@ impl<'p> Graph for Planner<'p> {
         let back = p.len() + corr_volume_scratch_len(&s) + PACK_LEN;
         let pairs = (h1 as u64 * w1 as u64).saturating_mul(h2 as u64 * w2 as u64);
         self.flops = self.flops.saturating_add(pairs.saturating_mul(2 * d1 as u64));
+        self.back_reads = 0b11;
         let mut id = self.op(Shape::vector(p.len()), &[f1, f2], 0, PACK_LEN, back)?;
         id.corr = Some((s, levels));
         Ok(id)
@@ -591,18 +648,22 @@ impl<'p> Graph for Planner<'p> {
         }
         let lk = CorrLookup { pyramid: s.pyramid(levels), radius };
         lk.lengths()?;
+        self.back_reads = 0b11;
         self.op(Shape::nchw(1, lk.channels(), h, w), &[pyramid, coords], 0, 0, 0)
     }
     fn weighted_sum(&mut self, x: PlanId, w: PlanId) -> Result<PlanId, TapeError> {
         if x.shape != w.shape {
             return Err(TapeError::ShapeMismatch);
         }
+        self.back_reads = 0b11;
         self.op(Shape::scalar(), &[x, w], 0, 0, 0)
     }
     fn mean(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        self.back_reads = 0;
         self.op(Shape::scalar(), &[x], 0, 0, 0)
     }
     fn sum(&mut self, x: PlanId) -> Result<PlanId, TapeError> {
+        self.back_reads = 0;
         self.op(Shape::scalar(), &[x], 0, 0, 0)
     }
     fn select(&mut self, x: PlanId, mask: PlanId, _fill: f32) -> Result<PlanId, TapeError> {
@@ -611,11 +672,13 @@ impl<'p> Graph for Planner<'p> {
         }
         // The gradient flows to `x` only; the mask is read forward and back.
         let rg = self.rg(&[x]);
+        self.back_reads = 0b10;
         self.push(x.shape, rg, 0, 0, 0, &[x, mask])
     }
     fn diff(&mut self, x: PlanId, axis: DiffAxis) -> Result<PlanId, TapeError> {
         let [n, c, h, w] = x.shape.as_nchw()?;
         let o = diff_shape(Planes { count: n.saturating_mul(c), h, w }, axis)?;
+        self.back_reads = 0;
         self.op(Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, 0)
     }
     fn matmul(&mut self, a: PlanId, b: PlanId) -> Result<PlanId, TapeError> {
@@ -624,6 +687,7 @@ impl<'p> Graph for Planner<'p> {
         if ka != kb {
             return Err(TapeError::ShapeMismatch);
         }
+        self.back_reads = 0b11;
         self.op(Shape::matrix(m, n), &[a, b], 0, PACK_LEN, PACK_LEN)
     }
     fn grid_sample(&mut self, x: PlanId, coords: PlanId, padding: SamplePadding) -> Result<PlanId, TapeError> {
@@ -633,6 +697,7 @@ impl<'p> Graph for Planner<'p> {
             return Err(TapeError::ShapeMismatch);
         }
         GridSampleParams { n, c, h, w, ho, wo, padding }.lengths()?;
+        self.back_reads = 0b11;
         self.op(Shape::nchw(n, c, ho, wo), &[x, coords], 0, 0, 0)
     }
     fn backward(&mut self, loss: PlanId) -> Result<(), TapeError> {
@@ -646,8 +711,15 @@ impl<'p> Graph for Planner<'p> {
             }
             None => self.grads,
         };
-        let top = self.top.saturating_add(grads);
-        self.high = self.high.max(top.saturating_add(self.back_work));
+        // The gradient region starts where the forward arena ends: the
+        // values' planned peak under a training plan, the bump top otherwise.
+        let arena = match self.live.as_mut() {
+            Some(plan) => plan.assign()?,
+            None => self.top,
+        };
+        let top = arena.saturating_add(grads).saturating_add(self.back_work);
+        // Under a plan the forward's workspace is inside the arena's peak.
+        self.high = if self.live.is_some() { top } else { self.high.max(top) };
         Ok(())
     }
     fn output(&mut self, x: PlanId) -> Result<(), TapeError> {

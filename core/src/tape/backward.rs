@@ -169,7 +169,22 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         if node.op == Op::Leaf {
             return Ok(());
         }
-        let out = Out { value: node.value, grad, saved: node.saved, shape: node.shape };
+        // Under a training plan the node's own output (and saved values)
+        // exist here only if its backward was planned to read them; an op
+        // that reads them anyway gets empty spans, an error, not stale data.
+        let (value, saved) = match self.plan {
+            Some(p) if i >= self.params => {
+                let t = super::liveness::backward_time(p.nodes(), i - self.params)? as usize;
+                self.back_clock = Some(t);
+                if p.live_at(i - self.params, t) {
+                    (node.value, node.saved)
+                } else {
+                    (Span::EMPTY, Span::EMPTY)
+                }
+            }
+            _ => (node.value, node.saved),
+        };
+        let out = Out { value, grad, saved, shape: node.shape };
         ops::backward(self, node.op, out)
     }
 }

@@ -43,6 +43,9 @@ pub struct PlanBuf {
     /// 1 + the slot of the buffer whose span this output takes (0: none;
     /// see [`LivePlan::alias`]).
     alias: u32,
+    /// 1 + the first (lowest) node whose backward reads this output (0:
+    /// none; see [`LivePlan::read_back`]).
+    back: u32,
 }
 
 const NONE: u32 = u32::MAX;
@@ -58,6 +61,9 @@ pub struct LivePlan<'p> {
     nodes: usize,
     peak: usize,
     assigned: bool,
+    /// A training step's plan: outputs may be read by the reverse pass
+    /// ([`Self::read_back`]) and the tape records gradients under it.
+    training: bool,
 }
 
 /// A placed plan as the tape reads it (a shared view, `Copy`).
@@ -66,6 +72,7 @@ pub struct Schedule<'p> {
     bufs: &'p [PlanBuf],
     nodes: usize,
     peak: usize,
+    training: bool,
 }
 
 impl<'p> LivePlan<'p> {
@@ -82,7 +89,20 @@ impl<'p> LivePlan<'p> {
             nodes: 0,
             peak: 0,
             assigned: false,
+            training: false,
         }
+    }
+
+    /// An empty plan of a training step over `bufs`: a tape following it
+    /// records gradients, and outputs live until the last forward or
+    /// backward read of them.
+    pub fn training(bufs: &'p mut [PlanBuf]) -> LivePlan<'p> {
+        LivePlan { training: true, ..LivePlan::new(bufs) }
+    }
+
+    /// Whether this plans a training step ([`Self::training`]).
+    pub fn is_training(&self) -> bool {
+        self.training
     }
 
     /// Nodes recorded so far.
@@ -130,6 +150,7 @@ impl<'p> LivePlan<'p> {
             id: 2 * i,
             next: NONE,
             alias: 0,
+            back: 0,
         };
         *self.slot(2 * index + 1)? = PlanBuf {
             len: work_len,
@@ -139,6 +160,7 @@ impl<'p> LivePlan<'p> {
             id: 2 * i + 1,
             next: NONE,
             alias: 0,
+            back: 0,
         };
         self.nodes += 1;
         Ok(())
@@ -154,6 +176,21 @@ impl<'p> LivePlan<'p> {
         if b.last != KEEP {
             b.last = b.last.max(r);
         }
+        Ok(())
+    }
+
+    /// Node `reader`'s backward reads node `index`'s output (a training
+    /// step: the value is kept into the reverse pass). The reverse pass is
+    /// time `nodes .. 2 nodes` of the plan: node `j`'s backward runs at
+    /// [`backward_time`]`(nodes, j)`, so [`Self::assign`] extends the
+    /// output's lifetime to the backward of its lowest such reader.
+    pub fn read_back(&mut self, index: usize, reader: usize) -> Result<(), TapeError> {
+        if index >= self.nodes || reader < index || self.assigned {
+            return Err(TapeError::PlanMismatch);
+        }
+        let r = u32::try_from(reader).map_err(|_| TapeError::PlanFull)?.checked_add(1).ok_or(TapeError::PlanFull)?;
+        let b = self.slot(2 * index)?;
+        b.back = if b.back == 0 { r } else { b.back.min(r) };
         Ok(())
     }
 
@@ -192,7 +229,14 @@ impl<'p> LivePlan<'p> {
             return Ok(self.peak);
         }
         let n = 2 * self.nodes;
+        let nodes = self.nodes;
         let bufs = self.bufs.get_mut(..n).ok_or(TapeError::PlanFull)?;
+        // Outputs the reverse pass reads live until their first reader's backward.
+        for b in bufs.iter_mut().step_by(2) {
+            if b.back != 0 && b.last != KEEP {
+                b.last = b.last.max(backward_time(nodes, (b.back - 1) as usize)?);
+            }
+        }
         // An alias whose input dies where it is written takes the input's
         // span: the input's (root's) lifetime grows to cover it and the
         // alias is not placed on its own. Slots ascend, so a chain's root
@@ -247,6 +291,7 @@ impl<'p> LivePlan<'p> {
             bufs: self.bufs,
             nodes: self.nodes,
             peak: self.peak,
+            training: self.training,
         })
     }
 
@@ -260,6 +305,7 @@ impl<'p> LivePlan<'p> {
             bufs,
             nodes: self.nodes,
             peak: self.peak,
+            training: self.training,
         })
     }
 
@@ -267,6 +313,18 @@ impl<'p> LivePlan<'p> {
     pub fn buf(&self, k: usize) -> Option<&PlanBuf> {
         self.bufs.get(k).filter(|_| k < 2 * self.nodes)
     }
+}
+
+/// The plan time at which node `j`'s backward runs in a step of `nodes`
+/// nodes: the forward pass is times `0 .. nodes`, the reverse pass runs
+/// node `nodes - 1` first, at time `nodes`.
+pub fn backward_time(nodes: usize, j: usize) -> Result<u32, TapeError> {
+    let t = nodes.checked_mul(2).and_then(|t| t.checked_sub(1)).and_then(|t| t.checked_sub(j)).ok_or(TapeError::PlanMismatch)?;
+    let t = u32::try_from(t).map_err(|_| TapeError::PlanFull)?;
+    if t >= KEEP {
+        return Err(TapeError::PlanFull);
+    }
+    Ok(t)
 }
 
 /// The strategies [`place`] tries. Greedy placement is a heuristic: which
@@ -520,7 +578,7 @@ impl<'p> GradPlan<'p> {
         if i == KEEP {
             return Err(TapeError::PlanFull);
         }
-        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0 };
+        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0, back: 0 };
         self.nodes += 1;
         Ok(())
     }
@@ -586,6 +644,10 @@ impl<'p> Schedule<'p> {
     /// Scratch f32 the planned step needs.
     pub fn peak(&self) -> usize {
         self.peak
+    }
+    /// Whether this is a training step's plan ([`LivePlan::training`]).
+    pub fn is_training(&self) -> bool {
+        self.training
     }
     /// Output and workspace buffers of node `i`.
     pub(crate) fn node(&self, i: usize) -> Result<(PlanBuf, PlanBuf), TapeError> {

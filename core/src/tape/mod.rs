@@ -205,6 +205,9 @@ pub struct Tape<'a, const MAX_NODES: usize> {
     param_grads: bool,
     /// The liveness plan of the current inference step, if any.
     plan: Option<Schedule<'a>>,
+    /// Under a training plan during `backward`: the plan time of the node
+    /// whose backward runs (liveness checks read values at that time).
+    back_clock: Option<usize>,
     /// Where `backward` plans its gradient buffers by liveness, if anywhere.
     grad_plan: Option<GradPlan<'a>>,
     /// This step's `backward` reused activation gradients: reading one is `Freed`.
@@ -244,6 +247,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             grad_enabled: true,
             param_grads: true,
             plan: None,
+            back_clock: None,
             grad_plan: None,
             grads_planned: false,
             grad_base: 0,
@@ -278,7 +282,9 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     /// Installs (or, with `None`, removes) the liveness plan the next ops
     /// follow: only at the start of a step (right after [`Tape::reset`],
     /// before any input), and only a plan whose peak fits the scratch.
-    /// While installed nothing requires a gradient.
+    /// While an inference plan is installed nothing requires a gradient; a
+    /// training plan (`LivePlan::training`) records them, and `backward`
+    /// reads each value at its planned time.
     pub fn set_plan(&mut self, plan: Option<Schedule<'a>>) -> Result<(), TapeError> {
         if self.nodes.len() != self.params {
             return Err(TapeError::PlanMismatch);
@@ -331,6 +337,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     pub fn reset(&mut self) {
         self.nodes.truncate(self.params);
         self.scratch_top = self.persistent_len;
+        self.back_clock = None;
         self.grads_planned = false;
         // Generation 0 marks parameters, so activations never use it.
         self.step = self.step.wrapping_add(1).max(1);
@@ -350,7 +357,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
 
     /// Whether ops record gradients (off under a liveness plan too).
     pub fn grad_enabled(&self) -> bool {
-        self.grad_enabled && self.plan.is_none()
+        self.grad_enabled && self.plan.is_none_or(|p| p.is_training())
     }
 
     /// Installs (or removes) the audit sink that sees every op.
@@ -481,11 +488,17 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     pub(crate) fn node(&self, id: TensorId) -> Result<&Node, TapeError> {
         let i = self.index(id)?;
         if let Some(p) = self.plan {
-            if i >= self.params && !p.live_at(i - self.params, self.nodes.len() - self.params) {
+            if i >= self.params && !p.live_at(i - self.params, self.plan_clock()) {
                 return Err(TapeError::Freed);
             }
         }
         self.nodes.get(i).ok_or(TapeError::UnknownId)
+    }
+
+    /// The plan time now: the node being recorded in the forward pass, the
+    /// node whose backward runs in the reverse pass (`liveness::backward_time`).
+    fn plan_clock(&self) -> usize {
+        self.back_clock.unwrap_or(self.nodes.len() - self.params)
     }
 
     /// The node of `id` for its metadata (shape, flags), live or not.
@@ -520,7 +533,8 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
 
     /// The gradient `backward` left for `id` (`NoGradient` if it has none).
     pub fn grad(&self, id: TensorId) -> Result<&[f32], TapeError> {
-        let node = self.node(id)?;
+        // A gradient's liveness is the gradient plan's, not its value's.
+        let node = self.meta(id)?;
         if !node.requires_grad {
             return Err(TapeError::NoGradient);
         }
@@ -613,7 +627,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             return Err(TapeError::NodesFull);
         }
         if let Some(plan) = self.plan {
-            return self.push_planned(plan, op, shape, role, saved_len, work_len, kernel);
+            return self.push_planned(plan, op, shape, requires_grad, role, saved_len, work_len, kernel);
         }
         let numel = shape.numel();
         let keep_saved = requires_grad;
@@ -643,24 +657,29 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         Ok(id)
     }
 
-    /// `push_op` under a liveness plan: no gradient, the output and the
-    /// workspace (saved values included, thrown away) at their planned
-    /// offsets, after checking the node against the plan.
+    /// `push_op` under a liveness plan: the output and the workspace at
+    /// their planned offsets, after checking the node against the plan.
+    /// Under an inference plan nothing has a gradient and the saved values
+    /// are thrown away with the workspace; under a training plan
+    /// ([`LivePlan::training`](liveness::LivePlan::training)) a node that
+    /// requires a gradient keeps them after its output, as `push_op` does.
     #[allow(clippy::too_many_arguments)]
-    fn push_planned<F>(&mut self, plan: Schedule<'a>, op: Op, shape: Shape, role: Role, saved_len: usize, work_len: usize, kernel: F) -> Result<TensorId, TapeError>
+    fn push_planned<F>(&mut self, plan: Schedule<'a>, op: Op, shape: Shape, requires_grad: bool, role: Role, saved_len: usize, work_len: usize, kernel: F) -> Result<TensorId, TapeError>
     where
         F: FnOnce(&Reader<'_>, &mut [f32], &mut [f32], &mut [f32]) -> Result<(), TapeError>,
     {
         let index = self.nodes.len();
         let numel = shape.numel();
-        let temp = work_len.checked_add(saved_len).ok_or(TapeError::ScratchFull)?;
+        let keep_saved = requires_grad && plan.is_training();
+        let out_len = numel.checked_add(if keep_saved { saved_len } else { 0 }).ok_or(TapeError::ScratchFull)?;
+        let temp = work_len.checked_add(if keep_saved { 0 } else { saved_len }).ok_or(TapeError::ScratchFull)?;
         let act = index.checked_sub(self.params).ok_or(TapeError::PlanMismatch)?;
         let (pout, pwork) = plan.node(act)?;
-        if pout.len != numel || pwork.len != temp || pout.first as usize != act {
+        if pout.len != out_len || pwork.len != temp || pout.first as usize != act {
             return Err(TapeError::PlanMismatch);
         }
         let base = self.persistent_len;
-        let out = Span { off: base.checked_add(pout.off).ok_or(TapeError::ScratchFull)?, len: numel };
+        let out = Span { off: base.checked_add(pout.off).ok_or(TapeError::ScratchFull)?, len: out_len };
         let work = Span { off: base.checked_add(pwork.off).ok_or(TapeError::ScratchFull)?, len: temp };
         let end = out.end().max(work.end());
         if end > self.mem.len() {
@@ -668,13 +687,16 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         }
         {
             let (reader, o, w) = carve2(self.mem, out, work)?;
-            let (saved, w) = w.split_at_mut(saved_len);
+            let (o, kept) = o.split_at_mut(numel);
+            let (saved, w) = if keep_saved { (kept, w) } else { w.split_at_mut(saved_len) };
             kernel(&reader, o, saved, w)?;
         }
         self.high_water = self.high_water.max(end - base);
         self.scratch_top = self.scratch_top.max(end);
-        let id = self.push_node(Node { op, shape, role, value: out, saved: Span::EMPTY, grad: None, requires_grad: false, generation: self.step })?;
-        self.report(index, Phase::Forward, if op == Op::Leaf { "input" } else { op.name() }, shape, out);
+        let value = Span { off: out.off, len: numel };
+        let saved = if keep_saved { Span { off: out.off + numel, len: saved_len } } else { Span::EMPTY };
+        let id = self.push_node(Node { op, shape, role, value, saved, grad: None, requires_grad: keep_saved, generation: self.step })?;
+        self.report(index, Phase::Forward, if op == Op::Leaf { "input" } else { op.name() }, shape, value);
         Ok(id)
     }
 
@@ -695,7 +717,8 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
     where
         F: FnOnce(&Reader<'_>, &mut [f32], &mut [f32]) -> Result<(), TapeError>,
     {
-        let node = self.node(target)?;
+        // A gradient outlives its node's value under a training plan.
+        let node = self.meta(target)?;
         if !node.requires_grad {
             return Ok(());
         }

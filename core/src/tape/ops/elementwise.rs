@@ -104,13 +104,20 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     let g = out.grad;
     match op {
         Op::Binary { kind, a, b, bc } => {
-            let (va, vb) = (tape.spans(a)?.0, tape.spans(b)?.0);
+            // Add and Sub read no operand value: `g` (as long as `a`, and as
+            // `b` without broadcast) stands in for what a training plan may
+            // have freed; a broadcast `b` is a per-channel vector, read.
+            let va = if kind.grad_reads_values() { tape.spans(a)?.0 } else { g };
+            let vb = if kind.grad_reads_values() || bc != k::Broadcast::None { tape.spans(b)?.0 } else { g };
             tape.accumulate(a, 0, |r, ga, _| Ok(k::binary_grad_a(kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, ga)?))?;
             tape.accumulate(b, 0, |r, gb, _| Ok(k::binary_grad_b(kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, gb)?))
         }
         Op::Unary { kind, x } => {
-            let vx = tape.spans(x)?.0;
-            let vy = out.value;
+            // Only what the kind's gradient reads is fetched; `g` (the same
+            // length) stands in for the other, which may be freed.
+            let (rx, ry) = kind.grad_reads();
+            let vx = if rx { tape.spans(x)?.0 } else { g };
+            let vy = if ry { out.value } else { g };
             let exec = tape.executor();
             tape.accumulate(x, 0, |r, gx, _| Ok(k::unary_grad_par(exec, kind, r.get(vx)?, r.get(vy)?, r.get(g)?, gx)?))
         }
