@@ -321,6 +321,16 @@ impl<'p> Planner<'p> {
         }
         Ok(Planner { live: Some(values), grad_plan: Some(grads), ..Planner::new(true) })
     }
+    /// [`Planner::training_live`] without the gradient plan: places the
+    /// same values (a caller that knows the step's scratch already and
+    /// needs the placement only); its scratch length counts one gradient
+    /// per node.
+    pub fn training_values(values: LivePlan<'p>) -> Result<Planner<'p>, TapeError> {
+        if !values.is_training() {
+            return Err(TapeError::PlanMismatch);
+        }
+        Ok(Planner { live: Some(values), ..Planner::new(true) })
+    }
     /// The gradient plan of a [`Planner::training`] planner (placed once
     /// `backward` has been recorded).
     pub fn grad_plan(&self) -> Option<&GradPlan<'p>> {

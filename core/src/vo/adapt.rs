@@ -107,7 +107,7 @@ use crate::nn::registry::Registry;
 use crate::nn::NnError;
 use crate::refine::gauss_newton::{GaussNewton, GaussNewtonConfig, GaussNewtonError, GaussNewtonInputs};
 use crate::refine::photometric::{Camera, Pose};
-use crate::tape::liveness::{GradPlan, PlanBuf, Schedule};
+use crate::tape::liveness::{GradPlan, LivePlan, PlanBuf, Schedule};
 use crate::tape::{Shape, Tape, TapeConfig, TapeError, TensorId};
 
 /// Most adaptation steps per frame.
@@ -354,6 +354,10 @@ pub struct NetFrontEnd<'m, const N: usize> {
     plan_flow_warm: Schedule<'m>,
     plan_flow_cold: Schedule<'m>,
     plan_depth: Schedule<'m>,
+    /// The adaptation step's values placed by liveness, warm started
+    /// (with `warm_start`) and cold (`None` without adaptation).
+    plan_step_warm: Option<Schedule<'m>>,
+    plan_step_cold: Option<Schedule<'m>>,
     /// Planar `[3, H, W]` in [0, 1].
     image_k: &'m mut [f32],
     image_t: &'m mut [f32],
@@ -434,14 +438,13 @@ fn carve<'m>(rest: &mut &'m mut [f32], n: usize) -> Result<&'m mut [f32], AdaptE
 }
 
 /// One adaptation step planned: both networks built, the forward passes
-/// and the online loss recorded (warm started when the front end warm
-/// starts, its largest step) and the backward, by the very function a
+/// and the online loss recorded (warm started or cold) and the backward, by the very function a
 /// frame runs ([`record_step`]), so the plan is that step's memory.
-fn plan_step(p: &mut Planner<'_>, cfg: &AdaptConfig) -> Result<(), AdaptError> {
+fn plan_step(p: &mut Planner<'_>, cfg: &AdaptConfig, warm: bool) -> Result<(), AdaptError> {
     let f = FlowNet::build(p, &cfg.flow)?;
     let d = DepthNet::build(p, &cfg.depth)?;
     let mut losses = Losses::planning(&loss_config(cfg))?;
-    let terms = record_step(p, cfg, &f, &d, &mut losses, Step::Plan { warm: cfg.warm_start })?;
+    let terms = record_step(p, cfg, &f, &d, &mut losses, Step::Plan { warm })?;
     p.backward(terms.total)?;
     Ok(())
 }
@@ -523,7 +526,47 @@ fn record_step<G: Graph>(g: &mut G, c: &AdaptConfig, flownet: &FlowNet<G::Id>, d
     let flow_smoothness = losses.smoothness(g, flow, ik, false)?;
     let term = g.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
     total = g.add(total, term)?;
+    // The terms are read after the step (`values`, `adapt`).
+    for x in [total, photometric, depth_smoothness, flow_l1, flow_smoothness].into_iter().chain(depth_nll) {
+        g.output(x)?;
+    }
     Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
+}
+
+/// How the caller's `PlanBuf` slice is cut: the three inference plans,
+/// the tape's gradient plan, and the adaptation step's value plans (warm
+/// started, cold).
+struct PlanSplit {
+    inference: usize,
+    grads: usize,
+    warm: usize,
+    cold: usize,
+}
+
+/// The parts of a `PlanBuf` slice cut by a [`PlanSplit`].
+struct PlanParts<'p> {
+    inference: &'p mut [PlanBuf],
+    grads: &'p mut [PlanBuf],
+    warm: &'p mut [PlanBuf],
+    cold: &'p mut [PlanBuf],
+}
+
+impl PlanSplit {
+    fn total(&self) -> usize {
+        self.inference.saturating_add(self.grads).saturating_add(self.warm).saturating_add(self.cold)
+    }
+
+    fn carve<'p>(&self, plans: &'p mut [PlanBuf]) -> Result<PlanParts<'p>, AdaptError> {
+        let needed = self.total();
+        if plans.len() < needed {
+            return Err(AdaptError::PlanTooSmall { needed, got: plans.len() });
+        }
+        let (inference, rest) = plans.split_at_mut(self.inference);
+        let (grads, rest) = rest.split_at_mut(self.grads);
+        let (warm, rest) = rest.split_at_mut(self.warm);
+        let (cold, _) = rest.split_at_mut(self.cold);
+        Ok(PlanParts { inference, grads, warm, cold })
+    }
 }
 
 /// The three liveness plans carved from the caller's slice, placed.
@@ -555,47 +598,64 @@ fn inference_plans<'p>(cfg: &AdaptConfig, plans: &'p mut [PlanBuf]) -> Result<In
 impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// Liveness-plan entries (`PlanBuf`) `plan` and `new` need.
     pub fn plan_len(cfg: &AdaptConfig) -> Result<usize, AdaptError> {
-        let (inference, grads) = Self::plan_split(cfg)?;
-        Ok(inference.saturating_add(grads))
+        Ok(Self::plan_split(cfg)?.total())
     }
 
-    /// `PlanBuf` entries of the inference plans and of the gradient plan.
-    fn plan_split(cfg: &AdaptConfig) -> Result<(usize, usize), AdaptError> {
+    /// `PlanBuf` entries of the inference plans, the gradient plan and the
+    /// adaptation steps' value plans.
+    fn plan_split(cfg: &AdaptConfig) -> Result<PlanSplit, AdaptError> {
         cfg.check()?;
         let (lf, ld) = plan_lens(cfg)?;
-        let grads = if cfg.steps == 0 {
-            0
-        } else {
+        let inference = 2 * lf + ld;
+        if cfg.steps == 0 {
+            return Ok(PlanSplit { inference, grads: 0, warm: 0, cold: 0 });
+        }
+        let nodes = |warm: bool| -> Result<usize, AdaptError> {
             let mut p = Planner::new(true);
-            plan_step(&mut p, cfg)?;
-            GradPlan::buffers_for(p.nodes())
+            plan_step(&mut p, cfg, warm)?;
+            Ok(p.nodes())
         };
-        Ok((2 * lf + ld, grads))
+        let warm = if cfg.warm_start { nodes(true)? } else { 0 };
+        let cold = nodes(false)?;
+        Ok(PlanSplit { inference, grads: GradPlan::buffers_for(warm.max(cold)), warm: if cfg.warm_start { LivePlan::buffers_for(warm) } else { 0 }, cold: LivePlan::buffers_for(cold) })
     }
 
     /// The sizes `new` will carve (module docs: Memory); plans the three
     /// inference steps into `plans` (at least [`Self::plan_len`] entries)
     /// to know their peaks.
     pub fn plan(cfg: &AdaptConfig, plans: &mut [PlanBuf]) -> Result<MemoryPlan, AdaptError> {
-        let (n_inference, n_grads) = Self::plan_split(cfg)?;
-        let plan_bufs = n_inference.saturating_add(n_grads);
-        if plans.len() < plan_bufs {
-            return Err(AdaptError::PlanTooSmall { needed: plan_bufs, got: plans.len() });
-        }
-        let (ip_bufs, grad_bufs) = plans.split_at_mut(n_inference);
-        let ip = inference_plans(cfg, ip_bufs)?;
+        let split = Self::plan_split(cfg)?;
+        let plan_bufs = split.total();
+        let parts = split.carve(plans)?;
+        let ip = inference_plans(cfg, parts.inference)?;
         let (flow_warm_peak, flow_cold_peak, depth_peak) = (ip.flow_warm.tape.scratch_len, ip.flow_cold.tape.scratch_len, ip.depth.tape.scratch_len);
         let live_peak = flow_warm_peak.max(flow_cold_peak).max(depth_peak);
         let inference_only = cfg.steps == 0;
-        let mut p = if inference_only { Planner::new(true) } else { Planner::training(GradPlan::new(grad_bufs.get_mut(..n_grads).ok_or(AdaptError::BadConfig("plan split"))?)) };
-        plan_step(&mut p, cfg)?;
-        let (grad_peak, grad_sum) = p.grad_plan().map_or((0, 0), |g| (g.peak(), g.total_len()));
+        let mut p = Planner::new(true);
+        plan_step(&mut p, cfg, cfg.warm_start)?;
+        // The adaptation steps (warm started and cold: two graphs), their
+        // values and gradients placed by liveness as the tape will.
+        let (mut step_scratch, mut step_nodes, mut grad_peak, mut grad_sum) = (0, 0, 0, 0);
+        if !inference_only {
+            for (warm, values) in [(true, parts.warm), (false, parts.cold)] {
+                if warm && !cfg.warm_start {
+                    continue;
+                }
+                let mut t = Planner::training_live(GradPlan::new(&mut *parts.grads), LivePlan::training(values))?;
+                plan_step(&mut t, cfg, warm)?;
+                step_scratch = step_scratch.max(t.scratch_len());
+                step_nodes = step_nodes.max(t.nodes());
+                if let Some(g) = t.grad_plan().filter(|g| g.peak() >= grad_peak) {
+                    (grad_peak, grad_sum) = (g.peak(), g.total_len());
+                }
+            }
+        }
         let hw = cfg.pixels();
         let param_len = p.param_len();
         let (tape, adam, losses) = if inference_only {
             (TapeConfig { persistent_len: param_len, scratch_len: live_peak }, 0, 0)
         } else {
-            let scratch_len = p.scratch_len().max(live_peak);
+            let scratch_len = step_scratch.max(live_peak);
             (TapeConfig { persistent_len: p.persistent_len(), scratch_len }, Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len)), Losses::memory_len(&loss_config(cfg))?)
         };
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
@@ -609,7 +669,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         // Both networks' parameters come first on the one tape; plan nodes count after them.
         let acts = ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()).max(ip.depth.live.nodes());
         let inference_nodes = p.param_count().saturating_add(acts);
-        let nodes = if inference_only { inference_nodes } else { p.nodes().max(inference_nodes) };
+        let nodes = if inference_only { inference_nodes } else { step_nodes.max(inference_nodes) };
         Ok(MemoryPlan { tape, plan_bufs, grad_peak, grad_sum, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
     }
 
@@ -643,17 +703,25 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         };
         let hw = cfg.pixels();
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
-        let (n_inference, n_grads) = Self::plan_split(cfg)?;
-        let (ip_bufs, grad_bufs) = plans.split_at_mut(n_inference);
-        let ip = inference_plans(cfg, ip_bufs)?;
+        let parts = Self::plan_split(cfg)?.carve(plans)?;
+        let ip = inference_plans(cfg, parts.inference)?;
         let plan_flow_warm = ip.flow_warm.live.into_schedule()?;
         let plan_flow_cold = ip.flow_cold.live.into_schedule()?;
         let plan_depth = ip.depth.live.into_schedule()?;
         let mut tape = if plan.inference_only { Tape::<N>::new_inference(&plan.tape, tape_mem)? } else { Tape::<N>::new(&plan.tape, tape_mem)? };
-        if !plan.inference_only {
-            let grad_bufs = grad_bufs.get_mut(..n_grads).ok_or(AdaptError::BadConfig("plan split"))?;
-            tape.set_grad_plan(Some(grad_bufs));
-        }
+        // The adaptation steps' value placements (their scratch is already
+        // in `plan`: this only places the values again, into `'m` memory).
+        let value_plan = |warm: bool, bufs: &'m mut [PlanBuf]| -> Result<Schedule<'m>, AdaptError> {
+            let mut t = Planner::training_values(LivePlan::training(bufs))?;
+            plan_step(&mut t, cfg, warm)?;
+            Ok(t.finish()?.into_schedule()?)
+        };
+        let (plan_step_warm, plan_step_cold) = if plan.inference_only {
+            (None, None)
+        } else {
+            tape.set_grad_plan(Some(parts.grads));
+            (if cfg.warm_start { Some(value_plan(true, parts.warm)?) } else { None }, Some(value_plan(false, parts.cold)?))
+        };
         let flownet = FlowNet::build(&mut tape, &cfg.flow)?;
         let depthnet = DepthNet::build(&mut tape, &cfg.depth)?;
         flownet.registry.initialise(&mut tape, seed)?;
@@ -671,6 +739,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             plan_flow_warm,
             plan_flow_cold,
             plan_depth,
+            plan_step_warm,
+            plan_step_cold,
             image_k: carve(&mut rest, 3 * hw)?,
             image_t: carve(&mut rest, 3 * hw)?,
             flow_fwd: carve(&mut rest, 2 * hw)?,
@@ -747,6 +817,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         }
         self.rehearsal_high_water = self.tape.scratch_high_water();
         self.tape.reset();
+        self.tape.set_plan(None)?;
         self.warm_valid = false;
         self.have_targets = false;
         Ok(())
@@ -999,6 +1070,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let hw = h * w;
         let t = &mut self.tape;
         t.reset();
+        t.set_plan(None)?;
         t.set_grad_enabled(false);
         let grey = |src: &[f32], v: &mut [f32]| {
             for (k, o) in v.iter_mut().enumerate() {
@@ -1045,6 +1117,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// Records the forward passes with gradients and the online loss.
     fn record_loss(&mut self) -> Result<Terms<TensorId>, AdaptError> {
         self.tape.reset();
+        let plan = if self.warm_valid { self.plan_step_warm } else { self.plan_step_cold };
+        self.tape.set_plan(Some(plan.ok_or(AdaptError::BadConfig("no plan for this adaptation step"))?))?;
         self.tape.set_grad_enabled(true);
         let data = StepData {
             image_k: self.image_k,
@@ -1086,6 +1160,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let terms = self.record_loss()?;
         let v = self.values(&terms)?;
         self.tape.reset();
+        self.tape.set_plan(None)?;
         Ok(v)
     }
 
@@ -1132,6 +1207,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             report.steps += 1;
         }
         self.tape.reset();
+        self.tape.set_plan(None)?;
         Ok(report)
     }
 }
