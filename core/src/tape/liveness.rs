@@ -14,6 +14,21 @@
 //! keeping the strategy with the lowest peak. The scratch a step needs is then close to the peak of live
 //! tensors ([`LivePlan::peak`]), not their sum.
 //!
+//! A training step's plan ([`LivePlan::training`]) places the forward
+//! values of a step that records gradients the same way, over a longer
+//! time axis: the forward pass is times `0 .. n`, the reverse pass runs
+//! node `j`'s backward at [`backward_time`]`(n, j)` (`n .. 2 n`). A value
+//! lives from its node to its last reader in either pass
+//! ([`LivePlan::read_back`]: each op declares what its backward reads, see
+//! `nn::graph::Planner::training_live`), together with what its node saves
+//! for backward. What only the forward pass reads (a convolution's output
+//! under an instance norm, which differentiates from its own output; the
+//! operands of an addition) is free for later tensors as soon as it has
+//! been read. The gradients have their own plan ([`GradPlan`]) in a region
+//! above the values'. A tape under a training plan reads each value at its
+//! planned time in the reverse pass too, so a backward that reads what its
+//! op did not declare is `Freed`, never stale data.
+//!
 //! The plan lives in caller memory (`&mut [PlanBuf]`, [`LivePlan::buffers_for`]
 //! entries); nothing allocates. `nn::graph::Planner::live` records it from
 //! the very graph the step records, and `Tape::set_plan` makes the tape put

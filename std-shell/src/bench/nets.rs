@@ -28,6 +28,11 @@
 //! gradients + the measured high-water mark) is reported, and every
 //! parameter gradient is compared bit for bit with the unplanned step's.
 //!
+//! And with its forward values planned by liveness as well
+//! (`Planner::training_live`: a value lives until its last forward or
+//! backward reader): time, the measured arena beside the plan, and the
+//! gradients' bits against the unplanned step's.
+//!
 //! `OVO_BENCH_NETS=<substring>` runs only the cases whose label contains it
 //! (e.g. `DepthNet`, `FlowNet-S 12`, `192x256`), for profiling.
 
@@ -36,7 +41,7 @@ use std::time::Instant;
 use anyhow::{anyhow, Result};
 use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
 use ovo_core::nn::flownet::{self, FlowNet, FlowNetConfig};
-use ovo_core::tape::liveness::{GradPlan, LivePlan, PlanBuf};
+use ovo_core::tape::liveness::{GradPlan, LivePlan, PlanBuf, Schedule};
 use ovo_core::nn::graph::{Graph, Planner};
 use ovo_core::nn::NnError;
 use ovo_core::rng::Pcg32;
@@ -150,12 +155,56 @@ fn plan_planned_grads(net: Net, h: usize, w: usize, grads: &mut [PlanBuf]) -> Re
 }
 
 fn plan_on(mut p: Planner<'_>, net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
-    let built = build(&mut p, net, h, w).map_err(|e| anyhow!("{e:?}"))?;
-    let (loss, _) = step(&mut p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
+    plan_recorded(&mut p, net, h, w, train)
+}
+
+fn plan_recorded(p: &mut Planner<'_>, net: Net, h: usize, w: usize, train: bool) -> Result<(TapeConfig, usize, u64)> {
+    let built = build(p, net, h, w).map_err(|e| anyhow!("{e:?}"))?;
+    let (loss, _) = step(p, &built, None, h, w, train).map_err(|e| anyhow!("{e:?}"))?;
     if let Some(l) = loss {
         p.backward(l).map_err(|e| anyhow!("{e:?}"))?;
     }
     Ok((TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, p.nodes(), p.forward_flops()))
+}
+
+/// A training step timed `reps` times on a tape of `cfg` whose gradients
+/// are planned in `grad_bufs` and, with `values`, whose values follow that
+/// plan: the times, the arena (persistent + measured high-water mark) and
+/// every parameter gradient's bits.
+#[allow(clippy::too_many_arguments)]
+fn train_planned(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool, cfg: &TapeConfig, grad_bufs: &mut [PlanBuf], values: Option<Schedule<'_>>) -> Result<(Vec<f64>, usize, Vec<Option<Vec<u32>>>)> {
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(cfg)];
+    let mut tape = Tape::<NODES>::new(cfg, &mut mem).map_err(|e| anyhow!("{e:?}"))?;
+    tape.set_executor(pool);
+    tape.set_grad_plan(Some(grad_bufs));
+    let built = match net {
+        Net::Flow(iters) => Built::Flow(FlowNet::new(&mut tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
+        Net::Depth => Built::Depth(DepthNet::new(&mut tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
+    };
+    let (a, b) = bench_images(net, h, w);
+    let mut times = Vec::with_capacity(reps);
+    for k in 0..=reps {
+        tape.reset();
+        tape.set_plan(values).map_err(|e| anyhow!("{e:?}"))?;
+        let t0 = Instant::now();
+        let (loss, _) = step(&mut tape, &built, Some((&a, &b)), h, w, true).map_err(|e| anyhow!("{e:?}"))?;
+        tape.backward(loss.ok_or_else(|| anyhow!("no loss"))?).map_err(|e| anyhow!("{e:?}"))?;
+        let dt = t0.elapsed().as_secs_f64();
+        if k > 0 {
+            times.push(dt);
+        }
+    }
+    let grads = (0..tape.param_count()).map(|k| tape.param_id(k).and_then(|id| tape.grad(id).ok()).map(|g| g.iter().map(|x| x.to_bits()).collect())).collect();
+    Ok((times, tape.persistent_used() + tape.scratch_high_water(), grads))
+}
+
+/// The two input images of every case (seeded; FlowNet's in [0, 255]).
+fn bench_images(net: Net, h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = Pcg32::new(3, 0);
+    let scale = if matches!(net, Net::Flow(_)) { 255.0 } else { 1.0 };
+    let a: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
+    let b: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
+    (a, b)
 }
 
 fn best_median(mut t: Vec<f64>) -> (f64, f64) {
@@ -188,6 +237,12 @@ struct Row {
     grad_planned: (f64, f64),
     grad_planned_arena: usize,
     grad_planned_same_bits: bool,
+    /// Training with the values planned by liveness too
+    /// (`Planner::training_live`): time, measured arena, bits, and the plan.
+    values_planned: (f64, f64),
+    values_planned_arena: usize,
+    values_planned_same_bits: bool,
+    values_plan: usize,
     nodes: usize,
     params: usize,
 }
@@ -208,10 +263,7 @@ fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Resu
         Built::Flow(n) => n.registry.param_count(),
         Built::Depth(n) => n.registry.param_count(),
     };
-    let mut rng = Pcg32::new(3, 0);
-    let scale = if matches!(net, Net::Flow(_)) { 255.0 } else { 1.0 };
-    let a: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
-    let b: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
+    let (a, b) = bench_images(net, h, w);
     let persistent = tape.persistent_used();
 
     let time = |tape: &mut Tape<'_, NODES>, train: bool| -> Result<(Vec<f64>, usize)> {
@@ -278,38 +330,22 @@ fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Resu
     drop(live_tape);
     let (tt, _) = time(&mut tape, true)?;
     let peak_train_scratch = tape.scratch_high_water();
-    let param_grads = |tape: &Tape<'_, NODES>| -> Vec<Option<Vec<u32>>> {
-        (0..tape.param_count())
-            .map(|k| tape.param_id(k).and_then(|id| tape.grad(id).ok()).map(|g| g.iter().map(|x| x.to_bits()).collect()))
-            .collect()
-    };
-    let want_grads = param_grads(&tape);
+    let want_grads: Vec<Option<Vec<u32>>> = (0..tape.param_count()).map(|k| tape.param_id(k).and_then(|id| tape.grad(id).ok()).map(|g| g.iter().map(|x| x.to_bits()).collect())).collect();
     drop(tape);
 
-    // The same training step with its gradients planned by liveness.
+    // The same training step with its gradients planned by liveness, and
+    // with its values planned too.
     let mut grad_bufs = vec![PlanBuf::default(); GradPlan::buffers_for(nodes)];
     let cfg_planned = plan_planned_grads(net, h, w, &mut grad_bufs)?;
-    let mut gp_mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg_planned)];
-    let mut gp_tape = Tape::<NODES>::new(&cfg_planned, &mut gp_mem).map_err(|e| anyhow!("{e:?}"))?;
-    gp_tape.set_executor(pool);
-    gp_tape.set_grad_plan(Some(&mut grad_bufs));
-    let gp_built = match net {
-        Net::Flow(iters) => Built::Flow(FlowNet::new(&mut gp_tape, &FlowNetConfig::small(h, w, iters), 1).map_err(|e| anyhow!("{e:?}"))?),
-        Net::Depth => Built::Depth(DepthNet::new(&mut gp_tape, &DepthNetConfig::new(h, w, 0.5), 2).map_err(|e| anyhow!("{e:?}"))?),
-    };
-    let mut gp_times = Vec::with_capacity(reps);
-    for k in 0..=reps {
-        gp_tape.reset();
-        let t0 = Instant::now();
-        let (loss, _) = step(&mut gp_tape, &gp_built, Some((&a, &b)), h, w, true).map_err(|e| anyhow!("{e:?}"))?;
-        gp_tape.backward(loss.ok_or_else(|| anyhow!("no loss"))?).map_err(|e| anyhow!("{e:?}"))?;
-        let dt = t0.elapsed().as_secs_f64();
-        if k > 0 {
-            gp_times.push(dt);
-        }
-    }
-    let grad_planned_same_bits = param_grads(&gp_tape) == want_grads;
-    let grad_planned_arena = gp_tape.persistent_used() + gp_tape.scratch_high_water();
+    let (gp_times, grad_planned_arena, gp_grads) = train_planned(net, h, w, reps, pool, &cfg_planned, &mut grad_bufs, None)?;
+    let grad_planned_same_bits = gp_grads == want_grads;
+    let mut planner_grads = vec![PlanBuf::default(); GradPlan::buffers_for(nodes)];
+    let mut value_bufs = vec![PlanBuf::default(); LivePlan::buffers_for(nodes)];
+    let mut p = Planner::training_live(GradPlan::new(&mut planner_grads), LivePlan::training(&mut value_bufs)).map_err(|e| anyhow!("{e:?}"))?;
+    let cfg_live = plan_recorded(&mut p, net, h, w, true)?.0;
+    let values = p.finish().map_err(|e| anyhow!("{e:?}"))?;
+    let (vp_times, values_planned_arena, vp_grads) = train_planned(net, h, w, reps, pool, &cfg_live, &mut grad_bufs, Some(values.schedule().map_err(|e| anyhow!("{e:?}"))?))?;
+    let values_planned_same_bits = vp_grads == want_grads;
     Ok(Row {
         net,
         h,
@@ -327,6 +363,10 @@ fn measure(net: Net, h: usize, w: usize, reps: usize, pool: &ThreadPool) -> Resu
         grad_planned: best_median(gp_times),
         grad_planned_arena,
         grad_planned_same_bits,
+        values_planned: best_median(vp_times),
+        values_planned_arena,
+        values_planned_same_bits,
+        values_plan: cfg_live.persistent_len + cfg_live.scratch_len,
         nodes,
         params,
     })
@@ -351,7 +391,7 @@ pub fn run(opt: &Options) -> Result<Report> {
     }
     let mb = |f32s: usize| f32s as f64 * 4.0 / 1e6;
     let mut text = format!("{} thread(s) for the core's kernels\n", opt.threads);
-    text.push_str("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits   planned-grads fwd+bwd ms  train arena MB  same bits\n");
+    text.push_str("net           iters  size     fwd best (med) ms     fwd+bwd best (med) ms   GFLOP  GFLOP/s  peak arena fwd/train MB   liveness fwd ms  arena MB (measured)  same bits   planned-grads fwd+bwd ms  train arena MB  same bits   planned-values fwd+bwd ms  train arena MB (plan)  same bits\n");
     let mut results = Vec::new();
     for r in &rows {
         let iters = match r.net {
@@ -361,7 +401,7 @@ pub fn run(opt: &Options) -> Result<Report> {
         let gflop = r.flops as f64 / 1e9;
         let gps = gflop / r.fwd.0;
         text.push_str(&format!(
-            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}   {:8.1}        {:6.1} ({:6.1})     {:3}         {:8.1} ({:8.1})     {:7.1}      {}\n",
+            "{:13} {:>5}  {}x{}  {:8.1} ({:8.1})    {:8.1} ({:8.1})   {:6.2}  {:6.1}   {:7.1} / {:7.1}   {:8.1}        {:6.1} ({:6.1})     {:3}         {:8.1} ({:8.1})     {:7.1}      {}         {:8.1} ({:8.1})      {:7.1} ({:7.1})    {}\n",
             r.net.label(),
             iters.map(|i| i.to_string()).unwrap_or_else(|| "-".into()),
             r.h,
@@ -382,6 +422,11 @@ pub fn run(opt: &Options) -> Result<Report> {
             1e3 * r.grad_planned.1,
             mb(r.grad_planned_arena),
             if r.grad_planned_same_bits { "yes" } else { "NO" },
+            1e3 * r.values_planned.0,
+            1e3 * r.values_planned.1,
+            mb(r.values_planned_arena),
+            mb(r.values_plan),
+            if r.values_planned_same_bits { "yes" } else { "NO" },
         ));
         results.push(json!({
             "net": r.net.label(), "iters": iters, "height": r.h, "width": r.w, "threads": opt.threads,
@@ -397,6 +442,8 @@ pub fn run(opt: &Options) -> Result<Report> {
             "liveness_same_bits": r.live_same_bits,
             "grad_planned_forward_backward_ms_best": 1e3 * r.grad_planned.0, "grad_planned_forward_backward_ms_median": 1e3 * r.grad_planned.1,
             "grad_planned_arena_mb_train": mb(r.grad_planned_arena), "grad_planned_same_bits": r.grad_planned_same_bits,
+            "values_planned_forward_backward_ms_best": 1e3 * r.values_planned.0, "values_planned_forward_backward_ms_median": 1e3 * r.values_planned.1,
+            "values_planned_arena_mb_train": mb(r.values_planned_arena), "values_planned_arena_mb_train_plan": mb(r.values_plan), "values_planned_same_bits": r.values_planned_same_bits,
         }));
     }
     text.push_str("(forward+backward GFLOP/s in the JSON counts backward as 2x forward)\n");
