@@ -336,7 +336,7 @@ impl<'p> LivePlan<'p> {
 pub fn backward_time(nodes: usize, j: usize) -> Result<u32, TapeError> {
     let t = nodes.checked_mul(2).and_then(|t| t.checked_sub(1)).and_then(|t| t.checked_sub(j)).ok_or(TapeError::PlanMismatch)?;
     let t = u32::try_from(t).map_err(|_| TapeError::PlanFull)?;
-    if t >= KEEP {
+    if t == KEEP {
         return Err(TapeError::PlanFull);
     }
     Ok(t)

@@ -77,17 +77,20 @@
 //! (`record_step`: both forward passes and the online loss), and the
 //! [`Planner`] follows that very function before anything runs, so the
 //! scratch plan is the step's memory, not a bound: the tape's high-water
-//! mark equals it (`adapt_no_alloc.rs`, `ovo bench memory`). `new` still
-//! rehearses one adaptation step (forward, loss, backward, no update, and
-//! the Gauss-Newton refinement, which runs without gradients and is not
-//! planned: it needs far less than the step) on constant inputs and fails
-//! if anything does not fit, so the per-frame path cannot run out of
-//! memory: shapes, not values, decide what it uses. The tape plans its
-//! gradients by liveness (`Tape::set_grad_plan`, in the second caller
-//! slice below), so a gradient's buffer is reused once its node's backward
-//! has run. Measured at 128x416 (FlowNet-S 8 iterations, DepthNet-0.5,
-//! `ovo bench memory`): 400 MB in all (weights and gradients 37, Adam 37,
-//! scratch 321.4 planned and used, frame buffers 5).
+//! mark equals it (`adapt_no_alloc.rs`, `ovo bench memory`). The step's
+//! forward values and its gradients are both placed by liveness
+//! (`Planner::training_live`; two value plans, warm started and cold,
+//! since the two record different graphs): a value lives until its last
+//! reader in the forward or the reverse pass, a gradient from its last
+//! consumer's backward to its own. `new` still rehearses one adaptation
+//! step (forward, loss, backward, no update, and the Gauss-Newton
+//! refinement, which runs without gradients and is not planned: it needs
+//! far less than the step) on constant inputs and fails if anything does
+//! not fit, so the per-frame path cannot run out of memory: shapes, not
+//! values, decide what it uses. Measured at 128x416 (FlowNet-S 8
+//! iterations, DepthNet-0.5, `ovo bench memory`): 269 MB in all (weights
+//! and gradients 37, Adam 37, scratch 190.6 planned and used, frame buffers
+//! 5).
 //! FlowNet and DepthNet inference (`flow`, `set_keyframe`) run under
 //! liveness plans kept in a second caller slice ([`NetFrontEnd::plan_len`]
 //! `PlanBuf`s, with the gradient plan); with `steps = 0` the tape holds the
@@ -397,7 +400,8 @@ pub struct MemoryPlan {
     pub tape: TapeConfig,
     /// Liveness-plan entries (`PlanBuf`, not f32): the three inference
     /// steps', then (when adapting) one per node of the adaptation step for
-    /// its gradients' plan (`Tape::set_grad_plan`).
+    /// its gradients' plan (`Tape::set_grad_plan`) and two per node for
+    /// each of its value plans (warm started, cold).
     pub plan_bufs: usize,
     /// The networks' training step as planned: gradient f32 live at once
     /// under the gradient plan, and what one buffer per node would take.
