@@ -502,3 +502,71 @@ fn depthnet_inference_peak_breakdown() {
         println!("  node {node:4} {:9} {kind:18} {dims:?} {:.2} MB", if k % 2 == 0 { "output" } else { "workspace" }, mb(len));
     }
 }
+
+/// What FlowNet-S 8's training values hold at their most live moment at
+/// 128x416 when they are planned by liveness (docs/bench.md, "Training:
+/// values planned by liveness too"): the bytes live then by op, and how
+/// many of them are relu outputs right after an instance norm (what
+/// recomputing relu from the kept norm output in backward could save).
+/// Prints; run with `--ignored --nocapture`.
+#[test]
+#[ignore]
+fn flownet_training_values_breakdown() {
+    use ovo_core::audit::{AuditSink, Phase, Record};
+    use std::collections::BTreeMap;
+    #[derive(Default)]
+    struct Kinds(Vec<(u32, &'static str)>);
+    impl AuditSink for Kinds {
+        fn record(&mut self, r: &Record<'_>) {
+            if r.phase == Phase::Forward {
+                self.0.push((r.index, r.kind));
+            }
+        }
+    }
+    let cfg = FlowNetConfig::small(H, W, 8);
+    let mut planner_grads = vec![PlanBuf::default(); flownet::training_plan_len(&cfg).unwrap()];
+    let mut values = vec![PlanBuf::default(); flownet::training_live_plan_len(&cfg).unwrap()];
+    let (plan, live) = flownet::training_live_plan(&cfg, &mut planner_grads, &mut values).unwrap();
+    let mut kinds = Kinds::default();
+    let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&plan.tape)];
+    let mut grads = vec![PlanBuf::default(); flownet::training_plan_len(&cfg).unwrap()];
+    let params;
+    {
+        let mut tape = Tape::<NODES>::new(&plan.tape, &mut mem).unwrap();
+        tape.set_grad_plan(Some(&mut grads));
+        let net = FlowNet::new(&mut tape, &cfg, 5).unwrap();
+        params = tape.param_count();
+        tape.reset();
+        tape.set_plan(Some(live.schedule().unwrap())).unwrap();
+        tape.set_audit(Some(&mut kinds));
+        let (a, b) = (image(1, 255.0), image(2, 255.0));
+        let warm = vec![0.5f32; 2 * (H / 8) * (W / 8)];
+        flow_outputs(&mut tape, &net, &a, &b, Some(&warm)).unwrap();
+        let _ = tape.take_audit();
+    }
+    let kind = |node: usize| kinds.0.iter().find(|r| r.0 as usize == node + params).map(|r| r.1).unwrap_or("?");
+    let n = live.nodes();
+    let live_at = |t: u32| -> Vec<(usize, usize)> {
+        (0..2 * n)
+            .filter_map(|k| live.buf(k).map(|b| (k, *b)))
+            .filter(|(_, b)| b.len > 0 && b.first <= t && (t <= b.last))
+            .map(|(k, b)| (k, b.len))
+            .collect()
+    };
+    let (best, at) = (0..2 * n as u32).map(|t| (live_at(t).iter().map(|x| x.1).sum::<usize>(), t)).max().unwrap();
+    println!("FlowNet-S 8 {H}x{W} training values: plan peak {:.1} MB, most live at plan time {at} of {} ({:.1} MB)", mb(live.peak()), 2 * n, mb(best));
+    let mut by_kind: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut relu_after_norm = 0;
+    for (k, len) in live_at(at) {
+        let node = k / 2;
+        let name = if k % 2 == 1 { "workspace" } else { kind(node) };
+        *by_kind.entry(name).or_default() += len;
+        if k % 2 == 0 && kind(node) == "relu" && node > 0 && kind(node - 1) == "instance_norm" {
+            relu_after_norm += len;
+        }
+    }
+    for (k, v) in &by_kind {
+        println!("  {k:18} {:7.1} MB", mb(*v));
+    }
+    println!("  of which relu outputs right after an instance norm: {:.1} MB", mb(relu_after_norm));
+}
