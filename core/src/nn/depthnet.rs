@@ -15,7 +15,7 @@ use super::layers::{BasicBlock, BatchNorm, Conv, ConvSpec};
 use super::registry::{join_index, name, Registry};
 use super::{finish_inference, InferencePlan, NetPlan, NnError};
 use crate::tape::liveness::{GradPlan, LivePlan, PlanBuf};
-use crate::tape::{Shape, Tape, TapeConfig, TensorId};
+use crate::tape::{Shape, Tape, TensorId};
 
 /// Size and shape of a DepthNet.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -223,11 +223,7 @@ pub fn training_plan_len(config: &DepthNetConfig) -> Result<usize, NnError> {
 
 fn plan_on(mut p: Planner<'_>, config: &DepthNetConfig, training: bool) -> Result<NetPlan, NnError> {
     record_plan(&mut p, config, training)?;
-    Ok(net_plan(&p))
-}
-
-fn net_plan(p: &Planner<'_>) -> NetPlan {
-    NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() }
+    Ok(super::net_plan(&p))
 }
 
 /// A training step (as [`plan`]) whose gradients and forward values are
@@ -236,10 +232,7 @@ fn net_plan(p: &Planner<'_>) -> NetPlan {
 /// entries. The returned plan is placed; a tape follows it with
 /// `Tape::set_plan(Some(plan.schedule()?))` and a gradient plan of its own.
 pub fn training_live_plan<'v>(config: &DepthNetConfig, grads: &'v mut [PlanBuf], values: &'v mut [PlanBuf]) -> Result<(NetPlan, LivePlan<'v>), NnError> {
-    let mut p = Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
-    record_plan(&mut p, config, true)?;
-    let np = net_plan(&p);
-    Ok((np, p.finish()?))
+    super::training_live_plan_with(grads, values, |p| record_plan(p, config, true))
 }
 
 /// Entries of the `values` slice of [`training_live_plan`].

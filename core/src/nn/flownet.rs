@@ -16,7 +16,7 @@ use super::layers::{Bottleneck, Conv, ConvGru, ConvSpec};
 use super::registry::{join, join_index, name, Registry};
 use super::{finish_inference, InferencePlan, NetPlan, NnError};
 use crate::tape::liveness::{GradPlan, LivePlan, PlanBuf};
-use crate::tape::{Shape, Tape, TapeConfig, TensorId};
+use crate::tape::{Shape, Tape, TensorId};
 
 /// Most GRU iterations one forward pass returns flows for.
 pub const MAX_ITERS: usize = 32;
@@ -266,11 +266,7 @@ pub fn training_plan_len(config: &FlowNetConfig) -> Result<usize, NnError> {
 
 fn plan_on(mut p: Planner<'_>, config: &FlowNetConfig, training: bool) -> Result<NetPlan, NnError> {
     record_plan(&mut p, config, training)?;
-    Ok(net_plan(&p))
-}
-
-fn net_plan(p: &Planner<'_>) -> NetPlan {
-    NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() }
+    Ok(super::net_plan(&p))
 }
 
 /// A training step (as [`plan`]) whose gradients and forward values are
@@ -279,10 +275,7 @@ fn net_plan(p: &Planner<'_>) -> NetPlan {
 /// entries. The returned plan is placed; a tape follows it with
 /// `Tape::set_plan(Some(plan.schedule()?))` and a gradient plan of its own.
 pub fn training_live_plan<'v>(config: &FlowNetConfig, grads: &'v mut [PlanBuf], values: &'v mut [PlanBuf]) -> Result<(NetPlan, LivePlan<'v>), NnError> {
-    let mut p = Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
-    record_plan(&mut p, config, true)?;
-    let np = net_plan(&p);
-    Ok((np, p.finish()?))
+    super::training_live_plan_with(grads, values, |p| record_plan(p, config, true))
 }
 
 /// Entries of the `values` slice of [`training_live_plan`].

@@ -80,6 +80,26 @@ impl InferencePlan<'_> {
     }
 }
 
+/// The sizes a planner recorded, as a [`NetPlan`].
+pub(crate) fn net_plan(p: &graph::Planner<'_>) -> NetPlan {
+    NetPlan { tape: TapeConfig { persistent_len: p.persistent_len(), scratch_len: p.scratch_len() }, nodes: p.nodes(), param_len: p.param_len() }
+}
+
+/// A training step `record`ed on a planner whose gradients (in `grads`) and
+/// values (in `values`) are placed by liveness: its sizes and the placed
+/// value plan (`flownet::training_live_plan`, `depthnet::training_live_plan`).
+pub(crate) fn training_live_plan_with<'v>(
+    grads: &'v mut [crate::tape::liveness::PlanBuf],
+    values: &'v mut [crate::tape::liveness::PlanBuf],
+    record: impl FnOnce(&mut graph::Planner<'v>) -> Result<(), NnError>,
+) -> Result<(NetPlan, crate::tape::liveness::LivePlan<'v>), NnError> {
+    use crate::tape::liveness::{GradPlan, LivePlan};
+    let mut p = graph::Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
+    record(&mut p)?;
+    let np = net_plan(&p);
+    Ok((np, p.finish()?))
+}
+
 /// Finishes an inference planner into an [`InferencePlan`].
 pub(crate) fn finish_inference(p: graph::Planner<'_>) -> Result<InferencePlan<'_>, NnError> {
     let (persistent_len, bump_scratch_len, nodes) = (p.persistent_len(), p.scratch_len(), p.nodes());
