@@ -298,23 +298,52 @@ fn training_step(
     (chain.hash, grads, high, gp)
 }
 
+/// The network a training test runs (DepthNet-0.5 at `depth`, else
+/// FlowNet-S 8, both at HxW) and its plans, one place for both tests.
+struct TrainNet {
+    depth: bool,
+}
+
+impl TrainNet {
+    fn name(&self) -> &'static str {
+        if self.depth { "DepthNet-0.5" } else { "FlowNet-S 8" }
+    }
+    fn depth_cfg() -> DepthNetConfig {
+        DepthNetConfig::new(H, W, 0.5)
+    }
+    fn flow_cfg() -> FlowNetConfig {
+        FlowNetConfig::small(H, W, 8)
+    }
+    /// Every value and gradient kept to the end of the step.
+    fn bump(&self) -> ovo_core::nn::NetPlan {
+        if self.depth { depthnet::plan(&Self::depth_cfg(), true) } else { flownet::plan(&Self::flow_cfg(), true) }.unwrap()
+    }
+    /// `PlanBuf` entries of the gradient plan and of the values' plan.
+    fn lens(&self) -> (usize, usize) {
+        if self.depth {
+            (depthnet::training_plan_len(&Self::depth_cfg()).unwrap(), depthnet::training_live_plan_len(&Self::depth_cfg()).unwrap())
+        } else {
+            (flownet::training_plan_len(&Self::flow_cfg()).unwrap(), flownet::training_live_plan_len(&Self::flow_cfg()).unwrap())
+        }
+    }
+    /// Gradients planned by liveness.
+    fn grad_plan(&self, grads: &mut [PlanBuf]) -> ovo_core::nn::NetPlan {
+        if self.depth { depthnet::training_plan(&Self::depth_cfg(), grads) } else { flownet::training_plan(&Self::flow_cfg(), grads) }.unwrap()
+    }
+    /// Values and gradients planned by liveness.
+    fn live_plan<'v>(&self, grads: &'v mut [PlanBuf], values: &'v mut [PlanBuf]) -> (ovo_core::nn::NetPlan, ovo_core::tape::liveness::LivePlan<'v>) {
+        if self.depth { depthnet::training_live_plan(&Self::depth_cfg(), grads, values) } else { flownet::training_live_plan(&Self::flow_cfg(), grads, values) }.unwrap()
+    }
+}
+
 #[test]
 fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
     for depth in [false, true] {
-        let name = if depth { "DepthNet-0.5" } else { "FlowNet-S 8" };
-        let (bump, planned_len) = if depth {
-            let c = DepthNetConfig::new(H, W, 0.5);
-            (depthnet::plan(&c, true).unwrap(), depthnet::training_plan_len(&c).unwrap())
-        } else {
-            let c = FlowNetConfig::small(H, W, 8);
-            (flownet::plan(&c, true).unwrap(), flownet::training_plan_len(&c).unwrap())
-        };
+        let net = TrainNet { depth };
+        let name = net.name();
+        let (bump, (planned_len, _)) = (net.bump(), net.lens());
         let mut bufs = vec![PlanBuf::default(); planned_len];
-        let plan = if depth {
-            depthnet::training_plan(&DepthNetConfig::new(H, W, 0.5), &mut bufs).unwrap()
-        } else {
-            flownet::training_plan(&FlowNetConfig::small(H, W, 8), &mut bufs).unwrap()
-        };
+        let plan = net.grad_plan(&mut bufs);
         let (hash0, grads0, high0, _) = training_step(depth, &bump.tape, None, None);
         let mut tape_bufs = vec![PlanBuf::default(); planned_len];
         let (hash1, grads1, high1, gp) = training_step(depth, &plan.tape, Some(&mut tape_bufs), None);
@@ -344,27 +373,17 @@ fn training_with_gradients_planned_by_liveness_same_bits_less_scratch() {
 #[test]
 fn training_with_values_and_gradients_planned_by_liveness_same_bits_less_scratch() {
     for depth in [false, true] {
-        let name = if depth { "DepthNet-0.5" } else { "FlowNet-S 8" };
-        let (grads_plan, values_len) = if depth {
-            let c = DepthNetConfig::new(H, W, 0.5);
-            (depthnet::training_plan_len(&c).unwrap(), depthnet::training_live_plan_len(&c).unwrap())
-        } else {
-            let c = FlowNetConfig::small(H, W, 8);
-            (flownet::training_plan_len(&c).unwrap(), flownet::training_live_plan_len(&c).unwrap())
-        };
-        let mut planner_grads = vec![PlanBuf::default(); grads_plan];
-        let mut planned = vec![PlanBuf::default(); grads_plan];
-        let gplan = if depth { depthnet::training_plan(&DepthNetConfig::new(H, W, 0.5), &mut planned).unwrap() } else { flownet::training_plan(&FlowNetConfig::small(H, W, 8), &mut planned).unwrap() };
+        let net = TrainNet { depth };
+        let name = net.name();
+        let (grads_len, values_len) = net.lens();
+        let mut planned = vec![PlanBuf::default(); grads_len];
+        let gplan = net.grad_plan(&mut planned);
+        let mut planner_grads = vec![PlanBuf::default(); grads_len];
         let mut values = vec![PlanBuf::default(); values_len];
-        let (plan, live) = if depth {
-            depthnet::training_live_plan(&DepthNetConfig::new(H, W, 0.5), &mut planner_grads, &mut values).unwrap()
-        } else {
-            flownet::training_live_plan(&FlowNetConfig::small(H, W, 8), &mut planner_grads, &mut values).unwrap()
-        };
+        let (plan, live) = net.live_plan(&mut planner_grads, &mut values);
         live.verify().unwrap();
-        let bump = if depth { depthnet::plan(&DepthNetConfig::new(H, W, 0.5), true).unwrap() } else { flownet::plan(&FlowNetConfig::small(H, W, 8), true).unwrap() };
-        let (hash0, grads0, _, _) = training_step(depth, &bump.tape, None, None);
-        let mut tape_bufs = vec![PlanBuf::default(); grads_plan];
+        let (hash0, grads0, _, _) = training_step(depth, &net.bump().tape, None, None);
+        let mut tape_bufs = vec![PlanBuf::default(); grads_len];
         let (hash1, grads1, high1, _) = training_step(depth, &plan.tape, Some(&mut tape_bufs), Some(live.schedule().unwrap()));
         println!(
             "{name} {H}x{W} training scratch: gradients planned {:.1} MB, values and gradients planned {:.1} MB (plan {:.1}; values' peak {:.1} of {:.1} MB)",
@@ -524,12 +543,14 @@ fn flownet_training_values_breakdown() {
         }
     }
     let cfg = FlowNetConfig::small(H, W, 8);
-    let mut planner_grads = vec![PlanBuf::default(); flownet::training_plan_len(&cfg).unwrap()];
-    let mut values = vec![PlanBuf::default(); flownet::training_live_plan_len(&cfg).unwrap()];
-    let (plan, live) = flownet::training_live_plan(&cfg, &mut planner_grads, &mut values).unwrap();
+    let net = TrainNet { depth: false };
+    let (grads_len, values_len) = net.lens();
+    let mut planner_grads = vec![PlanBuf::default(); grads_len];
+    let mut values = vec![PlanBuf::default(); values_len];
+    let (plan, live) = net.live_plan(&mut planner_grads, &mut values);
     let mut kinds = Kinds::default();
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&plan.tape)];
-    let mut grads = vec![PlanBuf::default(); flownet::training_plan_len(&cfg).unwrap()];
+    let mut grads = vec![PlanBuf::default(); grads_len];
     let params;
     {
         let mut tape = Tape::<NODES>::new(&plan.tape, &mut mem).unwrap();
