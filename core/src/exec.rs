@@ -160,6 +160,27 @@ pub fn for_each_part_on_worker<T: Send>(exec: &dyn Executor, data: &mut [T], par
     });
 }
 
+/// What [`for_each_part2`] runs: `(part index, part of a, part of b)`.
+pub type Part2Task<'f, T> = dyn Fn(usize, &mut [T], &mut [T]) + Sync + 'f;
+
+/// Two slices cut into the same number of parts, `part_a` elements of `a`
+/// and `part_b` of `b` each (a plane's values and its two statistics, the x
+/// and y rows of a coordinate gradient): task `i` gets part `i` of both.
+/// Slices whose part counts differ run nothing and give `false`.
+pub fn for_each_part2<T: Send>(exec: &dyn Executor, a: &mut [T], part_a: usize, b: &mut [T], part_b: usize, f: &Part2Task<'_, T>) -> bool {
+    let (pa, pb) = (Parts::new(a, part_a), Parts::new(b, part_b));
+    if pa.count() != pb.count() {
+        return false;
+    }
+    exec.run(pa.count(), &|t: Task<'_>| {
+        // SAFETY: as in `for_each_part`: one borrower per index, in each slice.
+        #[allow(unsafe_code)]
+        let (x, y) = unsafe { (pa.get(t.index), pb.get(t.index)) };
+        f(t.index, x, y);
+    });
+    true
+}
+
 /// What [`for_each_part3`] runs: `(part index, part of a, of b, of c)`.
 pub type Part3Task<'f, T> = dyn Fn(usize, &mut [T], &mut [T], &mut [T]) + Sync + 'f;
 

@@ -97,3 +97,145 @@ fn conv_par_forward_and_backward_give_the_sequential_bits() {
         }
     }
 }
+
+/// RAFT's lookup (4 levels, radius 3) and smaller ones, with centres inside,
+/// near the border, outside, NaN and infinite: the split forward and both
+/// split backward passes give the sequential kernels' bits.
+#[test]
+fn corr_lookup_par_forward_and_backward_give_the_sequential_bits() {
+    use ovo_core::kernels::corr::{corr_lookup_backward, corr_lookup_backward_par, corr_lookup_forward, corr_lookup_forward_par, CorrLookup, CorrPyramid};
+    let mut split = false;
+    for (si, &(planes, h, w, levels, radius)) in [(37, 9, 13, 4, 3), (50, 16, 16, 2, 1), (7, 5, 6, 3, 2), (20, 8, 8, 1, 3)].iter().enumerate() {
+        let lk = CorrLookup { pyramid: CorrPyramid { planes, h, w, levels }, radius };
+        let (cl, ol) = lk.lengths().unwrap();
+        let pyr = values(lk.pyramid.len(), 300 + si as u64);
+        let mut rng = Pcg32::new(400 + si as u64, 3);
+        let mut coords: Vec<f32> = (0..cl).map(|i| if i < planes { rng.uniform(-3.0, w as f32 + 3.0) } else { rng.uniform(-3.0, h as f32 + 3.0) }).collect();
+        coords[1] = f32::NAN;
+        coords[planes + 2] = f32::INFINITY;
+        let dout = values(ol, 500 + si as u64);
+        let mut want = vec![0.0; ol];
+        corr_lookup_forward(&lk, &pyr, &coords, &mut want).unwrap();
+        let (dp0, dc0) = (values(pyr.len(), 600 + si as u64), values(cl, 700 + si as u64));
+        let (mut want_dp, mut want_dc) = (dp0.clone(), dc0.clone());
+        corr_lookup_backward(&lk, &pyr, &coords, &dout, Some(&mut want_dp), None).unwrap();
+        corr_lookup_backward(&lk, &pyr, &coords, &dout, None, Some(&mut want_dc)).unwrap();
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut got = vec![0.0; ol];
+            corr_lookup_forward_par(&exec, &lk, &pyr, &coords, &mut got).unwrap();
+            assert_eq!(bits(&got), bits(&want), "forward, case {si}, workers {workers}");
+            let (mut dp, mut dc) = (dp0.clone(), dc0.clone());
+            corr_lookup_backward_par(&exec, &lk, &pyr, &coords, &dout, Some(&mut dp), None).unwrap();
+            corr_lookup_backward_par(&exec, &lk, &pyr, &coords, &dout, None, Some(&mut dc)).unwrap();
+            assert_eq!(bits(&dp), bits(&want_dp), "pyramid gradient, case {si}, workers {workers}");
+            assert_eq!(bits(&dc), bits(&want_dc), "coordinate gradient, case {si}, workers {workers}");
+            split |= exec.splits() > 0;
+        }
+        let exec = Threads::new(2);
+        assert!(corr_lookup_forward_par(&exec, &lk, &pyr, &coords[1..], &mut vec![0.0; ol]).is_err(), "a short coordinate buffer is refused");
+    }
+    assert!(split, "no lookup was split: the test checks nothing");
+}
+
+/// Instance norm over plane counts that do and do not divide among the
+/// workers (and a single plane, which cannot split): same bits.
+#[test]
+fn instance_norm_par_forward_and_backward_give_the_sequential_bits() {
+    use ovo_core::kernels::norm::{instance_norm_backward, instance_norm_backward_par, instance_norm_forward, instance_norm_forward_par};
+    use ovo_core::kernels::pool::Planes;
+    let mut split = false;
+    for (si, &(count, h, w)) in [(1, 9, 11), (7, 13, 17), (32, 8, 52), (5, 1, 3)].iter().enumerate() {
+        let shape = Planes { count, h, w };
+        let n = count * h * w;
+        let x = values(n, 800 + si as u64);
+        let dy = values(n, 900 + si as u64);
+        let (mut want_y, mut want_st) = (vec![0.0; n], vec![0.0; 2 * count]);
+        instance_norm_forward(shape, 1e-5, &x, &mut want_y, &mut want_st).unwrap();
+        let dx0 = values(n, 1000 + si as u64);
+        let mut want_dx = dx0.clone();
+        instance_norm_backward(shape, &want_y, &want_st, &dy, &mut want_dx).unwrap();
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let (mut y, mut st) = (vec![0.0; n], vec![0.0; 2 * count]);
+            instance_norm_forward_par(&exec, shape, 1e-5, &x, &mut y, &mut st).unwrap();
+            assert_eq!((bits(&y), bits(&st)), (bits(&want_y), bits(&want_st)), "forward, case {si}, workers {workers}");
+            let mut dx = dx0.clone();
+            instance_norm_backward_par(&exec, shape, &want_y, &want_st, &dy, &mut dx).unwrap();
+            assert_eq!(bits(&dx), bits(&want_dx), "backward, case {si}, workers {workers}");
+            split |= exec.splits() > 0;
+        }
+        let exec = Threads::new(2);
+        assert!(instance_norm_forward_par(&exec, shape, 0.0, &x, &mut vec![0.0; n], &mut vec![0.0; 2 * count]).is_err(), "eps 0 is refused");
+    }
+    assert!(split, "no instance norm was split: the test checks nothing");
+}
+
+/// Elementwise binary ops, with and without a per-channel `b`, forward and
+/// both gradients: same bits split or not.
+#[test]
+fn binary_par_forward_and_gradients_give_the_sequential_bits() {
+    use ovo_core::kernels::elementwise::{binary, binary_grad_a, binary_grad_a_par, binary_grad_b, binary_grad_b_par, binary_par, BinaryKind, Broadcast};
+    let mut split = false;
+    for (si, &(len, bc)) in [(1001, Broadcast::None), (3 * 5 * 37, Broadcast::Channel { channels: 5, inner: 37 }), (2 * 7 * 9, Broadcast::Channel { channels: 7, inner: 9 }), (3, Broadcast::None)].iter().enumerate() {
+        let blen = match bc {
+            Broadcast::None => len,
+            Broadcast::Channel { channels, .. } => channels,
+        };
+        let a = values(len, 1100 + si as u64);
+        let b: Vec<f32> = values(blen, 1200 + si as u64).iter().map(|v| v + 2.5).collect();
+        let g = values(len, 1300 + si as u64);
+        for kind in [BinaryKind::Add, BinaryKind::Sub, BinaryKind::Mul, BinaryKind::Div] {
+            let mut want = vec![0.0; len];
+            binary(kind, &a, &b, bc, &mut want).unwrap();
+            let (ga0, gb0) = (values(len, 1400 + si as u64), values(blen, 1500 + si as u64));
+            let (mut want_ga, mut want_gb) = (ga0.clone(), gb0.clone());
+            binary_grad_a(kind, &a, &b, bc, &g, &mut want_ga).unwrap();
+            binary_grad_b(kind, &a, &b, bc, &g, &mut want_gb).unwrap();
+            for workers in [1, 2, 3, 5] {
+                let exec = Threads::new(workers);
+                let mut got = vec![0.0; len];
+                binary_par(&exec, kind, &a, &b, bc, &mut got).unwrap();
+                let (mut ga, mut gb) = (ga0.clone(), gb0.clone());
+                binary_grad_a_par(&exec, kind, &a, &b, bc, &g, &mut ga).unwrap();
+                binary_grad_b_par(&exec, kind, &a, &b, bc, &g, &mut gb).unwrap();
+                assert_eq!([bits(&got), bits(&ga), bits(&gb)], [bits(&want), bits(&want_ga), bits(&want_gb)], "case {si} {kind:?} workers {workers}");
+                split |= exec.splits() > 0;
+            }
+        }
+        let exec = Threads::new(2);
+        assert!(binary_par(&exec, BinaryKind::Add, &a, &b[1..], bc, &mut vec![0.0; len]).is_err(), "a short b is refused");
+    }
+    assert!(split, "no binary op was split: the test checks nothing");
+}
+
+/// Bilinear resizing up and down, both `align_corners`, over plane counts
+/// that do and do not divide among the workers: same bits.
+#[test]
+fn resize_bilinear_par_gives_the_sequential_bits() {
+    use ovo_core::kernels::pool::Planes;
+    use ovo_core::kernels::resize::{resize_bilinear_backward, resize_bilinear_backward_par, resize_bilinear_forward, resize_bilinear_forward_par};
+    let mut split = false;
+    for (si, &(count, h, w, oh, ow)) in [(2, 16, 52, 128, 416), (3, 9, 7, 4, 3), (1, 5, 5, 13, 11), (7, 8, 8, 8, 8)].iter().enumerate() {
+        let x_shape = Planes { count, h, w };
+        let x = values(count * h * w, 1600 + si as u64);
+        let dy = values(count * oh * ow, 1700 + si as u64);
+        for align in [false, true] {
+            let mut want = vec![0.0; count * oh * ow];
+            resize_bilinear_forward(x_shape, oh, ow, align, &x, &mut want).unwrap();
+            let dx0 = values(count * h * w, 1800 + si as u64);
+            let mut want_dx = dx0.clone();
+            resize_bilinear_backward(x_shape, oh, ow, align, &dy, &mut want_dx).unwrap();
+            for workers in [1, 2, 3, 5] {
+                let exec = Threads::new(workers);
+                let mut got = vec![0.0; count * oh * ow];
+                resize_bilinear_forward_par(&exec, x_shape, oh, ow, align, &x, &mut got).unwrap();
+                let mut dx = dx0.clone();
+                resize_bilinear_backward_par(&exec, x_shape, oh, ow, align, &dy, &mut dx).unwrap();
+                assert_eq!([bits(&got), bits(&dx)], [bits(&want), bits(&want_dx)], "case {si} align {align} workers {workers}");
+                split |= exec.splits() > 0;
+            }
+        }
+    }
+    assert!(split, "no resize was split: the test checks nothing");
+}

@@ -46,6 +46,15 @@ struct Shared {
     scratch: Vec<Mutex<Vec<f32>>>,
 }
 
+/// The smallest task worth handing out, in multiply-adds or elements. The
+/// core's default (2^18) assumes a worker that has to be woken; this pool's
+/// workers spin between the `run`s of a network step, so a task costs about
+/// a microsecond to hand over, about what 2^14 copied elements take.
+/// Measured on FlowNet-S 12's training step at 2 threads (docs/bench.md):
+/// 2^18 left the im2col copies and the small heads' kernels of the
+/// 1/8-resolution GRU on the calling thread.
+const MIN_TASK_WORK: usize = 1 << 14;
+
 /// A pool of `threads - 1` std threads plus the caller.
 pub struct ThreadPool {
     shared: Arc<Shared>,
@@ -188,6 +197,9 @@ unsafe impl Executor for ThreadPool {
     }
     fn scratch_len(&self) -> usize {
         self.scratch_len
+    }
+    fn min_task_work(&self) -> usize {
+        MIN_TASK_WORK
     }
     fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync)) {
         let _one = lock(&self.running);

@@ -122,6 +122,7 @@ def main():
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--threads", type=int, nargs="*", default=[1, 2])
+    ap.add_argument("--only", default=None, help="run only the cases whose label (e.g. 'FlowNet-S 12 128x416') contains this, like OVO_BENCH_NETS")
     args = ap.parse_args()
 
     load_at_start = os.getloadavg()[0]
@@ -131,6 +132,9 @@ def main():
         torch.set_num_threads(threads)
         for h, w in SIZES:
             for name, iters in CASES:
+                label = f"{name} {iters} {h}x{w}" if iters else f"{name} {h}x{w}"
+                if args.only and args.only not in label:
+                    continue
                 model = nets[name]
                 inputs = make_inputs(name, h, w)
                 gflop = forward_gflop(model, name, iters, inputs)

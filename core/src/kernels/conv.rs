@@ -374,15 +374,22 @@ fn backward_with(
     let g = &p.geom;
     let (k, hw, il) = (g.col_rows(), g.col_cols(), g.input_len());
     if let Some(db) = db {
-        for (co, acc) in db.iter_mut().enumerate() {
-            let mut s = *acc;
-            for img in dy.chunks_exact(p.cout * hw) {
-                for &v in &img[co * hw..(co + 1) * hw] {
-                    s += v;
+        // Each bias sums its own channel of every image, in order: split by
+        // channel, the same bits.
+        let tasks = crate::exec::split_count(exec, dy.len()).min(p.cout);
+        let per = p.cout.div_ceil(tasks.max(1));
+        crate::exec::for_each_part(exec, db, per, &|t, part, _| {
+            for (q, acc) in part.iter_mut().enumerate() {
+                let co = t * per + q;
+                let mut s = *acc;
+                for img in dy.chunks_exact(p.cout * hw) {
+                    for &v in &img[co * hw..(co + 1) * hw] {
+                        s += v;
+                    }
                 }
+                *acc = s;
             }
-            *acc = s;
-        }
+        });
     }
     let (ho, wo, kk) = (g.out_h(), g.out_w(), g.kh * g.kw);
     // The part's rows within the whole weight (and its gradient): row

@@ -36,6 +36,7 @@
 
 use super::gemm::{gemm, GemmError, MatRef};
 use super::pool::{avg_pool2_backward, avg_pool2_forward, Planes};
+use crate::exec::{for_each_part, for_each_part2, split_count, Executor};
 
 /// Why a correlation call was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -448,6 +449,124 @@ pub fn corr_lookup_forward(lk: &CorrLookup, pyr: &[f32], coords: &[f32], out: &m
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// [`corr_lookup_forward`] split over `exec`'s workers, one level per task
+/// (each level is a contiguous block of output channels, and every level
+/// costs the same: `(2r+1)^2` samples per query pixel). Every sample is
+/// computed by the same code as the sequential kernel's: same bits.
+pub fn corr_lookup_forward_par(exec: &dyn Executor, lk: &CorrLookup, pyr: &[f32], coords: &[f32], out: &mut [f32]) -> Result<(), CorrError> {
+    let (cl, ol) = lk.lengths()?;
+    let py = &lk.pyramid;
+    if pyr.len() != py.len() || coords.len() != cl || out.len() != ol {
+        return Err(CorrError::LengthMismatch);
+    }
+    // Four taps per sample.
+    if py.levels < 2 || split_count(exec, ol.saturating_mul(4)) < 2 {
+        return corr_lookup_forward(lk, pyr, coords, out);
+    }
+    let (n, k) = (py.planes, lk.side());
+    let (xs, ys) = coords.split_at(n);
+    for_each_part(exec, out, k * k * n, &|l, out_l, _| {
+        let (h, w) = py.level_size(l);
+        let level = &pyr[py.level_offset(l)..py.level_offset(l) + py.level_len(l)];
+        let scale = level_scale(l);
+        for (p, (plane, (&x, &y))) in level.chunks_exact(h * w).zip(xs.iter().zip(ys)).enumerate() {
+            let win = Window::new(h, w, x * scale, y * scale, lk.radius);
+            for a in 0..k {
+                for b in 0..k {
+                    out_l[(a * k + b) * n + p] = win.sample(plane, a, b);
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+/// [`corr_lookup_backward`] split over `exec`'s workers by query pixel:
+/// pixel `p`'s window scatters only into its own plane of `dpyr`, and its
+/// coordinate gradient sums its own levels in order, so each task owns the
+/// planes, or the coordinates, of a range of pixels. Same bits as the
+/// sequential kernel. With both `dpyr` and `dcoords` it runs sequentially.
+pub fn corr_lookup_backward_par(
+    exec: &dyn Executor,
+    lk: &CorrLookup,
+    pyr: &[f32],
+    coords: &[f32],
+    dout: &[f32],
+    dpyr: Option<&mut [f32]>,
+    dcoords: Option<&mut [f32]>,
+) -> Result<(), CorrError> {
+    let (cl, ol) = lk.lengths()?;
+    let py = &lk.pyramid;
+    if pyr.len() != py.len()
+        || coords.len() != cl
+        || dout.len() != ol
+        || dpyr.as_ref().is_some_and(|d| d.len() != py.len())
+        || dcoords.as_ref().is_some_and(|d| d.len() != cl)
+    {
+        return Err(CorrError::LengthMismatch);
+    }
+    let (n, k) = (py.planes, lk.side());
+    // Pixels per task, or sequential.
+    let tasks = split_count(exec, ol.saturating_mul(8));
+    let both = dpyr.is_some() && dcoords.is_some();
+    if tasks < 2 || both || n < 2 {
+        return corr_lookup_backward(lk, pyr, coords, dout, dpyr, dcoords);
+    }
+    let per = n.div_ceil(tasks);
+    // The window of pixel `p` at level `l`, and the gradient of sample (a, b).
+    let window = |l: usize, p: usize| {
+        let (h, w) = py.level_size(l);
+        let scale = level_scale(l);
+        Window::new(h, w, coords[p] * scale, coords[n + p] * scale, lk.radius)
+    };
+    let g_at = |l: usize, a: usize, b: usize, p: usize| dout[((l * k + a) * k + b) * n + p];
+    if let Some(dpyr) = dpyr {
+        for l in 0..py.levels {
+            let (h, w) = py.level_size(l);
+            let (off, len) = (py.level_offset(l), py.level_len(l));
+            let level = &pyr[off..off + len];
+            for_each_part(exec, &mut dpyr[off..off + len], per * h * w, &|t, dlevel, _| {
+                for (q, dplane) in dlevel.chunks_exact_mut(h * w).enumerate() {
+                    let p = t * per + q;
+                    let plane = &level[p * h * w..(p + 1) * h * w];
+                    let win = window(l, p);
+                    for a in 0..k {
+                        for b in 0..k {
+                            let _ = win.backward(plane, Some(&mut *dplane), a, b, g_at(l, a, b, p));
+                        }
+                    }
+                }
+            });
+        }
+    }
+    if let Some(dc) = dcoords {
+        let (dx, dy) = dc.split_at_mut(n);
+        for_each_part2(exec, dx, per, dy, per, &|t, dx, dy| {
+            for (q, (gxp, gyp)) in dx.iter_mut().zip(dy.iter_mut()).enumerate() {
+                let p = t * per + q;
+                for l in 0..py.levels {
+                    let (h, w) = py.level_size(l);
+                    let off = py.level_offset(l);
+                    let plane = &pyr[off + p * h * w..off + (p + 1) * h * w];
+                    let win = window(l, p);
+                    let (mut gx, mut gy) = (0.0, 0.0);
+                    for a in 0..k {
+                        for b in 0..k {
+                            let (ux, uy) = win.backward(plane, None, a, b, g_at(l, a, b, p));
+                            gx += ux;
+                            gy += uy;
+                        }
+                    }
+                    let scale = level_scale(l);
+                    *gxp += gx * scale;
+                    *gyp += gy * scale;
+                }
+            }
+        });
     }
     Ok(())
 }

@@ -365,6 +365,103 @@ fn split_elements(exec: &dyn crate::exec::Executor, out: &mut [f32], cost: usize
     crate::exec::for_each_part(exec, out, part, &|i, o, _| f(i * part, o));
 }
 
+/// `out[i] = a[i] (op) b[..]` for the elements `start..start + out.len()`
+/// of a checked [`binary`] call: the same `apply` per element.
+fn binary_range(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, start: usize, out: &mut [f32]) {
+    let a = &a[start..start + out.len()];
+    match bc {
+        Broadcast::None => {
+            for ((o, &x), &y) in out.iter_mut().zip(a).zip(&b[start..]) {
+                *o = apply(kind, x, y);
+            }
+        }
+        Broadcast::Channel { channels, inner } => {
+            for (i, (o, &x)) in out.iter_mut().zip(a).enumerate() {
+                *o = apply(kind, x, b[((start + i) / inner) % channels]);
+            }
+        }
+    }
+}
+
+/// [`binary`] split over `exec`'s workers by element ranges (same bits).
+pub fn binary_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, out: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, out.len())?;
+    if crate::exec::split_count(exec, out.len()) < 2 {
+        return binary(kind, a, b, bc, out);
+    }
+    split_elements(exec, out, 1, &|s, o| binary_range(kind, a, b, bc, s, o));
+    Ok(())
+}
+
+/// [`binary_grad_a`] split over `exec`'s workers by element ranges: each
+/// `ga[i]` gets its one term, as in the sequential kernel (same bits).
+pub fn binary_grad_a_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, g: &[f32], ga: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, g.len())?;
+    if ga.len() != a.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    if crate::exec::split_count(exec, ga.len()) < 2 {
+        return binary_grad_a(kind, a, b, bc, g, ga);
+    }
+    split_elements(exec, ga, 1, &|s, d| {
+        let g = &g[s..s + d.len()];
+        match bc {
+            Broadcast::None => {
+                for ((d, &gi), &y) in d.iter_mut().zip(g).zip(&b[s..]) {
+                    *d += d_da(kind, gi, y);
+                }
+            }
+            Broadcast::Channel { channels, inner } => {
+                for (i, (d, &gi)) in d.iter_mut().zip(g).enumerate() {
+                    *d += d_da(kind, gi, b[((s + i) / inner) % channels]);
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+/// [`binary_grad_b`] split over `exec`'s workers by elements of `gb`: each
+/// `gb[i]` (or, with channel broadcast, each channel's sum over its planes,
+/// plane by plane in memory order) is formed exactly as sequentially.
+pub fn binary_grad_b_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, g: &[f32], gb: &mut [f32]) -> Result<(), KernelError> {
+    check_binary(a, b, bc, g.len())?;
+    if gb.len() != b.len() {
+        return Err(KernelError::LengthMismatch);
+    }
+    let tasks = crate::exec::split_count(exec, g.len()).min(gb.len());
+    if tasks < 2 {
+        return binary_grad_b(kind, a, b, bc, g, gb);
+    }
+    match bc {
+        Broadcast::None => split_elements(exec, gb, 1, &|s, d| {
+            let e = s + d.len();
+            for (((d, &gi), &x), &y) in d.iter_mut().zip(&g[s..e]).zip(&a[s..e]).zip(&b[s..e]) {
+                *d += d_db(kind, gi, x, y);
+            }
+        }),
+        Broadcast::Channel { channels, inner } => {
+            let per = channels.div_ceil(tasks);
+            crate::exec::for_each_part(exec, gb, per, &|t, d, _| {
+                let c0 = t * per;
+                for (p, (gc, ac)) in g.chunks(inner).zip(a.chunks(inner)).enumerate() {
+                    let c = p % channels;
+                    if c < c0 || c >= c0 + d.len() {
+                        continue;
+                    }
+                    let y = b[c];
+                    let mut s = 0.0f32;
+                    for (&gi, &x) in gc.iter().zip(ac) {
+                        s += d_db(kind, gi, x, y);
+                    }
+                    d[c - c0] += s;
+                }
+            });
+        }
+    }
+    Ok(())
+}
+
 /// [`unary`] split over `exec`'s workers (same bits).
 pub fn unary_par(exec: &dyn crate::exec::Executor, kind: UnaryKind, x: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
     if x.len() != out.len() {

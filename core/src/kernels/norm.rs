@@ -15,6 +15,7 @@
 //! square root is `libm::sqrtf`.
 
 use super::pool::Planes;
+use crate::exec::{for_each_part, for_each_part2, split_count, Executor};
 
 /// Leaves of [`pairwise_sum`] add up to this many values sequentially.
 pub const PAIRWISE_BLOCK: usize = 16;
@@ -105,6 +106,46 @@ pub fn instance_norm_backward(shape: Planes, y: &[f32], stats: &[f32], dy: &[f32
             *d += inv_std * ((g - mean_g) - yv * mean_gy);
         }
     }
+    Ok(())
+}
+
+/// Planes per task for `exec`, or `None` to run on the calling thread: a
+/// plane is never split (its sums are one pairwise tree), so tasks own
+/// whole planes. `passes` is how often a plane is read.
+fn planes_per_task(exec: &dyn Executor, shape: Planes, len: usize, passes: usize) -> Option<usize> {
+    let tasks = split_count(exec, len.saturating_mul(shape.count).saturating_mul(passes)).min(shape.count);
+    (tasks >= 2).then(|| shape.count.div_ceil(tasks))
+}
+
+/// [`instance_norm_forward`] split over `exec`'s workers by whole planes:
+/// every plane is normalised by the same code, so the bits are the same.
+pub fn instance_norm_forward_par(exec: &dyn Executor, shape: Planes, eps: f32, x: &[f32], y: &mut [f32], stats: &mut [f32]) -> Result<(), NormError> {
+    let len = check(shape, x.len(), y.len(), stats.len())?;
+    if !(eps.is_finite() && eps > 0.0) {
+        return Err(NormError::BadEps);
+    }
+    let Some(per) = planes_per_task(exec, shape, len, 3) else { return instance_norm_forward(shape, eps, x, y, stats) };
+    for_each_part2(exec, y, per * len, stats, per * 2, &|t, yp, st| {
+        let count = st.len() / 2;
+        let xp = &x[t * per * len..(t * per + count) * len];
+        let _ = instance_norm_forward(Planes { count, ..shape }, eps, xp, yp, st);
+    });
+    Ok(())
+}
+
+/// [`instance_norm_backward`] split over `exec`'s workers by whole planes
+/// (same bits).
+pub fn instance_norm_backward_par(exec: &dyn Executor, shape: Planes, y: &[f32], stats: &[f32], dy: &[f32], dx: &mut [f32]) -> Result<(), NormError> {
+    let len = check(shape, y.len(), dy.len(), stats.len())?;
+    if dx.len() != y.len() {
+        return Err(NormError::LengthMismatch);
+    }
+    let Some(per) = planes_per_task(exec, shape, len, 3) else { return instance_norm_backward(shape, y, stats, dy, dx) };
+    for_each_part(exec, dx, per * len, &|t, dxp, _| {
+        let count = dxp.len() / len;
+        let (a, b) = (t * per * len, (t * per + count) * len);
+        let _ = instance_norm_backward(Planes { count, ..shape }, &y[a..b], &stats[2 * t * per..2 * (t * per + count)], &dy[a..b], dxp);
+    });
     Ok(())
 }
 

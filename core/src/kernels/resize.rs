@@ -15,6 +15,7 @@
 //! pixels in row-major order.
 
 use super::pool::Planes;
+use crate::exec::{for_each_part, split_count, Executor};
 
 /// Why a resize call was refused (nothing is written then).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -131,6 +132,57 @@ pub fn resize_bilinear_backward(x_shape: Planes, out_h: usize, out_w: usize, ali
             }
         }
     }
+    Ok(())
+}
+
+/// [`resize_bilinear_forward`] split over `exec`'s workers by output rows
+/// (of all planes, in order): every output is computed by the same
+/// expression as sequentially, so the bits are the same.
+pub fn resize_bilinear_forward_par(exec: &dyn Executor, x_shape: Planes, out_h: usize, out_w: usize, align_corners: bool, x: &[f32], y: &mut [f32]) -> Result<(), ResizeError> {
+    check(x_shape, out_h, out_w, x.len(), y.len())?;
+    let rows = x_shape.count * out_h;
+    let tasks = split_count(exec, y.len().saturating_mul(6)).min(rows);
+    if tasks < 2 {
+        return resize_bilinear_forward(x_shape, out_h, out_w, align_corners, x, y);
+    }
+    let (my, mx) = maps(x_shape, out_h, out_w, align_corners);
+    let w = x_shape.w;
+    let per = rows.div_ceil(tasks);
+    for_each_part(exec, y, per * out_w, &|t, part, _| {
+        for (q, yr) in part.chunks_exact_mut(out_w).enumerate() {
+            let row = t * per + q;
+            let (plane, oy) = (row / out_h, row % out_h);
+            let xp = &x[plane * x_shape.h * w..(plane + 1) * x_shape.h * w];
+            let ty = my.tap(oy);
+            let r0 = &xp[ty.i0 * w..(ty.i0 + 1) * w];
+            let r1 = &xp[ty.i1 * w..(ty.i1 + 1) * w];
+            for (ox, o) in yr.iter_mut().enumerate() {
+                let tx = mx.tap(ox);
+                let top = tx.l0 * r0[tx.i0] + tx.l1 * r0[tx.i1];
+                let bottom = tx.l0 * r1[tx.i0] + tx.l1 * r1[tx.i1];
+                *o = ty.l0 * top + ty.l1 * bottom;
+            }
+        }
+    });
+    Ok(())
+}
+
+/// [`resize_bilinear_backward`] split over `exec`'s workers by whole input
+/// planes (a plane's gradient gathers from its own output plane only, in
+/// the sequential order): same bits.
+pub fn resize_bilinear_backward_par(exec: &dyn Executor, x_shape: Planes, out_h: usize, out_w: usize, align_corners: bool, dy: &[f32], dx: &mut [f32]) -> Result<(), ResizeError> {
+    check(x_shape, out_h, out_w, dx.len(), dy.len())?;
+    let tasks = split_count(exec, dy.len().saturating_mul(4)).min(x_shape.count);
+    if tasks < 2 {
+        return resize_bilinear_backward(x_shape, out_h, out_w, align_corners, dy, dx);
+    }
+    let (plane_in, plane_out) = (x_shape.h * x_shape.w, out_h * out_w);
+    let per = x_shape.count.div_ceil(tasks);
+    for_each_part(exec, dx, per * plane_in, &|t, part, _| {
+        let count = part.len() / plane_in;
+        let dyp = &dy[t * per * plane_out..(t * per + count) * plane_out];
+        let _ = resize_bilinear_backward(Planes { count, ..x_shape }, out_h, out_w, align_corners, dyp, part);
+    });
     Ok(())
 }
 

@@ -9,7 +9,7 @@
 
 use super::Out;
 use crate::kernels::corr::{
-    corr_block_backward, corr_block_forward, corr_lookup_backward, corr_lookup_forward, corr_volume_backward, corr_volume_forward,
+    corr_block_backward, corr_block_forward, corr_lookup_backward_par, corr_lookup_forward_par, corr_volume_backward, corr_volume_forward,
     corr_volume_scratch_len, CorrLookup, CorrShape,
 };
 use crate::kernels::gemm::PACK_LEN;
@@ -64,8 +64,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         lk.lengths()?;
         let shape = Shape::nchw(1, lk.channels(), h, w);
         let (vp, vc) = (op.value, self.node(coords)?.value);
+        let exec = self.executor();
         self.push_activation(Op::CorrLookup { pyramid, coords, lk }, shape, &[pyramid, coords], 0, 0, |r, out, _, _| {
-            Ok(corr_lookup_forward(&lk, r.get(vp)?, r.get(vc)?, out)?)
+            Ok(corr_lookup_forward_par(exec, &lk, r.get(vp)?, r.get(vc)?, out)?)
         })
     }
 }
@@ -102,8 +103,9 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         }
         Op::CorrLookup { pyramid, coords, lk } => {
             let (vp, vc) = (tape.spans(pyramid)?.0, tape.spans(coords)?.0);
-            tape.accumulate(pyramid, 0, |r, dp, _| Ok(corr_lookup_backward(&lk, r.get(vp)?, r.get(vc)?, r.get(g)?, Some(dp), None)?))?;
-            tape.accumulate(coords, 0, |r, dc, _| Ok(corr_lookup_backward(&lk, r.get(vp)?, r.get(vc)?, r.get(g)?, None, Some(dc))?))
+            let exec = tape.executor();
+            tape.accumulate(pyramid, 0, |r, dp, _| Ok(corr_lookup_backward_par(exec, &lk, r.get(vp)?, r.get(vc)?, r.get(g)?, Some(dp), None)?))?;
+            tape.accumulate(coords, 0, |r, dc, _| Ok(corr_lookup_backward_par(exec, &lk, r.get(vp)?, r.get(vc)?, r.get(g)?, None, Some(dc))?))
         }
         _ => Err(TapeError::Internal),
     }

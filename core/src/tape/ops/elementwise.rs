@@ -27,8 +27,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let (na, nb) = (*self.node(a)?, *self.node(b)?);
         let bc = broadcast_of(na.shape, nb.shape)?;
         let (sa, sb) = (na.value, nb.value);
+        let exec = self.executor();
         self.push_activation(Op::Binary { kind, a, b, bc }, na.shape, &[a, b], 0, 0, |r, out, _, _| {
-            Ok(k::binary(kind, r.get(sa)?, r.get(sb)?, bc, out)?)
+            Ok(k::binary_par(exec, kind, r.get(sa)?, r.get(sb)?, bc, out)?)
         })
     }
 
@@ -109,8 +110,9 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
             // have freed; a broadcast `b` is a per-channel vector, read.
             let va = if kind.grad_reads_values() { tape.spans(a)?.0 } else { g };
             let vb = if kind.grad_reads_values() || bc != k::Broadcast::None { tape.spans(b)?.0 } else { g };
-            tape.accumulate(a, 0, |r, ga, _| Ok(k::binary_grad_a(kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, ga)?))?;
-            tape.accumulate(b, 0, |r, gb, _| Ok(k::binary_grad_b(kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, gb)?))
+            let exec = tape.executor();
+            tape.accumulate(a, 0, |r, ga, _| Ok(k::binary_grad_a_par(exec, kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, ga)?))?;
+            tape.accumulate(b, 0, |r, gb, _| Ok(k::binary_grad_b_par(exec, kind, r.get(va)?, r.get(vb)?, bc, r.get(g)?, gb)?))
         }
         Op::Unary { kind, x } => {
             // Only what the kind's gradient reads is fetched; `g` (the same

@@ -3,7 +3,7 @@
 
 use super::Out;
 use crate::kernels::pool::{avg_pool2_backward, avg_pool2_forward, avg_pool2_shape, upsample_nearest2_backward, upsample_nearest2_forward, upsample_nearest2_shape, Planes};
-use crate::kernels::resize::{resize_bilinear_backward, resize_bilinear_forward};
+use crate::kernels::resize::{resize_bilinear_backward_par, resize_bilinear_forward_par};
 use crate::tape::node::{Op, Shape};
 use crate::tape::{Tape, TapeError, TensorId};
 
@@ -38,8 +38,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let nx = *self.node(x)?;
         let (n, c, p) = planes_of(nx.shape)?;
         let sx = nx.value;
+        let exec = self.executor();
         self.push_activation(Op::ResizeBilinear { x, out_h, out_w, align_corners }, Shape::nchw(n, c, out_h, out_w), &[x], 0, 0, |r, out, _, _| {
-            Ok(resize_bilinear_forward(p, out_h, out_w, align_corners, r.get(sx)?, out)?)
+            Ok(resize_bilinear_forward_par(exec, p, out_h, out_w, align_corners, r.get(sx)?, out)?)
         })
     }
 }
@@ -57,7 +58,8 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         }
         Op::ResizeBilinear { x, out_h, out_w, align_corners } => {
             let (_, _, p) = planes_of(tape.shape(x)?)?;
-            tape.accumulate(x, 0, |r, dx, _| Ok(resize_bilinear_backward(p, out_h, out_w, align_corners, r.get(g)?, dx)?))
+            let exec = tape.executor();
+            tape.accumulate(x, 0, |r, dx, _| Ok(resize_bilinear_backward_par(exec, p, out_h, out_w, align_corners, r.get(g)?, dx)?))
         }
         _ => Err(TapeError::Internal),
     }
