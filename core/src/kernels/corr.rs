@@ -436,21 +436,29 @@ pub fn corr_lookup_forward(lk: &CorrLookup, pyr: &[f32], coords: &[f32], out: &m
         return Err(CorrError::LengthMismatch);
     }
     let (n, k) = (py.planes, lk.side());
+    for (l, out_l) in out.chunks_exact_mut(k * k * n).enumerate() {
+        lookup_level(lk, pyr, coords, l, out_l);
+    }
+    Ok(())
+}
+
+/// Level `l`'s output channels (`out_l`, `(2r+1)^2 * planes` values) of a
+/// checked lookup.
+fn lookup_level(lk: &CorrLookup, pyr: &[f32], coords: &[f32], l: usize, out_l: &mut [f32]) {
+    let py = &lk.pyramid;
+    let (n, k) = (py.planes, lk.side());
     let (xs, ys) = coords.split_at(n);
-    for l in 0..py.levels {
-        let (h, w) = py.level_size(l);
-        let level = &pyr[py.level_offset(l)..py.level_offset(l) + py.level_len(l)];
-        let scale = level_scale(l);
-        for (p, (plane, (&x, &y))) in level.chunks_exact(h * w).zip(xs.iter().zip(ys)).enumerate() {
-            let win = Window::new(h, w, x * scale, y * scale, lk.radius);
-            for a in 0..k {
-                for b in 0..k {
-                    out[((l * k + a) * k + b) * n + p] = win.sample(plane, a, b);
-                }
+    let (h, w) = py.level_size(l);
+    let level = &pyr[py.level_offset(l)..py.level_offset(l) + py.level_len(l)];
+    let scale = level_scale(l);
+    for (p, (plane, (&x, &y))) in level.chunks_exact(h * w).zip(xs.iter().zip(ys)).enumerate() {
+        let win = Window::new(h, w, x * scale, y * scale, lk.radius);
+        for a in 0..k {
+            for b in 0..k {
+                out_l[(a * k + b) * n + p] = win.sample(plane, a, b);
             }
         }
     }
-    Ok(())
 }
 
 /// [`corr_lookup_forward`] split over `exec`'s workers, one level per task
@@ -468,21 +476,18 @@ pub fn corr_lookup_forward_par(exec: &dyn Executor, lk: &CorrLookup, pyr: &[f32]
         return corr_lookup_forward(lk, pyr, coords, out);
     }
     let (n, k) = (py.planes, lk.side());
-    let (xs, ys) = coords.split_at(n);
-    for_each_part(exec, out, k * k * n, &|l, out_l, _| {
-        let (h, w) = py.level_size(l);
-        let level = &pyr[py.level_offset(l)..py.level_offset(l) + py.level_len(l)];
-        let scale = level_scale(l);
-        for (p, (plane, (&x, &y))) in level.chunks_exact(h * w).zip(xs.iter().zip(ys)).enumerate() {
-            let win = Window::new(h, w, x * scale, y * scale, lk.radius);
-            for a in 0..k {
-                for b in 0..k {
-                    out_l[(a * k + b) * n + p] = win.sample(plane, a, b);
-                }
-            }
-        }
-    });
+    for_each_part(exec, out, k * k * n, &|l, out_l, _| lookup_level(lk, pyr, coords, l, out_l));
     Ok(())
+}
+
+/// The lengths of a lookup's backward call; the output's length.
+fn check_backward(lk: &CorrLookup, pyr: &[f32], coords: &[f32], dout: &[f32], dpyr: Option<&[f32]>, dcoords: Option<&[f32]>) -> Result<usize, CorrError> {
+    let (cl, ol) = lk.lengths()?;
+    let py = &lk.pyramid;
+    if pyr.len() != py.len() || coords.len() != cl || dout.len() != ol || dpyr.is_some_and(|d| d.len() != py.len()) || dcoords.is_some_and(|d| d.len() != cl) {
+        return Err(CorrError::LengthMismatch);
+    }
+    Ok(ol)
 }
 
 /// [`corr_lookup_backward`] split over `exec`'s workers by query pixel:
@@ -499,16 +504,8 @@ pub fn corr_lookup_backward_par(
     dpyr: Option<&mut [f32]>,
     dcoords: Option<&mut [f32]>,
 ) -> Result<(), CorrError> {
-    let (cl, ol) = lk.lengths()?;
+    let ol = check_backward(lk, pyr, coords, dout, dpyr.as_deref(), dcoords.as_deref())?;
     let py = &lk.pyramid;
-    if pyr.len() != py.len()
-        || coords.len() != cl
-        || dout.len() != ol
-        || dpyr.as_ref().is_some_and(|d| d.len() != py.len())
-        || dcoords.as_ref().is_some_and(|d| d.len() != cl)
-    {
-        return Err(CorrError::LengthMismatch);
-    }
     let (n, k) = (py.planes, lk.side());
     // Pixels per task, or sequential.
     let tasks = split_count(exec, ol.saturating_mul(8));
@@ -583,16 +580,8 @@ pub fn corr_lookup_backward(
     mut dpyr: Option<&mut [f32]>,
     mut dcoords: Option<&mut [f32]>,
 ) -> Result<(), CorrError> {
-    let (cl, ol) = lk.lengths()?;
+    check_backward(lk, pyr, coords, dout, dpyr.as_deref(), dcoords.as_deref())?;
     let py = &lk.pyramid;
-    if pyr.len() != py.len()
-        || coords.len() != cl
-        || dout.len() != ol
-        || dpyr.as_ref().is_some_and(|d| d.len() != py.len())
-        || dcoords.as_ref().is_some_and(|d| d.len() != cl)
-    {
-        return Err(CorrError::LengthMismatch);
-    }
     let (n, k) = (py.planes, lk.side());
     for l in 0..py.levels {
         let (h, w) = py.level_size(l);

@@ -93,6 +93,19 @@ fn maps(x: Planes, out_h: usize, out_w: usize, align_corners: bool) -> (AxisMap,
     (AxisMap::new(x.h, out_h, align_corners), AxisMap::new(x.w, out_w, align_corners))
 }
 
+/// Output row `oy` of one plane `xp` (`w` wide).
+fn resize_row(my: &AxisMap, mx: &AxisMap, xp: &[f32], w: usize, oy: usize, yr: &mut [f32]) {
+    let ty = my.tap(oy);
+    let r0 = &xp[ty.i0 * w..(ty.i0 + 1) * w];
+    let r1 = &xp[ty.i1 * w..(ty.i1 + 1) * w];
+    for (ox, o) in yr.iter_mut().enumerate() {
+        let tx = mx.tap(ox);
+        let top = tx.l0 * r0[tx.i0] + tx.l1 * r0[tx.i1];
+        let bottom = tx.l0 * r1[tx.i0] + tx.l1 * r1[tx.i1];
+        *o = ty.l0 * top + ty.l1 * bottom;
+    }
+}
+
 /// `y = interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners)`
 /// for planes `x` and `y` of `x.count` planes of `out_h x out_w`.
 pub fn resize_bilinear_forward(x_shape: Planes, out_h: usize, out_w: usize, align_corners: bool, x: &[f32], y: &mut [f32]) -> Result<(), ResizeError> {
@@ -101,15 +114,7 @@ pub fn resize_bilinear_forward(x_shape: Planes, out_h: usize, out_w: usize, alig
     let w = x_shape.w;
     for (xp, yp) in x.chunks_exact(x_shape.h * w).zip(y.chunks_exact_mut(out_h * out_w)) {
         for (oy, yr) in yp.chunks_exact_mut(out_w).enumerate() {
-            let ty = my.tap(oy);
-            let r0 = &xp[ty.i0 * w..(ty.i0 + 1) * w];
-            let r1 = &xp[ty.i1 * w..(ty.i1 + 1) * w];
-            for (ox, o) in yr.iter_mut().enumerate() {
-                let tx = mx.tap(ox);
-                let top = tx.l0 * r0[tx.i0] + tx.l1 * r0[tx.i1];
-                let bottom = tx.l0 * r1[tx.i0] + tx.l1 * r1[tx.i1];
-                *o = ty.l0 * top + ty.l1 * bottom;
-            }
+            resize_row(&my, &mx, xp, w, oy, yr);
         }
     }
     Ok(())
@@ -152,16 +157,7 @@ pub fn resize_bilinear_forward_par(exec: &dyn Executor, x_shape: Planes, out_h: 
         for (q, yr) in part.chunks_exact_mut(out_w).enumerate() {
             let row = t * per + q;
             let (plane, oy) = (row / out_h, row % out_h);
-            let xp = &x[plane * x_shape.h * w..(plane + 1) * x_shape.h * w];
-            let ty = my.tap(oy);
-            let r0 = &xp[ty.i0 * w..(ty.i0 + 1) * w];
-            let r1 = &xp[ty.i1 * w..(ty.i1 + 1) * w];
-            for (ox, o) in yr.iter_mut().enumerate() {
-                let tx = mx.tap(ox);
-                let top = tx.l0 * r0[tx.i0] + tx.l1 * r0[tx.i1];
-                let bottom = tx.l0 * r1[tx.i0] + tx.l1 * r1[tx.i1];
-                *o = ty.l0 * top + ty.l1 * bottom;
-            }
+            resize_row(&my, &mx, &x[plane * x_shape.h * w..(plane + 1) * x_shape.h * w], w, oy, yr);
         }
     });
     Ok(())
