@@ -239,3 +239,63 @@ fn resize_bilinear_par_gives_the_sequential_bits() {
     }
     assert!(split, "no resize was split: the test checks nothing");
 }
+
+/// Average pooling, nearest upsampling and max pooling (the ResNet stem's
+/// 3x3 stride 2 pad 1, and a 2x2 window), forward and backward, over plane
+/// counts that do and do not divide among the workers: same bits.
+#[test]
+fn pooling_and_upsampling_par_give_the_sequential_bits() {
+    use ovo_core::kernels::maxpool::{max_pool_backward, max_pool_backward_par, max_pool_forward, max_pool_forward_par, MaxPoolParams};
+    use ovo_core::kernels::pool::*;
+    let mut split = false;
+    for (si, &(count, h, w)) in [(1, 8, 10), (5, 9, 13), (16, 32, 52)].iter().enumerate() {
+        let x_shape = Planes { count, h, w };
+        let n = count * h * w;
+        let x = values(n, 1900 + si as u64);
+        let (ap, up) = (avg_pool2_shape(x_shape), upsample_nearest2_shape(x_shape));
+        let (alen, ulen) = (ap.len().unwrap(), up.len().unwrap());
+        let (ga, gu) = (values(alen, 2000 + si as u64), values(ulen, 2100 + si as u64));
+        let dx0 = values(n, 2200 + si as u64);
+        let seq = {
+            let (mut a, mut u) = (vec![0.0; alen], vec![0.0; ulen]);
+            avg_pool2_forward(x_shape, &x, &mut a).unwrap();
+            upsample_nearest2_forward(x_shape, &x, &mut u).unwrap();
+            let (mut da, mut du) = (dx0.clone(), dx0.clone());
+            avg_pool2_backward(x_shape, &ga, &mut da).unwrap();
+            upsample_nearest2_backward(x_shape, &gu, &mut du).unwrap();
+            [bits(&a), bits(&u), bits(&da), bits(&du)]
+        };
+        let pools = [MaxPoolParams { planes: x_shape, k: 3, stride: 2, pad: 1 }, MaxPoolParams { planes: x_shape, k: 2, stride: 2, pad: 0 }];
+        let seq_max: Vec<[Vec<u32>; 2]> = pools
+            .iter()
+            .map(|p| {
+                let olen = p.out().unwrap().len().unwrap();
+                let mut y = vec![0.0; olen];
+                max_pool_forward(p, &x, &mut y).unwrap();
+                let mut dx = dx0.clone();
+                max_pool_backward(p, &x, &values(olen, 2300), &mut dx).unwrap();
+                [bits(&y), bits(&dx)]
+            })
+            .collect();
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let (mut a, mut u) = (vec![0.0; alen], vec![0.0; ulen]);
+            avg_pool2_forward_par(&exec, x_shape, &x, &mut a).unwrap();
+            upsample_nearest2_forward_par(&exec, x_shape, &x, &mut u).unwrap();
+            let (mut da, mut du) = (dx0.clone(), dx0.clone());
+            avg_pool2_backward_par(&exec, x_shape, &ga, &mut da).unwrap();
+            upsample_nearest2_backward_par(&exec, x_shape, &gu, &mut du).unwrap();
+            assert_eq!([bits(&a), bits(&u), bits(&da), bits(&du)], seq, "case {si} workers {workers}");
+            for (p, want) in pools.iter().zip(&seq_max) {
+                let olen = p.out().unwrap().len().unwrap();
+                let mut y = vec![0.0; olen];
+                max_pool_forward_par(&exec, p, &x, &mut y).unwrap();
+                let mut dx = dx0.clone();
+                max_pool_backward_par(&exec, p, &x, &values(olen, 2300), &mut dx).unwrap();
+                assert_eq!(&[bits(&y), bits(&dx)], want, "max pool {p:?}, case {si}, workers {workers}");
+            }
+            split |= exec.splits() > 0;
+        }
+    }
+    assert!(split, "no pooling was split: the test checks nothing");
+}

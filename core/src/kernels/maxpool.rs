@@ -7,7 +7,8 @@
 //! kernel does; backward routes each output gradient to that position
 //! (recomputed from the input, nothing saved), adding in output order.
 
-use super::pool::Planes;
+use super::pool::{by_planes, Planes};
+use crate::exec::Executor;
 
 /// Geometry of a max pooling over `planes`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -122,6 +123,34 @@ pub fn max_pool_backward(p: &MaxPoolParams, x: &[f32], dy: &[f32], dx: &mut [f32
             }
         }
     }
+    Ok(())
+}
+
+/// [`max_pool_forward`] split over `exec` by planes (same bits).
+pub fn max_pool_forward_par(exec: &dyn Executor, p: &MaxPoolParams, x: &[f32], y: &mut [f32]) -> Result<(), MaxPoolError> {
+    let o = p.check(x.len(), y.len())?;
+    let pin = p.planes.h * p.planes.w;
+    let work = y.len().saturating_mul(p.k * p.k);
+    by_planes(exec, p.planes.count, o.h * o.w, work, y, &|p0, count, part| {
+        let sub = MaxPoolParams { planes: Planes { count, ..p.planes }, ..*p };
+        let _ = max_pool_forward(&sub, &x[p0 * pin..(p0 + count) * pin], part);
+    });
+    Ok(())
+}
+
+/// [`max_pool_backward`] split over `exec` by planes: each `dy` goes to a
+/// winner in its own plane (same bits).
+pub fn max_pool_backward_par(exec: &dyn Executor, p: &MaxPoolParams, x: &[f32], dy: &[f32], dx: &mut [f32]) -> Result<(), MaxPoolError> {
+    let o = p.check(x.len(), dy.len())?;
+    if dx.len() != x.len() {
+        return Err(MaxPoolError::LengthMismatch);
+    }
+    let (pin, pout) = (p.planes.h * p.planes.w, o.h * o.w);
+    let work = dy.len().saturating_mul(p.k * p.k);
+    by_planes(exec, p.planes.count, pin, work, dx, &|p0, count, part| {
+        let sub = MaxPoolParams { planes: Planes { count, ..p.planes }, ..*p };
+        let _ = max_pool_backward(&sub, &x[p0 * pin..(p0 + count) * pin], &dy[p0 * pout..(p0 + count) * pout], part);
+    });
     Ok(())
 }
 

@@ -10,6 +10,8 @@
 //! Backward functions accumulate into their gradient slice.
 
 /// `count` independent planes of `h x w` f32, stored one after the other.
+use crate::exec::{for_each_part, split_count, Executor};
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Planes {
     /// Number of planes (`n * c` for an NCHW tensor).
@@ -138,6 +140,65 @@ pub fn upsample_nearest2_backward(x_shape: Planes, dy: &[f32], dx: &mut [f32]) -
             *d += ((t[0] + t[1]) + b[0]) + b[1];
         }
     }
+    Ok(())
+}
+
+/// Runs `f(first, count, part)` over consecutive whole planes of `out`
+/// (`out_plane` values each, `count` planes in all), split over `exec` when
+/// `work` is worth it, else once over every plane. Kernels whose planes are
+/// independent (pooling, upsampling, and their gradients, which stay in
+/// their own plane) give the same bits either way.
+pub(crate) fn by_planes(exec: &dyn Executor, count: usize, out_plane: usize, work: usize, out: &mut [f32], f: &(dyn Fn(usize, usize, &mut [f32]) + Sync)) {
+    let tasks = split_count(exec, work).min(count);
+    if tasks < 2 || out_plane == 0 {
+        f(0, count, out);
+        return;
+    }
+    let per = count.div_ceil(tasks);
+    for_each_part(exec, out, per * out_plane, &|t, part, _| f(t * per, part.len() / out_plane, part));
+}
+
+/// [`avg_pool2_forward`] split over `exec` by planes (same bits).
+pub fn avg_pool2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
+    let ys = avg_pool2_shape(x_shape);
+    lengths(x_shape, ys, x.len(), y.len())?;
+    let pin = x_shape.h * x_shape.w;
+    by_planes(exec, x_shape.count, ys.h * ys.w, x.len(), y, &|p0, count, part| {
+        let _ = avg_pool2_forward(Planes { count, ..x_shape }, &x[p0 * pin..(p0 + count) * pin], part);
+    });
+    Ok(())
+}
+
+/// [`avg_pool2_backward`] split over `exec` by planes (same bits).
+pub fn avg_pool2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
+    let ys = avg_pool2_shape(x_shape);
+    lengths(x_shape, ys, dx.len(), dy.len())?;
+    let pout = ys.h * ys.w;
+    by_planes(exec, x_shape.count, x_shape.h * x_shape.w, dx.len(), dx, &|p0, count, part| {
+        let _ = avg_pool2_backward(Planes { count, ..x_shape }, &dy[p0 * pout..(p0 + count) * pout], part);
+    });
+    Ok(())
+}
+
+/// [`upsample_nearest2_forward`] split over `exec` by planes (same bits).
+pub fn upsample_nearest2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
+    let ys = upsample_nearest2_shape(x_shape);
+    lengths(x_shape, ys, x.len(), y.len())?;
+    let pin = x_shape.h * x_shape.w;
+    by_planes(exec, x_shape.count, ys.h * ys.w, y.len(), y, &|p0, count, part| {
+        let _ = upsample_nearest2_forward(Planes { count, ..x_shape }, &x[p0 * pin..(p0 + count) * pin], part);
+    });
+    Ok(())
+}
+
+/// [`upsample_nearest2_backward`] split over `exec` by planes (same bits).
+pub fn upsample_nearest2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
+    let ys = upsample_nearest2_shape(x_shape);
+    lengths(x_shape, ys, dx.len(), dy.len())?;
+    let pout = ys.h * ys.w;
+    by_planes(exec, x_shape.count, x_shape.h * x_shape.w, dy.len(), dx, &|p0, count, part| {
+        let _ = upsample_nearest2_backward(Planes { count, ..x_shape }, &dy[p0 * pout..(p0 + count) * pout], part);
+    });
     Ok(())
 }
 

@@ -2,7 +2,7 @@
 //! is saved: backward recomputes each window's winner from the input.
 
 use super::Out;
-use crate::kernels::maxpool::{max_pool_backward, max_pool_forward, MaxPoolParams};
+use crate::kernels::maxpool::{max_pool_backward_par, max_pool_forward_par, MaxPoolParams};
 use crate::kernels::pool::Planes;
 use crate::tape::node::{Op, Shape};
 use crate::tape::{Tape, TapeError, TensorId};
@@ -15,12 +15,14 @@ impl<'a, const N: usize> Tape<'a, N> {
         let p = MaxPoolParams { planes: Planes { count: n.saturating_mul(c), h, w }, k, stride, pad };
         let o = p.out()?;
         let sx = nx.value;
-        self.push_activation(Op::MaxPool2d { x, p }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(max_pool_forward(&p, r.get(sx)?, out)?))
+        let exec = self.executor();
+        self.push_activation(Op::MaxPool2d { x, p }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(max_pool_forward_par(exec, &p, r.get(sx)?, out)?))
     }
 }
 
 pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out) -> Result<(), TapeError> {
     let Op::MaxPool2d { x, p } = op else { return Err(TapeError::Internal) };
     let (g, vx) = (out.grad, tape.spans(x)?.0);
-    tape.accumulate(x, 0, |r, dx, _| Ok(max_pool_backward(&p, r.get(vx)?, r.get(g)?, dx)?))
+    let exec = tape.executor();
+    tape.accumulate(x, 0, |r, dx, _| Ok(max_pool_backward_par(exec, &p, r.get(vx)?, r.get(g)?, dx)?))
 }

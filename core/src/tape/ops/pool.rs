@@ -2,7 +2,7 @@
 //! bilinear resize (align_corners true or false).
 
 use super::Out;
-use crate::kernels::pool::{avg_pool2_backward, avg_pool2_forward, avg_pool2_shape, upsample_nearest2_backward, upsample_nearest2_forward, upsample_nearest2_shape, Planes};
+use crate::kernels::pool::{avg_pool2_backward_par, avg_pool2_forward_par, avg_pool2_shape, upsample_nearest2_backward_par, upsample_nearest2_forward_par, upsample_nearest2_shape, Planes};
 use crate::kernels::resize::{resize_bilinear_backward_par, resize_bilinear_forward_par};
 use crate::tape::node::{Op, Shape};
 use crate::tape::{Tape, TapeError, TensorId};
@@ -19,7 +19,8 @@ impl<'a, const N: usize> Tape<'a, N> {
         let (n, c, p) = planes_of(nx.shape)?;
         let o = avg_pool2_shape(p);
         let sx = nx.value;
-        self.push_activation(Op::AvgPool2 { x }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(avg_pool2_forward(p, r.get(sx)?, out)?))
+        let exec = self.executor();
+        self.push_activation(Op::AvgPool2 { x }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(avg_pool2_forward_par(exec, p, r.get(sx)?, out)?))
     }
 
     /// Nearest-neighbour upsampling by 2: `[n, c, 2h, 2w]`.
@@ -28,8 +29,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let (n, c, p) = planes_of(nx.shape)?;
         let o = upsample_nearest2_shape(p);
         let sx = nx.value;
+        let exec = self.executor();
         self.push_activation(Op::UpsampleNearest2 { x }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| {
-            Ok(upsample_nearest2_forward(p, r.get(sx)?, out)?)
+            Ok(upsample_nearest2_forward_par(exec, p, r.get(sx)?, out)?)
         })
     }
 
@@ -50,11 +52,13 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     match op {
         Op::AvgPool2 { x } => {
             let (_, _, p) = planes_of(tape.shape(x)?)?;
-            tape.accumulate(x, 0, |r, dx, _| Ok(avg_pool2_backward(p, r.get(g)?, dx)?))
+            let exec = tape.executor();
+            tape.accumulate(x, 0, |r, dx, _| Ok(avg_pool2_backward_par(exec, p, r.get(g)?, dx)?))
         }
         Op::UpsampleNearest2 { x } => {
             let (_, _, p) = planes_of(tape.shape(x)?)?;
-            tape.accumulate(x, 0, |r, dx, _| Ok(upsample_nearest2_backward(p, r.get(g)?, dx)?))
+            let exec = tape.executor();
+            tape.accumulate(x, 0, |r, dx, _| Ok(upsample_nearest2_backward_par(exec, p, r.get(g)?, dx)?))
         }
         Op::ResizeBilinear { x, out_h, out_w, align_corners } => {
             let (_, _, p) = planes_of(tape.shape(x)?)?;
