@@ -299,3 +299,47 @@ fn pooling_and_upsampling_par_give_the_sequential_bits() {
     }
     assert!(split, "no pooling was split: the test checks nothing");
 }
+
+/// The sparse tracker with its corners split over the workers: the same
+/// stats and the same match bits as the sequential tracker, frame after
+/// frame (so that points lost in one frame are skipped in the next).
+#[test]
+fn klt_track_on_gives_the_sequential_matches() {
+    use ovo_core::sparse::{KltConfig, KltTracker};
+    let (w, h) = (160usize, 120usize);
+    let image = |dx: f32, dy: f32| -> Vec<f32> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32 - dx, (i / w) as f32 - dy);
+                0.5 + 0.2 * libm::sinf(0.31 * x + 0.17 * y) + 0.15 * libm::sinf(0.073 * x * 1.7 - 0.29 * y) + 0.1 * libm::cosf(0.011 * x * y)
+            })
+            .collect()
+    };
+    let cfg = KltConfig::new(w, h);
+    let key = image(0.0, 0.0);
+    let frames: Vec<Vec<f32>> = [(0.4, -0.3), (2.5, 1.1), (6.0, 3.5), (11.0, -7.0)].iter().map(|&(dx, dy)| image(dx, dy)).collect();
+    let run = |exec: Option<&Threads>| {
+        let mut mem = vec![0.0f32; KltTracker::memory_len(&cfg).unwrap()];
+        let mut klt = Box::new(KltTracker::new(&cfg, &mut mem).unwrap());
+        klt.set_keyframe(&key).unwrap();
+        let mut out = Vec::new();
+        for f in &frames {
+            let stats = match exec {
+                Some(e) => klt.track_on(e, f).unwrap(),
+                None => klt.track(f).unwrap(),
+            };
+            let m: Vec<[u32; 5]> = klt.matches().iter().map(|c| [c.p0[0].to_bits(), c.p0[1].to_bits(), c.p1[0].to_bits(), c.p1[1].to_bits(), c.inconsistency.to_bits()]).collect();
+            out.push((format!("{stats:?}"), m));
+        }
+        out
+    };
+    let want = run(None);
+    assert!(want.iter().any(|(_, m)| !m.is_empty()), "nothing tracked: the test checks nothing");
+    let mut split = false;
+    for workers in [1, 2, 3, 5] {
+        let exec = Threads::new(workers);
+        assert_eq!(run(Some(&exec)), want, "workers {workers}");
+        split |= exec.splits() > 0;
+    }
+    assert!(split, "no tracking was split: the test checks nothing");
+}

@@ -7,7 +7,23 @@ use super::corners;
 use super::image::{self, Level};
 use super::lk::{self, Lost, Pyramid, Template};
 use super::{KltConfig, KltError, MAX_CELL_CANDIDATES, MAX_CORNER_RADIUS, MAX_LEVELS, MAX_POINTS, MAX_WINDOW_RADIUS};
+use crate::exec::{for_each_part, split_count, Executor, SEQUENTIAL};
 use crate::geometry::correspondences::Correspondence;
+
+/// One corner's outcome in a frame, before the matches are assembled.
+#[derive(Clone, Copy, Debug)]
+enum PointResult {
+    /// Lost in an earlier frame: not tracked.
+    Dead,
+    /// Found at `p1` with forward-backward error `fb` (not yet checked).
+    Found { p1: [f32; 2], fb: f32 },
+    Lost(Lost),
+}
+
+/// Multiply-adds of tracking one point both ways, roughly (what a task is
+/// worth to [`split_count`]): a 21x21 window, a few iterations on each of
+/// 4 levels, twice.
+const POINT_WORK: usize = 21 * 21 * 4 * 4 * 2;
 
 /// What one [`KltTracker::track`] call did.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -51,6 +67,7 @@ pub struct KltTracker<'m> {
     fb: [f32; MAX_POINTS],
     matches: Vec<Correspondence, MAX_POINTS>,
     window: Template,
+    results: [PointResult; MAX_POINTS],
 }
 
 /// The level table and the lengths of one pyramid, the downsampling
@@ -136,6 +153,7 @@ impl<'m> KltTracker<'m> {
             fb: [0.0; MAX_POINTS],
             matches: Vec::new(),
             window: Template::new(),
+            results: [PointResult::Dead; MAX_POINTS],
         })
     }
 
@@ -193,6 +211,14 @@ impl<'m> KltTracker<'m> {
     /// changes): no keyframe yet, `gray` of the wrong length. Non-finite
     /// pixels never panic: the points whose windows touch them are lost.
     pub fn track(&mut self, gray: &[f32]) -> Result<KltStats, KltError> {
+        self.track_on(&SEQUENTIAL, gray)
+    }
+
+    /// [`track`](Self::track) with the corners split over `exec`'s workers:
+    /// each corner is tracked on its own (its own window, the same code),
+    /// and the matches are then assembled in corner order, so the result is
+    /// the same bits for any executor.
+    pub fn track_on(&mut self, exec: &dyn Executor, gray: &[f32]) -> Result<KltStats, KltError> {
         if !self.has_keyframe {
             return Err(KltError::NoKeyframe);
         }
@@ -206,21 +232,41 @@ impl<'m> KltTracker<'m> {
         let cfg = self.cfg;
         let mut stats = KltStats::default();
         self.matches.clear();
+        let n = self.corners.len();
+        let (corners, guesses, alive) = (&self.corners, &self.guess, &self.alive);
+        let one = |k: usize, window: &mut Template| -> PointResult {
+            match (corners.get(k), guesses.get(k), alive.get(k)) {
+                (Some(p0), Some(guess), Some(true)) => match track_both_ways(&cfg, &key, &cur, *p0, *guess, window) {
+                    Ok((p1, fb)) => PointResult::Found { p1, fb },
+                    Err(why) => PointResult::Lost(why),
+                },
+                _ => PointResult::Dead,
+            }
+        };
+        let results = self.results.get_mut(..n).unwrap_or(&mut []);
+        let tasks = split_count(exec, n.saturating_mul(POINT_WORK)).min(n);
+        if tasks < 2 {
+            for (k, r) in results.iter_mut().enumerate() {
+                *r = one(k, &mut self.window);
+            }
+        } else {
+            let per = n.div_ceil(tasks);
+            for_each_part(exec, results, per, &|t, part, _| {
+                let mut window = Template::new();
+                for (q, r) in part.iter_mut().enumerate() {
+                    *r = one(t * per + q, &mut window);
+                }
+            });
+        }
         let mut nfb = 0usize;
         for (k, p0) in self.corners.iter().enumerate() {
-            let (Some(alive), Some(guess)) = (self.alive.get_mut(k), self.guess.get_mut(k)) else { break };
-            if !*alive {
-                continue;
-            }
+            let (Some(alive), Some(guess), Some(result)) = (self.alive.get_mut(k), self.guess.get_mut(k), self.results.get(k)) else { break };
+            let result = match *result {
+                PointResult::Dead => continue,
+                PointResult::Found { p1, fb } => Ok((p1, fb)),
+                PointResult::Lost(why) => Err(why),
+            };
             stats.active += 1;
-            let result = lk::track_point(&cfg, &key, &cur, *p0, *guess, &mut self.window).and_then(|p1| {
-                // The way back starts where the point was found, not at
-                // the corner: started at the corner, a wrong local minimum
-                // found forward is one backward too, and the check passes.
-                let back = lk::track_point(&cfg, &cur, &key, p1, p1, &mut self.window)?;
-                let (dx, dy) = (back[0] - p0[0], back[1] - p0[1]);
-                Ok((p1, libm::sqrtf(dx * dx + dy * dy)))
-            });
             match result {
                 Ok((p1, fb)) if fb <= cfg.fb_threshold => {
                     *guess = p1;
@@ -258,4 +304,16 @@ impl<'m> KltTracker<'m> {
     pub fn matches(&self) -> &[Correspondence] {
         &self.matches
     }
+}
+
+/// Tracks `p0` forward from `guess`, then back from where it was found;
+/// the point and its forward-backward error.
+fn track_both_ways(cfg: &KltConfig, key: &Pyramid<'_>, cur: &Pyramid<'_>, p0: [f32; 2], guess: [f32; 2], window: &mut Template) -> Result<([f32; 2], f32), Lost> {
+    let p1 = lk::track_point(cfg, key, cur, p0, guess, window)?;
+    // The way back starts where the point was found, not at the corner:
+    // started at the corner, a wrong local minimum found forward is one
+    // backward too, and the check passes.
+    let back = lk::track_point(cfg, cur, key, p1, p1, window)?;
+    let (dx, dy) = (back[0] - p0[0], back[1] - p0[1]);
+    Ok((p1, libm::sqrtf(dx * dx + dy * dy)))
 }

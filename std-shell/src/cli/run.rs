@@ -1429,7 +1429,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             if let Some(kl) = klt.as_mut() {
                 let c = Instant::now();
                 ovo_core::sparse::rgb_planar_to_gray(&image, w, h, &mut gray).map_err(klt_err)?;
-                kl.track(&gray).map_err(klt_err)?;
+                kl.track_on(&pool, &gray).map_err(klt_err)?;
                 times.klt = c.elapsed().as_secs_f64();
             }
             if let Some((depth_k, pose_k)) = &oracle_k {
