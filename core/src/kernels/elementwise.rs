@@ -365,19 +365,20 @@ fn split_elements(exec: &dyn crate::exec::Executor, out: &mut [f32], cost: usize
     crate::exec::for_each_part(exec, out, part, &|i, o, _| f(i * part, o));
 }
 
-/// `out[i] = a[i] (op) b[..]` for the elements `start..start + out.len()`
-/// of a checked [`binary`] call: the same `apply` per element.
-fn binary_range(kind: BinaryKind, a: &[f32], b: &[f32], bc: Broadcast, start: usize, out: &mut [f32]) {
-    let a = &a[start..start + out.len()];
+/// Calls `f(i, b_value)` for the elements `start..start + len` of a
+/// checked binary call, `i` counted from `start`: the `b` each element is
+/// combined with, with or without channel broadcast.
+#[inline]
+fn with_b(b: &[f32], bc: Broadcast, start: usize, len: usize, mut f: impl FnMut(usize, f32)) {
     match bc {
         Broadcast::None => {
-            for ((o, &x), &y) in out.iter_mut().zip(a).zip(&b[start..]) {
-                *o = apply(kind, x, y);
+            for (i, &y) in b[start..start + len].iter().enumerate() {
+                f(i, y);
             }
         }
         Broadcast::Channel { channels, inner } => {
-            for (i, (o, &x)) in out.iter_mut().zip(a).enumerate() {
-                *o = apply(kind, x, b[((start + i) / inner) % channels]);
+            for i in 0..len {
+                f(i, b[((start + i) / inner) % channels]);
             }
         }
     }
@@ -389,7 +390,10 @@ pub fn binary_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: &[f32],
     if crate::exec::split_count(exec, out.len()) < 2 {
         return binary(kind, a, b, bc, out);
     }
-    split_elements(exec, out, 1, &|s, o| binary_range(kind, a, b, bc, s, o));
+    split_elements(exec, out, 1, &|s, o| {
+        let a = &a[s..s + o.len()];
+        with_b(b, bc, s, o.len(), |i, y| o[i] = apply(kind, a[i], y));
+    });
     Ok(())
 }
 
@@ -405,18 +409,7 @@ pub fn binary_grad_a_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: 
     }
     split_elements(exec, ga, 1, &|s, d| {
         let g = &g[s..s + d.len()];
-        match bc {
-            Broadcast::None => {
-                for ((d, &gi), &y) in d.iter_mut().zip(g).zip(&b[s..]) {
-                    *d += d_da(kind, gi, y);
-                }
-            }
-            Broadcast::Channel { channels, inner } => {
-                for (i, (d, &gi)) in d.iter_mut().zip(g).enumerate() {
-                    *d += d_da(kind, gi, b[((s + i) / inner) % channels]);
-                }
-            }
-        }
+        with_b(b, bc, s, d.len(), |i, y| d[i] += d_da(kind, g[i], y));
     });
     Ok(())
 }

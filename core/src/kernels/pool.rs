@@ -158,14 +158,34 @@ pub(crate) fn by_planes(exec: &dyn Executor, count: usize, out_plane: usize, wor
     for_each_part(exec, out, per * out_plane, &|t, part, _| f(t * per, part.len() / out_plane, part));
 }
 
+/// A per-plane kernel of this module: `(planes, src, dst)`.
+type PlaneKernel = fn(Planes, &[f32], &mut [f32]) -> Result<(), PoolError>;
+
+/// A per-plane kernel `kernel(planes, src, dst)` over whole planes split
+/// over `exec`: `src_plane` and `dst_plane` values per plane, lengths
+/// already checked. The kernel itself runs on each task's planes, so the
+/// bits are the sequential call's.
+fn planes_par(
+    exec: &dyn Executor,
+    shape: Planes,
+    src: &[f32],
+    src_plane: usize,
+    dst: &mut [f32],
+    dst_plane: usize,
+    kernel: PlaneKernel,
+) {
+    let work = src.len().max(dst.len());
+    by_planes(exec, shape.count, dst_plane, work, dst, &|p0, count, part| {
+        // Cannot fail: whole planes of checked lengths.
+        let _ = kernel(Planes { count, ..shape }, &src[p0 * src_plane..(p0 + count) * src_plane], part);
+    });
+}
+
 /// [`avg_pool2_forward`] split over `exec` by planes (same bits).
 pub fn avg_pool2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
     let ys = avg_pool2_shape(x_shape);
     lengths(x_shape, ys, x.len(), y.len())?;
-    let pin = x_shape.h * x_shape.w;
-    by_planes(exec, x_shape.count, ys.h * ys.w, x.len(), y, &|p0, count, part| {
-        let _ = avg_pool2_forward(Planes { count, ..x_shape }, &x[p0 * pin..(p0 + count) * pin], part);
-    });
+    planes_par(exec, x_shape, x, x_shape.h * x_shape.w, y, ys.h * ys.w, avg_pool2_forward);
     Ok(())
 }
 
@@ -173,10 +193,7 @@ pub fn avg_pool2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y:
 pub fn avg_pool2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
     let ys = avg_pool2_shape(x_shape);
     lengths(x_shape, ys, dx.len(), dy.len())?;
-    let pout = ys.h * ys.w;
-    by_planes(exec, x_shape.count, x_shape.h * x_shape.w, dx.len(), dx, &|p0, count, part| {
-        let _ = avg_pool2_backward(Planes { count, ..x_shape }, &dy[p0 * pout..(p0 + count) * pout], part);
-    });
+    planes_par(exec, x_shape, dy, ys.h * ys.w, dx, x_shape.h * x_shape.w, avg_pool2_backward);
     Ok(())
 }
 
@@ -184,10 +201,7 @@ pub fn avg_pool2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], 
 pub fn upsample_nearest2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
     let ys = upsample_nearest2_shape(x_shape);
     lengths(x_shape, ys, x.len(), y.len())?;
-    let pin = x_shape.h * x_shape.w;
-    by_planes(exec, x_shape.count, ys.h * ys.w, y.len(), y, &|p0, count, part| {
-        let _ = upsample_nearest2_forward(Planes { count, ..x_shape }, &x[p0 * pin..(p0 + count) * pin], part);
-    });
+    planes_par(exec, x_shape, x, x_shape.h * x_shape.w, y, ys.h * ys.w, upsample_nearest2_forward);
     Ok(())
 }
 
@@ -195,10 +209,7 @@ pub fn upsample_nearest2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[
 pub fn upsample_nearest2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
     let ys = upsample_nearest2_shape(x_shape);
     lengths(x_shape, ys, dx.len(), dy.len())?;
-    let pout = ys.h * ys.w;
-    by_planes(exec, x_shape.count, x_shape.h * x_shape.w, dy.len(), dx, &|p0, count, part| {
-        let _ = upsample_nearest2_backward(Planes { count, ..x_shape }, &dy[p0 * pout..(p0 + count) * pout], part);
-    });
+    planes_par(exec, x_shape, dy, ys.h * ys.w, dx, x_shape.h * x_shape.w, upsample_nearest2_backward);
     Ok(())
 }
 
