@@ -67,7 +67,9 @@ fn sigkill_halfway_leaves_every_finished_frame_and_resume_completes_the_same_run
     let full = dir.path().join("full.tum");
     let frames = "10";
     let net = |out: &Path| -> Vec<String> {
-        ["run", "--sequence", seq, "--flow", "net", "--depth", "net", "--flow-weights", weights, "--untrained", "--adapt", "off", "--frames", frames, "--format", "tum", "--out", out.to_str().unwrap()]
+        // `--scale keyframe`: the chain (the default) is not saved, so only
+        // the keyframe scale resumes bit for bit.
+        ["run", "--sequence", seq, "--flow", "net", "--depth", "net", "--flow-weights", weights, "--untrained", "--adapt", "off", "--scale", "keyframe", "--frames", frames, "--format", "tum", "--out", out.to_str().unwrap()]
             .iter()
             .map(|s| s.to_string())
             .collect()

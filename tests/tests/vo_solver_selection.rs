@@ -255,3 +255,66 @@ fn bad_configs_and_short_memory_are_errors() {
     let mut mem = vec![0.0f32; 10];
     assert!(matches!(Odometry::new(&cfg, &mut mem), Err(VoError::MemoryTooSmall { got: 10, .. })));
 }
+
+/// Each frame's step length over the true one, frames 1.. (`tracks[i]` and
+/// `poses[i]`, T_w_c).
+fn step_ratios(tracks: &[Track], poses: &[Se3]) -> Vec<f64> {
+    (1..tracks.len())
+        .map(|i| position_error(&tracks[i].pose, &tracks[i - 1].pose) / position_error(&poses[i], &poses[i - 1]))
+        .collect()
+}
+
+/// Runs the odometry over `poses` with a depth prior whose error depends on
+/// the depth, `d^0.4` (near points too far, far points too near, as
+/// DepthNet's street-trained depth is on real KITTI images): no single
+/// factor makes it right, so a scale measured against it depends on which
+/// points a frame happens to see.
+fn run_compressed_prior(odo: &mut Odometry<'_>, poses: &[Se3]) -> Vec<Track> {
+    let prior = |p: &Se3| -> Vec<f32> { depth(p).iter().map(|d| d.powf(0.4)).collect() };
+    let d0 = prior(&poses[0]);
+    let mut tracks = vec![odo.start(DepthPrior { depth: &d0, sigma: &sigma(&d0) }, poses[0]).unwrap()];
+    let mut key = poses[0];
+    for p in &poses[1..] {
+        let (fwd, bwd) = (flow(&key, p), flow(p, &key));
+        let d = prior(p);
+        let s = sigma(&d);
+        let t = odo.track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: Some(DepthPrior { depth: &d, sigma: &s }) }).unwrap();
+        if t.keyframe {
+            key = *p;
+        }
+        tracks.push(t);
+    }
+    tracks
+}
+
+/// The regression behind `chain_scale` (KITTI 06 stepped backwards on 17
+/// of 50 frames): with a depth prior that is wrong by a depth-dependent
+/// factor, the keyframe scale changes from frame to frame and from
+/// keyframe to keyframe, while the chain (each frame scaled against the
+/// last one's triangulations, carried into each new keyframe) keeps the
+/// first frame's scale to the end.
+#[test]
+fn a_depth_dependent_prior_error_does_not_make_the_chained_scale_swing() {
+    let poses = translating(16);
+    let spread = |r: &[f64]| {
+        let (lo, hi) = r.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        hi / lo
+    };
+    let mut cfg = config();
+    cfg.chain_scale = true;
+    cfg.chain_across_keyframes = true;
+    cfg.scale_median = true;
+    let mut rig = Rig::new(cfg);
+    let chained = run_compressed_prior(&mut rig.odometry(), &poses);
+    let mut rig = Rig::new(config());
+    let keyframe = run_compressed_prior(&mut rig.odometry(), &poses);
+    for t in chained.iter().skip(1).chain(keyframe.iter().skip(1)) {
+        assert!(matches!(t.solver, Solver::Essential | Solver::Pnp), "frame {}: {t:?}", t.frame);
+    }
+    assert!(chained.iter().skip(1).any(|t| t.keyframe), "the chain must cross a keyframe here");
+    assert!(chained.iter().filter(|t| t.scale_chained).count() >= 10, "{:?}", chained.iter().map(|t| t.scale_chained).collect::<Vec<_>>());
+    let (c, k) = (step_ratios(&chained, &poses), step_ratios(&keyframe, &poses));
+    println!("step ratio max/min: chained {:.4}, keyframe {:.4}", spread(&c), spread(&k));
+    assert!(spread(&c) < 1.01, "chained step ratios {c:?}");
+    assert!(spread(&k) > 1.1, "keyframe step ratios {k:?}: the prior's error did not show; the test proves nothing");
+}

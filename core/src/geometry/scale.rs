@@ -86,6 +86,35 @@ pub fn robust_scale(tri: &[f64], reference: &[f64], cfg: &ScaleConfig) -> Result
     Ok(ScaleEstimate { scale, inliers: best.0 })
 }
 
+/// The median of the valid `reference / triangulated` ratios, written
+/// into `ratios` (the caller's scratch, at least as long as `tri`) and
+/// sorted there; `inliers` is the count of valid ratios. Where the
+/// reference depth's error is not a common factor but differs from point
+/// to point (a network's depth on images it was not trained for), the
+/// RANSAC mode of [`robust_scale`] follows whichever cluster of ratios is
+/// largest in this frame's points, while the median moves only with the
+/// whole distribution.
+pub fn median_scale(tri: &[f64], reference: &[f64], min_points: usize, ratios: &mut [f64]) -> Result<ScaleEstimate, GeometryError> {
+    if tri.len() != reference.len() || ratios.len() < tri.len() {
+        return Err(GeometryError::LengthMismatch);
+    }
+    let mut n = 0;
+    for (t, r) in tri.iter().zip(reference) {
+        if let (Some(q), Some(slot)) = (ratio(*t, *r), ratios.get_mut(n)) {
+            *slot = q;
+            n += 1;
+        }
+    }
+    if n < min_points.max(1) {
+        return Err(GeometryError::TooFewPoints);
+    }
+    let valid = ratios.get_mut(..n).ok_or(GeometryError::LengthMismatch)?;
+    valid.sort_unstable_by(f64::total_cmp);
+    let (lo, hi) = (valid.get((n - 1) / 2).copied(), valid.get(n / 2).copied());
+    let (Some(lo), Some(hi)) = (lo, hi) else { return Err(GeometryError::NoModel) };
+    Ok(ScaleEstimate { scale: 0.5 * (lo + hi), inliers: n })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,6 +132,18 @@ mod tests {
         let est = robust_scale(&tri, &reference, &ScaleConfig::default()).unwrap();
         assert!(libm::fabs(est.scale - 1.7) < 0.01, "{est:?}");
         assert_eq!(est.inliers, 75);
+    }
+
+    #[test]
+    fn median_ignores_invalid_ratios_and_averages_the_middle_pair() {
+        // Ratios 1, 2, 3, 10 (and a NaN and a negative depth left out).
+        let tri = [1.0, 1.0, 2.0, 1.0, f64::NAN, -1.0];
+        let reference = [1.0, 2.0, 6.0, 10.0, 1.0, 1.0];
+        let mut ratios = [0.0; 6];
+        let est = median_scale(&tri, &reference, 4, &mut ratios).unwrap();
+        assert_eq!((est.scale, est.inliers), (2.5, 4));
+        assert_eq!(median_scale(&tri, &reference, 5, &mut ratios).err(), Some(GeometryError::TooFewPoints));
+        assert_eq!(median_scale(&tri, &reference, 1, &mut ratios[..5]).err(), Some(GeometryError::LengthMismatch));
     }
 
     #[test]

@@ -514,6 +514,16 @@ impl<'m> DepthFilter<'m> {
     /// and inverse-depth uncertainty `sigma` (row-major, one per pixel). On
     /// error nothing is changed and the error names the first bad pixel.
     pub fn init_from_prior(&mut self, depth: &[f32], sigma: &[f32]) -> Result<(), FilterError> {
+        self.init_from_prior_scaled(depth, sigma, 1.0)
+    }
+
+    /// [`init_from_prior`](Self::init_from_prior) with every depth
+    /// multiplied by `scale` (and so every inverse-depth spread divided by
+    /// it): the prior brought to the scale of the trajectory so far.
+    pub fn init_from_prior_scaled(&mut self, depth: &[f32], sigma: &[f32], scale: f32) -> Result<(), FilterError> {
+        if !(scale > 0.0 && scale.is_finite()) {
+            return Err(FilterError::BadPrior { index: 0 });
+        }
         let n = self.mu.len();
         for len in [depth.len(), sigma.len()] {
             if len != n {
@@ -522,12 +532,12 @@ impl<'m> DepthFilter<'m> {
         }
         // Validate everything first so that a bad pixel changes nothing.
         for (index, (d, s)) in depth.iter().zip(sigma.iter()).enumerate() {
-            if Seed::from_prior(*d, *s, &self.params).is_none() {
+            if Seed::from_prior(*d * scale, *s / scale, &self.params).is_none() {
                 return Err(FilterError::BadPrior { index });
             }
         }
         for (index, (d, s)) in depth.iter().zip(sigma.iter()).enumerate() {
-            if let Some(seed) = Seed::from_prior(*d, *s, &self.params) {
+            if let Some(seed) = Seed::from_prior(*d * scale, *s / scale, &self.params) {
                 self.store(index, seed);
             }
         }

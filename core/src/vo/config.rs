@@ -50,6 +50,18 @@ pub struct OdometryConfig {
     /// Scale RANSAC: relative threshold on depth ratios (0.1) and trials (100).
     pub scale_threshold: f64,
     pub scale_trials: u32,
+    /// Scale as the median of the depth ratios instead of their RANSAC mode.
+    pub scale_median: bool,
+    /// Within a keyframe, a frame's scale (and PnP's points) from the depth
+    /// the last measured frame triangulated, where at least
+    /// `chain_min_points` of its inliers have one, instead of the
+    /// keyframe's depth.
+    pub chain_scale: bool,
+    pub chain_min_points: usize,
+    /// At a keyframe change, the new keyframe's depth prior is multiplied by
+    /// the median ratio of the chain's points (moved into it) to the
+    /// prior's depth where they land, so that the scale carries on.
+    pub chain_across_keyframes: bool,
     /// Fewest valid depth ratios for a scale.
     pub scale_min_points: usize,
     /// PnP RANSAC reprojection threshold in pixels (1 px) and iterations (100).
@@ -88,6 +100,10 @@ impl OdometryConfig {
             rotation_tolerance: 0.02,
             scale_threshold: 0.1,
             scale_trials: 100,
+            scale_median: false,
+            chain_scale: false,
+            chain_min_points: 30,
+            chain_across_keyframes: false,
             scale_min_points: 10,
             pnp_threshold_px: 1.0,
             pnp_iterations: 100,

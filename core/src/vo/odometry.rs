@@ -3,7 +3,7 @@
 //! docs of `vo`.
 
 use super::config::OdometryConfig;
-use super::pose::{self, Scratch};
+use super::pose::{self, Chain, Scratch};
 use super::track::{finite_pose, Failure, Solver, Track, VoError};
 use super::config::MAX_POINTS;
 use crate::geometry::correspondences::{self, Correspondence, SelectionConfig};
@@ -50,6 +50,12 @@ pub struct Odometry<'m> {
     cfg: OdometryConfig,
     filter: DepthFilter<'m>,
     scratch: Scratch,
+    /// The last measured frame's triangulated keyframe depths (empty after
+    /// a keyframe change): see `OdometryConfig::chain_scale`.
+    chain: Chain,
+    /// The chain moved into the new keyframe (pixel there, depth there),
+    /// waiting for its prior: see `OdometryConfig::chain_across_keyframes`.
+    transfer: Chain,
     started: bool,
     pending_prior: bool,
     frame: u64,
@@ -86,6 +92,8 @@ impl<'m> Odometry<'m> {
             cfg: *cfg,
             filter,
             scratch: Scratch::new(),
+            chain: Chain::new(),
+            transfer: Chain::new(),
             started: false,
             pending_prior: false,
             frame: 0,
@@ -127,6 +135,8 @@ impl<'m> Odometry<'m> {
         }
         self.check_prior(&prior)?;
         self.filter.init_from_prior(prior.depth, prior.sigma).map_err(VoError::Filter)?;
+        self.chain.clear();
+        self.transfer.clear();
         self.started = true;
         self.pending_prior = false;
         self.frame = at.frame;
@@ -182,6 +192,7 @@ impl<'m> Odometry<'m> {
             mean_flow_px: 0.0,
             scale: 0.0,
             scale_inliers: 0,
+            scale_chained: false,
             gric_essential: f64::INFINITY,
             gric_homography: f64::INFINITY,
             filter: UpdateStats::default(),
@@ -195,7 +206,7 @@ impl<'m> Odometry<'m> {
             return Err(VoError::NoPendingKeyframe);
         }
         self.check_prior(&prior)?;
-        self.filter.init_from_prior(prior.depth, prior.sigma).map_err(VoError::Filter)?;
+        self.init_keyframe_prior(&prior)?;
         self.pending_prior = false;
         Ok(())
     }
@@ -280,7 +291,7 @@ impl<'m> Odometry<'m> {
         match first {
             Ok(()) if cfg.force_pnp => track.two_view_failure = Some(Failure::Disabled),
             Ok(()) => {
-                let tv = pose::two_view(&cfg, s, n, inv_depth, seed);
+                let tv = pose::two_view(&cfg, s, n, inv_depth, &self.chain, seed);
                 track.gric_essential = tv.gric_essential;
                 track.gric_homography = tv.gric_homography;
                 track.rotation_only = tv.rotation.is_some();
@@ -292,6 +303,7 @@ impl<'m> Odometry<'m> {
                         track.inliers = tv.inliers;
                         track.scale = tv.scale;
                         track.scale_inliers = tv.scale_inliers;
+                        track.scale_chained = tv.scale_chained;
                     }
                     Err(f) => track.two_view_failure = Some(f),
                 }
@@ -320,7 +332,7 @@ impl<'m> Odometry<'m> {
                 }
             }
             if have_points {
-                match pose::pnp(&cfg, s, n, inv_depth, seed) {
+                match pose::pnp(&cfg, s, n, inv_depth, &self.chain, seed) {
                     Ok((p, inliers, m)) => {
                         relative = Some(p);
                         pnp_inliers_len = Some(m);
@@ -382,8 +394,9 @@ impl<'m> Odometry<'m> {
             self.keyframe_frame = frame;
             self.keyframe_pose = track.pose;
             self.consecutive_failures = 0;
+            self.transfer_chain(relative.as_ref());
             match depth_prior {
-                Some(p) => self.filter.init_from_prior(p.depth, p.sigma).map_err(VoError::Filter)?,
+                Some(p) => self.init_keyframe_prior(p)?,
                 None => self.pending_prior = true,
             }
         }
@@ -391,6 +404,57 @@ impl<'m> Odometry<'m> {
         self.last_pose = track.pose;
         self.frame = frame;
         Ok(track)
+    }
+
+    /// Moves the chain (keyframe k's points as this frame triangulated them)
+    /// into this frame, the new keyframe, by its metric pose `rel`
+    /// (`X_t = R X_k + t`), keyed by the pixel each lands on; clears the chain.
+    fn transfer_chain(&mut self, rel: Option<&Se3>) {
+        self.transfer.clear();
+        if let (true, Some(rel)) = (self.cfg.chain_across_keyframes && self.cfg.chain_scale, rel) {
+            let (w, h) = (self.cfg.width, self.cfg.height);
+            for &(index, z) in self.chain.iter() {
+                let i = index as usize;
+                let x = self.cfg.camera.backproject([(i % w) as f64, (i / w) as f64], z);
+                let moved = rel.transform(&x);
+                let Some(q) = self.cfg.camera.project(&moved) else { continue };
+                let (col, row) = (libm::round(q[0]), libm::round(q[1]));
+                if !(col >= 0.0 && row >= 0.0 && col < w as f64 && row < h as f64) {
+                    continue;
+                }
+                let z_new = moved[2];
+                if let Ok(key) = u32::try_from(row as usize * w + col as usize) {
+                    let _ = self.transfer.push((key, z_new));
+                }
+            }
+            self.transfer.sort_unstable_by_key(|e| e.0);
+        }
+        self.chain.clear();
+        if self.cfg.chain_across_keyframes {
+            self.chain.clone_from(&self.transfer);
+        }
+    }
+
+    /// The new keyframe's filter from `prior`, brought to the chain's scale
+    /// when enough transferred points land on usable prior depths.
+    fn init_keyframe_prior(&mut self, prior: &DepthPrior<'_>) -> Result<(), VoError> {
+        let s = &mut self.scratch;
+        let mut m = 0usize;
+        for &(index, z) in self.transfer.iter() {
+            let Some(&d) = prior.depth.get(index as usize) else { continue };
+            if let (Some(t), Some(r)) = (s.tri.get_mut(m), s.reference.get_mut(m)) {
+                *t = d as f64;
+                *r = z;
+                m += 1;
+            }
+        }
+        self.transfer.clear();
+        let scale = match (s.tri.get(..m), s.reference.get(..m)) {
+            (Some(d), Some(z)) if m >= self.cfg.chain_min_points => crate::geometry::scale::median_scale(d, z, self.cfg.chain_min_points, &mut s.ratios).map(|e| e.scale as f32).unwrap_or(1.0),
+            _ => 1.0,
+        };
+        let scale = if scale > 0.0 && scale.is_finite() { scale } else { 1.0 };
+        self.filter.init_from_prior_scaled(prior.depth, prior.sigma, scale).map_err(VoError::Filter)
     }
 
     /// Constant velocity: the last inter-frame motion applied once more; the
@@ -419,6 +483,8 @@ impl<'m> Odometry<'m> {
         let angle = filter::px_error_angle(libm::fabs(self.cfg.camera.fx) as f32);
         let s = &mut self.scratch;
         s.patch.clear();
+        self.chain.clear();
+        let width = self.cfg.width;
         let count = packed.unwrap_or(n);
         for j in 0..count {
             let (inlier, k) = match packed {
@@ -435,10 +501,15 @@ impl<'m> Odometry<'m> {
             }
             let Ok(m) = Measurement::from_point([x[0] as f32, x[1] as f32, x[2] as f32], t32, angle) else { continue };
             let point = PatchPoint { col: c.p0[0] as usize, row: c.p0[1] as usize, measurement: m };
+            if let Ok(index) = u32::try_from(point.row * width + point.col) {
+                // Cannot overflow: one entry per correspondence, at most MAX_POINTS.
+                let _ = self.chain.push((index, x[2]));
+            }
             if s.patch.push(point).is_err() {
                 break;
             }
         }
+        self.chain.sort_unstable_by_key(|e| e.0);
         self.filter.update_from_points(&s.patch).map_err(VoError::Filter)
     }
 

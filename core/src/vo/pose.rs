@@ -15,7 +15,7 @@ use crate::geometry::gric::{gric, Model};
 use crate::geometry::homography::{self, HomographyConfig};
 use crate::geometry::linalg::{Mat3, Vec3};
 use crate::geometry::pnp::{self, PnpConfig};
-use crate::geometry::scale::{robust_scale, ScaleConfig};
+use crate::geometry::scale::{median_scale, robust_scale, ScaleConfig};
 use crate::geometry::se3::Se3;
 use crate::geometry::triangulation::triangulate_pair;
 use crate::geometry::GeometryError;
@@ -36,6 +36,7 @@ pub(crate) struct Scratch {
     pub src: [usize; MAX_POINTS],
     pub tri: [f64; MAX_POINTS],
     pub reference: [f64; MAX_POINTS],
+    pub ratios: [f64; MAX_POINTS],
     pub patch: Vec<PatchPoint, MAX_POINTS>,
 }
 
@@ -52,6 +53,7 @@ impl Scratch {
             src: [0; MAX_POINTS],
             tri: [0.0; MAX_POINTS],
             reference: [0.0; MAX_POINTS],
+            ratios: [0.0; MAX_POINTS],
             patch: Vec::new(),
         }
     }
@@ -88,6 +90,39 @@ pub(crate) fn depth_at(inv_depth: &[f32], width: usize, p: [f32; 2]) -> Option<f
     }
 }
 
+/// Metric keyframe depth (z) of a keyframe pixel, as the last measured
+/// frame triangulated it: the chain a frame's scale is measured against
+/// while it tracks the same keyframe. Sorted by pixel index.
+pub(crate) type Chain = Vec<(u32, f64), MAX_POINTS>;
+
+/// Pixels around a keyframe pixel that [`chained_depth`] tries after the
+/// pixel itself, nearest first: a point moved into a new keyframe lands
+/// within a pixel or two of the corner detected there.
+const CHAIN_NEIGHBOURS: [(i32, i32); 24] = [
+    (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1),
+    (2, 0), (-2, 0), (0, 2), (0, -2), (2, 1), (-2, 1), (2, -1), (-2, -1),
+    (1, 2), (-1, 2), (1, -2), (-1, -2), (2, 2), (-2, 2), (2, -2), (-2, -2),
+];
+
+/// The chained depth at keyframe pixel `p` (integer), or at the nearest
+/// pixel within two that has one.
+pub(crate) fn chained_depth(chain: &[(u32, f64)], width: usize, p: [f32; 2]) -> Option<f64> {
+    if !(p[0] >= 0.0 && p[1] >= 0.0) || p[0] as usize >= width {
+        return None;
+    }
+    let (x, y) = (p[0] as i64, p[1] as i64);
+    let at = |dx: i32, dy: i32| -> Option<f64> {
+        let (cx, cy) = (x + dx as i64, y + dy as i64);
+        if cx < 0 || cy < 0 || cx >= width as i64 {
+            return None;
+        }
+        let index = u32::try_from(cy.checked_mul(width as i64)?.checked_add(cx)?).ok()?;
+        let k = chain.binary_search_by_key(&index, |e| e.0).ok()?;
+        chain.get(k).map(|e| e.1)
+    };
+    at(0, 0).or_else(|| CHAIN_NEIGHBOURS.iter().find_map(|&(dx, dy)| at(dx, dy)))
+}
+
 /// What the 2D-2D solver found.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct TwoView {
@@ -96,6 +131,8 @@ pub(crate) struct TwoView {
     pub inliers: usize,
     pub scale: f64,
     pub scale_inliers: usize,
+    /// The scale came from the chain, not the keyframe's depth.
+    pub scale_chained: bool,
     /// The rotation of a rotation homography, when GRIC detected one.
     pub rotation: Option<Mat3>,
     pub gric_essential: f64,
@@ -105,13 +142,14 @@ pub(crate) struct TwoView {
 /// Essential RANSAC (best of `essential_runs` seeded runs), GRIC against a
 /// homography, then the scale from triangulated inliers against the
 /// keyframe depth. The 2D-2D inliers are left in `s.best[..n]`.
-pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], seed: u64) -> TwoView {
+pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> TwoView {
     let focal = cfg.camera.mean_focal();
     let mut out = TwoView {
         pose: Err(Failure::Essential(GeometryError::NoModel)),
         inliers: 0,
         scale: 0.0,
         scale_inliers: 0,
+        scale_chained: false,
         rotation: None,
         gric_essential: f64::INFINITY,
         gric_homography: f64::INFINITY,
@@ -175,28 +213,21 @@ pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_dept
         return out;
     }
     // Scale: triangulate the inliers with the unit-baseline pose and compare
-    // their depth with the keyframe's (DF-VO's RANSAC over depth ratios).
-    let mut m = 0usize;
-    for k in 0..n {
-        if !s.best.get(k).copied().unwrap_or(false) {
-            continue;
-        }
-        let (Some(a), Some(b), Some(c)) = (x0.get(k), x1.get(k), s.corr.get(k)) else { continue };
-        let Some(reference) = depth_at(inv_depth, cfg.width, c.p0) else { continue };
-        let Ok(p) = triangulate_pair(*a, *b, &e.pose) else { continue };
-        if let (Some(t), Some(r)) = (s.tri.get_mut(m), s.reference.get_mut(m)) {
-            *t = p[2];
-            *r = reference;
-            m += 1;
-        }
-    }
+    // their depth with the chain's, where enough of them are chained, else
+    // with the keyframe's (DF-VO's RANSAC over depth ratios, or their median).
+    let chained = cfg.chain_scale && chain.len() >= cfg.chain_min_points;
+    let m_chain = if chained { scale_pairs(s, n, &e.pose, |c| chained_depth(chain, cfg.width, c.p0)) } else { 0 };
+    let use_chain = chained && m_chain >= cfg.chain_min_points;
+    let m = if use_chain { m_chain } else { scale_pairs(s, n, &e.pose, |c| depth_at(inv_depth, cfg.width, c.p0)) };
     let scfg = ScaleConfig { threshold: cfg.scale_threshold, trials: cfg.scale_trials, min_points: cfg.scale_min_points, seed: seed ^ 0x5ca1e };
     let (Some(tri), Some(reference)) = (s.tri.get(..m), s.reference.get(..m)) else { return out };
-    match robust_scale(tri, reference, &scfg) {
+    let estimate = if use_chain || cfg.scale_median { median_scale(tri, reference, cfg.scale_min_points, &mut s.ratios) } else { robust_scale(tri, reference, &scfg) };
+    match estimate {
         Ok(sc) if sc.scale > 0.0 && sc.scale.is_finite() => {
             let pose = Se3 { r: e.pose.r, t: [e.pose.t[0] * sc.scale, e.pose.t[1] * sc.scale, e.pose.t[2] * sc.scale] };
             out.scale = sc.scale;
             out.scale_inliers = sc.inliers;
+            out.scale_chained = use_chain;
             out.pose = if finite_pose(&pose) { Ok(pose) } else { Err(Failure::NonFinitePose) };
         }
         Ok(_) => out.pose = Err(Failure::Scale(GeometryError::Degenerate)),
@@ -205,15 +236,41 @@ pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_dept
     out
 }
 
+/// Triangulates the 2D-2D inliers (`s.best[..n]`) with the unit-baseline
+/// `pose` into `s.tri`, their reference depth from `reference` into
+/// `s.reference`, for those that have one; returns how many.
+fn scale_pairs(s: &mut Scratch, n: usize, pose: &Se3, reference: impl Fn(&Correspondence) -> Option<f64>) -> usize {
+    let mut m = 0usize;
+    for k in 0..n {
+        if !s.best.get(k).copied().unwrap_or(false) {
+            continue;
+        }
+        let (Some(a), Some(b), Some(c)) = (s.x0.get(k), s.x1.get(k), s.corr.get(k)) else { continue };
+        let Some(r) = reference(c) else { continue };
+        let Ok(p) = triangulate_pair(*a, *b, pose) else { continue };
+        if let (Some(t), Some(slot)) = (s.tri.get_mut(m), s.reference.get_mut(m)) {
+            *t = p[2];
+            *slot = r;
+            m += 1;
+        }
+    }
+    m
+}
+
 /// PnP: every correspondence whose keyframe pixel has a usable depth is
 /// lifted (`world`), observed at its normalised frame point (`obs`);
 /// RANSAC + refinement. Returns the pose, the inlier count and the size of
 /// the packed problem (`s.mask[..m]` marks the inliers, `s.src` maps back).
-pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], seed: u64) -> Result<(Se3, usize, usize), Failure> {
+pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> Result<(Se3, usize, usize), Failure> {
+    // The chain's points where enough correspondences have one (the scale
+    // then continues the last measured frame's), else the keyframe's depth.
+    let hits = if cfg.chain_scale && chain.len() >= cfg.chain_min_points { s.corr.iter().take(n).filter(|c| chained_depth(chain, cfg.width, c.p0).is_some()).count() } else { 0 };
+    let use_chain = hits >= cfg.chain_min_points.max(cfg.pnp_min_inliers);
     let mut m = 0usize;
     for k in 0..n {
         let (Some(c), Some(b)) = (s.corr.get(k), s.x1.get(k)) else { continue };
-        let Some(d) = depth_at(inv_depth, cfg.width, c.p0) else { continue };
+        let d = if use_chain { chained_depth(chain, cfg.width, c.p0) } else { depth_at(inv_depth, cfg.width, c.p0) };
+        let Some(d) = d else { continue };
         let x = cfg.camera.backproject([c.p0[0] as f64, c.p0[1] as f64], d);
         if let (Some(w), Some(o), Some(src)) = (s.world.get_mut(m), s.obs.get_mut(m), s.src.get_mut(m)) {
             *w = x;

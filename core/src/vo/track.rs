@@ -84,6 +84,9 @@ pub struct Track {
     pub scale: f64,
     /// Depth ratios that agreed with the scale (0 unless `Essential`).
     pub scale_inliers: usize,
+    /// The scale continued the last measured frame's triangulations (the
+    /// chain) instead of coming from the keyframe's depth.
+    pub scale_chained: bool,
     /// GRIC scores (infinite when not computed).
     pub gric_essential: f64,
     pub gric_homography: f64,

@@ -72,6 +72,35 @@ pub enum DepthArg {
     Net,
 }
 
+/// Where a frame's metric scale comes from in network mode.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum ScaleArg {
+    /// The last measured frame's triangulations, carried from keyframe to
+    /// keyframe; DepthNet's depth sets the first keyframe's scale and is the
+    /// reference only where the chain breaks (median of the depth ratios)
+    Chain,
+    /// Every frame against its keyframe's DepthNet depth (RANSAC mode of the
+    /// depth ratios, DF-VO's rule)
+    Keyframe,
+}
+
+impl ScaleArg {
+    /// The odometry's settings for this rule.
+    pub fn apply(self, cfg: &mut OdometryConfig) {
+        let chain = self == ScaleArg::Chain;
+        cfg.chain_scale = chain;
+        cfg.chain_across_keyframes = chain;
+        cfg.scale_median = chain;
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ScaleArg::Chain => "chain",
+            ScaleArg::Keyframe => "keyframe",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 pub enum OnOff {
     On,
@@ -245,6 +274,17 @@ struct RunArgs {
     /// updates in the depth filter (1 = METHOD.md's 3x3; at most 8)
     #[arg(long, default_value_t = 1)]
     filter_patch_radius: usize,
+    /// Network mode: where each frame's metric scale comes from (docs/odometry.md,
+    /// "The scale chain"). `chain` resumes (`--resume`) from the last keyframe
+    /// at that keyframe's DepthNet scale, so its bits differ from the
+    /// uninterrupted run's after it; `keyframe` resumes bit for bit [default: chain]
+    #[arg(long, value_enum)]
+    scale: Option<ScaleArg>,
+    /// Network mode, `--flow auto`: FlowNet serves a frame only where its
+    /// F(k,t) agrees with the sparse tracker's matches within this many
+    /// pixels (median) and passes the forward-backward check
+    #[arg(long, default_value_t = HANDOVER_PX)]
+    handover_px: f32,
     /// Network mode: threads the networks' kernels split their work over
     /// (default: `OVO_THREADS` or the machine's cores). Never changes a bit of the result.
     #[arg(long)]
@@ -355,6 +395,17 @@ fn klt_memory(width: usize, height: usize) -> Result<(ovo_core::sparse::KltConfi
     Ok((kcfg, vec![0.0f32; len]))
 }
 
+/// `--flow auto`'s hand-over bound (px, median distance between FlowNet's
+/// F(k,t) and the sparse tracker's matches). Measured with the shipped
+/// FlowNet (adaptation off): where only its forward-backward check decided,
+/// FlowNet served 8 of 29 frames of the bundled held-out street sequence
+/// at 0.76-1.11 px from the tracker, and 4 of 50 frames of KITTI 06 at
+/// 1.36-2.14 px with translation directions 8-46 degrees off (the tracker's
+/// frames: 0.2-3 degrees). Half a pixel is where FlowNet would be about as
+/// precise as the tracker, whose forward-backward bound is 1 px and whose
+/// matches the 0.2 px essential threshold keeps.
+pub const HANDOVER_PX: f32 = 0.5;
+
 /// The input width the paper's pixel thresholds are stated for (KITTI at 256x832).
 pub const PAPER_WIDTH: f32 = 832.0;
 
@@ -438,6 +489,7 @@ fn track_from_row(row: &FrameRow) -> Track {
         mean_flow_px: 0.0,
         scale: 0.0,
         scale_inliers: 0,
+        scale_chained: false,
         gric_essential: f64::INFINITY,
         gric_homography: f64::INFINITY,
         filter: Default::default(),
@@ -755,6 +807,14 @@ fn run_meta(seq: &dyn Sequence, a: &RunArgs) -> String {
         if a.backward_warm_start {
             meta.push_str(" warm_start_backward=true");
         }
+        // Runs made before the chain (keyframe scale) have no field.
+        if a.scale.unwrap_or(ScaleArg::Chain) == ScaleArg::Chain {
+            meta.push_str(" scale=chain");
+        }
+        // Runs made before the hand-over compared FlowNet with the tracker have none.
+        if a.flow == FlowArg::Auto {
+            meta.push_str(&format!(" handover_px={}", a.handover_px));
+        }
     }
     meta
 }
@@ -820,9 +880,12 @@ fn filter_json(f: &ovo_core::refine::filter::UpdateStats) -> serde_json::Value {
 }
 
 /// The frames that were skipped or had a problem, one line each.
-fn print_problems(out: &RunOutput, resume: Option<&ResumeFrom>) {
+fn print_problems(out: &RunOutput, resume: Option<&ResumeFrom>, chain_resumed: bool) {
     if let Some(r) = resume {
         println!("resumed    from keyframe {} (frames 0..={} from the earlier run)", r.keyframe().frame, r.keyframe().frame);
+        if chain_resumed {
+            println!("           --scale chain: the scale restarts at that keyframe's DepthNet depth (the chain is not saved); --scale keyframe resumes bit for bit");
+        }
     }
     let skipped = out.skipped();
     if skipped > 0 {
@@ -849,6 +912,9 @@ pub fn run(args: &[String]) -> Result<()> {
     if !(a.prior_sigma_scale.is_finite() && a.prior_sigma_scale > 0.0) {
         bail!("--prior-sigma-scale must be a positive number, got {}", a.prior_sigma_scale);
     }
+    if !(a.handover_px >= 0.0) {
+        bail!("--handover-px must be a number of pixels >= 0 (inf: the forward-backward check alone decides), got {}", a.handover_px);
+    }
     if !(a.fb_threshold.is_finite() && a.fb_threshold > 0.0) {
         bail!("--fb-threshold must be a positive number of pixels, got {}", a.fb_threshold);
     }
@@ -862,6 +928,9 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     if a.prior_sigma_scale != 1.0 {
         bail!("--prior-sigma-scale needs network depth (--depth net): it scales DepthNet's Sigma");
+    }
+    if a.scale.is_some() {
+        bail!("--scale is a network-mode option (--depth net): the ORACLE depth is the reference of every frame");
     }
     if a.filter_patch_radius != 1 {
         bail!("--filter-patch-radius is a network-mode option (--depth net)");
@@ -908,7 +977,7 @@ pub fn run(args: &[String]) -> Result<()> {
                     "two_view_failure": t.two_view_failure.map(failure_json),
                     "pnp_failure": t.pnp_failure.map(failure_json),
                     "correspondences": t.correspondences, "inliers": t.inliers,
-                    "mean_flow_px": t.mean_flow_px, "scale": t.scale, "scale_inliers": t.scale_inliers,
+                    "mean_flow_px": t.mean_flow_px, "scale": t.scale, "scale_inliers": t.scale_inliers, "scale_chained": t.scale_chained,
                     "filter_updated": t.filter.updated, "filter": filter_json(&t.filter), "track_ms": 1e3 * s,
                     "status": st.name(), "note": if note.is_empty() { json!(null) } else { json!(note) },
                     "front_end": out.front_ends.get(t.frame as usize),
@@ -938,7 +1007,7 @@ pub fn run(args: &[String]) -> Result<()> {
     println!("keyframes  {keyframes}; rotation-only flagged on {rotation_only} frames");
     let fe: Vec<String> = front_end_counts(&out).iter().map(|(k, v)| format!("{k} {v}")).collect();
     println!("front end  {}", fe.join(", "));
-    print_problems(&out, resume.as_ref());
+    print_problems(&out, resume.as_ref(), false);
     println!("timing     track {mean_ms:.2} ms/frame mean, {max_ms:.2} max; oracle inputs {:.2} s total", out.input_seconds);
     if let Some(p) = &a.out {
         println!("trajectory {} (per frame: {})", p.display(), super::run_log::sidecar_path(p).display());
@@ -1017,6 +1086,11 @@ pub struct NetOptions {
     pub prior_sigma_scale: f32,
     /// [`ovo_core::refine::filter::FilterParams::patch_radius`].
     pub filter_patch_radius: usize,
+    /// Where each frame's metric scale comes from.
+    pub scale: ScaleArg,
+    /// `--flow auto`: FlowNet serves a frame only if its F(k,t) is within
+    /// this (median, px) of the sparse tracker's matches.
+    pub handover_px: f32,
     /// Threads the networks' kernels split their work over (`ovo::pool`);
     /// never changes a bit of the trajectory.
     pub threads: usize,
@@ -1063,6 +1137,8 @@ impl NetOptions {
             harvest: false,
             prior_sigma_scale: 1.0,
             filter_patch_radius: 1,
+            scale: ScaleArg::Keyframe,
+            handover_px: HANDOVER_PX,
             threads: 1,
         }
     }
@@ -1106,6 +1182,9 @@ pub struct NetRunOutput {
     /// oracle rigid flow (mean over pixels where the oracle is defined),
     /// per frame (NaN on frame 0), measured before that frame's adaptation.
     pub flow_epe: Vec<f64>,
+    /// `--flow auto`: the median distance (px) between FlowNet's F(k,t) and
+    /// the sparse tracker's matches, per frame (NaN where not measured).
+    pub handover_disagreement: Vec<f32>,
     /// Keyframe depth/sigma pixels that were replaced for not being finite.
     pub depth_replaced: usize,
     pub weights_hash_start: u64,
@@ -1122,6 +1201,27 @@ pub struct NetRunOutput {
     pub thresholds: (f32, f32, f32, usize),
     /// With [`NetOptions::harvest`]: every measured frame's targets.
     pub targets: Vec<FrameTarget>,
+}
+
+/// Median distance, px, between where FlowNet's F(k,t) takes each of the
+/// sparse tracker's keyframe corners and where the tracker found it (NaN
+/// without a usable match); `buf` is the caller's scratch.
+fn tracker_disagreement(flow_fwd: &[f32], w: usize, matches: &[ovo_core::geometry::correspondences::Correspondence], buf: &mut Vec<f32>) -> f32 {
+    buf.clear();
+    for m in matches {
+        let (x, y) = (m.p0[0] as usize, m.p0[1] as usize);
+        let Some(f) = flow_fwd.get(2 * (y * w + x)..2 * (y * w + x) + 2) else { continue };
+        let (dx, dy) = (m.p0[0] + f[0] - m.p1[0], m.p0[1] + f[1] - m.p1[1]);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d.is_finite() && buf.len() < buf.capacity() {
+            buf.push(d);
+        }
+    }
+    if buf.is_empty() {
+        return f32::NAN;
+    }
+    buf.sort_unstable_by(f32::total_cmp);
+    buf[(buf.len() - 1) / 2]
 }
 
 /// Mean end-point error of interleaved `flow` against `reference` over
@@ -1261,6 +1361,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     cfg.force_pnp = opts.force_pnp;
     cfg.selection.max_inconsistency = opts.fb_threshold;
     cfg.filter.patch_radius = opts.filter_patch_radius;
+    opts.scale.apply(&mut cfg);
     // The paper's pixel thresholds are for its 256x832 input: motion in
     // pixels scales with the width, so at 128x416 they are halved (the
     // forward-backward threshold is a precision, kept as given).
@@ -1281,6 +1382,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     // The network's correspondences, selected as the odometry would, to
     // decide per frame whether they pass (`--flow auto`).
     let mut net_check: Box<heapless::Vec<ovo_core::geometry::correspondences::Correspondence, { ovo_core::vo::MAX_POINTS }>> = Box::new(heapless::Vec::new());
+    let mut agreement_buf: Vec<f32> = Vec::with_capacity(ovo_core::vo::MAX_POINTS);
     if resume.is_some() && opts.keyframe_depths.is_some() {
         bail!("--keyframe-depths cannot be combined with --resume (the first keyframe's depth before adaptation belongs to the interrupted run)");
     }
@@ -1318,6 +1420,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         adapt: Vec::new(),
         flow_non_finite: Vec::new(),
         flow_epe: Vec::new(),
+        handover_disagreement: Vec::new(),
         depth_replaced: 0,
         weights_hash_start,
         weights_hash_end: weights_hash_start,
@@ -1333,7 +1436,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     // The sparse tracker alone, without adaptation or a Gamma to write,
     // reads nothing FlowNet computes: it is not run.
     let flownet_needed = opts.oracle_flow || opts.front_end != FrontEnd::Klt || opts.adapt_steps > 0 || dump.is_some();
-    let mut emit = |out: &mut NetRunOutput, row: FrameRow, track: Track, times: StageTimes, adapt: AdaptOutcome, non_finite: usize, epe: f64| -> Result<()> {
+    let mut emit = |out: &mut NetRunOutput, row: FrameRow, track: Track, times: StageTimes, adapt: AdaptOutcome, non_finite: usize, (epe, disagreement): (f64, f32)| -> Result<()> {
         if let Some(l) = log.as_deref_mut() {
             l.write(&row)?;
         }
@@ -1345,6 +1448,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         out.adapt.push(adapt);
         out.flow_non_finite.push(non_finite);
         out.flow_epe.push(epe);
+        out.handover_disagreement.push(disagreement);
         Ok(())
     };
 
@@ -1363,7 +1467,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             let kf = r.keyframe();
             let o = keyframe_inputs(kf.frame, &mut image).with_context(|| format!("resuming from keyframe {}", kf.frame))?;
             for row in &r.rows {
-                emit(&mut out, row.clone(), track_from_row(row), StageTimes::default(), AdaptOutcome::Off, 0, f64::NAN)?;
+                emit(&mut out, row.clone(), track_from_row(row), StageTimes::default(), AdaptOutcome::Off, 0, (f64::NAN, f32::NAN))?;
             }
             (kf.frame, KeyframeStart { frame: kf.frame as u64, pose: to_core(&kf.pose), previous_pose: r.previous_pose().map(|p| to_core(&p)) }, o)
         }
@@ -1378,7 +1482,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
                     Err(e) if opts.strict => return Err(e),
                     Err(e) => {
                         let row = skipped_row(i, seq.timestamp(i)?, &Pose::IDENTITY, format!("{e:#}"));
-                        emit(&mut out, row.clone(), track_from_row(&row), StageTimes::default(), AdaptOutcome::Off, 0, f64::NAN)?;
+                        emit(&mut out, row.clone(), track_from_row(&row), StageTimes::default(), AdaptOutcome::Off, 0, (f64::NAN, f32::NAN))?;
                     }
                 }
             }
@@ -1404,7 +1508,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     let mut keyframe_frame = start;
     if resume.is_none() {
         let row = row_of(start, seq.timestamp(start)?, &first, String::new(), FrontEnd::Oracle);
-        emit(&mut out, row, first, StageTimes { depth: first_depth, ..StageTimes::default() }, AdaptOutcome::Off, 0, f64::NAN)?;
+        emit(&mut out, row, first, StageTimes { depth: first_depth, ..StageTimes::default() }, AdaptOutcome::Off, 0, (f64::NAN, f32::NAN))?;
     }
     let mut oracle_flows: (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     for t in start + 1..n {
@@ -1444,6 +1548,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         })();
         let mut note = String::new();
         let mut epe = f64::NAN;
+        let mut disagreement = f32::NAN;
         let mut outcome = AdaptOutcome::Off;
         let mut served = if opts.oracle_flow { FrontEnd::Oracle } else { opts.front_end };
         let tracked = inputs.and_then(|()| {
@@ -1453,9 +1558,15 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             if served == FrontEnd::Auto {
                 // The hand-over: the network serves the frame when its own
                 // correspondences pass the odometry's selection (enough
-                // forward-backward-consistent points over enough cells).
+                // forward-backward-consistent points over enough cells) and
+                // its F(k,t) agrees with the sparse tracker's matches within
+                // `handover_px` (median), or the tracker has too few matches
+                // to serve the frame itself.
                 let passes = ovo_core::geometry::correspondences::select(flow_fwd, flow_bwd, w, h, &odo.config().selection, &mut net_check).is_ok();
-                served = if passes { FrontEnd::Net } else { FrontEnd::Klt };
+                let matches = klt.as_ref().map_or(&[][..], |kl| kl.matches());
+                disagreement = tracker_disagreement(flow_fwd, w, matches, &mut agreement_buf);
+                let tracker_can = matches.len() >= odo.config().selection.min_points;
+                served = if passes && (!tracker_can || disagreement <= opts.handover_px) { FrontEnd::Net } else { FrontEnd::Klt };
             }
             let track = match (served, klt.as_ref()) {
                 (FrontEnd::Klt, Some(kl)) => odo.track_matches(kl.matches(), None),
@@ -1541,7 +1652,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
         }
         stamp_note(&out.run.stamps, stamp, &mut note);
         let row = row_of(t, stamp, &track, note, served);
-        emit(&mut out, row, track, times, outcome, non_finite, epe)?;
+        emit(&mut out, row, track, times, outcome, non_finite, (epe, disagreement))?;
     }
     out.depth_replaced = depth_replaced;
     out.weights_hash_end = fe.weights_hash();
@@ -1646,6 +1757,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         harvest: false,
         prior_sigma_scale: a.prior_sigma_scale,
         filter_patch_radius: a.filter_patch_radius,
+        scale: a.scale.unwrap_or(ScaleArg::Chain),
+        handover_px: a.handover_px,
         threads: a.threads.unwrap_or_else(crate::pool::default_threads),
     };
     let meta = run_meta(seq.as_ref(), a);
@@ -1676,7 +1789,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             .zip(&out.adapt)
             .zip(&out.flow_non_finite)
             .zip(&out.flow_epe)
-            .map(|((((t, s), ad), nf), epe)| {
+            .zip(&out.handover_disagreement)
+            .map(|(((((t, s), ad), nf), epe), dis)| {
                 let adapt = match ad {
                     AdaptOutcome::Off => json!("off"),
                     AdaptOutcome::NoPose => json!("skipped: no measured pose"),
@@ -1693,7 +1807,8 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
                     "frame": t.frame, "keyframe": t.keyframe, "solver": t.solver.name(),
                     "status": out.run.statuses.get(i).map(|s| s.name()), "note": note, "front_end": out.run.front_ends.get(i),
                     "correspondences": t.correspondences, "inliers": t.inliers, "mean_flow_px": t.mean_flow_px,
-                    "flow_non_finite": nf, "flow_epe_vs_oracle": if epe.is_finite() { json!(epe) } else { json!(null) }, "adapt": adapt,
+                    "flow_non_finite": nf, "flow_epe_vs_oracle": if epe.is_finite() { json!(epe) } else { json!(null) },
+                    "flownet_vs_tracker_px": if dis.is_finite() { json!(dis) } else { json!(null) }, "scale_chained": t.scale_chained, "adapt": adapt,
                     "ms": {"flow": 1e3 * s.flow, "klt": 1e3 * s.klt, "depth": 1e3 * s.depth, "track": 1e3 * s.track, "refine": 1e3 * s.refine, "adapt": 1e3 * s.adapt},
                 })
             })
@@ -1747,14 +1862,23 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     println!("solvers    {}", counts.join(", "));
     println!("keyframes  {keyframes}");
     let fe: Vec<String> = front_end_counts(&out.run).iter().map(|(k, v)| format!("{k} {v}")).collect();
-    println!("front end  {} (--flow {})", fe.join(", "), opts.front_end.name());
+    if opts.front_end == FrontEnd::Auto {
+        let mut d: Vec<f32> = out.handover_disagreement.iter().copied().filter(|v| v.is_finite()).collect();
+        d.sort_unstable_by(f32::total_cmp);
+        let median = d.get(d.len().saturating_sub(1) / 2).map_or("-".to_string(), |v| format!("{v:.2}"));
+        println!("front end  {} (--flow auto: FlowNet serves where its F(k,t) is within {} px of the tracker's matches; median {median} px)", fe.join(", "), opts.handover_px);
+    } else {
+        println!("front end  {} (--flow {})", fe.join(", "), opts.front_end.name());
+    }
+    let chained = out.run.tracks.iter().filter(|t| t.scale_chained).count();
+    println!("scale      --scale {}: {chained} frames scaled by the chain", opts.scale.name());
     let (kf, mf, fb, rk) = out.thresholds;
     println!(
         "thresholds keyframe mean flow {kf:.1} px, flow magnitude {mf:.2} px (the paper's 30 and 3 at {PAPER_WIDTH} px wide, x{}/{PAPER_WIDTH}), forward-backward {fb} px{}",
         out.size.1,
         if rk > 0 { format!(", sparse re-key below {rk} correspondences") } else { String::new() }
     );
-    print_problems(&out.run, resume.as_ref());
+    print_problems(&out.run, resume.as_ref(), opts.scale == ScaleArg::Chain);
     println!(
         "memory     {:.1} MB in one setup allocation (tape {:.1} MB: weights+grads {:.1}, scratch {:.1}, high-water {:.1}; Adam {:.1}; buffers {:.1}); nothing per frame",
         mb(out.memory.total()),
