@@ -333,7 +333,8 @@ impl<'m> Odometry<'m> {
             }
             if have_points {
                 match pose::pnp(&cfg, s, n, inv_depth, &self.chain, seed) {
-                    Ok((p, inliers, m)) => {
+                    Ok((p, inliers, m, chained)) => {
+                        track.scale_chained = chained;
                         relative = Some(p);
                         pnp_inliers_len = Some(m);
                         track.solver = Solver::Pnp;
@@ -390,11 +391,16 @@ impl<'m> Odometry<'m> {
         // loses points every frame; dense flow keeps its count).
         let thinning = matches!(track.solver, Solver::Essential | Solver::Pnp) && track.correspondences < cfg.keyframe_min_correspondences;
         if moved_enough || lost || thinning {
+            // The chain moves by the measured pose, or by the fallback's
+            // constant-velocity one when the odometry re-keys lost: that
+            // pose continues the chain's scale, where the new keyframe's
+            // DepthNet depth would start another.
+            let moved_by = relative.unwrap_or_else(|| track.pose.inverse().compose(&self.keyframe_pose));
             track.keyframe = true;
             self.keyframe_frame = frame;
             self.keyframe_pose = track.pose;
             self.consecutive_failures = 0;
-            self.transfer_chain(relative.as_ref());
+            self.transfer_chain(&moved_by);
             match depth_prior {
                 Some(p) => self.init_keyframe_prior(p)?,
                 None => self.pending_prior = true,
@@ -409,9 +415,9 @@ impl<'m> Odometry<'m> {
     /// Moves the chain (keyframe k's points as this frame triangulated them)
     /// into this frame, the new keyframe, by its metric pose `rel`
     /// (`X_t = R X_k + t`), keyed by the pixel each lands on; clears the chain.
-    fn transfer_chain(&mut self, rel: Option<&Se3>) {
+    fn transfer_chain(&mut self, rel: &Se3) {
         self.transfer.clear();
-        if let (true, Some(rel)) = (self.cfg.chain_across_keyframes && self.cfg.chain_scale, rel) {
+        if self.cfg.chain_across_keyframes && self.cfg.chain_scale {
             let (w, h) = (self.cfg.width, self.cfg.height);
             for &(index, z) in self.chain.iter() {
                 let i = index as usize;

@@ -95,24 +95,20 @@ pub(crate) fn depth_at(inv_depth: &[f32], width: usize, p: [f32; 2]) -> Option<f
 /// while it tracks the same keyframe. Sorted by pixel index.
 pub(crate) type Chain = Vec<(u32, f64), MAX_POINTS>;
 
-/// Pixels around a keyframe pixel that [`chained_depth`] tries after the
-/// pixel itself, nearest first: a point moved into a new keyframe lands
-/// within a pixel or two of the corner detected there.
-const CHAIN_NEIGHBOURS: [(i32, i32); 24] = [
-    (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1),
-    (2, 0), (-2, 0), (0, 2), (0, -2), (2, 1), (-2, 1), (2, -1), (-2, -1),
-    (1, 2), (-1, 2), (1, -2), (-1, -2), (2, 2), (-2, 2), (2, -2), (-2, -2),
-];
+/// How far (pixels, square rings) [`chained_depth`] looks around a
+/// keyframe pixel that has no chain point itself: a point moved into a new
+/// keyframe lands near, not on, the corner detected there.
+pub(crate) const CHAIN_RADIUS: i64 = 6;
 
 /// The chained depth at keyframe pixel `p` (integer), or at the nearest
-/// pixel within two that has one.
+/// pixel (ring by ring, each ring in a fixed order) within
+/// [`CHAIN_RADIUS`] that has one.
 pub(crate) fn chained_depth(chain: &[(u32, f64)], width: usize, p: [f32; 2]) -> Option<f64> {
     if !(p[0] >= 0.0 && p[1] >= 0.0) || p[0] as usize >= width {
         return None;
     }
     let (x, y) = (p[0] as i64, p[1] as i64);
-    let at = |dx: i32, dy: i32| -> Option<f64> {
-        let (cx, cy) = (x + dx as i64, y + dy as i64);
+    let at = |cx: i64, cy: i64| -> Option<f64> {
         if cx < 0 || cy < 0 || cx >= width as i64 {
             return None;
         }
@@ -120,7 +116,21 @@ pub(crate) fn chained_depth(chain: &[(u32, f64)], width: usize, p: [f32; 2]) -> 
         let k = chain.binary_search_by_key(&index, |e| e.0).ok()?;
         chain.get(k).map(|e| e.1)
     };
-    at(0, 0).or_else(|| CHAIN_NEIGHBOURS.iter().find_map(|&(dx, dy)| at(dx, dy)))
+    if let Some(d) = at(x, y) {
+        return Some(d);
+    }
+    for r in 1..=CHAIN_RADIUS {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                if dx.abs().max(dy.abs()) == r {
+                    if let Some(d) = at(x + dx, y + dy) {
+                        return Some(d);
+                    }
+                }
+            }
+        }
+    }
+    None
 }
 
 /// What the 2D-2D solver found.
@@ -260,8 +270,9 @@ fn scale_pairs(s: &mut Scratch, n: usize, pose: &Se3, reference: impl Fn(&Corres
 /// PnP: every correspondence whose keyframe pixel has a usable depth is
 /// lifted (`world`), observed at its normalised frame point (`obs`);
 /// RANSAC + refinement. Returns the pose, the inlier count and the size of
-/// the packed problem (`s.mask[..m]` marks the inliers, `s.src` maps back).
-pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> Result<(Se3, usize, usize), Failure> {
+/// the packed problem (`s.mask[..m]` marks the inliers, `s.src` maps back)
+/// and whether the points were the chain's.
+pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> Result<(Se3, usize, usize, bool), Failure> {
     // The chain's points where enough correspondences have one (the scale
     // then continues the last measured frame's), else the keyframe's depth.
     let hits = if cfg.chain_scale && chain.len() >= cfg.chain_min_points { s.corr.iter().take(n).filter(|c| chained_depth(chain, cfg.width, c.p0).is_some()).count() } else { 0 };
@@ -292,5 +303,5 @@ pub(crate) fn pnp(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[
     if !finite_pose(&est.pose) {
         return Err(Failure::NonFinitePose);
     }
-    Ok((est.pose, est.inliers, m))
+    Ok((est.pose, est.inliers, m, use_chain))
 }

@@ -85,7 +85,8 @@ pub struct Track {
     /// Depth ratios that agreed with the scale (0 unless `Essential`).
     pub scale_inliers: usize,
     /// The scale continued the last measured frame's triangulations (the
-    /// chain) instead of coming from the keyframe's depth.
+    /// chain) instead of coming from the keyframe's depth (for PnP: its
+    /// points were the chain's).
     pub scale_chained: bool,
     /// GRIC scores (infinite when not computed).
     pub gric_essential: f64,
