@@ -82,12 +82,17 @@ fn config() -> OdometryConfig {
 /// Runs the odometry over `poses` (poses[0] is the start), handing each
 /// frame's exact depth as its prior; returns the tracks.
 fn run(odo: &mut Odometry<'_>, poses: &[Se3]) -> Vec<Track> {
-    let d0 = depth(&poses[0]);
+    run_with_prior(odo, poses, depth)
+}
+
+/// [`run`] with `prior(pose)` as each frame's depth prior.
+fn run_with_prior(odo: &mut Odometry<'_>, poses: &[Se3], prior: impl Fn(&Se3) -> Vec<f32>) -> Vec<Track> {
+    let d0 = prior(&poses[0]);
     let mut tracks = vec![odo.start(DepthPrior { depth: &d0, sigma: &sigma(&d0) }, poses[0]).unwrap()];
     let mut key = poses[0];
     for p in &poses[1..] {
         let (fwd, bwd) = (flow(&key, p), flow(p, &key));
-        let d = depth(p);
+        let d = prior(p);
         let s = sigma(&d);
         let t = odo.track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: Some(DepthPrior { depth: &d, sigma: &s }) }).unwrap();
         if t.keyframe {
@@ -270,21 +275,7 @@ fn step_ratios(tracks: &[Track], poses: &[Se3]) -> Vec<f64> {
 /// factor makes it right, so a scale measured against it depends on which
 /// points a frame happens to see.
 fn run_compressed_prior(odo: &mut Odometry<'_>, poses: &[Se3]) -> Vec<Track> {
-    let prior = |p: &Se3| -> Vec<f32> { depth(p).iter().map(|d| d.powf(0.4)).collect() };
-    let d0 = prior(&poses[0]);
-    let mut tracks = vec![odo.start(DepthPrior { depth: &d0, sigma: &sigma(&d0) }, poses[0]).unwrap()];
-    let mut key = poses[0];
-    for p in &poses[1..] {
-        let (fwd, bwd) = (flow(&key, p), flow(p, &key));
-        let d = prior(p);
-        let s = sigma(&d);
-        let t = odo.track(&FrameInputs { flow_fwd: &fwd, flow_bwd: &bwd, depth_prior: Some(DepthPrior { depth: &d, sigma: &s }) }).unwrap();
-        if t.keyframe {
-            key = *p;
-        }
-        tracks.push(t);
-    }
-    tracks
+    run_with_prior(odo, poses, |p| depth(p).iter().map(|d| d.powf(0.4)).collect())
 }
 
 /// The regression behind `chain_scale` (KITTI 06 stepped backwards on 17
