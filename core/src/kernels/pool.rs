@@ -181,36 +181,39 @@ fn planes_par(
     });
 }
 
+/// A plane-wise forward kernel (`x` of `x_shape` to `y` of `ys`) split
+/// over `exec` by planes, after the length checks.
+fn forward_par(exec: &dyn Executor, x_shape: Planes, ys: Planes, x: &[f32], y: &mut [f32], kernel: PlaneKernel) -> Result<(), PoolError> {
+    lengths(x_shape, ys, x.len(), y.len())?;
+    planes_par(exec, x_shape, x, x_shape.h * x_shape.w, y, ys.h * ys.w, kernel);
+    Ok(())
+}
+
+/// Its backward: `dy` of `ys` to `dx` of `x_shape`.
+fn backward_par(exec: &dyn Executor, x_shape: Planes, ys: Planes, dy: &[f32], dx: &mut [f32], kernel: PlaneKernel) -> Result<(), PoolError> {
+    lengths(x_shape, ys, dx.len(), dy.len())?;
+    planes_par(exec, x_shape, dy, ys.h * ys.w, dx, x_shape.h * x_shape.w, kernel);
+    Ok(())
+}
+
 /// [`avg_pool2_forward`] split over `exec` by planes (same bits).
 pub fn avg_pool2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
-    let ys = avg_pool2_shape(x_shape);
-    lengths(x_shape, ys, x.len(), y.len())?;
-    planes_par(exec, x_shape, x, x_shape.h * x_shape.w, y, ys.h * ys.w, avg_pool2_forward);
-    Ok(())
+    forward_par(exec, x_shape, avg_pool2_shape(x_shape), x, y, avg_pool2_forward)
 }
 
 /// [`avg_pool2_backward`] split over `exec` by planes (same bits).
 pub fn avg_pool2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
-    let ys = avg_pool2_shape(x_shape);
-    lengths(x_shape, ys, dx.len(), dy.len())?;
-    planes_par(exec, x_shape, dy, ys.h * ys.w, dx, x_shape.h * x_shape.w, avg_pool2_backward);
-    Ok(())
+    backward_par(exec, x_shape, avg_pool2_shape(x_shape), dy, dx, avg_pool2_backward)
 }
 
 /// [`upsample_nearest2_forward`] split over `exec` by planes (same bits).
 pub fn upsample_nearest2_forward_par(exec: &dyn Executor, x_shape: Planes, x: &[f32], y: &mut [f32]) -> Result<(), PoolError> {
-    let ys = upsample_nearest2_shape(x_shape);
-    lengths(x_shape, ys, x.len(), y.len())?;
-    planes_par(exec, x_shape, x, x_shape.h * x_shape.w, y, ys.h * ys.w, upsample_nearest2_forward);
-    Ok(())
+    forward_par(exec, x_shape, upsample_nearest2_shape(x_shape), x, y, upsample_nearest2_forward)
 }
 
 /// [`upsample_nearest2_backward`] split over `exec` by planes (same bits).
 pub fn upsample_nearest2_backward_par(exec: &dyn Executor, x_shape: Planes, dy: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
-    let ys = upsample_nearest2_shape(x_shape);
-    lengths(x_shape, ys, dx.len(), dy.len())?;
-    planes_par(exec, x_shape, dy, ys.h * ys.w, dx, x_shape.h * x_shape.w, upsample_nearest2_backward);
-    Ok(())
+    backward_par(exec, x_shape, upsample_nearest2_shape(x_shape), dy, dx, upsample_nearest2_backward)
 }
 
 #[cfg(test)]
