@@ -9,7 +9,7 @@ with `--adapt off`, and every trajectory is evaluated by the same code
 (`ovo run --eval`, `ovo eval` for the peer; sim3 alignment).
 
     venv/bin/python tools/reference/odometry_table.py target/release/ovo --work /tmp/odo \\
-        SEQ_DIR[:FRAMES] ... [--jobs 2] [--json out.json]
+        SEQ_DIR[:FRAMES] ... [--jobs 2] [--json out.json] [--keyframe-depths]
 
 Prints a Markdown table (one row per sequence and configuration) and, with
 --json, writes every number. Each run's text and JSON stay under --work.
@@ -36,9 +36,19 @@ def tracked(solvers, frames):
     return (solvers.get("essential", 0) + solvers.get("pnp", 0)) / max(1, frames - 1)
 
 
-def ovo_run(ovo, seq, frames, work, name, extra):
+def median(xs):
+    xs = sorted(xs)
+    if not xs:
+        return None
+    m = len(xs) // 2
+    return xs[m] if len(xs) % 2 else 0.5 * (xs[m - 1] + xs[m])
+
+
+def ovo_run(ovo, seq, frames, work, name, extra, keyframe_depths):
     out = os.path.join(work, f"{name}.tum")
     args = [ovo, "run", "--sequence", seq, "--eval", "--json", "--format", "tum", "--out", out] + (["--frames", str(frames)] if frames else []) + extra
+    if keyframe_depths:
+        args += ["--keyframe-depths", os.path.join(work, f"{name}.depth")]
     j = json.loads(sh(args, os.path.join(work, f"{name}.log")))
     with open(os.path.join(work, f"{name}.json"), "w") as f:
         json.dump(j, f, indent=1)
@@ -57,6 +67,8 @@ def ovo_run(ovo, seq, frames, work, name, extra):
         "eval_note": j.get("eval_note"),
         "ms": j.get("ms_mean", {}),
         "adapted_frames": j.get("adapted_frames"),
+        "chained": sum(1 for f in j.get("per_frame", []) if f.get("scale_chained")),
+        "flownet_vs_tracker_px": median([f["flownet_vs_tracker_px"] for f in j.get("per_frame", []) if f.get("flownet_vs_tracker_px") is not None]),
     }
 
 
@@ -84,7 +96,7 @@ def peer_run(ovo, exp, work, python):
     }
 
 
-def one(ovo, python, spec, work_root):
+def one(ovo, python, spec, work_root, keyframe_depths):
     seq, _, frames = spec.partition(":")
     frames = int(frames) if frames else None
     name = os.path.basename(os.path.normpath(seq))
@@ -94,8 +106,8 @@ def one(ovo, python, spec, work_root):
     if not os.path.exists(os.path.join(exp, "frames", "000000.png")):
         sh([ovo, "export", "--sequence", seq, "--out", exp] + (["--frames", str(frames)] if frames else []), os.path.join(work, "export.log"))
     rows = [peer_run(ovo, exp, work, python)]
-    rows.append(ovo_run(ovo, seq, frames, work, "ovo-adapt-off", ["--adapt", "off"]))
-    rows.append(ovo_run(ovo, seq, frames, work, "ovo-full", []))
+    rows.append(ovo_run(ovo, seq, frames, work, "ovo-adapt-off", ["--adapt", "off"], keyframe_depths))
+    rows.append(ovo_run(ovo, seq, frames, work, "ovo-full", [], keyframe_depths))
     for r in rows:
         r["sequence"] = name
     return rows
@@ -112,18 +124,23 @@ def main():
     ap.add_argument("--work", required=True)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json")
+    ap.add_argument("--keyframe-depths", action="store_true", help="also write each run's DepthNet keyframe depths (ovo run --keyframe-depths) under --work")
     a = ap.parse_args()
+    # Each ovo run splits its kernels over OVO_THREADS threads (default: all
+    # cores); --jobs runs side by side would oversubscribe the cores, so
+    # each gets its share (the thread count changes no bit, only the time).
+    os.environ.setdefault("OVO_THREADS", str(max(1, (os.cpu_count() or 1) // max(1, a.jobs))))
     rows = []
     with cf.ThreadPoolExecutor(a.jobs) as ex:
-        futs = {ex.submit(one, a.ovo, sys.executable, s, a.work): s for s in a.sequences}
+        futs = {ex.submit(one, a.ovo, sys.executable, s, a.work, a.keyframe_depths): s for s in a.sequences}
         for f in cf.as_completed(futs):
             try:
                 rows += f.result()
             except Exception as err:  # one sequence failing does not lose the others
                 print(f"{futs[f]}: {err}", file=sys.stderr)
     rows.sort(key=lambda r: (r["sequence"], ["peer", "ovo-adapt-off", "ovo-full"].index(r["config"])))
-    print("| sequence | config | tracked | ATE m | RPE/s m | RPE/s deg | KITTI t% / r deg/100m | solvers | front ends | ms/frame |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| sequence | config | tracked | ATE m | RPE/s m | RPE/s deg | KITTI t% / r deg/100m | solvers | front ends | chained | FlowNet vs tracker px | ms/frame |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         sol = ", ".join(f"{k} {v}" for k, v in r["solvers"].items() if v)
         fe = ", ".join(f"{k} {v}" for k, v in r["front_ends"].items())
@@ -131,7 +148,7 @@ def main():
         total = ms.get("total") if "total" in ms else sum(v for v in ms.values() if isinstance(v, (int, float)))
         kitti = "-" if r["kitti_t"] is None else f"{r['kitti_t']:.2f} / {r['kitti_r']:.2f}"
         ate = fmt(r["ate"]) if r["ate"] is not None else (r["eval_note"] or "-")[:60]
-        print(f"| {r['sequence']} | {r['config']} | {100 * r['tracked']:.0f}% | {ate} | {fmt(r['rpe_s_trans'])} | {fmt(r['rpe_s_rot'], 2)} | {kitti} | {sol} | {fe} | {fmt(total, 0)} |")
+        print(f"| {r['sequence']} | {r['config']} | {100 * r['tracked']:.0f}% | {ate} | {fmt(r['rpe_s_trans'])} | {fmt(r['rpe_s_rot'], 2)} | {kitti} | {sol} | {fe} | {r.get('chained', '')} | {fmt(r.get('flownet_vs_tracker_px'), 2)} | {fmt(total, 0)} |")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)
