@@ -26,7 +26,7 @@ fn tracking_allocates_nothing() {
     let seq = datasets::open(&dir).expect("indoor fixture");
     let source = DepthSource::GtNoisy { amplitude: 0.1, global_scale: 1.5, seed: 0 };
     let range = DepthRange { min_depth: 0.1, max_depth: 10.0 };
-    let opts = RunOptions { frames: None, depth: source, range: Some(range), seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle };
+    let opts = RunOptions { frames: None, depth: source, range: Some(range), seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle, filter_patch_radius: 1 };
     let reference = run_oracle(seq.as_ref(), &opts).expect("reference run");
     let n = seq.len();
     // Inputs per frame against the keyframe the reference run used.

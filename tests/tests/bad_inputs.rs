@@ -152,7 +152,7 @@ fn seven_scenes_with(with: &Path, tmp: &Path) -> PathBuf {
 
 fn oracle(seq: &dyn Sequence) -> anyhow::Result<ovo::cli::run::RunOutput> {
     let depth = DepthSource::GtNoisy { amplitude: 0.1, global_scale: 1.5, seed: 0 };
-    run_oracle(seq, &RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: false, front_end: ovo::cli::run::FrontEnd::Oracle })
+    run_oracle(seq, &RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: false, front_end: ovo::cli::run::FrontEnd::Oracle, filter_patch_radius: 1 })
 }
 
 /// What happens to `file`: `Err(message)` if its reader (or the run that

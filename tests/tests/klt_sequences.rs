@@ -162,7 +162,7 @@ fn track_matches_drives_the_odometry_over_the_heldout_street_sequence() {
     let gt = Trajectory { stamps: Some(stamps.clone()), poses: seq.gt_trajectory().unwrap() };
     let est = Trajectory { stamps: Some(stamps), poses };
     let r = evaluate(&gt, &est, &EvalOptions::default()).unwrap();
-    let oracle_opts = RunOptions { frames: None, depth: noisy(), range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle };
+    let oracle_opts = RunOptions { frames: None, depth: noisy(), range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle, filter_patch_radius: 1 };
     let oracle = evaluate_run(seq.as_ref(), &run_oracle(seq.as_ref(), &oracle_opts).unwrap()).unwrap();
     println!(
         "KLT + track_matches: {measured} of {} frames by essential/PnP, {keyframes} keyframes, ATE {:.4} m (scale {:.3}); ORACLE dense flow ATE {:.4} m",

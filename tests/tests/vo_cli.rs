@@ -54,10 +54,13 @@ fn run_rejects_bad_arguments_and_folders_with_clear_errors() {
     assert!(e.contains("--keyframe-depths needs network depth"), "{e}");
     let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--prior-sigma-scale", "4"])).unwrap_err().to_string();
     assert!(e.contains("--prior-sigma-scale needs network depth"), "{e}");
-    let e = run(&args(&["run", "--sequence", s, "--flow", "gt", "--depth", "gt-noisy", "--filter-patch-radius", "2"])).unwrap_err().to_string();
-    assert!(e.contains("--filter-patch-radius is a network-mode option"), "{e}");
-    let e = run(&args(&["run", "--sequence", s, "--filter-patch-radius", "9"])).unwrap_err().to_string();
-    assert!(e.contains("at most 8"), "{e}");
+    // The filter's patch is both modes' (ORACLE's exact runs use 0).
+    for mode in [&["--flow", "gt", "--depth", "gt-noisy"][..], &[][..]] {
+        let mut v = vec!["run", "--sequence", s, "--filter-patch-radius", "9"];
+        v.extend_from_slice(mode);
+        let e = run(&args(&v)).unwrap_err().to_string();
+        assert!(e.contains("at most 8"), "{mode:?}: {e}");
+    }
     for bad in ["0", "-1", "NaN", "inf"] {
         let flag = format!("--prior-sigma-scale={bad}");
         let e = run(&args(&["run", "--sequence", s, &flag])).unwrap_err().to_string();

@@ -34,7 +34,7 @@ fn noisy() -> DepthSource {
 }
 
 fn opts(depth: DepthSource) -> RunOptions {
-    RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle }
+    RunOptions { frames: None, depth, range: None, seed: 0, force_pnp: false, fb_threshold: 0.1, strict: true, front_end: ovo::cli::run::FrontEnd::Oracle, filter_patch_radius: 1 }
 }
 
 /// ATE (sim3) of extrapolating the first ground-truth motion at constant velocity.

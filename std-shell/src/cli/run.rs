@@ -270,8 +270,9 @@ struct RunArgs {
     /// the triangulations move the filter's depth, the adaptation targets)
     #[arg(long, default_value_t = 1.0)]
     prior_sigma_scale: f32,
-    /// Network mode: half-size of the patch each triangulated point
-    /// updates in the depth filter (1 = METHOD.md's 3x3; at most 8)
+    /// Half-size of the patch each triangulated point updates in the depth
+    /// filter (1 = METHOD.md's 3x3; at most 8; 0 = the measured pixel only,
+    /// which keeps ORACLE's exact inputs exact: docs/robustness.md)
     #[arg(long, default_value_t = 1)]
     filter_patch_radius: usize,
     /// Network mode: where each frame's metric scale comes from (docs/odometry.md,
@@ -309,6 +310,12 @@ pub struct RunOptions {
     /// `Oracle` (rigid flow from ground truth) or `Klt` (the sparse tracker
     /// on the images, native size): where correspondences come from.
     pub front_end: FrontEnd,
+    /// [`ovo_core::refine::filter::FilterParams::patch_radius`]: 1 is
+    /// METHOD.md's 3x3 densification. Each neighbour gets the centre's depth,
+    /// which is exact only on a fronto-parallel plane, so with exact inputs
+    /// the densified seeds are what is left of the error; 0 updates only the
+    /// measured pixels (`docs/robustness.md`).
+    pub filter_patch_radius: usize,
 }
 
 /// What [`run_oracle`] returns: one track per frame and timings.
@@ -566,6 +573,10 @@ pub fn run_oracle_logged(seq: &dyn Sequence, opts: &RunOptions, mut log: Option<
     cfg.seed = opts.seed;
     cfg.force_pnp = opts.force_pnp;
     cfg.selection.max_inconsistency = opts.fb_threshold;
+    if opts.filter_patch_radius > ovo_core::refine::filter::MAX_PATCH_RADIUS {
+        bail!("filter patch radius {}: at most {}", opts.filter_patch_radius, ovo_core::refine::filter::MAX_PATCH_RADIUS);
+    }
+    cfg.filter.patch_radius = opts.filter_patch_radius;
     if opts.front_end == FrontEnd::Klt {
         cfg.keyframe_min_correspondences = sparse_rekey(&cfg);
     }
@@ -932,9 +943,6 @@ pub fn run(args: &[String]) -> Result<()> {
     if a.scale.is_some() {
         bail!("--scale is a network-mode option (--depth net): the ORACLE depth is the reference of every frame");
     }
-    if a.filter_patch_radius != 1 {
-        bail!("--filter-patch-radius is a network-mode option (--depth net)");
-    }
     let seq = datasets::open(&a.sequence)?;
     let depth = match a.depth {
         DepthArg::Net => bail!("--depth net needs --flow net"),
@@ -942,7 +950,7 @@ pub fn run(args: &[String]) -> Result<()> {
         DepthArg::GtNoisy => DepthSource::GtNoisy { amplitude: a.noise, global_scale: a.depth_scale, seed: a.seed },
     };
     let front_end = if a.flow == FlowArg::Klt { FrontEnd::Klt } else { FrontEnd::Oracle };
-    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold, strict: a.strict, front_end };
+    let opts = RunOptions { frames: a.frames, depth, range: None, seed: a.seed, force_pnp: a.force_pnp, fb_threshold: a.fb_threshold, strict: a.strict, front_end, filter_patch_radius: a.filter_patch_radius };
     let meta = run_meta(seq.as_ref(), &a);
     let (mut log, resume) = open_log(&a, &meta)?;
     let mut progress = if a.json { None } else { Progress::on_terminal(opts.frames.unwrap_or(seq.len()).min(seq.len())) };
