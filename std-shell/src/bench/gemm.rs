@@ -6,7 +6,9 @@
 //! the best (fastest) and the median of `reps` timed calls of each. The best
 //! is the headline number, since other processes only ever slow a call
 //! down; the ratio core/faer is given for both. One warm-up call of each
-//! precedes the timing. GFLOP/s = 2*M*N*K / seconds / 1e9.
+//! precedes the timing. GFLOP/s = 2*M*N*K / seconds / 1e9. With
+//! `--threads` > 1, each timed `gemm_par` call follows an untimed one, so
+//! that it finds the pool's worker awake as in a network step.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -147,6 +149,11 @@ pub fn measure(s: &Shape, reps: usize, pool: Option<&ThreadPool>) -> Result<Row>
             ta.push(run_core(path, &mut c_alt, &mut pack)?);
         }
         if let Some(pool) = pool {
+            // An untimed call first: the one-thread calls above let the
+            // worker fall asleep, and a timed call that has to wake it
+            // measures the wake-up (0.5-1 ms on a shared VM), not the
+            // kernel; inside a network step the kernels follow each other.
+            run_par(pool, &mut c_par, &mut pack)?;
             tp.push(run_par(pool, &mut c_par, &mut pack)?);
         }
     }
