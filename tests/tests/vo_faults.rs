@@ -213,10 +213,15 @@ fn cases() -> Vec<Case> {
 
 #[test]
 fn every_fault_leaves_finite_poses_and_tracking_resumes_as_accurate_as_without_it() {
-    let gt = base().gt_trajectory().unwrap();
-    // The clean run's ATE is itself about 1e-7 m here: differences under
-    // f32's resolution (3e-6 m on this 26 m trajectory) are rounding.
-    check_all(Patch::Exact, |_| BOUND, f32_resolution(&gt));
+    let b = base();
+    let gt = b.gt_trajectory().unwrap();
+    // Exact inputs without the densification give an exact trajectory (its
+    // ATE is about 1e-7 m): differences under f32's resolution (3e-6 m on
+    // this 26 m trajectory) are rounding.
+    let floor = f32_resolution(&gt);
+    let clean = ate(&gt, &run_exact(b.as_ref(), Patch::Exact).poses);
+    assert!(clean < floor, "the exact run is not exact: ATE {clean:e} m, f32 resolution {floor:e} m");
+    check_all(Patch::Exact, |_| BOUND, floor);
 }
 
 /// The same faults with METHOD.md's 3x3 densification: the ATE, about 1 mm
