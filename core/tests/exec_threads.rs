@@ -29,24 +29,27 @@ fn gemm_par_gives_the_sequential_bits_for_every_shape_layout_and_worker_count() 
     let mut pack = vec![0.0; PACK_LEN];
     let mut split = false;
     // Row blocks, column blocks (few rows over many columns: (2, 300, 1000),
-    // (16, 50, 700), (48, 100, 130)) and too small to split at all.
-    let shapes = [(1, 5, 7), (12, 3, 40), (13, 17, 33), (25, 64, 9), (48, 100, 130), (97, 31, 257), (130, 300, 70), (2, 300, 1000), (16, 50, 700)];
+    // (16, 50, 700), (48, 100, 130)) and too small to split at all; (40,
+    // 600, 2100) has several B panels both ways (the row split packs each
+    // panel once, cooperatively, and every row block reads it).
+    let shapes = [(1, 5, 7), (12, 3, 40), (13, 17, 33), (25, 64, 9), (48, 100, 130), (97, 31, 257), (130, 300, 70), (2, 300, 1000), (16, 50, 700), (40, 600, 2100)];
     for (si, &(m, k, n)) in shapes.iter().enumerate() {
-        for transposed_a in [false, true] {
+        for (transposed_a, transposed_b) in [(false, false), (true, false), (false, true)] {
             for accumulate in [false, true] {
                 let a = values(m * k, si as u64);
                 let b = values(k * n, 100 + si as u64);
                 let ldc = n + 3;
                 let c0 = values(m * ldc, 200 + si as u64);
                 let av = if transposed_a { MatRef::row_major(&a, k, m).t() } else { MatRef::row_major(&a, m, k) };
+                let bv = if transposed_b { MatRef::row_major(&b, n, k).t() } else { MatRef::row_major(&b, k, n) };
                 let mut want = c0.clone();
-                gemm(av, MatRef::row_major(&b, k, n), &mut want, ldc, accumulate, &mut pack).unwrap();
+                gemm(av, bv, &mut want, ldc, accumulate, &mut pack).unwrap();
                 for workers in [1, 2, 3, 5] {
                     let exec = Threads::new(workers);
                     let mut got = c0.clone();
-                    gemm_par(&exec, av, MatRef::row_major(&b, k, n), &mut got, ldc, accumulate, &mut pack).unwrap();
+                    gemm_par(&exec, av, bv, &mut got, ldc, accumulate, &mut pack).unwrap();
                     split |= exec.splits() > 0;
-                    assert_eq!(bits(&got), bits(&want), "m {m} k {k} n {n} transposed {transposed_a} accumulate {accumulate} workers {workers}");
+                    assert_eq!(bits(&got), bits(&want), "m {m} k {k} n {n} transposed {transposed_a}/{transposed_b} accumulate {accumulate} workers {workers}");
                 }
             }
         }

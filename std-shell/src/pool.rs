@@ -4,7 +4,8 @@
 //! The core guarantees that no result depends on the executor (see
 //! `ovo_core::exec`), so this pool only has to be correct and cheap: it
 //! starts its threads once, hands each `run` to them without allocating
-//! (one mutex, two condition variables, one atomic task counter), and the
+//! (one mutex, two condition variables that are only waited on after a
+//! spin, an atomic task counter and an atomic count of busy workers), and the
 //! calling thread works as worker 0. Workers spin briefly before they sleep
 //! because a network step calls `run` hundreds of times back to back.
 
@@ -29,10 +30,12 @@ unsafe impl Send for JobRef {}
 struct State {
     job: Option<JobRef>,
     tasks: usize,
-    /// Workers (other than the caller) that have not yet left the job.
-    busy: usize,
     panic: Option<Box<dyn std::any::Any + Send>>,
     shutdown: bool,
+    /// Workers asleep on `start` (the caller notifies only if any are).
+    sleepers: usize,
+    /// The caller is asleep on `done` (the last worker out wakes it only then).
+    caller_asleep: bool,
 }
 
 struct Shared {
@@ -42,6 +45,12 @@ struct Shared {
     start: Condvar,
     done: Condvar,
     next: AtomicUsize,
+    /// Workers (other than the caller) that have not yet left the job. An
+    /// atomic, not a field of `state`, so that leaving a job takes no lock
+    /// and the caller can spin for the last worker instead of sleeping: a
+    /// frame of `ovo run` hands out about 12,000 jobs, and the caller used
+    /// to wait 21 us a job on average for the worker (docs/bench.md).
+    busy: AtomicUsize,
     /// Scratch of workers 1.. (the caller's is `ThreadPool::own`).
     scratch: Vec<Mutex<Vec<f32>>>,
 }
@@ -91,11 +100,12 @@ impl ThreadPool {
             bail!("--threads must be at least 1");
         }
         let shared = Arc::new(Shared {
-            state: Mutex::new(State { job: None, tasks: 0, busy: 0, panic: None, shutdown: false }),
+            state: Mutex::new(State { job: None, tasks: 0, panic: None, shutdown: false, sleepers: 0, caller_asleep: false }),
             generation: AtomicU64::new(0),
             start: Condvar::new(),
             done: Condvar::new(),
             next: AtomicUsize::new(0),
+            busy: AtomicUsize::new(0),
             scratch: (1..threads).map(|_| Mutex::new(vec![0.0; scratch_len])).collect(),
         });
         let mut handles = Vec::with_capacity(threads - 1);
@@ -160,7 +170,9 @@ fn worker(s: &Shared, w: usize) {
         let (job, tasks) = {
             let mut st = lock(&s.state);
             while s.generation.load(Ordering::Acquire) == seen && !st.shutdown {
+                st.sleepers += 1;
                 st = s.start.wait(st).unwrap_or_else(|e| e.into_inner());
+                st.sleepers -= 1;
             }
             if st.shutdown {
                 return;
@@ -175,13 +187,20 @@ fn worker(s: &Shared, w: usize) {
             let mut scratch = lock(&s.scratch[w - 1]);
             run_tasks(job, tasks, &s.next, w, &mut scratch)
         };
-        let mut st = lock(&s.state);
-        if panic.is_some() && st.panic.is_none() {
-            st.panic = panic;
+        if panic.is_some() {
+            let mut st = lock(&s.state);
+            if st.panic.is_none() {
+                st.panic = panic;
+            }
         }
-        st.busy -= 1;
-        if st.busy == 0 {
-            s.done.notify_all();
+        // Release: the caller's Acquire load of 0 sees every write of our tasks.
+        if s.busy.fetch_sub(1, Ordering::AcqRel) == 1 {
+            // Under the lock, so that a caller between its check of `busy`
+            // and its wait cannot miss this wake-up.
+            let st = lock(&s.state);
+            if st.caller_asleep {
+                s.done.notify_all();
+            }
         }
     }
 }
@@ -225,17 +244,28 @@ unsafe impl Executor for ThreadPool {
             let mut st = lock(&s.state);
             st.job = Some(job);
             st.tasks = tasks;
-            st.busy = self.threads - 1;
+            s.busy.store(self.threads - 1, Ordering::Relaxed);
             s.next.store(0, Ordering::Relaxed);
             s.generation.fetch_add(1, Ordering::Release);
-            s.start.notify_all();
+            if st.sleepers > 0 {
+                s.start.notify_all();
+            }
         }
         let mine = run_tasks(job, tasks, &s.next, 0, &mut own);
+        // The other workers are usually inside their last task: spin for
+        // them as they spin for the next job, and sleep only after that.
+        let mut spins = 0;
+        while s.busy.load(Ordering::Acquire) > 0 && spins < SPIN {
+            std::hint::spin_loop();
+            spins += 1;
+        }
         let theirs = {
             let mut st = lock(&s.state);
-            while st.busy > 0 {
+            while s.busy.load(Ordering::Acquire) > 0 {
+                st.caller_asleep = true;
                 st = s.done.wait(st).unwrap_or_else(|e| e.into_inner());
             }
+            st.caller_asleep = false;
             st.job = None;
             st.panic.take()
         };

@@ -380,3 +380,66 @@ unsafe fn pack_b<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usiz
         }
     }
 }
+
+/// The blocking of `K`, for a driver outside this module that splits the
+/// loop nest over an executor ([`super::gemm_par`]'s shared-B row split).
+#[derive(Clone, Copy)]
+pub(super) struct Blocking {
+    pub nr: usize,
+    pub kc: usize,
+    pub nc: usize,
+}
+
+/// `K`'s blocking.
+pub(super) const fn blocking<K: Micro>() -> Blocking {
+    Blocking { nr: K::NR, kc: K::KC, nc: K::NC }
+}
+
+/// Offset into a caller's `pack` of the B panel [`run`] would use for an
+/// `m x k` by `k x n` product, and that panel's length, so that a split
+/// driver packs B where, and as aligned as, the sequential one does.
+pub(super) fn b_panel(pack: &[f32], m: usize, n: usize, k: usize) -> (usize, usize) {
+    let off = pack.as_ptr().align_offset(64).min(ALIGN_SLACK);
+    (off + a_len_for(m, k), b_len_for(n, k))
+}
+
+/// Packs `NR`-wide strips `s0..` of the `kc x nc` panel of B at terms
+/// `pc..`, columns `jc..` into `part` (which holds those strips only, as
+/// the whole panel holds them from strip `s0` on): one task's share of a
+/// panel that all row tasks then read.
+///
+/// # Safety
+/// The CPU has the features `K` needs; `b` was checked by `super::check`;
+/// `jc + s0 * NR < jc + nc <= n`, `pc + kc <= k`.
+#[inline(always)]
+pub(super) unsafe fn pack_b_strips<K: Micro>(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, s0: usize, part: &mut [f32]) {
+    let first = s0 * K::NR;
+    let cols = (part.len() / (kc * K::NR) * K::NR).min(nc - first);
+    // SAFETY: forwarded; the columns lie inside the panel.
+    unsafe { pack_b::<K>(b, pc, kc, jc + first, cols, part) }
+}
+
+/// Rows `0..a.rows` of C (`c` starts at C's first of them) over one packed
+/// `kc x nc` panel of B (terms `pc..`, columns `jc..`): the `ic` loop of
+/// [`run`] for one task's rows, packing A into `apack`. Every tile is the
+/// microkernel call the sequential driver makes for it, so the bits are its.
+///
+/// # Safety
+/// The CPU has the features `K` needs; `a` and C were checked by
+/// `super::check` for the whole product and these rows lie inside it;
+/// `bpack` holds the whole panel; `apack.len() >= a_len_for(a.rows, k)`
+/// (aligned or not).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) unsafe fn rows_on_panel<K: Micro>(a: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &[f32], b: &MatRef, c: &mut [f32], ldc: usize, load: bool, apack: &mut [f32]) {
+    let m = a.rows;
+    let mut ic = 0;
+    while ic < m {
+        let mc = K::MC.min(m - ic);
+        pack_a::<K>(a, ic, mc, pc, kc, apack);
+        // SAFETY: forwarded; the panels were packed for (mc, kc, nc); C's rows
+        // `ic..ic + mc` of this block and columns `jc..jc + nc` are in `c`.
+        unsafe { macro_tile::<K>(kc, mc, nc, ic, jc, pc, apack, bpack, b, false, c, ldc, load) };
+        ic += mc;
+    }
+}
