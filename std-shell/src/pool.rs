@@ -5,7 +5,8 @@
 //! `ovo_core::exec`), so this pool only has to be correct and cheap: it
 //! starts its threads once, hands each `run` to them without allocating
 //! (one mutex, two condition variables that are only waited on after a
-//! spin, an atomic task counter and an atomic count of busy workers), and the
+//! spin, an atomic task counter and an atomic count of the workers inside
+//! the current job), and the
 //! calling thread works as worker 0. Workers spin briefly before they sleep
 //! because a network step calls `run` hundreds of times back to back.
 
@@ -45,12 +46,16 @@ struct Shared {
     start: Condvar,
     done: Condvar,
     next: AtomicUsize,
-    /// Workers (other than the caller) that have not yet left the job. An
-    /// atomic, not a field of `state`, so that leaving a job takes no lock
-    /// and the caller can spin for the last worker instead of sleeping: a
-    /// frame of `ovo run` hands out about 12,000 jobs, and the caller used
-    /// to wait 21 us a job on average for the worker (docs/bench.md).
-    busy: AtomicUsize,
+    /// Whether the current job takes workers ([`OPEN`]) and how many have
+    /// joined it and not yet left (the other bits). A worker joins only an
+    /// open job, and the caller waits only for those that joined: one that
+    /// is slow to wake (a busy core) misses a job instead of holding it up,
+    /// and the caller does its tasks. Atomic, so that joining and leaving
+    /// take no lock and the caller can spin for the last worker to leave
+    /// instead of sleeping: a frame of `ovo run` hands out about 12,000
+    /// jobs, and the caller used to wait 21 us a job on average
+    /// (docs/bench.md).
+    entry: AtomicUsize,
     /// Scratch of workers 1.. (the caller's is `ThreadPool::own`).
     scratch: Vec<Mutex<Vec<f32>>>,
 }
@@ -81,6 +86,9 @@ pub struct ThreadPool {
 /// between two kernels of a network step.
 const SPIN: u32 = 20_000;
 
+/// The bit of `Shared::entry` that says the current job takes workers.
+const OPEN: usize = 1 << (usize::BITS - 1);
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A task that panicked is reported by `run`; the data stays usable.
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -105,7 +113,7 @@ impl ThreadPool {
             start: Condvar::new(),
             done: Condvar::new(),
             next: AtomicUsize::new(0),
-            busy: AtomicUsize::new(0),
+            entry: AtomicUsize::new(0),
             scratch: (1..threads).map(|_| Mutex::new(vec![0.0; scratch_len])).collect(),
         });
         let mut handles = Vec::with_capacity(threads - 1);
@@ -167,7 +175,7 @@ fn worker(s: &Shared, w: usize) {
             std::hint::spin_loop();
             spins += 1;
         }
-        let (job, tasks) = {
+        if s.generation.load(Ordering::Acquire) == seen {
             let mut st = lock(&s.state);
             while s.generation.load(Ordering::Acquire) == seen && !st.shutdown {
                 st.sleepers += 1;
@@ -177,15 +185,33 @@ fn worker(s: &Shared, w: usize) {
             if st.shutdown {
                 return;
             }
-            seen = s.generation.load(Ordering::Acquire);
-            match st.job {
-                Some(j) => (j, st.tasks),
-                None => continue,
+        }
+        seen = s.generation.load(Ordering::Acquire);
+        // Join the job if it is still open (a later one is as good: the job
+        // is read only after joining, and it cannot change until we leave).
+        let mut e = s.entry.load(Ordering::Acquire);
+        let joined = loop {
+            if e & OPEN == 0 {
+                break false;
+            }
+            match s.entry.compare_exchange_weak(e, e + 1, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => break true,
+                Err(now) => e = now,
             }
         };
-        let panic = {
-            let mut scratch = lock(&s.scratch[w - 1]);
-            run_tasks(job, tasks, &s.next, w, &mut scratch)
+        if !joined {
+            continue;
+        }
+        let job = {
+            let st = lock(&s.state);
+            st.job.map(|j| (j, st.tasks))
+        };
+        let panic = match job {
+            Some((job, tasks)) => {
+                let mut scratch = lock(&s.scratch[w - 1]);
+                run_tasks(job, tasks, &s.next, w, &mut scratch)
+            }
+            None => None,
         };
         if panic.is_some() {
             let mut st = lock(&s.state);
@@ -193,9 +219,10 @@ fn worker(s: &Shared, w: usize) {
                 st.panic = panic;
             }
         }
-        // Release: the caller's Acquire load of 0 sees every write of our tasks.
-        if s.busy.fetch_sub(1, Ordering::AcqRel) == 1 {
-            // Under the lock, so that a caller between its check of `busy`
+        // Release: the caller's Acquire load of 0 sees every write of our
+        // tasks. 1 before: the job was closed and we were the last inside.
+        if s.entry.fetch_sub(1, Ordering::AcqRel) == 1 {
+            // Under the lock, so that a caller between its check of `entry`
             // and its wait cannot miss this wake-up.
             let st = lock(&s.state);
             if st.caller_asleep {
@@ -207,8 +234,9 @@ fn worker(s: &Shared, w: usize) {
 
 // SAFETY: each index is claimed once through one atomic counter and run by
 // whoever claimed it; the caller is worker 0 and pool thread `w` worker
-// `w`, each with its own scratch of `scratch_len`; `run` returns (or
-// re-raises a task's panic) only after every worker has left the job.
+// `w`, each with its own scratch of `scratch_len`; a worker reads the job
+// only after joining it, and `run` returns (or re-raises a task's panic)
+// only after closing the job and seeing every worker that joined leave.
 #[allow(unsafe_code)]
 unsafe impl Executor for ThreadPool {
     fn workers(&self) -> usize {
@@ -244,24 +272,27 @@ unsafe impl Executor for ThreadPool {
             let mut st = lock(&s.state);
             st.job = Some(job);
             st.tasks = tasks;
-            s.busy.store(self.threads - 1, Ordering::Relaxed);
             s.next.store(0, Ordering::Relaxed);
+            // Every worker left the previous job before its `run` returned.
+            s.entry.store(OPEN, Ordering::Release);
             s.generation.fetch_add(1, Ordering::Release);
             if st.sleepers > 0 {
                 s.start.notify_all();
             }
         }
         let mine = run_tasks(job, tasks, &s.next, 0, &mut own);
-        // The other workers are usually inside their last task: spin for
-        // them as they spin for the next job, and sleep only after that.
+        // No worker joins from here on; those inside are usually in their
+        // last task: spin for them as they spin for the next job, and sleep
+        // only after that.
+        s.entry.fetch_and(!OPEN, Ordering::AcqRel);
         let mut spins = 0;
-        while s.busy.load(Ordering::Acquire) > 0 && spins < SPIN {
+        while s.entry.load(Ordering::Acquire) != 0 && spins < SPIN {
             std::hint::spin_loop();
             spins += 1;
         }
         let theirs = {
             let mut st = lock(&s.state);
-            while s.busy.load(Ordering::Acquire) > 0 {
+            while s.entry.load(Ordering::Acquire) != 0 {
                 st.caller_asleep = true;
                 st = s.done.wait(st).unwrap_or_else(|e| e.into_inner());
             }

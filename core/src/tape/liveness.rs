@@ -548,6 +548,13 @@ pub struct GradPlan<'p> {
     nodes: usize,
     peak: usize,
     assigned: bool,
+    /// Nodes of the last placement still in `bufs` (0: none), and its
+    /// peak. A step that records the same lifetimes again (every frame of
+    /// `ovo run` records one of two graphs) reuses it: placing is a pure
+    /// function of the lifetimes, O(n^2), and took about 45 ms of a
+    /// FlowNet + DepthNet adaptation step on the calling thread alone.
+    placed: usize,
+    placed_peak: usize,
 }
 
 impl<'p> GradPlan<'p> {
@@ -558,7 +565,7 @@ impl<'p> GradPlan<'p> {
 
     /// An empty plan over `bufs` (room for `bufs.len()` nodes).
     pub fn new(bufs: &'p mut [PlanBuf]) -> GradPlan<'p> {
-        GradPlan { bufs, nodes: 0, peak: 0, assigned: false }
+        GradPlan { bufs, nodes: 0, peak: 0, assigned: false, placed: 0, placed_peak: 0 }
     }
 
     /// Forgets every node, to plan another pass in the same memory.
@@ -593,7 +600,23 @@ impl<'p> GradPlan<'p> {
         if i == KEEP {
             return Err(TapeError::PlanFull);
         }
-        *self.bufs.get_mut(index).ok_or(TapeError::PlanFull)? = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0, back: 0 };
+        let slot = self.bufs.get_mut(index).ok_or(TapeError::PlanFull)?;
+        let fresh = PlanBuf { len, first: i, last: i, off: 0, id: i, next: NONE, alias: 0, back: 0 };
+        if index < self.placed {
+            // Keep the last placement's offset and, in fields a gradient
+            // plan does not otherwise use, its lifetime, for `assign` to
+            // compare with this step's. A length past u32 cannot be kept:
+            // forget the placement.
+            match u32::try_from(slot.len) {
+                Ok(old_len) if old_len != NONE => *slot = PlanBuf { next: old_len, alias: slot.first, back: slot.last, off: slot.off, ..fresh },
+                _ => {
+                    self.placed = 0;
+                    *slot = fresh;
+                }
+            }
+        } else {
+            *slot = fresh;
+        }
         self.nodes += 1;
         Ok(())
     }
@@ -626,10 +649,25 @@ impl<'p> GradPlan<'p> {
     }
 
     /// Places every gradient and returns the peak. O(n^2) in the nodes.
+    /// The last placement is reused when this step recorded the same
+    /// nodes with the same lengths and lifetimes (the same inputs give
+    /// `place` the same result, so this is only faster).
     pub fn assign(&mut self) -> Result<usize, TapeError> {
         if !self.assigned {
+            let same = self.placed == self.nodes;
             let bufs = self.bufs.get_mut(..self.nodes).ok_or(TapeError::PlanFull)?;
-            self.peak = place(bufs)?;
+            let same = same && bufs.iter().all(|b| usize::try_from(b.next).is_ok_and(|l| l == b.len) && b.alias == b.first && b.back == b.last);
+            for b in bufs.iter_mut() {
+                (b.next, b.alias, b.back) = (NONE, 0, 0);
+            }
+            self.peak = if same {
+                self.placed_peak
+            } else {
+                self.placed = 0;
+                let peak = place(bufs)?;
+                (self.placed, self.placed_peak) = (self.nodes, peak);
+                peak
+            };
             self.assigned = true;
         }
         Ok(self.peak)
@@ -790,6 +828,73 @@ mod tests {
             let peak = g.assign().unwrap();
             g.verify().unwrap();
             assert!(peak >= most_live && peak <= g.total_len());
+        }
+    }
+
+    /// One random gradient graph recorded on `g` (lengths, consumers, kept
+    /// nodes from `seed`; `bump` lengthens node `bump.0` by `bump.1`;
+    /// `longer` makes the last node consume node 0, so 0 lives longer).
+    fn record_random(g: &mut GradPlan<'_>, n: usize, seed: u64, bump: (usize, usize), longer: bool) {
+        let mut rng = Pcg32::new(seed, 1);
+        g.clear();
+        for i in 0..n {
+            let len = (rng.next_u32() % 50) as usize + if i == bump.0 { bump.1 } else { 0 };
+            g.record(i, len).unwrap();
+            if i > 0 {
+                let j = (rng.next_u32() as usize) % i;
+                g.consumed(j, i).unwrap();
+            }
+            if rng.next_u32().is_multiple_of(7) {
+                g.keep(i).unwrap();
+            }
+        }
+        if longer {
+            g.consumed(0, n - 1).unwrap();
+        }
+    }
+
+    /// Every gradient's (offset, length, first writer) and the peak.
+    fn placement(g: &mut GradPlan<'_>, n: usize) -> (usize, Vec<(usize, usize, usize)>) {
+        let peak = g.assign().unwrap();
+        g.verify().unwrap();
+        (peak, (0..n).map(|i| g.grad(i).unwrap()).collect())
+    }
+
+    /// A step that records the graph of the last one reuses its placement,
+    /// which must be the placement of a plan that never saw the last step;
+    /// a step whose graph differs in one length is placed afresh.
+    #[test]
+    fn a_repeated_graph_reuses_its_placement_and_a_changed_one_does_not() {
+        for seed in 0..20u64 {
+            let n = 5 + (seed as usize * 7) % 50;
+            let fresh = |bump: (usize, usize), longer: bool| {
+                let mut bufs = vec![PlanBuf::default(); n];
+                let mut g = GradPlan::new(&mut bufs);
+                record_random(&mut g, n, seed, bump, longer);
+                placement(&mut g, n)
+            };
+            let mut bufs = vec![PlanBuf::default(); n];
+            let mut g = GradPlan::new(&mut bufs);
+            record_random(&mut g, n, seed, (0, 0), false);
+            let first = placement(&mut g, n);
+            assert_eq!(first, fresh((0, 0), false));
+            record_random(&mut g, n, seed, (0, 0), false);
+            assert_eq!(g.placed, n, "the placement is kept between steps");
+            assert_eq!(placement(&mut g, n), first, "seed {seed}: the same graph, the same placement");
+            record_random(&mut g, n, seed, (0, 0), true);
+            let longer = placement(&mut g, n);
+            assert_eq!(longer, fresh((0, 0), true), "seed {seed}: a changed lifetime is placed as if new");
+            let bump = (n / 2, 1000);
+            record_random(&mut g, n, seed, bump, false);
+            let changed = placement(&mut g, n);
+            assert_eq!(changed, fresh(bump, false), "seed {seed}: a changed length is placed as if new");
+            assert!(changed.0 >= 1000 && changed != first);
+            // A shorter graph, then the first again.
+            record_random(&mut g, n - 1, seed, (0, 0), false);
+            g.truncate(n - 1);
+            let _ = g.assign().unwrap();
+            record_random(&mut g, n, seed, (0, 0), false);
+            assert_eq!(placement(&mut g, n), first);
         }
     }
 
