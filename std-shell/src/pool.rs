@@ -52,7 +52,7 @@ struct Shared {
     /// is slow to wake (a busy core) misses a job instead of holding it up,
     /// and the caller does its tasks. Atomic, so that joining and leaving
     /// take no lock and the caller can spin for the last worker to leave
-    /// instead of sleeping: a frame of `ovo run` hands out about 12,000
+    /// instead of sleeping: a frame of `ovo run` hands out about 10,000
     /// jobs, and the caller used to wait 21 us a job on average
     /// (docs/bench.md).
     entry: AtomicUsize,

@@ -551,8 +551,9 @@ pub struct GradPlan<'p> {
     /// Nodes of the last placement still in `bufs` (0: none), and its
     /// peak. A step that records the same lifetimes again (every frame of
     /// `ovo run` records one of two graphs) reuses it: placing is a pure
-    /// function of the lifetimes, O(n^2), and took about 45 ms of a
-    /// FlowNet + DepthNet adaptation step on the calling thread alone.
+    /// function of the lifetimes, O(n^2), and took about 11 ms of a
+    /// FlowNet + DepthNet adaptation step on the calling thread alone
+    /// (docs/bench.md).
     placed: usize,
     placed_peak: usize,
 }
