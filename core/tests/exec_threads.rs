@@ -30,8 +30,7 @@ fn gemm_par_gives_the_sequential_bits_for_every_shape_layout_and_worker_count() 
     let mut split = false;
     // Row blocks, column blocks (few rows over many columns: (2, 300, 1000),
     // (16, 50, 700), (48, 100, 130)) and too small to split at all; (40,
-    // 600, 2100) has several B panels both ways (the row split packs each
-    // panel once, cooperatively, and every row block reads it).
+    // 600, 2100) has several cache panels of B both ways.
     let shapes = [(1, 5, 7), (12, 3, 40), (13, 17, 33), (25, 64, 9), (48, 100, 130), (97, 31, 257), (130, 300, 70), (2, 300, 1000), (16, 50, 700), (40, 600, 2100)];
     for (si, &(m, k, n)) in shapes.iter().enumerate() {
         for (transposed_a, transposed_b) in [(false, false), (true, false), (false, true)] {

@@ -264,51 +264,12 @@ impl SharedC {
     }
 }
 
-/// The pieces of a path's loop nest that [`gemm_par`]'s row split runs as
-/// separate tasks: packing part of a B panel, and one task's rows over a
-/// packed panel (`blocked::pack_b_strips`, `blocked::rows_on_panel`,
-/// compiled with the path's target features).
-#[derive(Clone, Copy)]
-struct SplitDriver {
-    blocking: blocked::Blocking,
-    pack_b: unsafe fn(&MatRef, usize, usize, usize, usize, usize, &mut [f32]),
-    #[allow(clippy::type_complexity)]
-    rows: unsafe fn(&MatRef, usize, usize, usize, usize, &[f32], &MatRef, &mut [f32], usize, bool, &mut [f32]),
-}
-
-/// `path`'s split driver, if it is available on this CPU and has one.
-fn split_driver(path: GemmPath) -> Option<SplitDriver> {
-    if !path.available() {
-        return None;
-    }
-    match path {
-        #[cfg(target_arch = "x86_64")]
-        GemmPath::Avx512 => Some(x86::SPLIT_AVX512),
-        #[cfg(target_arch = "x86_64")]
-        GemmPath::Avx2 => Some(x86::SPLIT_AVX2),
-        #[cfg(target_arch = "aarch64")]
-        GemmPath::Neon => Some(neon::SPLIT_NEON),
-        _ => None,
-    }
-}
-
-/// Row tasks per worker of the shared-B row split: more than one, so that
-/// a worker that falls behind (a busy core, a cold cache) hands its rows to
-/// the other; they share B's packing, so a task costs only its A panel.
-const ROW_TASKS_PER_WORKER: usize = 2;
-
 /// [`gemm`] split into tasks on `exec`, with the same bits whatever `exec`
 /// is: every `c[i][j]` is still one whole sum over `p` in order, computed
 /// by the same path.
 ///
-/// - A C with enough row tiles for the workers is split into row blocks
-///   (two per worker, so that a worker that falls behind leaves rows to
-///   the other). On a SIMD path the blocks share B's packing: for each
-///   `KC x NC` panel of B, one run of tasks packs it into `pack` (its
-///   strips split over the tasks) and a second runs every row block over
-///   it, each task packing its rows of A into its worker's scratch. Each
-///   block packing all of B (what the scalar path still does) cost a
-///   second thread as much packing as the first.
+/// - A C with enough row tiles for the workers is split into row blocks;
+///   each task packs into its worker's scratch.
 /// - A short C (a few output channels over many pixels: row blocks would be
 ///   one tile, or uneven) is split into column blocks: each task computes
 ///   `A * B[:, block]` into its worker's scratch (beyond [`PACK_LEN`]; after
@@ -387,54 +348,6 @@ pub fn gemm_par(
                 }
             }
         });
-    } else if let Some(d) = split_driver(path) {
-        // Row blocks over B panels packed once, cooperatively: for each
-        // `KC x NC` panel, one run packs it (strips split over the tasks)
-        // into the caller's `pack`, and a second runs the row blocks over
-        // it. Row blocks that each packed all of B (what the sequential
-        // driver does per call) paid B's packing once per task.
-        let bl = d.blocking;
-        let tasks = want.saturating_mul(ROW_TASKS_PER_WORKER).min(tiles);
-        let rows_per = tiles.div_ceil(tasks) * tile;
-        let used = ((m - 1) * ldc + n).min(c.len());
-        let (b_off, b_len) = blocked::b_panel(pack, m, n, k);
-        let Some(bpack) = pack.get_mut(b_off..b_off + b_len) else { return Err(GemmError::PackTooSmall) };
-        let mut jc = 0;
-        while jc < n {
-            let nc = bl.nc.min(n - jc);
-            let strips = nc.div_ceil(bl.nr);
-            let mut pc = 0;
-            while pc < k {
-                let kc = bl.kc.min(k - pc);
-                let Some(panel) = bpack.get_mut(..strips * kc * bl.nr) else { return Err(GemmError::PackTooSmall) };
-                let per = strips.div_ceil(want);
-                crate::exec::for_each_part(exec, panel, per * kc * bl.nr, &|i, part, _| {
-                    // SAFETY: the path is available (`split_driver`); `b` was
-                    // checked; strip `i * per` starts inside the panel.
-                    #[allow(unsafe_code)]
-                    unsafe {
-                        (d.pack_b)(&b, pc, kc, jc, nc, i * per, part)
-                    };
-                });
-                let panel = &*panel;
-                let load = accumulate || pc > 0;
-                crate::exec::for_each_part(exec, &mut c[..used], rows_per * ldc, &|i, part, scratch| {
-                    let r0 = i * rows_per;
-                    let rows = rows_per.min(m - r0);
-                    let ai = MatRef { data: &a.data[r0 * a.rs..], rows, ..a };
-                    let Some(apack) = scratch.get_mut(..blocked::A_LEN) else { return fail() };
-                    // SAFETY: the path is available; `a`, `b` and `c` were
-                    // checked for the whole product and `part` holds rows
-                    // `r0..r0 + rows` of C; `panel` is the packed panel.
-                    #[allow(unsafe_code)]
-                    unsafe {
-                        (d.rows)(&ai, pc, kc, jc, nc, panel, &b, part, ldc, load, apack)
-                    };
-                });
-                pc += kc;
-            }
-            jc += nc;
-        }
     } else {
         let tasks = want.min(tiles);
         let rows_per = tiles.div_ceil(tasks) * tile;

@@ -53,24 +53,6 @@ pub(super) fn gemm_neon(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumul
     unsafe { blocked::run::<NeonTile>(a, b, c, ldc, accumulate, pack) }
 }
 
-/// The split driver's pieces (`super::SplitDriver`) for NEON.
-pub(super) const SPLIT_NEON: super::SplitDriver = super::SplitDriver { blocking: blocked::blocking::<NeonTile>(), pack_b: pack_b_neon, rows: rows_neon };
-
-/// # Safety
-/// As [`blocked::pack_b_strips`].
-unsafe fn pack_b_neon(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, s0: usize, part: &mut [f32]) {
-    // SAFETY: forwarded (NEON is always there).
-    unsafe { blocked::pack_b_strips::<NeonTile>(b, pc, kc, jc, nc, s0, part) }
-}
-
-/// # Safety
-/// As [`blocked::rows_on_panel`].
-#[allow(clippy::too_many_arguments)]
-unsafe fn rows_neon(a: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &[f32], b: &MatRef, c: &mut [f32], ldc: usize, load: bool, apack: &mut [f32]) {
-    // SAFETY: forwarded (NEON is always there).
-    unsafe { blocked::rows_on_panel::<NeonTile>(a, pc, kc, jc, nc, bpack, b, c, ldc, load, apack) }
-}
-
 /// The register tile: `ROWS <= MR` rows x `NV` vectors of 4 outputs, from an
 /// A panel packed with `MR` values per term.
 ///

@@ -208,45 +208,6 @@ unsafe fn run_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: 
     unsafe { blocked::run::<Avx2Tile>(a, b, c, ldc, accumulate, pack) }
 }
 
-/// The split driver's pieces (`super::SplitDriver`) compiled with AVX-512F.
-pub(super) const SPLIT_AVX512: super::SplitDriver = super::SplitDriver { blocking: blocked::blocking::<Avx512Tile>(), pack_b: pack_b_avx512, rows: rows_avx512 };
-/// The split driver's pieces compiled with AVX2+FMA.
-pub(super) const SPLIT_AVX2: super::SplitDriver = super::SplitDriver { blocking: blocked::blocking::<Avx2Tile>(), pack_b: pack_b_avx2, rows: rows_avx2 };
-
-/// # Safety
-/// The CPU supports AVX-512F; as [`blocked::pack_b_strips`].
-#[target_feature(enable = "avx512f")]
-unsafe fn pack_b_avx512(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, s0: usize, part: &mut [f32]) {
-    // SAFETY: forwarded.
-    unsafe { blocked::pack_b_strips::<Avx512Tile>(b, pc, kc, jc, nc, s0, part) }
-}
-
-/// # Safety
-/// The CPU supports AVX-512F; as [`blocked::rows_on_panel`].
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx512f")]
-unsafe fn rows_avx512(a: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &[f32], b: &MatRef, c: &mut [f32], ldc: usize, load: bool, apack: &mut [f32]) {
-    // SAFETY: forwarded.
-    unsafe { blocked::rows_on_panel::<Avx512Tile>(a, pc, kc, jc, nc, bpack, b, c, ldc, load, apack) }
-}
-
-/// # Safety
-/// The CPU supports AVX2 and FMA; as [`blocked::pack_b_strips`].
-#[target_feature(enable = "avx2,fma")]
-unsafe fn pack_b_avx2(b: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, s0: usize, part: &mut [f32]) {
-    // SAFETY: forwarded.
-    unsafe { blocked::pack_b_strips::<Avx2Tile>(b, pc, kc, jc, nc, s0, part) }
-}
-
-/// # Safety
-/// The CPU supports AVX2 and FMA; as [`blocked::rows_on_panel`].
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn rows_avx2(a: &MatRef, pc: usize, kc: usize, jc: usize, nc: usize, bpack: &[f32], b: &MatRef, c: &mut [f32], ldc: usize, load: bool, apack: &mut [f32]) {
-    // SAFETY: forwarded.
-    unsafe { blocked::rows_on_panel::<Avx2Tile>(a, pc, kc, jc, nc, bpack, b, c, ldc, load, apack) }
-}
-
 /// Rows and 16-lane vectors of the AVX-512 register tile: 12 x 2 = 24
 /// accumulators + 2 B vectors + 1 broadcast of the 32 ZMM registers.
 const MR512: usize = 12;
