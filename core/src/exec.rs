@@ -43,7 +43,9 @@ pub struct Task<'s> {
 ///   [`Executor::workers`], and non-overlapping `scratch` slices, each of
 ///   [`Executor::scratch_len`] elements;
 /// - if a call panics, `run` still waits for all the others before it
-///   returns or unwinds.
+///   returns or unwinds;
+/// - [`Executor::beside`] calls `side` and `main` exactly once each and
+///   returns or unwinds only after both have returned.
 ///
 /// The core relies on the first promise for memory safety: a task writes
 /// through a `&mut` part of an output that only its index owns.
@@ -62,7 +64,41 @@ pub unsafe trait Executor: Sync {
     }
     /// Runs `task` for every index in `0..tasks` (see the trait's contract).
     fn run(&self, tasks: usize, task: &(dyn Fn(Task<'_>) + Sync));
+    /// Runs `side` and `main`, each exactly once, possibly at the same time
+    /// (`side` on a worker, `main` on the calling thread), and returns when
+    /// both have returned. A panic in either is raised only after both
+    /// have returned.
+    ///
+    /// Why: two independent pieces of work (the two networks' halves of an
+    /// adaptation step) are coarser tasks than any kernel's, and a core
+    /// that runs a whole piece on its own data avoids the cost of splitting
+    /// each kernel in two (docs/bench.md: the same work took 1.48x the CPU
+    /// time split kernel by kernel). `main`'s kernels go on splitting over
+    /// this executor, and a worker that finishes `side` joins them.
+    ///
+    /// `side` is told where it runs ([`SidePlace`]): beside `main` it must
+    /// run its kernels on [`SEQUENTIAL`]. Neither can see the other's
+    /// data (the borrows are disjoint), so the results are the same bits
+    /// however the two overlap. The default runs `side` alone, then `main`.
+    fn beside(&self, side: &mut SideTask<'_>, main: &mut (dyn FnMut() + '_)) {
+        side(SidePlace::Alone);
+        main();
+    }
 }
+
+/// Where [`Executor::beside`] runs its side task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SidePlace {
+    /// Before or after the main task: its kernels may split their work over
+    /// the executor as usual.
+    Alone,
+    /// On a worker at the same time as the main task, whose kernels the
+    /// other workers serve: its own kernels must run on [`SEQUENTIAL`].
+    Beside,
+}
+
+/// What [`Executor::beside`] runs beside the main task.
+pub type SideTask<'f> = dyn FnMut(SidePlace) + Send + 'f;
 
 /// The executor that runs every task on the calling thread, in index order.
 /// Kernels never split work for it (it has one worker), so with it every
@@ -248,6 +284,22 @@ mod tests {
                 assert_eq!(calls.load(Ordering::Relaxed), len.div_ceil(part));
                 assert_eq!(v, (1..=len as u32).collect::<Vec<_>>());
             }
+        }
+    }
+
+    #[test]
+    fn the_default_beside_runs_the_side_alone_then_the_main_task() {
+        for exec in [&Sequential as &dyn Executor, &Reversed] {
+            let order = AtomicUsize::new(0);
+            let (mut side_at, mut main_at, mut place) = (0, 0, None);
+            exec.beside(
+                &mut |p| {
+                    side_at = order.fetch_add(1, Ordering::Relaxed) + 1;
+                    place = Some(p);
+                },
+                &mut || main_at = order.fetch_add(1, Ordering::Relaxed) + 1,
+            );
+            assert_eq!((side_at, main_at, place), (1, 2, Some(SidePlace::Alone)));
         }
     }
 

@@ -11,12 +11,12 @@
 //! because a network step calls `run` hundreds of times back to back.
 
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
 use anyhow::{bail, Context, Result};
-use ovo_core::exec::{Executor, Task};
+use ovo_core::exec::{Executor, SidePlace, SideTask, Task};
 
 /// The job of one `run`, with its lifetime erased. It is only dereferenced
 /// between the `run` that publishes it and that `run`'s return, which
@@ -28,6 +28,16 @@ struct JobRef(*const (dyn Fn(Task<'_>) + Sync + 'static));
 #[allow(unsafe_code)]
 unsafe impl Send for JobRef {}
 
+/// The side task of one `beside`, with its lifetime erased. Whoever takes
+/// it out of `State::side` (one worker, or the caller taking it back) is
+/// its only user, and `beside` returns only after that use has ended.
+struct SideRef(*mut (dyn FnMut(SidePlace) + Send + 'static));
+
+// SAFETY: the pointee is `Send`, has one user at a time and outlives it
+// (see `SideRef`).
+#[allow(unsafe_code)]
+unsafe impl Send for SideRef {}
+
 struct State {
     job: Option<JobRef>,
     tasks: usize,
@@ -37,6 +47,9 @@ struct State {
     sleepers: usize,
     /// The caller is asleep on `done` (the last worker out wakes it only then).
     caller_asleep: bool,
+    /// A `beside`'s side task, until a worker takes it.
+    side: Option<SideRef>,
+    side_panic: Option<Box<dyn std::any::Any + Send>>,
 }
 
 struct Shared {
@@ -56,6 +69,12 @@ struct Shared {
     /// jobs, and the caller used to wait 21 us a job on average
     /// (docs/bench.md).
     entry: AtomicUsize,
+    /// `State::side` holds a task (read without the lock by waking workers).
+    side_posted: AtomicBool,
+    /// The worker that took the side task has finished it.
+    side_finished: AtomicBool,
+    /// Side tasks workers took so far (tests check that one ran beside).
+    sides_taken: AtomicUsize,
     /// Scratch of workers 1.. (the caller's is `ThreadPool::own`).
     scratch: Vec<Mutex<Vec<f32>>>,
 }
@@ -75,6 +94,8 @@ pub struct ThreadPool {
     own: Mutex<Vec<f32>>,
     /// One `run` at a time: `Executor` is `Sync`, so two threads may call it.
     running: Mutex<()>,
+    /// One `beside` at a time (a nested one runs its two tasks in turn).
+    beside: Mutex<()>,
     threads: usize,
     scratch_len: usize,
     handles: Vec<JoinHandle<()>>,
@@ -108,12 +129,15 @@ impl ThreadPool {
             bail!("--threads must be at least 1");
         }
         let shared = Arc::new(Shared {
-            state: Mutex::new(State { job: None, tasks: 0, panic: None, shutdown: false, sleepers: 0, caller_asleep: false }),
+            state: Mutex::new(State { job: None, tasks: 0, panic: None, shutdown: false, sleepers: 0, caller_asleep: false, side: None, side_panic: None }),
             generation: AtomicU64::new(0),
             start: Condvar::new(),
             done: Condvar::new(),
             next: AtomicUsize::new(0),
             entry: AtomicUsize::new(0),
+            side_posted: AtomicBool::new(false),
+            side_finished: AtomicBool::new(false),
+            sides_taken: AtomicUsize::new(0),
             scratch: (1..threads).map(|_| Mutex::new(vec![0.0; scratch_len])).collect(),
         });
         let mut handles = Vec::with_capacity(threads - 1);
@@ -126,7 +150,7 @@ impl ThreadPool {
                 .context("cannot start a worker thread")?;
             handles.push(h);
         }
-        Ok(ThreadPool { shared, own: Mutex::new(vec![0.0; scratch_len]), running: Mutex::new(()), threads, scratch_len, handles, split_runs: AtomicUsize::new(0) })
+        Ok(ThreadPool { shared, own: Mutex::new(vec![0.0; scratch_len]), running: Mutex::new(()), beside: Mutex::new(()), threads, scratch_len, handles, split_runs: AtomicUsize::new(0) })
     }
 
     /// How many `run`s so far had more than one task.
@@ -134,9 +158,18 @@ impl ThreadPool {
         self.split_runs.load(Ordering::Relaxed)
     }
 
-    /// A pool sized for the core's kernels (GEMM packing scratch per worker).
+    /// How many `beside` side tasks a worker ran so far (the others ran on
+    /// the calling thread, before or after the main task).
+    pub fn sides_on_workers(&self) -> usize {
+        self.shared.sides_taken.load(Ordering::Relaxed)
+    }
+
+    /// A pool sized for the core's kernels (GEMM packing scratch per
+    /// worker). Its threads get 16 MiB of stack (virtual memory; only what
+    /// is touched is resident) because a worker may run a whole network's
+    /// half of an adaptation step beside the caller (`Executor::beside`).
     pub fn for_kernels(threads: usize) -> Result<ThreadPool> {
-        ThreadPool::new(threads, ovo_core::kernels::gemm::PAR_SCRATCH_LEN)
+        ThreadPool::with_stack(threads, ovo_core::kernels::gemm::PAR_SCRATCH_LEN, 16 << 20)
     }
 }
 
@@ -167,6 +200,34 @@ fn run_tasks(job: JobRef, tasks: usize, next: &AtomicUsize, worker: usize, scrat
     }
 }
 
+/// Takes the posted side task, if no one has yet, and runs it beside the
+/// caller's main task; `true` if this worker ran it.
+fn run_side(s: &Shared) -> bool {
+    let taken = {
+        let mut st = lock(&s.state);
+        s.side_posted.store(false, Ordering::Relaxed);
+        st.side.take()
+    };
+    let Some(side) = taken else { return false };
+    s.sides_taken.fetch_add(1, Ordering::Relaxed);
+    // SAFETY: taken out of `State::side`, so this is its only user, and
+    // `beside` waits for `side_finished` before it returns (`SideRef`).
+    #[allow(unsafe_code)]
+    let f = unsafe { &mut *side.0 };
+    let r = catch_unwind(AssertUnwindSafe(|| f(SidePlace::Beside)));
+    let mut st = lock(&s.state);
+    if let Err(p) = r {
+        st.side_panic = Some(p);
+    }
+    // Release under the lock: a caller between its check and its wait
+    // cannot miss the wake-up, and it sees every write of the side task.
+    s.side_finished.store(true, Ordering::Release);
+    if st.caller_asleep {
+        s.done.notify_all();
+    }
+    true
+}
+
 fn worker(s: &Shared, w: usize) {
     let mut seen = 0u64;
     loop {
@@ -187,6 +248,11 @@ fn worker(s: &Shared, w: usize) {
             }
         }
         seen = s.generation.load(Ordering::Acquire);
+        if s.side_posted.load(Ordering::Acquire) && run_side(s) {
+            // Jobs published meanwhile bumped `generation`: the next turn
+            // joins the current one if it is still open.
+            continue;
+        }
         // Join the job if it is still open (a later one is as good: the job
         // is read only after joining, and it cannot change until we leave).
         let mut e = s.entry.load(Ordering::Acquire);
@@ -304,6 +370,59 @@ unsafe impl Executor for ThreadPool {
             resume_unwind(p);
         }
     }
+
+    fn beside(&self, side: &mut SideTask<'_>, main: &mut (dyn FnMut() + '_)) {
+        // One thread, or a `beside` inside another's main task: in turn.
+        let one = if self.threads > 1 { self.beside.try_lock().ok() } else { None };
+        if one.is_none() {
+            side(SidePlace::Alone);
+            main();
+            return;
+        }
+        let s = &*self.shared;
+        // SAFETY: only the lifetime is erased; see `SideRef` for why the
+        // pointer is not used past this call.
+        #[allow(unsafe_code)]
+        let erased = SideRef(unsafe { std::mem::transmute::<*mut (dyn FnMut(SidePlace) + Send + '_), *mut (dyn FnMut(SidePlace) + Send + 'static)>(&mut *side) });
+        {
+            let mut st = lock(&s.state);
+            st.side = Some(erased);
+            st.side_panic = None;
+            s.side_finished.store(false, Ordering::Relaxed);
+            s.side_posted.store(true, Ordering::Release);
+            s.generation.fetch_add(1, Ordering::Release);
+            if st.sleepers > 0 {
+                s.start.notify_all();
+            }
+        }
+        let main_panic = catch_unwind(AssertUnwindSafe(&mut *main)).err();
+        let reclaimed = {
+            let mut st = lock(&s.state);
+            s.side_posted.store(false, Ordering::Relaxed);
+            st.side.take().is_some()
+        };
+        let side_panic = if reclaimed {
+            // No worker was free before `main` ended: the pool is free now.
+            catch_unwind(AssertUnwindSafe(|| side(SidePlace::Alone))).err()
+        } else {
+            let mut spins = 0;
+            while !s.side_finished.load(Ordering::Acquire) && spins < SPIN {
+                std::hint::spin_loop();
+                spins += 1;
+            }
+            let mut st = lock(&s.state);
+            while !s.side_finished.load(Ordering::Acquire) {
+                st.caller_asleep = true;
+                st = s.done.wait(st).unwrap_or_else(|e| e.into_inner());
+            }
+            st.caller_asleep = false;
+            st.side_panic.take()
+        };
+        drop(one);
+        if let Some(p) = main_panic.or(side_panic) {
+            resume_unwind(p);
+        }
+    }
 }
 
 impl Drop for ThreadPool {
@@ -360,6 +479,85 @@ mod tests {
             count.fetch_add(1, Ordering::Relaxed);
         });
         assert_eq!(count.load(Ordering::Relaxed), 16);
+    }
+
+    #[test]
+    fn beside_runs_each_task_once_and_the_side_on_a_free_worker() {
+        for threads in 1..=3 {
+            let pool = ThreadPool::new(threads, 0).unwrap();
+            for round in 0..20 {
+                let (mut sides, mut mains) = (0, 0);
+                let mut place = None;
+                let started = AtomicBool::new(false);
+                pool.beside(
+                    &mut |p| {
+                        started.store(true, Ordering::Release);
+                        sides += 1;
+                        place = Some(p);
+                    },
+                    &mut || {
+                        mains += 1;
+                        // Kernels of the main task still split meanwhile.
+                        let count = AtomicUsize::new(0);
+                        pool.run(8, &|_| {
+                            count.fetch_add(1, Ordering::Relaxed);
+                        });
+                        assert_eq!(count.load(Ordering::Relaxed), 8);
+                        // Give a worker time to take the side (threads > 1).
+                        let t = std::time::Instant::now();
+                        while threads > 1 && !started.load(Ordering::Acquire) && t.elapsed().as_secs() < 5 {
+                            std::hint::spin_loop();
+                        }
+                    },
+                );
+                assert_eq!((sides, mains), (1, 1), "threads {threads} round {round}");
+                let want = if threads == 1 { SidePlace::Alone } else { SidePlace::Beside };
+                assert_eq!(place, Some(want), "threads {threads} round {round}");
+            }
+            assert_eq!(pool.sides_on_workers(), if threads == 1 { 0 } else { 20 });
+        }
+    }
+
+    #[test]
+    fn a_beside_inside_the_main_task_runs_its_tasks_in_turn() {
+        let pool = ThreadPool::new(2, 0).unwrap();
+        let mut inner = None;
+        pool.beside(&mut |_| {}, &mut || pool.beside(&mut |p| inner = Some(p), &mut || {}));
+        assert_eq!(inner, Some(SidePlace::Alone));
+    }
+
+    #[test]
+    fn a_panic_in_either_task_is_raised_after_both_ran_and_the_pool_still_works() {
+        let pool = ThreadPool::new(2, 0).unwrap();
+        for side_panics in [true, false] {
+            let (sides, mains) = (AtomicUsize::new(0), AtomicUsize::new(0));
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                pool.beside(
+                    &mut |_| {
+                        sides.fetch_add(1, Ordering::Relaxed);
+                        assert!(!side_panics, "the side broke");
+                    },
+                    &mut || {
+                        mains.fetch_add(1, Ordering::Relaxed);
+                        assert!(side_panics, "the main task broke");
+                    },
+                )
+            }));
+            assert!(r.is_err());
+            assert_eq!((sides.load(Ordering::Relaxed), mains.load(Ordering::Relaxed)), (1, 1));
+        }
+        let count = AtomicUsize::new(0);
+        pool.beside(
+            &mut |_| {
+                count.fetch_add(1, Ordering::Relaxed);
+            },
+            &mut || {
+                pool.run(4, &|_| {
+                    count.fetch_add(1, Ordering::Relaxed);
+                });
+            },
+        );
+        assert_eq!(count.load(Ordering::Relaxed), 5);
     }
 
     #[test]

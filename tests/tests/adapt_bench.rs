@@ -70,7 +70,7 @@ fn adapt_stage_times_at_128x416() {
                 }
                 let (budget, nodes, high) = fe.budget();
                 println!("128x416, FlowNet-S 8 iters, DepthNet-0.5, 2 Adam steps; setup {setup:.2} s");
-                println!("memory: total {:.1} MB (tape persistent {:.1}, scratch budget {:.1}, high-water {:.1}; Adam {:.1}); {nodes} nodes", plan.total() as f64 * 4e-6, plan.tape.persistent_len as f64 * 4e-6, budget as f64 * 4e-6, high as f64 * 4e-6, plan.adam as f64 * 4e-6);
+                println!("memory: total {:.1} MB (tape persistent {:.1}, scratch budget {:.1}, high-water {:.1}; Adam {:.1}); {nodes} nodes", plan.total() as f64 * 4e-6, plan.tapes().persistent_len as f64 * 4e-6, budget as f64 * 4e-6, high as f64 * 4e-6, plan.adam as f64 * 4e-6);
                 for (flow, depth, refine, adapt, l0, l1) in rows {
                     println!("flow nets (both ways) {:.0} ms | depth net {:.0} ms | refinement targets {:.1} ms | adaptation x2 {:.0} ms | loss {l0:.4} -> {l1:.4}", 1e3 * flow, 1e3 * depth, 1e3 * refine, 1e3 * adapt);
                 }

@@ -64,8 +64,9 @@ fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
                 cfg.steps = 0;
                 let plan = NetFrontEnd::<N>::plan(&cfg, &mut plans).unwrap();
                 assert!(plan.inference_only && plan.adam == 0 && plan.losses == 0);
-                assert_eq!(plan.tape.persistent_len, training.param_len, "weights without gradients");
-                assert_eq!(plan.tape.scratch_len, plan.flow_warm_peak.max(plan.flow_cold_peak).max(plan.depth_peak));
+                assert_eq!(plan.tapes().persistent_len, training.param_len, "weights without gradients");
+                assert_eq!(plan.flow_tape.scratch_len, plan.flow_warm_peak.max(plan.flow_cold_peak));
+                assert_eq!(plan.depth_tape.scratch_len, plan.depth_peak);
                 assert!(plan.total() < training.total());
                 let mut mem = vec![0.0f32; plan.total()];
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
@@ -80,7 +81,7 @@ fn inference_only_front_end_allocates_nothing_and_its_high_water_is_the_plan() {
                 assert_eq!(n, 0, "the per-frame path allocated {n} times");
                 assert_eq!(warm, 1, "the second frame ran the warm-started plan");
                 let (budget, _, high_water) = fe.budget();
-                assert_eq!(budget, plan.tape.scratch_len);
+                assert_eq!(budget, plan.tapes().scratch_len);
                 assert_eq!(high_water, budget, "measured high-water mark vs plan");
                 fe.flow(&images[1]).unwrap();
                 let inv = vec![0.5f32; w * h];

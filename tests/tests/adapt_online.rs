@@ -119,7 +119,7 @@ fn nan_network_output_skips_the_adaptation_step_and_keeps_the_pose_finite() {
         let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 3).unwrap());
         // Poison FlowNet's last flow-head bias: every flow value becomes NaN.
         {
-            let (tape, freg, _) = fe.tape_and_registries();
+            let (tape, freg) = fe.flow_tape_and_registry();
             let e = freg.find("update_block.flow_head.conv2.bias").expect("tensor registered");
             tape.value_mut(e.id).unwrap().fill(f32::NAN);
         }
@@ -192,7 +192,7 @@ fn bad_weights_file_is_an_error_naming_the_tensor() {
         let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
         let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
         let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 0).unwrap());
-        let (tape, freg, _) = fe.tape_and_registries();
+        let (tape, freg) = fe.flow_tape_and_registry();
         ovo::weights::save(&good, freg, tape, &[]).unwrap();
     });
     let mut tensors = ovo::weights::read_f32(&good).unwrap();

@@ -69,12 +69,13 @@ fn front_end_frames_on_a_pool_allocate_nothing() {
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
     let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
-    fe.tape_and_registries().0.set_executor(&pool);
+    fe.set_executor(&pool);
     let inv = vec![0.5f32; w * h];
     let mut steps = 0;
     let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
     assert_eq!(steps, 4, "every adaptation step ran");
     assert!(pool.split_runs() > 0, "no kernel was split: the pool was not used");
+    assert!(pool.sides_on_workers() > 0, "no half of a step ran beside the other: the worker never took DepthNet's");
     assert_eq!(n, 0, "the per-frame path on 2 threads allocated {n} times");
 }
 

@@ -1,6 +1,7 @@
 //! The network front end of the odometry and its online adaptation
-//! (METHOD.md steps 1, 2 and 13): FlowNet and DepthNet on one tape turn
-//! images into [`super::FrameInputs`], and after each tracked frame both
+//! (METHOD.md steps 1, 2 and 13): FlowNet and DepthNet, each on its own
+//! tape, turn images into [`super::FrameInputs`], and after each tracked
+//! frame both
 //! networks take a few Adam steps on the online loss
 //! `L = L_pho + L_d + L_flow` with the refined depth and the rigid flow of
 //! the tracked pose as targets.
@@ -68,39 +69,60 @@
 //! gradients are not all finite, is skipped before Adam touches anything
 //! ([`Skip`]); the frame's [`AdaptReport`] says so.
 //!
+//! # Two tapes, one step
+//!
+//! The online loss splits cleanly: FlowNet's half (its forward pass, L_pho
+//! and L_flow) and DepthNet's (its forward pass, L_d) share no parameter
+//! and no loss term. So each network has a tape of its own, with its Adam
+//! and its loss workspace, and `adapt` runs the two halves side by side
+//! ([`crate::exec::Executor::beside`]): DepthNet's on a worker with its
+//! kernels sequential, FlowNet's on the calling thread with its kernels
+//! split over the other workers (and over DepthNet's worker once it is
+//! done). Whole halves are coarser tasks than any kernel's, and splitting
+//! every kernel of a step cost 1.48x the CPU time of the same work
+//! (docs/bench.md). The bits are those of one tape holding both
+//! networks: a sum passes its gradient to each term unchanged, so each
+//! half's backward sees the gradients it saw on the one tape; the reported
+//! total adds the weighted terms in the loss's own order
+//! (`tests/tests/adapt_threads.rs` checks both against a run blessed
+//! before the split). A step is taken or skipped for both networks
+//! together, as before.
+//!
 //! # Memory
 //!
-//! One caller slice ([`NetFrontEnd::memory_len`]): the tape (both networks'
-//! parameters and gradients, and a scratch region sized by the planner for
-//! one adaptation step), Adam's moments, the losses' workspace and the
-//! frame buffers. The step is written once, against [`Graph`]
-//! (`record_step`: both forward passes and the online loss), and the
-//! [`Planner`] follows that very function before anything runs, so the
-//! scratch plan is the step's memory, not a bound: the tape's high-water
-//! mark equals it (`adapt_no_alloc.rs`, `ovo bench memory`). The step's
-//! forward values and its gradients are both placed by liveness
-//! (`Planner::training_live`; two value plans, warm started and cold,
-//! since the two record different graphs): a value lives until its last
-//! reader in the forward or the reverse pass, a gradient from its last
-//! consumer's backward to its own. `new` still rehearses one adaptation
-//! step (forward, loss, backward, no update, and the Gauss-Newton
-//! refinement, which runs without gradients and is not planned: it needs
-//! far less than the step) on constant inputs and fails if anything does
-//! not fit, so the per-frame path cannot run out of memory: shapes, not
-//! values, decide what it uses. Measured at 128x416 (FlowNet-S 8
-//! iterations, DepthNet-0.5, `ovo bench memory`): 269 MB in all (weights
-//! and gradients 37, Adam 37, scratch 190.6 planned and used, frame buffers
-//! 5).
+//! One caller slice ([`NetFrontEnd::memory_len`]): the two tapes (each
+//! network's parameters and gradients, and a scratch region sized by the
+//! planner for its half of one adaptation step), Adam's moments, the
+//! losses' workspaces and the frame buffers. Each half is written once,
+//! against [`Graph`] (`record_flow_half`, `record_depth_half`), and the
+//! [`Planner`] follows that very function before anything runs, so each
+//! scratch plan is its half's memory, not a bound: the tapes' high-water
+//! marks equal them (`adapt_no_alloc.rs`, `ovo bench memory`). The halves'
+//! forward values and gradients are placed by liveness
+//! (`Planner::training_live`; FlowNet's half has two value plans, warm
+//! started and cold, since the two record different graphs): a value lives
+//! until its last reader in the forward or the reverse pass, a gradient
+//! from its last consumer's backward to its own. `new` still rehearses one
+//! adaptation step (forward, loss, backward, no update, and the
+//! Gauss-Newton refinement on FlowNet's tape, which runs without gradients
+//! and is not planned: it needs far less than the step) on constant inputs
+//! and fails if anything does not fit, so the per-frame path cannot run out
+//! of memory: shapes, not values, decide what it uses. Since the halves may
+//! run at the same time, their peaks add: at 128x416 (FlowNet-S 8
+//! iterations, DepthNet-0.5) the scratch is 201.8 MB planned and used,
+//! against 190.6 MB for one tape whose planner could overlap the two
+//! (`ovo bench memory`; docs/bench.md).
 //! FlowNet and DepthNet inference (`flow`, `set_keyframe`) run under
 //! liveness plans kept in a second caller slice ([`NetFrontEnd::plan_len`]
-//! `PlanBuf`s, with the gradient plan); with `steps = 0` the tape holds the
-//! weights without gradients and the largest liveness peak, and there is
-//! no Adam or loss memory: about 35 MB at 128x416 (`ovo bench memory`,
-//! whose high-water mark equals that plan).
+//! `PlanBuf`s, with the gradient plans); with `steps = 0` each tape holds
+//! its network's weights without gradients and its inference's liveness
+//! peak, and there is no Adam or loss memory (`ovo bench memory`, whose
+//! high-water mark equals that plan).
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use crate::exec::{SidePlace, SEQUENTIAL};
 use crate::learn::adam::{Adam, AdamConfig, AdamError};
 use crate::learn::losses::{rigid_flow, LossConfig, LossError, Losses, OnlineWeights};
 use crate::nn::depthnet::{self, DepthNet, DepthNetConfig};
@@ -341,26 +363,78 @@ pub struct FlowReport {
     pub non_finite: usize,
 }
 
-/// FlowNet + DepthNet on one tape, their optimiser, the loss and the
-/// frame buffers (module docs). `N` is the tape's `MAX_NODES`.
-pub struct NetFrontEnd<'m, const N: usize> {
-    cfg: AdaptConfig,
+/// One network's share of the front end (FlowNet's or DepthNet's): its
+/// tape, which holds its weights, their gradients and the scratch of its
+/// half of an adaptation step, its optimiser and its loss workspace. Each
+/// network has its own so that the two halves of a step can run at the same
+/// time ([`crate::exec::Executor::beside`]): they share no parameter, and
+/// every term of the online loss reads one network's outputs only.
+struct Learner<'m, const N: usize> {
     tape: Tape<'m, N>,
-    flownet: FlowNet<TensorId>,
-    depthnet: DepthNet<TensorId>,
     /// `None` with `steps = 0` (inference only).
     adam: Option<Adam<'m>>,
     losses: Option<Losses<'m>>,
+    /// The scratch high-water mark of the rehearsal in `new`.
+    rehearsed: usize,
+}
+
+impl<const N: usize> Learner<'_, N> {
+    fn high_water(&self) -> usize {
+        self.tape.scratch_high_water().max(self.rehearsed)
+    }
+
+    /// Backward from `total`; `true` if every parameter gradient is finite.
+    fn backward(&mut self, total: TensorId) -> Result<bool, AdaptError> {
+        self.tape.backward(total)?;
+        let mut finite = true;
+        for k in 0..self.tape.param_count() {
+            if let Some((_, g)) = self.tape.param_value_grad_mut(k) {
+                finite &= g.iter().all(|v| v.is_finite());
+            }
+        }
+        Ok(finite)
+    }
+
+    fn adam_step(&mut self) -> Result<(), AdaptError> {
+        let exec = self.tape.executor();
+        self.adam.as_mut().ok_or(AdaptError::AdaptationOff)?.step_on(exec, &mut self.tape)?;
+        Ok(())
+    }
+
+    /// Drops the recorded step and its plan.
+    fn end(&mut self) -> Result<(), AdaptError> {
+        self.tape.reset();
+        self.tape.set_plan(None)?;
+        Ok(())
+    }
+
+    fn scalar(&self, id: TensorId) -> Result<f32, AdaptError> {
+        Ok(self.tape.value(id)?.first().copied().unwrap_or(f32::NAN))
+    }
+}
+
+/// FlowNet and DepthNet, each on its tape with its optimiser and loss
+/// workspace, and the frame buffers (module docs). `N` is each tape's
+/// `MAX_NODES`.
+pub struct NetFrontEnd<'m, const N: usize> {
+    cfg: AdaptConfig,
+    /// FlowNet's tape also runs the Gauss-Newton refinement.
+    flow_learner: Learner<'m, N>,
+    depth_learner: Learner<'m, N>,
+    flownet: FlowNet<TensorId>,
+    depthnet: DepthNet<TensorId>,
     gn: Option<GaussNewton<'m>>,
     /// Liveness plans of the three inference steps (F(k,t) warm started,
     /// a cold FlowNet, DepthNet).
     plan_flow_warm: Schedule<'m>,
     plan_flow_cold: Schedule<'m>,
     plan_depth: Schedule<'m>,
-    /// The adaptation step's values placed by liveness, warm started
-    /// (with `warm_start`) and cold (`None` without adaptation).
+    /// FlowNet's half of the adaptation step, its values placed by
+    /// liveness, warm started (with `warm_start`) and cold, and DepthNet's
+    /// half (`None` without adaptation).
     plan_step_warm: Option<Schedule<'m>>,
     plan_step_cold: Option<Schedule<'m>>,
+    plan_step_depth: Option<Schedule<'m>>,
     /// Planar `[3, H, W]` in [0, 1].
     image_k: &'m mut [f32],
     image_t: &'m mut [f32],
@@ -388,35 +462,39 @@ pub struct NetFrontEnd<'m, const N: usize> {
     warm_pending: bool,
     scratch_budget: usize,
     nodes_needed: usize,
-    rehearsal_high_water: usize,
 }
 
 /// The sizes of everything `new` carves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MemoryPlan {
-    /// Persistent: weights and gradients (weights only with `steps = 0`);
-    /// scratch: one adaptation step, or with `steps = 0` the largest
-    /// liveness peak of the inference steps.
-    pub tape: TapeConfig,
+    /// FlowNet's tape and DepthNet's. Persistent: the network's weights and
+    /// gradients (weights only with `steps = 0`); scratch: its half of one
+    /// adaptation step, or with `steps = 0` the liveness peak of its
+    /// inference steps.
+    pub flow_tape: TapeConfig,
+    pub depth_tape: TapeConfig,
     /// Liveness-plan entries (`PlanBuf`, not f32): the three inference
-    /// steps', then (when adapting) one per node of the adaptation step for
-    /// its gradients' plan (`Tape::set_grad_plan`) and two per node for
-    /// each of its value plans (warm started, cold).
+    /// steps', then (when adapting) each tape's gradient plan (one per node
+    /// of its half of the step, `Tape::set_grad_plan`) and two per node for
+    /// each value plan (FlowNet's half warm started and cold, DepthNet's).
     pub plan_bufs: usize,
     /// The networks' training step as planned: gradient f32 live at once
-    /// under the gradient plan, and what one buffer per node would take.
+    /// under both tapes' gradient plans (the halves may run at the same
+    /// time, so their peaks add), and what one buffer per node would take.
     pub grad_peak: usize,
     pub grad_sum: usize,
     /// Liveness peaks (f32) of FlowNet warm started, cold, and DepthNet.
     pub flow_warm_peak: usize,
     pub flow_cold_peak: usize,
     pub depth_peak: usize,
-    /// `steps = 0`: no gradients, Adam or loss memory.
-    /// Nodes one adaptation step records (`MAX_NODES` must be at least this).
+    /// Nodes the fuller tape records in one step (`MAX_NODES` must be at
+    /// least this).
     pub nodes: usize,
     /// Parameter elements of both networks (Adam covers twice that).
     pub param_len: usize,
+    /// `steps = 0`: no gradients, Adam or loss memory.
     pub adam: usize,
+    /// Both loss workspaces.
     pub losses: usize,
     /// The Gauss-Newton layer's workspace (0 without it).
     pub gauss_newton: usize,
@@ -427,7 +505,20 @@ pub struct MemoryPlan {
 impl MemoryPlan {
     /// Every f32 of the one setup allocation.
     pub fn total(&self) -> usize {
-        Tape::<1>::memory_len(&self.tape).saturating_add(self.adam).saturating_add(self.losses).saturating_add(self.gauss_newton).saturating_add(self.buffers)
+        Tape::<1>::memory_len(&self.flow_tape)
+            .saturating_add(Tape::<1>::memory_len(&self.depth_tape))
+            .saturating_add(self.adam)
+            .saturating_add(self.losses)
+            .saturating_add(self.gauss_newton)
+            .saturating_add(self.buffers)
+    }
+
+    /// Both tapes together (persistent, scratch).
+    pub fn tapes(&self) -> TapeConfig {
+        TapeConfig {
+            persistent_len: self.flow_tape.persistent_len.saturating_add(self.depth_tape.persistent_len),
+            scratch_len: self.flow_tape.scratch_len.saturating_add(self.depth_tape.scratch_len),
+        }
     }
 }
 
@@ -441,14 +532,23 @@ fn carve<'m>(rest: &mut &'m mut [f32], n: usize) -> Result<&'m mut [f32], AdaptE
     Ok(a)
 }
 
-/// One adaptation step planned: both networks built, the forward passes
-/// and the online loss recorded (warm started or cold) and the backward, by the very function a
-/// frame runs ([`record_step`]), so the plan is that step's memory.
-fn plan_step(p: &mut Planner<'_>, cfg: &AdaptConfig, warm: bool) -> Result<(), AdaptError> {
+/// FlowNet's half of one adaptation step planned: the network built, its
+/// forward pass and loss terms recorded (warm started or cold) and the
+/// backward, by the very function a frame runs ([`record_flow_half`]), so
+/// the plan is that half's memory.
+fn plan_flow_half(p: &mut Planner<'_>, cfg: &AdaptConfig, warm: bool) -> Result<(), AdaptError> {
     let f = FlowNet::build(p, &cfg.flow)?;
+    let mut losses = Losses::planning(&loss_config(cfg))?;
+    let terms = record_flow_half(p, cfg, &f, &mut losses, Step::Plan { warm })?;
+    p.backward(terms.total)?;
+    Ok(())
+}
+
+/// DepthNet's half, planned as [`plan_flow_half`] plans FlowNet's.
+fn plan_depth_half(p: &mut Planner<'_>, cfg: &AdaptConfig) -> Result<(), AdaptError> {
     let d = DepthNet::build(p, &cfg.depth)?;
     let mut losses = Losses::planning(&loss_config(cfg))?;
-    let terms = record_step(p, cfg, &f, &d, &mut losses, Step::Plan { warm })?;
+    let terms = record_depth_half(p, cfg, &d, &mut losses, Step::Plan { warm: false })?;
     p.backward(terms.total)?;
     Ok(())
 }
@@ -465,7 +565,7 @@ struct StepData<'b> {
     target_flow_mask: &'b [f32],
 }
 
-/// What [`record_step`] records: a frame's step from its buffers, or the
+/// What a half of the step records: a frame's from its buffers, or the
 /// shapes of one for a planner.
 enum Step<'s, 'b> {
     Run(&'s StepData<'b>),
@@ -488,9 +588,41 @@ impl<'b> Step<'_, 'b> {
     }
 }
 
-/// The forward passes with gradients and the online loss (module docs),
-/// on a tape for a frame or on a planner for the memory plan.
-fn record_step<G: Graph>(g: &mut G, c: &AdaptConfig, flownet: &FlowNet<G::Id>, depthnet: &DepthNet<G::Id>, losses: &mut Losses<'_>, step: Step<'_, '_>) -> Result<Terms<G::Id>, AdaptError> {
+/// A loss term as recorded (`raw`) and times its weight (`weighted`, what
+/// the total adds).
+#[derive(Clone, Copy, Debug)]
+struct Term<Id> {
+    raw: Id,
+    weighted: Id,
+}
+
+fn term<G: Graph>(g: &mut G, raw: G::Id, weight: f32) -> Result<Term<G::Id>, AdaptError> {
+    let weighted = g.mul_scalar(raw, weight)?;
+    g.output(raw)?;
+    g.output(weighted)?;
+    Ok(Term { raw, weighted })
+}
+
+/// FlowNet's terms of one recorded step; backward starts at `total`.
+#[derive(Clone, Copy, Debug)]
+struct FlowTerms<Id> {
+    total: Id,
+    photometric: Term<Id>,
+    flow_l1: Term<Id>,
+    flow_smoothness: Term<Id>,
+}
+
+/// DepthNet's terms of one recorded step; backward starts at `total`.
+#[derive(Clone, Copy, Debug)]
+struct DepthTerms<Id> {
+    total: Id,
+    depth_nll: Option<Term<Id>>,
+    depth_smoothness: Term<Id>,
+}
+
+/// FlowNet's forward pass with gradients and its terms of the online loss
+/// (L_pho, L_flow: module docs), on its tape for a frame or on a planner.
+fn record_flow_half<G: Graph>(g: &mut G, c: &AdaptConfig, flownet: &FlowNet<G::Id>, losses: &mut Losses<'_>, step: Step<'_, '_>) -> Result<FlowTerms<G::Id>, AdaptError> {
     let (h, w) = (c.flow.height, c.flow.width);
     let img = Shape::nchw(1, 3, h, w);
     let map = Shape::nchw(1, 1, h, w);
@@ -502,62 +634,97 @@ fn record_step<G: Graph>(g: &mut G, c: &AdaptConfig, flownet: &FlowNet<G::Id>, d
     let fo = flownet.forward(g, ik255, it255, init)?;
     let flow = fo.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
     let gamma = if c.photometric_uncertainty { fo.gamma } else { g.input_with(map, |v| v.fill(1.0))? };
+    let wts = c.weights;
+    let photometric = losses.photometric_nll(g, ik, it, flow, gamma, None)?;
+    let photometric = term(g, photometric, wts.photometric)?;
+    let target_flow = step.input(g, Shape::nchw(1, 2, h, w), |d| d.target_flow)?;
+    let flow_mask = step.input(g, map, |d| d.target_flow_mask)?;
+    let flow_l1 = losses.flow_l1(g, flow, target_flow, flow_mask)?;
+    let flow_l1 = term(g, flow_l1, wts.flow)?;
+    let flow_smoothness = losses.smoothness(g, flow, ik, false)?;
+    let flow_smoothness = term(g, flow_smoothness, wts.flow * wts.flow_smoothness)?;
+    let total = g.add(photometric.weighted, flow_l1.weighted)?;
+    let total = g.add(total, flow_smoothness.weighted)?;
+    g.output(total)?;
+    Ok(FlowTerms { total, photometric, flow_l1, flow_smoothness })
+}
+
+/// DepthNet's forward pass with gradients and its terms of the online loss
+/// (L_d: the depth NLL against the refined depth, without RDS left out,
+/// and the smoothness of the normalised inverse depth).
+fn record_depth_half<G: Graph>(g: &mut G, c: &AdaptConfig, depthnet: &DepthNet<G::Id>, losses: &mut Losses<'_>, step: Step<'_, '_>) -> Result<DepthTerms<G::Id>, AdaptError> {
+    let (h, w) = (c.depth.height, c.depth.width);
+    let map = Shape::nchw(1, 1, h, w);
+    let ik = step.input(g, Shape::nchw(1, 3, h, w), |d| d.image_k)?;
     let dout = depthnet.forward(g, ik)?;
     let (min_disp, max_disp) = (1.0 / c.depth.max_depth, 1.0 / c.depth.min_depth);
     let rho = g.mul_scalar(dout.disp[0], max_disp - min_disp)?;
     let rho = g.add_scalar(rho, min_disp)?;
     let wts = c.weights;
-    let photometric = losses.photometric_nll(g, ik, it, flow, gamma, None)?;
-    let mut total = g.mul_scalar(photometric, wts.photometric)?;
     let depth_nll = if c.refined_depth_supervision {
         let target = step.input(g, map, |d| d.target_inv)?;
         let mask = step.input(g, map, |d| d.target_mask)?;
         let nll = losses.depth_nll(g, rho, dout.sigma, target, mask)?;
-        let term = g.mul_scalar(nll, wts.depth)?;
-        total = g.add(total, term)?;
-        Some(nll)
+        Some(term(g, nll, wts.depth)?)
     } else {
         None
     };
     let depth_smoothness = losses.smoothness(g, rho, ik, true)?;
-    let term = g.mul_scalar(depth_smoothness, wts.depth * wts.depth_smoothness)?;
-    total = g.add(total, term)?;
-    let target_flow = step.input(g, Shape::nchw(1, 2, h, w), |d| d.target_flow)?;
-    let flow_mask = step.input(g, map, |d| d.target_flow_mask)?;
-    let flow_l1 = losses.flow_l1(g, flow, target_flow, flow_mask)?;
-    let term = g.mul_scalar(flow_l1, wts.flow)?;
-    total = g.add(total, term)?;
-    let flow_smoothness = losses.smoothness(g, flow, ik, false)?;
-    let term = g.mul_scalar(flow_smoothness, wts.flow * wts.flow_smoothness)?;
-    total = g.add(total, term)?;
-    // The terms are read after the step (`values`, `adapt`).
-    for x in [total, photometric, depth_smoothness, flow_l1, flow_smoothness].into_iter().chain(depth_nll) {
-        g.output(x)?;
-    }
-    Ok(Terms { total, photometric, depth_nll, depth_smoothness, flow_l1, flow_smoothness })
+    let depth_smoothness = term(g, depth_smoothness, wts.depth * wts.depth_smoothness)?;
+    let total = match depth_nll {
+        Some(n) => g.add(n.weighted, depth_smoothness.weighted)?,
+        None => depth_smoothness.weighted,
+    };
+    g.output(total)?;
+    Ok(DepthTerms { total, depth_nll, depth_smoothness })
 }
 
-/// How the caller's `PlanBuf` slice is cut: the three inference plans,
-/// the tape's gradient plan, and the adaptation step's value plans (warm
-/// started, cold).
+/// The online loss's total from both halves' weighted terms, added in the
+/// order the loss is written in (L_pho, L_d's NLL and smoothness, L_flow's
+/// L1 and smoothness) so that it does not depend on how the two tapes
+/// split the terms. Backward does not read it: each half starts from its
+/// own sum, and a sum passes its gradient to every term unchanged.
+fn online_total(photometric: f32, depth_nll: Option<f32>, depth_smoothness: f32, flow_l1: f32, flow_smoothness: f32) -> f32 {
+    let mut total = photometric;
+    if let Some(n) = depth_nll {
+        total += n;
+    }
+    total += depth_smoothness;
+    total += flow_l1;
+    total + flow_smoothness
+}
+
+/// How the caller's `PlanBuf` slice is cut: the inference plans (FlowNet's
+/// two, DepthNet's), each tape's gradient plan, and the value plans of the
+/// adaptation step's halves (FlowNet's warm started and cold, DepthNet's).
 struct PlanSplit {
-    inference: usize,
-    grads: usize,
-    warm: usize,
-    cold: usize,
+    flow_inference: usize,
+    depth_inference: usize,
+    flow_grads: usize,
+    depth_grads: usize,
+    flow_warm: usize,
+    flow_cold: usize,
+    depth_values: usize,
 }
 
 /// The parts of a `PlanBuf` slice cut by a [`PlanSplit`].
 struct PlanParts<'p> {
-    inference: &'p mut [PlanBuf],
-    grads: &'p mut [PlanBuf],
-    warm: &'p mut [PlanBuf],
-    cold: &'p mut [PlanBuf],
+    flow_inference: &'p mut [PlanBuf],
+    depth_inference: &'p mut [PlanBuf],
+    flow_grads: &'p mut [PlanBuf],
+    depth_grads: &'p mut [PlanBuf],
+    flow_warm: &'p mut [PlanBuf],
+    flow_cold: &'p mut [PlanBuf],
+    depth_values: &'p mut [PlanBuf],
 }
 
 impl PlanSplit {
+    fn lens(&self) -> [usize; 7] {
+        [self.flow_inference, self.depth_inference, self.flow_grads, self.depth_grads, self.flow_warm, self.flow_cold, self.depth_values]
+    }
+
     fn total(&self) -> usize {
-        self.inference.saturating_add(self.grads).saturating_add(self.warm).saturating_add(self.cold)
+        self.lens().iter().fold(0usize, |a, &b| a.saturating_add(b))
     }
 
     fn carve<'p>(&self, plans: &'p mut [PlanBuf]) -> Result<PlanParts<'p>, AdaptError> {
@@ -565,15 +732,18 @@ impl PlanSplit {
         if plans.len() < needed {
             return Err(AdaptError::PlanTooSmall { needed, got: plans.len() });
         }
-        let (inference, rest) = plans.split_at_mut(self.inference);
-        let (grads, rest) = rest.split_at_mut(self.grads);
-        let (warm, rest) = rest.split_at_mut(self.warm);
-        let (cold, _) = rest.split_at_mut(self.cold);
-        Ok(PlanParts { inference, grads, warm, cold })
+        let (flow_inference, rest) = plans.split_at_mut(self.flow_inference);
+        let (depth_inference, rest) = rest.split_at_mut(self.depth_inference);
+        let (flow_grads, rest) = rest.split_at_mut(self.flow_grads);
+        let (depth_grads, rest) = rest.split_at_mut(self.depth_grads);
+        let (flow_warm, rest) = rest.split_at_mut(self.flow_warm);
+        let (flow_cold, rest) = rest.split_at_mut(self.flow_cold);
+        let (depth_values, _) = rest.split_at_mut(self.depth_values);
+        Ok(PlanParts { flow_inference, depth_inference, flow_grads, depth_grads, flow_warm, flow_cold, depth_values })
     }
 }
 
-/// The three liveness plans carved from the caller's slice, placed.
+/// The three liveness plans carved from the caller's slices, placed.
 struct InferencePlans<'p> {
     flow_warm: crate::nn::InferencePlan<'p>,
     flow_cold: crate::nn::InferencePlan<'p>,
@@ -584,19 +754,45 @@ fn plan_lens(cfg: &AdaptConfig) -> Result<(usize, usize), AdaptError> {
     Ok((flownet::inference_plan_len(&cfg.flow)?, depthnet::inference_plan_len(&cfg.depth)?))
 }
 
-fn inference_plans<'p>(cfg: &AdaptConfig, plans: &'p mut [PlanBuf]) -> Result<InferencePlans<'p>, AdaptError> {
+fn inference_plans<'p>(cfg: &AdaptConfig, flow: &'p mut [PlanBuf], depth: &'p mut [PlanBuf]) -> Result<InferencePlans<'p>, AdaptError> {
     let (lf, ld) = plan_lens(cfg)?;
-    let needed = 2 * lf + ld;
-    if plans.len() < needed {
-        return Err(AdaptError::PlanTooSmall { needed, got: plans.len() });
+    if flow.len() < 2 * lf || depth.len() < ld {
+        return Err(AdaptError::PlanTooSmall { needed: 2 * lf + ld, got: flow.len() + depth.len() });
     }
-    let (a, rest) = plans.split_at_mut(lf);
-    let (b, c) = rest.split_at_mut(lf);
+    let (a, b) = flow.split_at_mut(lf);
     Ok(InferencePlans {
         flow_warm: flownet::inference_plan(&cfg.flow, true, a)?,
         flow_cold: flownet::inference_plan(&cfg.flow, false, b)?,
-        depth: depthnet::inference_plan(&cfg.depth, c)?,
+        depth: depthnet::inference_plan(&cfg.depth, depth)?,
     })
+}
+
+/// One half of the step as planned for a tape: its scratch, nodes and
+/// gradient plan's peak and sum.
+#[derive(Clone, Copy, Default)]
+struct HalfPlan {
+    scratch: usize,
+    nodes: usize,
+    grad_peak: usize,
+    grad_sum: usize,
+}
+
+impl HalfPlan {
+    /// The larger of two graphs planned for the same tape (FlowNet's warm
+    /// started and cold halves).
+    fn max(self, o: HalfPlan) -> HalfPlan {
+        let (grad_peak, grad_sum) = if o.grad_peak >= self.grad_peak { (o.grad_peak, o.grad_sum) } else { (self.grad_peak, self.grad_sum) };
+        HalfPlan { scratch: self.scratch.max(o.scratch), nodes: self.nodes.max(o.nodes), grad_peak, grad_sum }
+    }
+}
+
+/// Plans `half` with its values and gradients placed by liveness, as the
+/// tape will place them.
+fn plan_half(grads: &mut [PlanBuf], values: &mut [PlanBuf], half: impl FnOnce(&mut Planner<'_>) -> Result<(), AdaptError>) -> Result<HalfPlan, AdaptError> {
+    let mut t = Planner::training_live(GradPlan::new(grads), LivePlan::training(values))?;
+    half(&mut t)?;
+    let (grad_peak, grad_sum) = t.grad_plan().map_or((0, 0), |g| (g.peak(), g.total_len()));
+    Ok(HalfPlan { scratch: t.scratch_len(), nodes: t.nodes(), grad_peak, grad_sum })
 }
 
 impl<'m, const N: usize> NetFrontEnd<'m, N> {
@@ -605,23 +801,29 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         Ok(Self::plan_split(cfg)?.total())
     }
 
-    /// `PlanBuf` entries of the inference plans, the gradient plan and the
-    /// adaptation steps' value plans.
+    /// `PlanBuf` entries of the inference plans, the gradient plans and the
+    /// adaptation step halves' value plans.
     fn plan_split(cfg: &AdaptConfig) -> Result<PlanSplit, AdaptError> {
         cfg.check()?;
         let (lf, ld) = plan_lens(cfg)?;
-        let inference = 2 * lf + ld;
+        let mut split = PlanSplit { flow_inference: 2 * lf, depth_inference: ld, flow_grads: 0, depth_grads: 0, flow_warm: 0, flow_cold: 0, depth_values: 0 };
         if cfg.steps == 0 {
-            return Ok(PlanSplit { inference, grads: 0, warm: 0, cold: 0 });
+            return Ok(split);
         }
-        let nodes = |warm: bool| -> Result<usize, AdaptError> {
+        let nodes = |half: &dyn Fn(&mut Planner<'_>) -> Result<(), AdaptError>| -> Result<usize, AdaptError> {
             let mut p = Planner::new(true);
-            plan_step(&mut p, cfg, warm)?;
+            half(&mut p)?;
             Ok(p.nodes())
         };
-        let warm = if cfg.warm_start { nodes(true)? } else { 0 };
-        let cold = nodes(false)?;
-        Ok(PlanSplit { inference, grads: GradPlan::buffers_for(warm.max(cold)), warm: if cfg.warm_start { LivePlan::buffers_for(warm) } else { 0 }, cold: LivePlan::buffers_for(cold) })
+        let warm = if cfg.warm_start { nodes(&|p| plan_flow_half(p, cfg, true))? } else { 0 };
+        let cold = nodes(&|p| plan_flow_half(p, cfg, false))?;
+        let depth = nodes(&|p| plan_depth_half(p, cfg))?;
+        split.flow_grads = GradPlan::buffers_for(warm.max(cold));
+        split.depth_grads = GradPlan::buffers_for(depth);
+        split.flow_warm = if cfg.warm_start { LivePlan::buffers_for(warm) } else { 0 };
+        split.flow_cold = LivePlan::buffers_for(cold);
+        split.depth_values = LivePlan::buffers_for(depth);
+        Ok(split)
     }
 
     /// The sizes `new` will carve (module docs: Memory); plans the three
@@ -631,36 +833,36 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let split = Self::plan_split(cfg)?;
         let plan_bufs = split.total();
         let parts = split.carve(plans)?;
-        let ip = inference_plans(cfg, parts.inference)?;
+        let ip = inference_plans(cfg, parts.flow_inference, parts.depth_inference)?;
         let (flow_warm_peak, flow_cold_peak, depth_peak) = (ip.flow_warm.tape.scratch_len, ip.flow_cold.tape.scratch_len, ip.depth.tape.scratch_len);
-        let live_peak = flow_warm_peak.max(flow_cold_peak).max(depth_peak);
+        let flow_live_peak = flow_warm_peak.max(flow_cold_peak);
         let inference_only = cfg.steps == 0;
-        let mut p = Planner::new(true);
-        plan_step(&mut p, cfg, cfg.warm_start)?;
-        // The adaptation steps (warm started and cold: two graphs), their
-        // values and gradients placed by liveness as the tape will.
-        let (mut step_scratch, mut step_nodes, mut grad_peak, mut grad_sum) = (0, 0, 0, 0);
+        let mut pf = Planner::new(true);
+        plan_flow_half(&mut pf, cfg, cfg.warm_start)?;
+        let mut pd = Planner::new(true);
+        plan_depth_half(&mut pd, cfg)?;
+        // The halves of the adaptation step (FlowNet's warm started and
+        // cold: two graphs), values and gradients placed as the tapes will.
+        let (mut flow_half, mut depth_half) = (HalfPlan::default(), HalfPlan::default());
         if !inference_only {
-            for (warm, values) in [(true, parts.warm), (false, parts.cold)] {
-                if warm && !cfg.warm_start {
-                    continue;
-                }
-                let mut t = Planner::training_live(GradPlan::new(&mut *parts.grads), LivePlan::training(values))?;
-                plan_step(&mut t, cfg, warm)?;
-                step_scratch = step_scratch.max(t.scratch_len());
-                step_nodes = step_nodes.max(t.nodes());
-                if let Some(g) = t.grad_plan().filter(|g| g.peak() >= grad_peak) {
-                    (grad_peak, grad_sum) = (g.peak(), g.total_len());
-                }
+            if cfg.warm_start {
+                flow_half = plan_half(&mut *parts.flow_grads, &mut *parts.flow_warm, |p| plan_flow_half(p, cfg, true))?;
             }
+            flow_half = flow_half.max(plan_half(&mut *parts.flow_grads, &mut *parts.flow_cold, |p| plan_flow_half(p, cfg, false))?);
+            depth_half = plan_half(&mut *parts.depth_grads, &mut *parts.depth_values, |p| plan_depth_half(p, cfg))?;
         }
         let hw = cfg.pixels();
-        let param_len = p.param_len();
-        let (tape, adam, losses) = if inference_only {
-            (TapeConfig { persistent_len: param_len, scratch_len: live_peak }, 0, 0)
+        let param_len = pf.param_len().saturating_add(pd.param_len());
+        let (flow_tape, depth_tape, adam, losses) = if inference_only {
+            (TapeConfig { persistent_len: pf.param_len(), scratch_len: flow_live_peak }, TapeConfig { persistent_len: pd.param_len(), scratch_len: depth_peak }, 0, 0)
         } else {
-            let scratch_len = step_scratch.max(live_peak);
-            (TapeConfig { persistent_len: p.persistent_len(), scratch_len }, Adam::memory_len(&AdamConfig::with_lr(cfg.lr, param_len)), Losses::memory_len(&loss_config(cfg))?)
+            let adam = |params: usize| Adam::memory_len(&AdamConfig::with_lr(cfg.lr, params));
+            (
+                TapeConfig { persistent_len: pf.persistent_len(), scratch_len: flow_half.scratch.max(flow_live_peak) },
+                TapeConfig { persistent_len: pd.persistent_len(), scratch_len: depth_half.scratch.max(depth_peak) },
+                adam(pf.param_len()).saturating_add(adam(pd.param_len())),
+                2 * Losses::memory_len(&loss_config(cfg))?,
+            )
         };
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         // images k, t (3 each), flows (2 + 2), gamma, depth, sigma, targets (1 + 1 + 2 + 1).
@@ -670,11 +872,27 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             Some(g) => GaussNewton::memory_len(&g)?,
             None => 0,
         };
-        // Both networks' parameters come first on the one tape; plan nodes count after them.
-        let acts = ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()).max(ip.depth.live.nodes());
-        let inference_nodes = p.param_count().saturating_add(acts);
-        let nodes = if inference_only { inference_nodes } else { step_nodes.max(inference_nodes) };
-        Ok(MemoryPlan { tape, plan_bufs, grad_peak, grad_sum, flow_warm_peak, flow_cold_peak, depth_peak, nodes, param_len, adam, losses, gauss_newton, buffers, inference_only })
+        // Each network's parameters come first on its tape; plan nodes count after them.
+        let flow_inference_nodes = pf.param_count().saturating_add(ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()));
+        let depth_inference_nodes = pd.param_count().saturating_add(ip.depth.live.nodes());
+        let nodes = flow_inference_nodes.max(depth_inference_nodes).max(flow_half.nodes).max(depth_half.nodes);
+        Ok(MemoryPlan {
+            flow_tape,
+            depth_tape,
+            plan_bufs,
+            grad_peak: flow_half.grad_peak.saturating_add(depth_half.grad_peak),
+            grad_sum: flow_half.grad_sum.saturating_add(depth_half.grad_sum),
+            flow_warm_peak,
+            flow_cold_peak,
+            depth_peak,
+            nodes,
+            param_len,
+            adam,
+            losses,
+            gauss_newton,
+            buffers,
+            inference_only,
+        })
     }
 
     /// f32 `new` needs (plans into `plans`, see [`Self::plan`]).
@@ -684,10 +902,11 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
 
     /// Builds both networks with seeded weights (FlowNet from `seed`,
     /// DepthNet from `seed + 1`; load trained ones through
-    /// [`Self::tape_and_registries`]), carves every buffer, and rehearses
-    /// one adaptation step to prove the budget (module docs). `plans` (at
-    /// least [`Self::plan_len`] entries) holds the inference steps'
-    /// liveness plans for as long as the front end lives.
+    /// [`Self::flow_tape_and_registry`] and
+    /// [`Self::depth_tape_and_registry`]), carves every buffer, and
+    /// rehearses one adaptation step to prove the budget (module docs).
+    /// `plans` (at least [`Self::plan_len`] entries) holds the liveness
+    /// plans for as long as the front end lives.
     pub fn new(cfg: &AdaptConfig, memory: &'m mut [f32], plans: &'m mut [PlanBuf], seed: u64) -> Result<Self, AdaptError> {
         let plan = Self::plan(cfg, plans)?;
         let needed = plan.total();
@@ -698,53 +917,70 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             return Err(AdaptError::TooFewNodes { needed: plan.nodes, max: N });
         }
         let mut rest: &'m mut [f32] = memory;
-        let tape_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.tape))?;
-        let adam_mem = carve(&mut rest, plan.adam)?;
-        let loss_mem = carve(&mut rest, plan.losses)?;
+        let flow_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.flow_tape))?;
+        let depth_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.depth_tape))?;
+        let hw = cfg.pixels();
+        let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
+        let parts = Self::plan_split(cfg)?.carve(plans)?;
+        let ip = inference_plans(cfg, parts.flow_inference, parts.depth_inference)?;
+        let plan_flow_warm = ip.flow_warm.live.into_schedule()?;
+        let plan_flow_cold = ip.flow_cold.live.into_schedule()?;
+        let plan_depth = ip.depth.live.into_schedule()?;
+        let tape = |tc: &TapeConfig, mem: &'m mut [f32]| if plan.inference_only { Tape::<N>::new_inference(tc, mem) } else { Tape::<N>::new(tc, mem) };
+        let mut flow_tape = tape(&plan.flow_tape, flow_mem)?;
+        let mut depth_tape = tape(&plan.depth_tape, depth_mem)?;
+        // The halves' value placements (their scratch is already in `plan`:
+        // this only places the values again, into `'m` memory).
+        let value_plan = |bufs: &'m mut [PlanBuf], half: &dyn Fn(&mut Planner<'_>) -> Result<(), AdaptError>| -> Result<Schedule<'m>, AdaptError> {
+            let mut t = Planner::training_values(LivePlan::training(bufs))?;
+            half(&mut t)?;
+            Ok(t.finish()?.into_schedule()?)
+        };
+        let (mut plan_step_warm, mut plan_step_cold, mut plan_step_depth) = (None, None, None);
+        if !plan.inference_only {
+            flow_tape.set_grad_plan(Some(parts.flow_grads));
+            depth_tape.set_grad_plan(Some(parts.depth_grads));
+            if cfg.warm_start {
+                plan_step_warm = Some(value_plan(parts.flow_warm, &|p| plan_flow_half(p, cfg, true))?);
+            }
+            plan_step_cold = Some(value_plan(parts.flow_cold, &|p| plan_flow_half(p, cfg, false))?);
+            plan_step_depth = Some(value_plan(parts.depth_values, &|p| plan_depth_half(p, cfg))?);
+        }
+        let flownet = FlowNet::build(&mut flow_tape, &cfg.flow)?;
+        let depthnet = DepthNet::build(&mut depth_tape, &cfg.depth)?;
+        flownet.registry.initialise(&mut flow_tape, seed)?;
+        depthnet.registry.initialise(&mut depth_tape, seed.wrapping_add(1))?;
+        let learner = |tape: Tape<'m, N>, rest: &mut &'m mut [f32]| -> Result<Learner<'m, N>, AdaptError> {
+            if plan.inference_only {
+                return Ok(Learner { tape, adam: None, losses: None, rehearsed: 0 });
+            }
+            let params = tape.param_count();
+            let param_len = (0..params).filter_map(|k| tape.param_id(k)).filter_map(|id| tape.shape(id).ok()).map(|s| s.numel()).sum();
+            let adam_cfg = AdamConfig { lr: cfg.lr, beta1: cfg.beta1, beta2: cfg.beta2, eps: cfg.eps, param_len };
+            let adam = Adam::new(&adam_cfg, carve(rest, Adam::memory_len(&adam_cfg))?)?;
+            let lc = loss_config(cfg);
+            let losses = Losses::new(&lc, carve(rest, Losses::memory_len(&lc)?)?)?;
+            Ok(Learner { tape, adam: Some(adam), losses: Some(losses), rehearsed: 0 })
+        };
+        let flow_learner = learner(flow_tape, &mut rest)?;
+        let depth_learner = learner(depth_tape, &mut rest)?;
         let gn = match gn_config(cfg) {
             Some(g) => Some(GaussNewton::new(&g, carve(&mut rest, plan.gauss_newton)?)?),
             None => None,
         };
-        let hw = cfg.pixels();
-        let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
-        let parts = Self::plan_split(cfg)?.carve(plans)?;
-        let ip = inference_plans(cfg, parts.inference)?;
-        let plan_flow_warm = ip.flow_warm.live.into_schedule()?;
-        let plan_flow_cold = ip.flow_cold.live.into_schedule()?;
-        let plan_depth = ip.depth.live.into_schedule()?;
-        let mut tape = if plan.inference_only { Tape::<N>::new_inference(&plan.tape, tape_mem)? } else { Tape::<N>::new(&plan.tape, tape_mem)? };
-        // The adaptation steps' value placements (their scratch is already
-        // in `plan`: this only places the values again, into `'m` memory).
-        let value_plan = |warm: bool, bufs: &'m mut [PlanBuf]| -> Result<Schedule<'m>, AdaptError> {
-            let mut t = Planner::training_values(LivePlan::training(bufs))?;
-            plan_step(&mut t, cfg, warm)?;
-            Ok(t.finish()?.into_schedule()?)
-        };
-        let (plan_step_warm, plan_step_cold) = if plan.inference_only {
-            (None, None)
-        } else {
-            tape.set_grad_plan(Some(parts.grads));
-            (if cfg.warm_start { Some(value_plan(true, parts.warm)?) } else { None }, Some(value_plan(false, parts.cold)?))
-        };
-        let flownet = FlowNet::build(&mut tape, &cfg.flow)?;
-        let depthnet = DepthNet::build(&mut tape, &cfg.depth)?;
-        flownet.registry.initialise(&mut tape, seed)?;
-        depthnet.registry.initialise(&mut tape, seed.wrapping_add(1))?;
-        let adam_cfg = AdamConfig { lr: cfg.lr, beta1: cfg.beta1, beta2: cfg.beta2, eps: cfg.eps, param_len: plan.param_len };
-        let (adam, losses) = if plan.inference_only { (None, None) } else { (Some(Adam::new(&adam_cfg, adam_mem)?), Some(Losses::new(&loss_config(cfg), loss_mem)?)) };
         let mut fe = NetFrontEnd {
             cfg: *cfg,
-            tape,
+            flow_learner,
+            depth_learner,
             flownet,
             depthnet,
-            adam,
-            losses,
             gn,
             plan_flow_warm,
             plan_flow_cold,
             plan_depth,
             plan_step_warm,
             plan_step_cold,
+            plan_step_depth,
             image_k: carve(&mut rest, 3 * hw)?,
             image_t: carve(&mut rest, 3 * hw)?,
             flow_fwd: carve(&mut rest, 2 * hw)?,
@@ -766,9 +1002,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             have_targets: false,
             warm_valid: false,
             warm_pending: false,
-            scratch_budget: plan.tape.scratch_len,
+            scratch_budget: plan.tapes().scratch_len,
             nodes_needed: plan.nodes,
-            rehearsal_high_water: 0,
         };
         fe.rehearse()?;
         Ok(fe)
@@ -789,12 +1024,13 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         };
         texture(&mut *self.image_t);
         texture(&mut *self.image_k);
-        if self.adam.is_none() {
+        if self.flow_learner.adam.is_none() {
             // DepthNet, FlowNet cold, FlowNet warm started (when configured).
             self.depth_step()?;
             self.flow_step()?;
             self.flow_step()?;
-            self.rehearsal_high_water = self.tape.scratch_high_water();
+            self.flow_learner.rehearsed = self.flow_learner.tape.scratch_high_water();
+            self.depth_learner.rehearsed = self.depth_learner.tape.scratch_high_water();
             self.have_keyframe = false;
             self.have_frame = false;
             self.warm_valid = false;
@@ -811,17 +1047,18 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         self.target_mask.fill(1.0);
         self.warm.fill(0.0);
         self.warm_valid = self.cfg.warm_start;
-        self.tape.set_grad_enabled(true);
-        let terms = self.record_loss()?;
-        self.tape.backward(terms.total)?;
+        let (flow, depth) = self.step_halves(Backward::Always);
+        flow?;
+        depth?;
         if self.gn.is_some() {
             self.gamma.fill(0.5);
             self.sigma.fill(0.5);
             self.refine_gn()?;
         }
-        self.rehearsal_high_water = self.tape.scratch_high_water();
-        self.tape.reset();
-        self.tape.set_plan(None)?;
+        self.flow_learner.rehearsed = self.flow_learner.tape.scratch_high_water();
+        self.depth_learner.rehearsed = self.depth_learner.tape.scratch_high_water();
+        self.flow_learner.end()?;
+        self.depth_learner.end()?;
         self.warm_valid = false;
         self.have_targets = false;
         Ok(())
@@ -831,28 +1068,46 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         &self.cfg
     }
 
-    /// Scratch f32 reserved for one step, nodes one step needs, and the
-    /// scratch high-water mark of the rehearsal (and of every step since).
+    /// Scratch f32 reserved for one step (both tapes), nodes the fuller
+    /// tape needs, and the scratch high-water marks of the rehearsal (and of
+    /// every step since), both tapes added.
     pub fn budget(&self) -> (usize, usize, usize) {
-        (self.scratch_budget, self.nodes_needed, self.tape.scratch_high_water().max(self.rehearsal_high_water))
+        (self.scratch_budget, self.nodes_needed, self.flow_learner.high_water().saturating_add(self.depth_learner.high_water()))
     }
 
-    /// The tape and both registries, to load or save weights.
-    pub fn tape_and_registries(&mut self) -> (&mut Tape<'m, N>, &Registry<TensorId>, &Registry<TensorId>) {
-        (&mut self.tape, &self.flownet.registry, &self.depthnet.registry)
+    /// FlowNet's tape and registry, to load or save its weights.
+    pub fn flow_tape_and_registry(&mut self) -> (&mut Tape<'m, N>, &Registry<TensorId>) {
+        (&mut self.flow_learner.tape, &self.flownet.registry)
     }
 
-    /// Every parameter value of both networks, in order, folded into
-    /// FNV-1a-64 over their bits (to prove they did or did not change).
+    /// DepthNet's tape and registry, to load or save its weights.
+    pub fn depth_tape_and_registry(&mut self) -> (&mut Tape<'m, N>, &Registry<TensorId>) {
+        (&mut self.depth_learner.tape, &self.depthnet.registry)
+    }
+
+    /// Both tapes run their kernels on `exec` from now on (the default is
+    /// [`crate::exec::Sequential`]); with more than one worker the two
+    /// networks' halves of an adaptation step also run side by side. No
+    /// result changes a bit ([`crate::exec`]).
+    pub fn set_executor(&mut self, exec: &'m dyn crate::exec::Executor) {
+        self.flow_learner.tape.set_executor(exec);
+        self.depth_learner.tape.set_executor(exec);
+    }
+
+    /// Every parameter value of both networks, FlowNet's first, in order,
+    /// folded into FNV-1a-64 over their bits (to prove they did or did not
+    /// change).
     pub fn weights_hash(&self) -> u64 {
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for k in 0..self.tape.param_count() {
-            let Some(id) = self.tape.param_id(k) else { continue };
-            let Ok(v) = self.tape.value(id) else { continue };
-            for x in v {
-                for b in x.to_bits().to_le_bytes() {
-                    h ^= b as u64;
-                    h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        for tape in [&self.flow_learner.tape, &self.depth_learner.tape] {
+            for k in 0..tape.param_count() {
+                let Some(id) = tape.param_id(k) else { continue };
+                let Ok(v) = tape.value(id) else { continue };
+                for x in v {
+                    for b in x.to_bits().to_le_bytes() {
+                        h ^= b as u64;
+                        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+                    }
                 }
             }
         }
@@ -875,26 +1130,16 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         self.depth_step()
     }
 
-    /// Runs one planned inference step: installs `plan`, runs `body`,
-    /// removes the plan and resets the tape whatever happened.
-    fn planned<T>(&mut self, plan: Schedule<'m>, body: impl FnOnce(&mut Self) -> Result<T, AdaptError>) -> Result<T, AdaptError> {
-        self.tape.reset();
-        self.tape.set_grad_enabled(false);
-        self.tape.set_plan(Some(plan))?;
-        let r = body(self);
-        self.tape.reset();
-        self.tape.set_plan(None)?;
-        r
-    }
-
     /// DepthNet on `image_k` under its liveness plan (`set_keyframe`'s work).
     fn depth_step(&mut self) -> Result<KeyframeDepth, AdaptError> {
         let (h, w) = (self.cfg.depth.height, self.cfg.depth.width);
-        self.planned(self.plan_depth, |fe| {
-            let img = fe.tape.input(Shape::nchw(1, 3, h, w), fe.image_k)?;
-            let out = fe.depthnet.forward(&mut fe.tape, img)?;
-            fe.depth.copy_from_slice(fe.tape.value(out.depth)?);
-            fe.sigma.copy_from_slice(fe.tape.value(out.sigma)?);
+        let (tape, net, image) = (&mut self.depth_learner.tape, &self.depthnet, &*self.image_k);
+        let (depth, sigma) = (&mut *self.depth, &mut *self.sigma);
+        planned(tape, self.plan_depth, |tape| {
+            let img = tape.input(Shape::nchw(1, 3, h, w), image)?;
+            let out = net.forward(tape, img)?;
+            depth.copy_from_slice(tape.value(out.depth)?);
+            sigma.copy_from_slice(tape.value(out.sigma)?);
             Ok(())
         })?;
         let (dmin, dmax) = (self.cfg.depth.min_depth, self.cfg.depth.max_depth);
@@ -950,16 +1195,17 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
                 crate::kernels::splat::backward_from_forward(self.warm_next, h / 8, w / 8, self.warm_bwd, self.splat_weight).map_err(|_| AdaptError::BadConfig("warm start buffers do not match the flow size"))?;
             }
             let plan = if warm { self.plan_flow_warm } else { self.plan_flow_cold };
-            non_finite += self.planned(plan, |fe| {
-                let (a, b) = if forward { (&*fe.image_k, &*fe.image_t) } else { (&*fe.image_t, &*fe.image_k) };
-                let ia = fe.tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
-                let ib = fe.tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
-                let init_src: &[f32] = if forward { fe.warm } else { fe.warm_bwd };
-                let init = if warm { Some(fe.tape.input(Shape::nchw(1, 2, h / 8, w / 8), init_src)?) } else { None };
-                let out = fe.flownet.forward(&mut fe.tape, ia, ib, init)?;
+            let (a, b) = if forward { (&*self.image_k, &*self.image_t) } else { (&*self.image_t, &*self.image_k) };
+            let init_src: &[f32] = if forward { self.warm } else { self.warm_bwd };
+            let dst: &mut [f32] = if forward { &mut *self.flow_fwd } else { &mut *self.flow_bwd };
+            let (net, gamma, warm_next) = (&self.flownet, &mut *self.gamma, &mut *self.warm_next);
+            non_finite += planned(&mut self.flow_learner.tape, plan, |tape| {
+                let ia = tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
+                let ib = tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
+                let init = if warm { Some(tape.input(Shape::nchw(1, 2, h / 8, w / 8), init_src)?) } else { None };
+                let out = net.forward(tape, ia, ib, init)?;
                 let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
-                let planar = fe.tape.value(last)?;
-                let dst: &mut [f32] = if forward { &mut *fe.flow_fwd } else { &mut *fe.flow_bwd };
+                let planar = tape.value(last)?;
                 let (pu, pv) = planar.split_at(hw.min(planar.len()));
                 let mut bad = 0;
                 for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
@@ -970,8 +1216,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
                     bad += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
                 }
                 if forward {
-                    fe.gamma.copy_from_slice(fe.tape.value(out.gamma)?);
-                    fe.warm_next.copy_from_slice(fe.tape.value(out.flow_low)?);
+                    gamma.copy_from_slice(tape.value(out.gamma)?);
+                    warm_next.copy_from_slice(tape.value(out.flow_low)?);
                 }
                 Ok(bad)
             })?;
@@ -1072,7 +1318,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let Some(gn) = self.gn.as_mut() else { return Ok(false) };
         let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
         let hw = h * w;
-        let t = &mut self.tape;
+        let t = &mut self.flow_learner.tape;
         t.reset();
         t.set_plan(None)?;
         t.set_grad_enabled(false);
@@ -1118,12 +1364,14 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         (self.target_inv, &self.pose)
     }
 
-    /// Records the forward passes with gradients and the online loss.
-    fn record_loss(&mut self) -> Result<Terms<TensorId>, AdaptError> {
-        self.tape.reset();
-        let plan = if self.warm_valid { self.plan_step_warm } else { self.plan_step_cold };
-        self.tape.set_plan(Some(plan.ok_or(AdaptError::BadConfig("no plan for this adaptation step"))?))?;
-        self.tape.set_grad_enabled(true);
+    /// Both networks' halves of one adaptation step on the current frame and
+    /// targets, side by side on FlowNet's executor when it has workers
+    /// ([`crate::exec::Executor::beside`]: DepthNet's half beside,
+    /// FlowNet's, the larger, on the calling thread). Each half leaves its
+    /// step recorded on its tape (the caller ends it).
+    fn step_halves(&mut self, backward: Backward) -> (HalfResult<FlowTerms<f32>>, HalfResult<DepthTerms<f32>>) {
+        let flow_plan = if self.warm_valid { self.plan_step_warm } else { self.plan_step_cold };
+        let depth_plan = self.plan_step_depth;
         let data = StepData {
             image_k: self.image_k,
             image_t: self.image_t,
@@ -1133,98 +1381,163 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             target_flow: self.target_flow,
             target_flow_mask: self.target_flow_mask,
         };
-        let losses = self.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
-        record_step(&mut self.tape, &self.cfg, &self.flownet, &self.depthnet, losses, Step::Run(&data))
-    }
-
-    fn values(&self, terms: &Terms<TensorId>) -> Result<LossValues, AdaptError> {
-        let s = |id: TensorId| -> Result<f32, AdaptError> { Ok(self.tape.value(id)?.first().copied().unwrap_or(f32::NAN)) };
-        Ok(LossValues {
-            total: s(terms.total)?,
-            photometric: s(terms.photometric)?,
-            depth_nll: match terms.depth_nll {
-                Some(id) => s(id)?,
-                None => 0.0,
+        let (flow, depth, cfg) = (&mut self.flow_learner, &mut self.depth_learner, &self.cfg);
+        let (flownet, depthnet) = (&self.flownet, &self.depthnet);
+        let exec = flow.tape.executor();
+        let (mut flow_out, mut depth_out) = (None, None);
+        exec.beside(
+            &mut |place| {
+                let own = depth.tape.executor();
+                if place == SidePlace::Beside {
+                    depth.tape.set_executor(&SEQUENTIAL);
+                }
+                depth_out = Some(run_depth_half(depth, depth_plan, cfg, depthnet, &data, backward));
+                depth.tape.set_executor(own);
             },
-            depth_smoothness: s(terms.depth_smoothness)?,
-            flow_l1: s(terms.flow_l1)?,
-            flow_smoothness: s(terms.flow_smoothness)?,
-        })
+            &mut || flow_out = Some(run_flow_half(flow, flow_plan, cfg, flownet, &data, backward)),
+        );
+        let unrun = AdaptError::BadConfig("the executor did not run both halves of the adaptation step");
+        (flow_out.unwrap_or(Err(unrun)), depth_out.unwrap_or(Err(unrun)))
     }
 
     /// The online loss of the current frame and targets with the current
     /// weights, without updating anything.
     pub fn loss(&mut self) -> Result<LossValues, AdaptError> {
-        if self.adam.is_none() {
+        if self.flow_learner.adam.is_none() {
             return Err(AdaptError::AdaptationOff);
         }
         if !self.have_targets {
             return Err(AdaptError::NotReady);
         }
-        let terms = self.record_loss()?;
-        let v = self.values(&terms)?;
-        self.tape.reset();
-        self.tape.set_plan(None)?;
-        Ok(v)
+        let (f, d) = self.step_halves(Backward::Never);
+        self.flow_learner.end()?;
+        self.depth_learner.end()?;
+        let (f, d) = (f?.terms, d?.terms);
+        Ok(LossValues {
+            total: online_total(f.photometric.weighted, d.depth_nll.map(|t| t.weighted), d.depth_smoothness.weighted, f.flow_l1.weighted, f.flow_smoothness.weighted),
+            photometric: f.photometric.raw,
+            depth_nll: d.depth_nll.map_or(0.0, |t| t.raw),
+            depth_smoothness: d.depth_smoothness.raw,
+            flow_l1: f.flow_l1.raw,
+            flow_smoothness: f.flow_smoothness.raw,
+        })
     }
 
     /// `steps` Adam steps on the online loss of the current frame (module
     /// docs). A step whose loss or gradients are not finite, or whose loss
     /// has no valid pixel, is skipped and ends the frame's adaptation.
     pub fn adapt(&mut self, steps: usize) -> Result<AdaptReport, AdaptError> {
-        if self.adam.is_none() {
+        if self.flow_learner.adam.is_none() {
             return Err(AdaptError::AdaptationOff);
         }
         if !self.have_targets {
             return Err(AdaptError::NotReady);
         }
         let mut report = AdaptReport { steps: 0, loss: [f32::NAN; MAX_STEPS], attempted: 0, skipped: None };
+        let no_pixels = AdaptError::Loss(LossError::NoValidPixels);
         for i in 0..steps.min(MAX_STEPS) {
             report.attempted = i + 1;
-            let terms = match self.record_loss() {
-                Ok(t) => t,
-                Err(AdaptError::Loss(LossError::NoValidPixels)) => {
+            let (f, d) = match self.step_halves(Backward::IfFinite) {
+                (Ok(f), Ok(d)) => (f, d),
+                (Err(e), _) | (Ok(_), Err(e)) if e != no_pixels => return Err(e),
+                (_, Err(e)) if e != no_pixels => return Err(e),
+                _ => {
                     report.skipped = Some(Skip::NoValidPixels);
                     break;
                 }
-                Err(e) => return Err(e),
             };
-            let total = self.tape.value(terms.total)?.first().copied().unwrap_or(f32::NAN);
+            let (ft, dt) = (f.terms, d.terms);
+            let total = online_total(ft.photometric.weighted, dt.depth_nll.map(|t| t.weighted), dt.depth_smoothness.weighted, ft.flow_l1.weighted, ft.flow_smoothness.weighted);
             report.loss[i] = total;
             if !total.is_finite() {
                 report.skipped = Some(Skip::NonFiniteLoss);
                 break;
             }
-            self.tape.backward(terms.total)?;
-            let mut finite = true;
-            for k in 0..self.tape.param_count() {
-                if let Some((_, g)) = self.tape.param_value_grad_mut(k) {
-                    finite &= g.iter().all(|v| v.is_finite());
-                }
-            }
-            if !finite {
+            // A finite total has every term finite, so both halves ran backward.
+            if f.finite_grads != Some(true) || d.finite_grads != Some(true) {
                 report.skipped = Some(Skip::NonFiniteGradient);
                 break;
             }
-            let exec = self.tape.executor();
-            self.adam.as_mut().ok_or(AdaptError::AdaptationOff)?.step_on(exec, &mut self.tape)?;
+            self.flow_learner.adam_step()?;
+            self.depth_learner.adam_step()?;
             report.steps += 1;
         }
-        self.tape.reset();
-        self.tape.set_plan(None)?;
+        self.flow_learner.end()?;
+        self.depth_learner.end()?;
         Ok(report)
     }
 }
 
-/// The loss tensors of one recorded step.
-#[derive(Clone, Copy, Debug)]
-struct Terms<Id> {
-    total: Id,
-    photometric: Id,
-    depth_nll: Option<Id>,
-    depth_smoothness: Id,
-    flow_l1: Id,
-    flow_smoothness: Id,
+/// Whether a half of the step runs backward after its loss terms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Backward {
+    /// The loss only (`loss`).
+    Never,
+    /// When every term of the half is finite (`adapt`: a step with a
+    /// non-finite loss is skipped anyway).
+    IfFinite,
+    /// Whatever the terms (the rehearsal, which must reach the peak).
+    Always,
+}
+
+/// What one half of a step gave: its terms' values and, when backward ran,
+/// whether every gradient of its network is finite.
+struct HalfOut<T> {
+    terms: T,
+    finite_grads: Option<bool>,
+}
+
+type HalfResult<T> = Result<HalfOut<T>, AdaptError>;
+
+/// Resets `tape`, installs `plan` (`None`: no plan was made for this step)
+/// and turns gradients on.
+fn begin<'m, const N: usize>(tape: &mut Tape<'m, N>, plan: Option<Schedule<'m>>) -> Result<(), AdaptError> {
+    tape.reset();
+    tape.set_plan(Some(plan.ok_or(AdaptError::BadConfig("no plan for this adaptation step"))?))?;
+    tape.set_grad_enabled(true);
+    Ok(())
+}
+
+/// Runs one planned inference step on `tape`: installs `plan`, runs `body`,
+/// removes the plan and resets the tape whatever happened.
+fn planned<'m, const N: usize, T>(tape: &mut Tape<'m, N>, plan: Schedule<'m>, body: impl FnOnce(&mut Tape<'m, N>) -> Result<T, AdaptError>) -> Result<T, AdaptError> {
+    tape.reset();
+    tape.set_grad_enabled(false);
+    tape.set_plan(Some(plan))?;
+    let r = body(tape);
+    tape.reset();
+    tape.set_plan(None)?;
+    r
+}
+
+fn term_values<const N: usize>(l: &Learner<'_, N>, t: Term<TensorId>) -> Result<Term<f32>, AdaptError> {
+    Ok(Term { raw: l.scalar(t.raw)?, weighted: l.scalar(t.weighted)? })
+}
+
+/// FlowNet's half of a step on its tape (see [`record_flow_half`]).
+fn run_flow_half<'m, const N: usize>(l: &mut Learner<'m, N>, plan: Option<Schedule<'m>>, cfg: &AdaptConfig, net: &FlowNet<TensorId>, data: &StepData<'_>, backward: Backward) -> HalfResult<FlowTerms<f32>> {
+    begin(&mut l.tape, plan)?;
+    let losses = l.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
+    let t = record_flow_half(&mut l.tape, cfg, net, losses, Step::Run(data))?;
+    let v = FlowTerms { total: l.scalar(t.total)?, photometric: term_values(l, t.photometric)?, flow_l1: term_values(l, t.flow_l1)?, flow_smoothness: term_values(l, t.flow_smoothness)? };
+    let finite = [v.photometric, v.flow_l1, v.flow_smoothness].iter().all(|x| x.weighted.is_finite());
+    let finite_grads = if backward == Backward::Always || (backward == Backward::IfFinite && finite) { Some(l.backward(t.total)?) } else { None };
+    Ok(HalfOut { terms: v, finite_grads })
+}
+
+/// DepthNet's half of a step on its tape (see [`record_depth_half`]).
+fn run_depth_half<'m, const N: usize>(l: &mut Learner<'m, N>, plan: Option<Schedule<'m>>, cfg: &AdaptConfig, net: &DepthNet<TensorId>, data: &StepData<'_>, backward: Backward) -> HalfResult<DepthTerms<f32>> {
+    begin(&mut l.tape, plan)?;
+    let losses = l.losses.as_mut().ok_or(AdaptError::AdaptationOff)?;
+    let t = record_depth_half(&mut l.tape, cfg, net, losses, Step::Run(data))?;
+    let depth_nll = match t.depth_nll {
+        Some(n) => Some(term_values(l, n)?),
+        None => None,
+    };
+    let v = DepthTerms { total: l.scalar(t.total)?, depth_nll, depth_smoothness: term_values(l, t.depth_smoothness)? };
+    let finite = v.depth_nll.iter().chain([&v.depth_smoothness]).all(|x| x.weighted.is_finite());
+    let finite_grads = if backward == Backward::Always || (backward == Backward::IfFinite && finite) { Some(l.backward(t.total)?) } else { None };
+    Ok(HalfOut { terms: v, finite_grads })
 }
 
 fn gn_config(cfg: &AdaptConfig) -> Option<GaussNewtonConfig> {

@@ -117,8 +117,8 @@ fn measure_all() -> Result<Report> {
             text.push_str(&format!(
                 "  {:22} {:8.1}          {:8.1}  {:5.1}  {:8.1}        {:5.2}   {:7.1} MB   {}\n",
                 c.label,
-                mb(4 * p.tape.persistent_len),
-                mb(4 * p.tape.scratch_len),
+                mb(4 * p.tapes().persistent_len),
+                mb(4 * p.tapes().scratch_len),
                 mb(4 * p.adam),
                 mb(4 * (p.losses + p.gauss_newton + p.buffers)),
                 mb(c.plan_bytes),
@@ -127,14 +127,14 @@ fn measure_all() -> Result<Report> {
             ));
             results.push(json!({
                 "height": h, "width": w, "front_end": c.label,
-                "front_end_bytes": 4 * p.total(), "tape_persistent_bytes": 4 * p.tape.persistent_len, "tape_scratch_bytes": 4 * p.tape.scratch_len,
+                "front_end_bytes": 4 * p.total(), "tape_persistent_bytes": 4 * p.tapes().persistent_len, "tape_scratch_bytes": 4 * p.tapes().scratch_len,
                 "adam_bytes": 4 * p.adam, "losses_bytes": 4 * p.losses, "gauss_newton_bytes": 4 * p.gauss_newton, "buffers_bytes": 4 * p.buffers,
                 "liveness_plan_bytes": c.plan_bytes,
                 "gradients_live_bytes": 4 * p.grad_peak, "gradients_sum_bytes": 4 * p.grad_sum,
                 "flow_warm_peak_bytes": 4 * p.flow_warm_peak, "flow_cold_peak_bytes": 4 * p.flow_cold_peak, "depth_peak_bytes": 4 * p.depth_peak,
                 "odometry_bytes": 4 * odo_f32, "odometry_struct_bytes": odo_struct, "front_end_struct_bytes": fe_struct, "image_bytes": image,
                 "total_bytes": total,
-                "scratch_high_water_bytes": c.measured.map(|(_, m)| 4 * m), "scratch_planned_bytes": 4 * p.tape.scratch_len,
+                "scratch_high_water_bytes": c.measured.map(|(_, m)| 4 * m), "scratch_planned_bytes": 4 * p.tapes().scratch_len,
             }));
         }
     }

@@ -1352,15 +1352,14 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     let pool = crate::pool::ThreadPool::for_kernels(opts.threads)?;
     let mut net_mem = vec![0.0f32; plan.total()];
     let mut fe = Box::new(NetFrontEnd::<NET_NODES>::new(&acfg, &mut net_mem, &mut plans, opts.seed).map_err(ferr)?);
-    {
-        let (tape, freg, dreg) = fe.tape_and_registries();
-        tape.set_executor(&pool);
-        if let Some(p) = &opts.flow_weights {
-            crate::weights::load(p, freg, tape).with_context(|| format!("loading FlowNet weights {}", p.display()))?;
-        }
-        if let Some(p) = &opts.depth_weights {
-            crate::weights::load(p, dreg, tape).with_context(|| format!("loading DepthNet weights {}", p.display()))?;
-        }
+    fe.set_executor(&pool);
+    if let Some(p) = &opts.flow_weights {
+        let (tape, reg) = fe.flow_tape_and_registry();
+        crate::weights::load(p, reg, tape).with_context(|| format!("loading FlowNet weights {}", p.display()))?;
+    }
+    if let Some(p) = &opts.depth_weights {
+        let (tape, reg) = fe.depth_tape_and_registry();
+        crate::weights::load(p, reg, tape).with_context(|| format!("loading DepthNet weights {}", p.display()))?;
     }
     let weights_hash_start = fe.weights_hash();
 
@@ -1834,7 +1833,7 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
             "thresholds": {"keyframe_mean_flow_px": out.thresholds.0, "min_flow_px": out.thresholds.1, "forward_backward_px": out.thresholds.2, "sparse_rekey_below": out.thresholds.3},
             "front_end": opts.front_end.name(), "front_ends": front_end_counts(&out.run).into_iter().map(|(k, v)| (k, json!(v))).collect::<serde_json::Map<_, _>>(),
             "weights_changed": out.weights_hash_start != out.weights_hash_end,
-            "memory_f32": {"total": out.memory.total(), "tape_persistent": out.memory.tape.persistent_len, "tape_scratch": out.memory.tape.scratch_len,
+            "memory_f32": {"total": out.memory.total(), "tape_persistent": out.memory.tapes().persistent_len, "tape_scratch": out.memory.tapes().scratch_len,
                            "scratch_high_water": out.budget.2, "adam": out.memory.adam, "losses": out.memory.losses, "gauss_newton": out.memory.gauss_newton, "buffers": out.memory.buffers, "nodes": out.budget.1},
             "ms_mean": {"flow": tm(|s| s.flow), "klt": tm(|s| s.klt), "depth": tm(|s| s.depth), "track": tm(|s| s.track), "refine": tm(|s| s.refine), "adapt": tm(|s| s.adapt)},
             "setup_seconds": out.setup_seconds,
@@ -1888,11 +1887,11 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
     );
     print_problems(&out.run, resume.as_ref(), opts.scale == ScaleArg::Chain);
     println!(
-        "memory     {:.1} MB in one setup allocation (tape {:.1} MB: weights+grads {:.1}, scratch {:.1}, high-water {:.1}; Adam {:.1}; buffers {:.1}); nothing per frame",
+        "memory     {:.1} MB in one setup allocation (tapes {:.1} MB: weights+grads {:.1}, scratch {:.1}, high-water {:.1}; Adam {:.1}; buffers {:.1}); nothing per frame",
         mb(out.memory.total()),
-        mb(out.memory.tape.persistent_len + out.memory.tape.scratch_len),
-        mb(out.memory.tape.persistent_len),
-        mb(out.memory.tape.scratch_len),
+        mb(out.memory.tapes().persistent_len + out.memory.tapes().scratch_len),
+        mb(out.memory.tapes().persistent_len),
+        mb(out.memory.tapes().scratch_len),
         mb(out.budget.2),
         mb(out.memory.adam),
         mb(out.memory.buffers + out.memory.losses + out.memory.gauss_newton)

@@ -1,0 +1,117 @@
+//! The network front end's online adaptation gives the same bits on the
+//! sequential executor and on the shell's pool of 2 and 3 threads, where
+//! DepthNet's half of every step runs on a worker beside FlowNet's
+//! (`Executor::beside`), and the same bits as blessed in
+//! `fixtures/golden/self/front_end.json`. That file was blessed while both
+//! networks still shared one tape, so it also pins the split into two
+//! tapes: the losses, the flow and depth outputs and the adapted weights
+//! did not move.
+//!
+//! Bless (only after a change that is meant to move these bits):
+//! `OVO_BLESS=1 cargo test --release -p ovo-tests --test adapt_threads`.
+
+use std::path::PathBuf;
+
+use ovo::pool::ThreadPool;
+use ovo_core::tape::liveness::PlanBuf;
+use ovo_core::vo::adapt::NetFrontEnd;
+use serde_json::{json, Value};
+
+const N: usize = 2048;
+const H: usize = 64;
+const W: usize = 96;
+const SEED: u64 = 4;
+
+fn hash_bits(v: &[f32]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for x in v {
+        for b in x.to_bits().to_le_bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    format!("{h:#018x}")
+}
+
+fn bits(v: f32) -> String {
+    format!("{:#010x}", v.to_bits())
+}
+
+/// Three frames of the bundled indoor sequence through the front end: a
+/// keyframe, then per frame FlowNet both ways, the targets, the online
+/// loss and two adaptation steps. Everything that could move is recorded
+/// as bits.
+fn run(pool: Option<&ThreadPool>) -> Value {
+    let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(H, W, 3);
+    let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+    let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+    let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, SEED).unwrap());
+    if let Some(p) = pool {
+        fe.set_executor(p);
+    }
+    let weights_start = format!("{:#018x}", fe.weights_hash());
+    fe.set_keyframe(&images[0]).unwrap();
+    let depth = hash_bits(fe.depth());
+    let inv: Vec<f32> = fe.depth().iter().map(|d| 1.0 / d).collect();
+    let mut frames = Vec::new();
+    for img in &images[1..] {
+        fe.flow(img).unwrap();
+        let (flow_fwd, flow_bwd, gamma) = (hash_bits(fe.flow_fwd()), hash_bits(fe.flow_bwd()), hash_bits(fe.gamma()));
+        fe.set_targets(&inv, &pose).unwrap();
+        let l = fe.loss().unwrap();
+        let rep = fe.adapt(2).unwrap();
+        assert_eq!((rep.steps, rep.skipped), (2, None), "both steps ran");
+        frames.push(json!({
+            "flow_fwd": flow_fwd, "flow_bwd": flow_bwd, "gamma": gamma,
+            "loss": [bits(l.total), bits(l.photometric), bits(l.depth_nll), bits(l.depth_smoothness), bits(l.flow_l1), bits(l.flow_smoothness)],
+            "step_losses": rep.loss[..rep.attempted].iter().map(|&v| bits(v)).collect::<Vec<_>>(),
+            "weights": format!("{:#018x}", fe.weights_hash()),
+        }));
+    }
+    fe.set_keyframe(&images[2]).unwrap();
+    json!({
+        "generator": "OVO_BLESS=1 cargo test --release -p ovo-tests --test adapt_threads",
+        "sequence": "fixtures/sequences/indoor-tum, frames 0-2",
+        "size": [H, W], "seed": SEED,
+        "weights_start": weights_start,
+        "keyframe_depth": depth,
+        "frames": frames,
+        "adapted_keyframe_depth": hash_bits(fe.depth()),
+    })
+}
+
+fn golden_path() -> PathBuf {
+    ovo_tests::fixtures().join("golden/self/front_end.json")
+}
+
+#[test]
+fn adaptation_bits_match_the_blessed_run_on_1_2_and_3_threads() {
+    // The front end is built on the stack before it is boxed (its tape
+    // nodes inline): more than a test thread's stack.
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(check)
+        .unwrap()
+        .join()
+        .unwrap();
+}
+
+fn check() {
+    let sequential = run(None);
+    let path = golden_path();
+    if std::env::var_os("OVO_BLESS").is_some_and(|v| v == "1") {
+        std::fs::write(&path, serde_json::to_string_pretty(&sequential).unwrap() + "\n").unwrap();
+        println!("blessed {}", path.display());
+        return;
+    }
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; bless with OVO_BLESS=1 cargo test --release -p ovo-tests --test adapt_threads", path.display()));
+    let want: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(sequential, want, "sequential run against {}", path.display());
+    for threads in [2, 3] {
+        let pool = ThreadPool::for_kernels(threads).unwrap();
+        let got = run(Some(&pool));
+        assert_eq!(got, want, "{threads} threads against {}", path.display());
+        assert!(pool.split_runs() > 0, "{threads} threads: no kernel split its work");
+        assert!(pool.sides_on_workers() > 0, "{threads} threads: DepthNet's half never ran on a worker");
+    }
+}
