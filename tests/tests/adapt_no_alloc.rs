@@ -21,10 +21,12 @@ fn per_frame_network_and_adaptation_path_allocates_nothing_and_its_high_water_is
             .stack_size(64 << 20)
             .spawn_scoped(s, || {
                 let ovo_tests::front_end::IndoorFrames { mut cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
-                // F(t,k) cold (the default) and warm started from F(k,t) splatted.
+                // F(t,k) cold (the default) and warm started from F(k,t)
+                // splatted; cold also on FlowNet's copy (`parallel_flows`).
                 let mut backward = Vec::new();
-                for warm_backward in [false, true] {
+                for (warm_backward, parallel) in [(false, false), (true, false), (false, true)] {
                     cfg.warm_start_backward = warm_backward;
+                    cfg.parallel_flows = parallel;
                     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
                     let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, 1).unwrap());
@@ -32,15 +34,16 @@ fn per_frame_network_and_adaptation_path_allocates_nothing_and_its_high_water_is
                     let mut steps = 0;
                     let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
                     assert_eq!(steps, 4, "every adaptation step ran");
-                    assert_eq!(n, 0, "the per-frame path allocated {n} times (backward warm start {warm_backward})");
+                    assert_eq!(n, 0, "the per-frame path allocated {n} times (backward warm start {warm_backward}, parallel flows {parallel})");
                     assert!(fe.flow_bwd().iter().all(|x| x.is_finite()));
                     // The plan follows the very step a frame records
                     // (networks, online loss, backward): not a bound, the mark.
                     let (budget, _, high_water) = fe.budget();
-                    assert_eq!(high_water, budget, "measured high-water mark vs plan (backward warm start {warm_backward})");
+                    assert_eq!(high_water, budget, "measured high-water mark vs plan (backward warm start {warm_backward}, parallel flows {parallel})");
                     backward.push(fe.flow_bwd().to_vec());
                 }
                 assert_ne!(backward[0], backward[1], "the backward warm start changes F(t,k)");
+                assert_eq!(backward[0], backward[2], "FlowNet's copy gives F(t,k) bit for bit");
             })
             .unwrap()
             .join()

@@ -1,7 +1,8 @@
 //! The network front end's online adaptation gives the same bits on the
 //! sequential executor and on the shell's pool of 2 and 3 threads, where
 //! DepthNet's half of every step runs on a worker beside FlowNet's
-//! (`Executor::beside`), and the same bits as blessed in
+//! (`Executor::beside`), with and without F(t,k) on FlowNet's copy beside
+//! F(k,t) (`AdaptConfig::parallel_flows`), and the same bits as blessed in
 //! `fixtures/golden/self/front_end.json`. That file was blessed while both
 //! networks still shared one tape, so it also pins the split into two
 //! tapes: the losses, the flow and depth outputs and the adapted weights
@@ -41,8 +42,9 @@ fn bits(v: f32) -> String {
 /// keyframe, then per frame FlowNet both ways, the targets, the online
 /// loss and two adaptation steps. Everything that could move is recorded
 /// as bits.
-fn run(pool: Option<&ThreadPool>) -> Value {
-    let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(H, W, 3);
+fn run(pool: Option<&ThreadPool>, parallel_flows: bool) -> Value {
+    let ovo_tests::front_end::IndoorFrames { mut cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(H, W, 3);
+    cfg.parallel_flows = parallel_flows;
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
     let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, SEED).unwrap());
@@ -97,7 +99,7 @@ fn adaptation_bits_match_the_blessed_run_on_1_2_and_3_threads() {
 }
 
 fn check() {
-    let sequential = run(None);
+    let sequential = run(None, false);
     let path = golden_path();
     if std::env::var_os("OVO_BLESS").is_some_and(|v| v == "1") {
         std::fs::write(&path, serde_json::to_string_pretty(&sequential).unwrap() + "\n").unwrap();
@@ -107,11 +109,48 @@ fn check() {
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; bless with OVO_BLESS=1 cargo test --release -p ovo-tests --test adapt_threads", path.display()));
     let want: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(sequential, want, "sequential run against {}", path.display());
+    assert_eq!(run(None, true), want, "sequential run with FlowNet's copy against {}", path.display());
     for threads in [2, 3] {
-        let pool = ThreadPool::for_kernels(threads).unwrap();
-        let got = run(Some(&pool));
-        assert_eq!(got, want, "{threads} threads against {}", path.display());
-        assert!(pool.split_runs() > 0, "{threads} threads: no kernel split its work");
-        assert!(pool.sides_on_workers() > 0, "{threads} threads: DepthNet's half never ran on a worker");
+        for parallel_flows in [false, true] {
+            let pool = ThreadPool::for_kernels(threads).unwrap();
+            let got = run(Some(&pool), parallel_flows);
+            assert_eq!(got, want, "{threads} threads (parallel flows {parallel_flows}) against {}", path.display());
+            assert!(pool.split_runs() > 0, "{threads} threads: no kernel split its work");
+            // 4 adaptation steps, and with the copy 3 pairs of flows.
+            assert!(pool.sides_on_workers() > 0, "{threads} threads: no side task ran on a worker");
+        }
     }
+}
+
+/// New FlowNet weights (loaded through `flow_tape_and_registry`, here one
+/// bias changed) reach FlowNet's copy before the next F(t,k).
+#[test]
+fn weights_loaded_after_setup_reach_flownets_copy() {
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(|| {
+            let ovo_tests::front_end::IndoorFrames { mut cfg, images, .. } = ovo_tests::front_end::indoor(H, W, 3);
+            let mut flows = Vec::new();
+            for parallel_flows in [false, true] {
+                cfg.parallel_flows = parallel_flows;
+                let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
+                let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
+                let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, SEED).unwrap());
+                fe.set_keyframe(&images[0]).unwrap();
+                fe.flow(&images[1]).unwrap();
+                let before = fe.flow_bwd().to_vec();
+                {
+                    let (tape, reg) = fe.flow_tape_and_registry();
+                    let e = reg.find("update_block.flow_head.conv2.bias").expect("tensor registered");
+                    tape.value_mut(e.id).unwrap().iter_mut().for_each(|b| *b += 0.5);
+                }
+                fe.flow(&images[1]).unwrap();
+                assert_ne!(fe.flow_bwd(), &before[..], "parallel flows {parallel_flows}: the new bias did not move F(t,k)");
+                flows.push(fe.flow_bwd().to_vec());
+            }
+            assert_eq!(flows[0], flows[1], "F(t,k) on FlowNet's copy differs from FlowNet's own");
+        })
+        .unwrap()
+        .join()
+        .unwrap();
 }

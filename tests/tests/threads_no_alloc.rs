@@ -64,7 +64,9 @@ fn allocations_during(f: impl FnOnce()) -> usize {
 fn front_end_frames_on_a_pool_allocate_nothing() {
     const N: usize = 2048;
     let (h, w) = (64, 96);
-    let ovo_tests::front_end::IndoorFrames { cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
+    let ovo_tests::front_end::IndoorFrames { mut cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(h, w, 3);
+    // As `ovo run --threads 2`: F(t,k) on FlowNet's copy beside F(k,t).
+    cfg.parallel_flows = true;
     let pool = ThreadPool::for_kernels(2).unwrap();
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
     let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
@@ -75,7 +77,7 @@ fn front_end_frames_on_a_pool_allocate_nothing() {
     let n = allocations_during(|| steps = ovo_tests::front_end::adapt_over_frames(&mut fe, &images, &inv, &pose));
     assert_eq!(steps, 4, "every adaptation step ran");
     assert!(pool.split_runs() > 0, "no kernel was split: the pool was not used");
-    assert!(pool.sides_on_workers() > 0, "no half of a step ran beside the other: the worker never took DepthNet's");
+    assert!(pool.sides_on_workers() > 0, "no side task (DepthNet's half of a step, F(t,k)) ran on the worker");
     assert_eq!(n, 0, "the per-frame path on 2 threads allocated {n} times");
 }
 

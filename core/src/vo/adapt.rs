@@ -88,6 +88,11 @@
 //! before the split). A step is taken or skipped for both networks
 //! together, as before.
 //!
+//! The two flows of a frame are independent too, but they need the same
+//! weights: with [`AdaptConfig::parallel_flows`] an inference-only copy of
+//! FlowNet (its own tape: the weights, copied after every change, and one
+//! cold inference peak) computes F(t,k) beside F(k,t).
+//!
 //! # Memory
 //!
 //! One caller slice ([`NetFrontEnd::memory_len`]): the two tapes (each
@@ -176,6 +181,14 @@ pub struct AdaptConfig {
     /// tracked pose before they become targets (0 = the filter's depth and
     /// the solver's pose as they are; module docs).
     pub gn_iterations: usize,
+    /// F(t,k) on a second, inference-only copy of FlowNet, beside F(k,t)
+    /// when the executor has a free worker (the copy's weights follow
+    /// FlowNet's after every change; the bits are the same either way).
+    /// Costs FlowNet's weights and one cold inference peak of memory (about
+    /// 17 MB at 128x416) for the use of a second core; `ovo run` turns it
+    /// on with `--threads` above 1. No effect with `warm_start_backward`,
+    /// whose F(t,k) starts from F(k,t).
+    pub parallel_flows: bool,
 }
 
 impl AdaptConfig {
@@ -196,6 +209,7 @@ impl AdaptConfig {
             warm_start: true,
             warm_start_backward: false,
             gn_iterations: 0,
+            parallel_flows: false,
         }
     }
 
@@ -225,6 +239,10 @@ impl AdaptConfig {
 
     fn pixels(&self) -> usize {
         self.flow.height * self.flow.width
+    }
+
+    fn has_mirror(&self) -> bool {
+        self.parallel_flows && !self.warm_start_backward
     }
 }
 
@@ -413,6 +431,16 @@ impl<const N: usize> Learner<'_, N> {
     }
 }
 
+/// The inference-only copy of FlowNet that computes F(t,k) beside F(k,t)
+/// ([`AdaptConfig::parallel_flows`]).
+struct Mirror<'m, const N: usize> {
+    tape: Tape<'m, N>,
+    net: FlowNet<TensorId>,
+    /// FlowNet's weights changed since they were last copied here.
+    stale: bool,
+    rehearsed: usize,
+}
+
 /// FlowNet and DepthNet, each on its tape with its optimiser and loss
 /// workspace, and the frame buffers (module docs). `N` is each tape's
 /// `MAX_NODES`.
@@ -423,6 +451,7 @@ pub struct NetFrontEnd<'m, const N: usize> {
     depth_learner: Learner<'m, N>,
     flownet: FlowNet<TensorId>,
     depthnet: DepthNet<TensorId>,
+    mirror: Option<Mirror<'m, N>>,
     gn: Option<GaussNewton<'m>>,
     /// Liveness plans of the three inference steps (F(k,t) warm started,
     /// a cold FlowNet, DepthNet).
@@ -473,6 +502,9 @@ pub struct MemoryPlan {
     /// inference steps.
     pub flow_tape: TapeConfig,
     pub depth_tape: TapeConfig,
+    /// FlowNet's inference-only copy ([`AdaptConfig::parallel_flows`]):
+    /// its weights and F(t,k)'s cold liveness peak; zero without it.
+    pub mirror_tape: TapeConfig,
     /// Liveness-plan entries (`PlanBuf`, not f32): the three inference
     /// steps', then (when adapting) each tape's gradient plan (one per node
     /// of its half of the step, `Tape::set_grad_plan`) and two per node for
@@ -505,22 +537,28 @@ pub struct MemoryPlan {
 impl MemoryPlan {
     /// Every f32 of the one setup allocation.
     pub fn total(&self) -> usize {
+        let mirror = if self.mirror_tape == NO_TAPE { 0 } else { Tape::<1>::memory_len(&self.mirror_tape) };
         Tape::<1>::memory_len(&self.flow_tape)
             .saturating_add(Tape::<1>::memory_len(&self.depth_tape))
+            .saturating_add(mirror)
             .saturating_add(self.adam)
             .saturating_add(self.losses)
             .saturating_add(self.gauss_newton)
             .saturating_add(self.buffers)
     }
 
-    /// Both tapes together (persistent, scratch).
+    /// All tapes together (persistent, scratch).
     pub fn tapes(&self) -> TapeConfig {
+        let all = [self.flow_tape, self.depth_tape, self.mirror_tape];
         TapeConfig {
-            persistent_len: self.flow_tape.persistent_len.saturating_add(self.depth_tape.persistent_len),
-            scratch_len: self.flow_tape.scratch_len.saturating_add(self.depth_tape.scratch_len),
+            persistent_len: all.iter().fold(0usize, |a, t| a.saturating_add(t.persistent_len)),
+            scratch_len: all.iter().fold(0usize, |a, t| a.saturating_add(t.scratch_len)),
         }
     }
 }
+
+/// A tape that is not there (FlowNet's copy without `parallel_flows`).
+const NO_TAPE: TapeConfig = TapeConfig { persistent_len: 0, scratch_len: 0 };
 
 fn carve<'m>(rest: &mut &'m mut [f32], n: usize) -> Result<&'m mut [f32], AdaptError> {
     let all = core::mem::take(rest);
@@ -876,9 +914,11 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let flow_inference_nodes = pf.param_count().saturating_add(ip.flow_warm.live.nodes().max(ip.flow_cold.live.nodes()));
         let depth_inference_nodes = pd.param_count().saturating_add(ip.depth.live.nodes());
         let nodes = flow_inference_nodes.max(depth_inference_nodes).max(flow_half.nodes).max(depth_half.nodes);
+        let mirror_tape = if cfg.has_mirror() { TapeConfig { persistent_len: pf.param_len(), scratch_len: flow_cold_peak } } else { NO_TAPE };
         Ok(MemoryPlan {
             flow_tape,
             depth_tape,
+            mirror_tape,
             plan_bufs,
             grad_peak: flow_half.grad_peak.saturating_add(depth_half.grad_peak),
             grad_sum: flow_half.grad_sum.saturating_add(depth_half.grad_sum),
@@ -919,6 +959,13 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let mut rest: &'m mut [f32] = memory;
         let flow_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.flow_tape))?;
         let depth_mem = carve(&mut rest, Tape::<N>::memory_len(&plan.depth_tape))?;
+        let mirror = if cfg.has_mirror() {
+            let mut tape = Tape::<N>::new_inference(&plan.mirror_tape, carve(&mut rest, Tape::<N>::memory_len(&plan.mirror_tape))?)?;
+            let net = FlowNet::build(&mut tape, &cfg.flow)?;
+            Some(Mirror { tape, net, stale: true, rehearsed: 0 })
+        } else {
+            None
+        };
         let hw = cfg.pixels();
         let low = 2 * (cfg.flow.height / 8) * (cfg.flow.width / 8);
         let parts = Self::plan_split(cfg)?.carve(plans)?;
@@ -974,6 +1021,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             depth_learner,
             flownet,
             depthnet,
+            mirror,
             gn,
             plan_flow_warm,
             plan_flow_cold,
@@ -1031,6 +1079,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             self.flow_step()?;
             self.flow_learner.rehearsed = self.flow_learner.tape.scratch_high_water();
             self.depth_learner.rehearsed = self.depth_learner.tape.scratch_high_water();
+            if let Some(m) = self.mirror.as_mut() {
+                m.rehearsed = m.tape.scratch_high_water();
+            }
             self.have_keyframe = false;
             self.have_frame = false;
             self.warm_valid = false;
@@ -1050,6 +1101,7 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let (flow, depth) = self.step_halves(Backward::Always);
         flow?;
         depth?;
+        self.rehearse_mirror()?;
         if self.gn.is_some() {
             self.gamma.fill(0.5);
             self.sigma.fill(0.5);
@@ -1072,11 +1124,45 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     /// tape needs, and the scratch high-water marks of the rehearsal (and of
     /// every step since), both tapes added.
     pub fn budget(&self) -> (usize, usize, usize) {
-        (self.scratch_budget, self.nodes_needed, self.flow_learner.high_water().saturating_add(self.depth_learner.high_water()))
+        let mirror = self.mirror.as_ref().map_or(0, |m| m.tape.scratch_high_water().max(m.rehearsed));
+        (self.scratch_budget, self.nodes_needed, self.flow_learner.high_water().saturating_add(self.depth_learner.high_water()).saturating_add(mirror))
+    }
+
+    /// F(t,k) once on FlowNet's copy (training mode rehearses the step,
+    /// not the inference, so the copy's peak is reached here).
+    fn rehearse_mirror(&mut self) -> Result<(), AdaptError> {
+        self.sync_mirror()?;
+        let Some(m) = self.mirror.as_mut() else { return Ok(()) };
+        run_flow(&mut m.tape, self.plan_flow_cold, &m.net, &self.cfg, self.image_t, self.image_k, None, &mut *self.flow_bwd, None)?;
+        m.rehearsed = m.tape.scratch_high_water();
+        Ok(())
+    }
+
+    /// Copies FlowNet's weights into its copy if they changed.
+    fn sync_mirror(&mut self) -> Result<(), AdaptError> {
+        let Some(m) = self.mirror.as_mut().filter(|m| m.stale) else { return Ok(()) };
+        let src = &self.flow_learner.tape;
+        let mismatch = AdaptError::BadConfig("FlowNet's copy does not have FlowNet's parameters");
+        if src.param_count() != m.tape.param_count() {
+            return Err(mismatch);
+        }
+        for k in 0..src.param_count() {
+            let (Some(a), Some(b)) = (src.param_id(k), m.tape.param_id(k)) else { return Err(mismatch) };
+            let (from, to) = (src.value(a)?, m.tape.value_mut(b)?);
+            if from.len() != to.len() {
+                return Err(mismatch);
+            }
+            to.copy_from_slice(from);
+        }
+        m.stale = false;
+        Ok(())
     }
 
     /// FlowNet's tape and registry, to load or save its weights.
     pub fn flow_tape_and_registry(&mut self) -> (&mut Tape<'m, N>, &Registry<TensorId>) {
+        if let Some(m) = self.mirror.as_mut() {
+            m.stale = true;
+        }
         (&mut self.flow_learner.tape, &self.flownet.registry)
     }
 
@@ -1092,6 +1178,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     pub fn set_executor(&mut self, exec: &'m dyn crate::exec::Executor) {
         self.flow_learner.tape.set_executor(exec);
         self.depth_learner.tape.set_executor(exec);
+        if let Some(m) = self.mirror.as_mut() {
+            m.tape.set_executor(exec);
+        }
     }
 
     /// Every parameter value of both networks, FlowNet's first, in order,
@@ -1177,7 +1266,8 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
     }
 
     /// FlowNet both ways between `image_k` and `image_t`, each under its
-    /// liveness plan (`flow`'s work).
+    /// liveness plan (`flow`'s work); F(t,k) on FlowNet's copy beside F(k,t)
+    /// when there is one.
     fn flow_step(&mut self) -> Result<FlowReport, AdaptError> {
         if self.warm_pending && self.cfg.warm_start {
             self.warm.copy_from_slice(self.warm_next);
@@ -1185,43 +1275,44 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         }
         let warm_started = self.warm_valid;
         let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
-        let hw = h * w;
-        let img = Shape::nchw(1, 3, h, w);
-        let mut non_finite = 0;
-        for forward in [true, false] {
-            let warm = if forward { warm_started } else { self.cfg.warm_start_backward };
-            if !forward && warm {
-                // F(k,t) at 1/8 was just written to warm_next.
-                crate::kernels::splat::backward_from_forward(self.warm_next, h / 8, w / 8, self.warm_bwd, self.splat_weight).map_err(|_| AdaptError::BadConfig("warm start buffers do not match the flow size"))?;
+        let forward_plan = if warm_started { self.plan_flow_warm } else { self.plan_flow_cold };
+        self.sync_mirror()?;
+        let (image_k, image_t, cfg) = (&*self.image_k, &*self.image_t, &self.cfg);
+        let init = if warm_started { Some(&*self.warm) } else { None };
+        let mut extras = Some((&mut *self.gamma, &mut *self.warm_next));
+        let non_finite = match self.mirror.as_mut() {
+            Some(m) => {
+                let (tape, net, flow_fwd) = (&mut self.flow_learner.tape, &self.flownet, &mut *self.flow_fwd);
+                let (cold, flow_bwd) = (self.plan_flow_cold, &mut *self.flow_bwd);
+                let (mut fwd, mut bwd) = (None, None);
+                tape.executor().beside(
+                    &mut |place| {
+                        let own = m.tape.executor();
+                        if place == SidePlace::Beside {
+                            m.tape.set_executor(&SEQUENTIAL);
+                        }
+                        bwd = Some(run_flow(&mut m.tape, cold, &m.net, cfg, image_t, image_k, None, flow_bwd, None));
+                        m.tape.set_executor(own);
+                    },
+                    &mut || fwd = Some(run_flow(tape, forward_plan, net, cfg, image_k, image_t, init, &mut *flow_fwd, extras.as_mut().map(|(g, l)| (&mut **g, &mut **l)))),
+                );
+                let unrun = AdaptError::BadConfig("the executor did not run both flows");
+                let fwd = fwd.unwrap_or(Err(unrun))?;
+                fwd + bwd.unwrap_or(Err(unrun))?
             }
-            let plan = if warm { self.plan_flow_warm } else { self.plan_flow_cold };
-            let (a, b) = if forward { (&*self.image_k, &*self.image_t) } else { (&*self.image_t, &*self.image_k) };
-            let init_src: &[f32] = if forward { self.warm } else { self.warm_bwd };
-            let dst: &mut [f32] = if forward { &mut *self.flow_fwd } else { &mut *self.flow_bwd };
-            let (net, gamma, warm_next) = (&self.flownet, &mut *self.gamma, &mut *self.warm_next);
-            non_finite += planned(&mut self.flow_learner.tape, plan, |tape| {
-                let ia = tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
-                let ib = tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
-                let init = if warm { Some(tape.input(Shape::nchw(1, 2, h / 8, w / 8), init_src)?) } else { None };
-                let out = net.forward(tape, ia, ib, init)?;
-                let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
-                let planar = tape.value(last)?;
-                let (pu, pv) = planar.split_at(hw.min(planar.len()));
-                let mut bad = 0;
-                for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
-                    if let Some(o) = dst.get_mut(2 * k..2 * k + 2) {
-                        o[0] = *u;
-                        o[1] = *v;
-                    }
-                    bad += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
+            None => {
+                let tape = &mut self.flow_learner.tape;
+                let fwd = run_flow(tape, forward_plan, &self.flownet, cfg, image_k, image_t, init, &mut *self.flow_fwd, extras)?;
+                let warm = cfg.warm_start_backward;
+                if warm {
+                    // F(k,t) at 1/8 was just written to warm_next.
+                    crate::kernels::splat::backward_from_forward(self.warm_next, h / 8, w / 8, self.warm_bwd, self.splat_weight).map_err(|_| AdaptError::BadConfig("warm start buffers do not match the flow size"))?;
                 }
-                if forward {
-                    gamma.copy_from_slice(tape.value(out.gamma)?);
-                    warm_next.copy_from_slice(tape.value(out.flow_low)?);
-                }
-                Ok(bad)
-            })?;
-        }
+                let plan = if warm { self.plan_flow_warm } else { self.plan_flow_cold };
+                let init = if warm { Some(&*self.warm_bwd) } else { None };
+                fwd + run_flow(tape, plan, &self.flownet, cfg, image_t, image_k, init, &mut *self.flow_bwd, None)?
+            }
+        };
         self.warm_pending = true;
         self.have_frame = true;
         self.have_targets = false;
@@ -1460,6 +1551,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             }
             self.flow_learner.adam_step()?;
             self.depth_learner.adam_step()?;
+            if let Some(m) = self.mirror.as_mut() {
+                m.stale = true;
+            }
             report.steps += 1;
         }
         self.flow_learner.end()?;
@@ -1508,6 +1602,43 @@ fn planned<'m, const N: usize, T>(tape: &mut Tape<'m, N>, plan: Schedule<'m>, bo
     tape.reset();
     tape.set_plan(None)?;
     r
+}
+
+/// FlowNet from `a` to `b` (planar `[3, H, W]` in [0, 1]) under `plan`,
+/// started from `init` (`[2, H/8, W/8]`) if given: the flow goes to `dst`
+/// interleaved, and with `extras` Gamma and the 1/8-resolution flow (the
+/// next warm start) to its two buffers. Returns the flow values that are not
+/// finite.
+#[allow(clippy::too_many_arguments)]
+fn run_flow<'m, const N: usize>(tape: &mut Tape<'m, N>, plan: Schedule<'m>, net: &FlowNet<TensorId>, cfg: &AdaptConfig, a: &[f32], b: &[f32], init: Option<&[f32]>, dst: &mut [f32], extras: Option<(&mut [f32], &mut [f32])>) -> Result<usize, AdaptError> {
+    let (h, w) = (cfg.flow.height, cfg.flow.width);
+    let hw = h * w;
+    let img = Shape::nchw(1, 3, h, w);
+    planned(tape, plan, |tape| {
+        let ia = tape.input_with(img, |v| v.iter_mut().zip(a).for_each(|(o, x)| *o = 255.0 * x))?;
+        let ib = tape.input_with(img, |v| v.iter_mut().zip(b).for_each(|(o, x)| *o = 255.0 * x))?;
+        let init = match init {
+            Some(src) => Some(tape.input(Shape::nchw(1, 2, h / 8, w / 8), src)?),
+            None => None,
+        };
+        let out = net.forward(tape, ia, ib, init)?;
+        let last = out.flows.last().copied().ok_or(AdaptError::Nn(NnError::InputShape))?;
+        let planar = tape.value(last)?;
+        let (pu, pv) = planar.split_at(hw.min(planar.len()));
+        let mut bad = 0;
+        for (k, (u, v)) in pu.iter().zip(pv).enumerate() {
+            if let Some(o) = dst.get_mut(2 * k..2 * k + 2) {
+                o[0] = *u;
+                o[1] = *v;
+            }
+            bad += usize::from(!u.is_finite()) + usize::from(!v.is_finite());
+        }
+        if let Some((gamma, low)) = extras {
+            gamma.copy_from_slice(tape.value(out.gamma)?);
+            low.copy_from_slice(tape.value(out.flow_low)?);
+        }
+        Ok(bad)
+    })
 }
 
 fn term_values<const N: usize>(l: &Learner<'_, N>, t: Term<TensorId>) -> Result<Term<f32>, AdaptError> {

@@ -3,10 +3,11 @@
 //! DepthNet-0.5), from the components' own `plan`/`memory_len`, and the
 //! tape's measured high-water mark beside its planned scratch.
 //!
-//! Three front-end configurations: adaptation on (2 Adam steps, the
-//! paper's), adaptation on with 3 Gauss-Newton iterations refining the
-//! targets, and adaptation off (both networks by liveness on a tape without
-//! gradients). The odometry (selection, essential/PnP, depth filter) is
+//! Front-end configurations: adaptation on (2 Adam steps, the paper's),
+//! adaptation on with 3 Gauss-Newton iterations refining the targets, and
+//! adaptation off (both networks by liveness on tapes without gradients);
+//! the first and the last also as `ovo run --threads` above 1 sets them up,
+//! with FlowNet's copy for F(t,k) (`AdaptConfig::parallel_flows`). The odometry (selection, essential/PnP, depth filter) is
 //! `Odometry::memory_len` plus the struct itself (it keeps its per-frame
 //! point buffers inline). The configurations that are built run three
 //! frames on textured images (shapes, not values, decide the memory) and
@@ -31,12 +32,13 @@ fn mb(bytes: usize) -> f64 {
     bytes as f64 / 1e6
 }
 
-fn config(h: usize, w: usize, steps: usize, gn: usize) -> AdaptConfig {
+fn config(h: usize, w: usize, steps: usize, gn: usize, parallel_flows: bool) -> AdaptConfig {
     // KITTI-like intrinsics at the network size (Monodepth2's normalised K).
     let cam = Camera { fx: 0.58 * w as f32, fy: 1.92 * h as f32, cx: 0.5 * w as f32, cy: 0.5 * h as f32 };
     let mut c = AdaptConfig::new(FlowNetConfig::small(h, w, 8), DepthNetConfig::new(h, w, 0.5), cam);
     c.steps = steps;
     c.gn_iterations = gn;
+    c.parallel_flows = parallel_flows;
     c
 }
 
@@ -60,8 +62,9 @@ struct Case {
     measured: Option<(usize, usize)>,
 }
 
-fn case(label: &'static str, h: usize, w: usize, steps: usize, gn: usize, build: bool) -> Result<Case> {
-    let cfg = config(h, w, steps, gn);
+#[allow(clippy::too_many_arguments)]
+fn case(label: &'static str, h: usize, w: usize, steps: usize, gn: usize, parallel_flows: bool, build: bool) -> Result<Case> {
+    let cfg = config(h, w, steps, gn, parallel_flows);
     let fe_err = |e| anyhow!("{label} {h}x{w}: {e}");
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<NET_NODES>::plan_len(&cfg).map_err(fe_err)?];
     let plan = NetFrontEnd::<NET_NODES>::plan(&cfg, &mut plans).map_err(fe_err)?;
@@ -110,7 +113,13 @@ fn measure_all() -> Result<Report> {
             mb(image)
         ));
         text.push_str("  front end                tape weights(+grads)  scratch  Adam  loss+GN+buffers  plans   total run   scratch high-water\n");
-        for c in [case("adapt on", h, w, 2, 0, true)?, case("adapt on + GN 3", h, w, 2, 3, true)?, case("adapt off (liveness)", h, w, 0, 0, true)?] {
+        for c in [
+            case("adapt on", h, w, 2, 0, false, true)?,
+            case("adapt on, threads > 1", h, w, 2, 0, true, true)?,
+            case("adapt on + GN 3", h, w, 2, 3, false, true)?,
+            case("adapt off (liveness)", h, w, 0, 0, false, true)?,
+            case("adapt off, threads > 1", h, w, 0, 0, true, true)?,
+        ] {
             let p = &c.plan;
             let total = 4 * p.total() + c.plan_bytes + 4 * odo_f32 + odo_struct + fe_struct + image;
             let hw = c.measured.map(|(b, m)| format!("{:.1} of {:.1} MB planned{}", mb(4 * m), mb(4 * b), if b == m { " (equal)" } else { "" })).unwrap_or_else(|| "not built".into());

@@ -1345,6 +1345,9 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     acfg.warm_start = opts.warm_start;
     acfg.warm_start_backward = opts.warm_start_backward;
     acfg.gn_iterations = opts.gn_iterations;
+    // A second core computes F(t,k) beside F(k,t) on a copy of FlowNet
+    // (same bits, about 17 MB more at 128x416).
+    acfg.parallel_flows = opts.threads > 1;
     let ferr = |e: ovo_core::vo::adapt::AdaptError| anyhow::anyhow!("{}: {e}", seq.name());
     let mut plans = vec![ovo_core::tape::liveness::PlanBuf::default(); NetFrontEnd::<NET_NODES>::plan_len(&acfg).map_err(ferr)?];
     let plan = NetFrontEnd::<NET_NODES>::plan(&acfg, &mut plans).map_err(ferr)?;
