@@ -193,6 +193,7 @@ impl<Id: Copy> FlowNet<Id> {
             None => coords0,
         };
         let gates = self.gru.fuse_gates(g)?;
+        let context = self.gru.context_terms(g, &gates, inp)?;
         let mut flows = heapless::Vec::new();
         let mut flow_low = coords0;
         for _ in 0..c.iters {
@@ -209,8 +210,10 @@ impl<Id: Copy> FlowNet<Id> {
             let cat = g.concat(&[cf, ff])?;
             let m = self.conv.apply(g, cat)?;
             let m = g.relu(m)?;
-            // GRU input = [context, motion features, flow].
-            net = self.gru.apply(g, &gates, net, &[inp, m, flow])?;
+            // GRU input = [context, motion features, flow]; the context's
+            // share is `context`.
+            let rest = g.concat(&[m, flow])?;
+            net = self.gru.apply(g, &gates, &context, net, rest)?;
             let d = self.head1.apply(g, net)?;
             let d = g.relu(d)?;
             let delta = self.head2.apply(g, d)?;

@@ -242,13 +242,30 @@ fn stack<G: Graph>(g: &mut G, a: G::Id, b: G::Id) -> Result<G::Id, TapeError> {
 
 /// RAFT's `ConvGRU` (3x3 gates, hidden state first in every concat):
 /// `z = sig(convz[h, x])`, `r = sig(convr[h, x])`,
-/// `q = tanh(convq[r h, x])`, `h' = (1 - z) h + z q`. The input `x` is given
-/// as up to three parts that are concatenated after `h`.
+/// `q = tanh(convq[r h, x])`, `h' = (1 - z) h + z q`, where
+/// `x = [context, rest]` and the context does not change between steps.
 #[derive(Clone, Copy, Debug)]
 pub struct ConvGru<Id> {
     pub convz: Conv<Id>,
     pub convr: Conv<Id>,
     pub convq: Conv<Id>,
+}
+
+/// Every gate's bias plus its sum over the context channels, made once per
+/// forward pass by [`ConvGru::context_terms`]. The context is a quarter of
+/// the gates' input channels (64 of RAFT-small's 242) and the same in every
+/// iteration, so convolving it once saves that share of the GRU's
+/// multiply-adds in every iteration after the first; in backward, its
+/// gradients from all iterations are summed before one weight-gradient and
+/// one input-gradient product.
+#[derive(Clone, Copy, Debug)]
+pub struct GruContext<Id> {
+    /// `[1, 2 hidden, h, w]`: the z and r gates' share.
+    pub zr: Id,
+    /// `[1, hidden, h, w]`: the candidate's share.
+    pub q: Id,
+    /// The first input channel after the context (where `rest` starts).
+    pub rest_first: usize,
 }
 
 impl<Id: Copy> ConvGru<Id> {
@@ -264,7 +281,7 @@ impl<Id: Copy> ConvGru<Id> {
     /// The z and r gates as one convolution of `2 hidden` outputs (their
     /// weights and biases stacked, made once per forward pass): one im2col
     /// and one wider GEMM instead of two. Each output channel's sum is the
-    /// same as in its own convolution, so the values are bit-identical.
+    /// same as in its own convolution.
     pub fn fuse_gates<G: Graph<Id = Id>>(&self, g: &mut G) -> Result<FusedGates<Id>, TapeError> {
         let b = match (self.convz.b, self.convr.b) {
             (Some(bz), Some(br)) => Some(stack(g, bz, br)?),
@@ -273,25 +290,31 @@ impl<Id: Copy> ConvGru<Id> {
         Ok(FusedGates { w: stack(g, self.convz.w, self.convr.w)?, b })
     }
 
-    /// One GRU step (with the gates from [`ConvGru::fuse_gates`]).
-    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, gates: &FusedGates<Id>, h: Id, x: &[Id]) -> Result<Id, TapeError> {
-        let mut parts = [h; 4];
-        let n = x.len() + 1;
-        if n > parts.len() {
-            return Err(TapeError::BadParam);
-        }
-        for (slot, &p) in parts.iter_mut().skip(1).zip(x) {
-            *slot = p;
-        }
-        let hx = g.concat(&parts[..n])?;
-        let zr = g.conv2d(hx, gates.w, gates.b, self.convz.opt)?;
+    /// The gates' context terms for `ctx [1, c, h, w]`, the input channels
+    /// right after the hidden state's.
+    pub fn context_terms<G: Graph<Id = Id>>(&self, g: &mut G, gates: &FusedGates<Id>, ctx: Id) -> Result<GruContext<Id>, TapeError> {
+        let hidden = g.shape_of(self.convq.w)?.as_nchw()?[0];
+        let c = g.shape_of(ctx)?.as_nchw()?[1];
+        let zr = g.conv2d_part(ctx, gates.w, hidden, gates.b, self.convz.opt)?;
+        let q = g.conv2d_part(ctx, self.convq.w, hidden, self.convq.b, self.convq.opt)?;
+        Ok(GruContext { zr, q, rest_first: hidden + c })
+    }
+
+    /// One GRU step from the hidden state `h` and the input channels after
+    /// the context, `rest` (with the gates from [`ConvGru::fuse_gates`] and
+    /// the context terms from [`ConvGru::context_terms`]). Each gate's sum
+    /// runs bias, context, hidden state, rest: the terms PyTorch sums, in
+    /// another order.
+    pub fn apply<G: Graph<Id = Id>>(&self, g: &mut G, gates: &FusedGates<Id>, ctx: &GruContext<Id>, h: Id, rest: Id) -> Result<Id, TapeError> {
+        let zr = g.conv2d_onto(ctx.zr, h, gates.w, 0, self.convz.opt)?;
+        let zr = g.conv2d_onto(zr, rest, gates.w, ctx.rest_first, self.convz.opt)?;
         let zr = g.sigmoid(zr)?;
         let hidden = g.shape_of(h)?.dims().get(1).copied().ok_or(TapeError::ShapeMismatch)?;
         let z = g.slice_channels(zr, 0, hidden)?;
         let r = g.slice_channels(zr, hidden, hidden)?;
-        parts[0] = g.mul(r, h)?;
-        let rhx = g.concat(&parts[..n])?;
-        let q = self.convq.apply(g, rhx)?;
+        let rh = g.mul(r, h)?;
+        let q = g.conv2d_onto(ctx.q, rh, self.convq.w, 0, self.convq.opt)?;
+        let q = g.conv2d_onto(q, rest, self.convq.w, ctx.rest_first, self.convq.opt)?;
         let q = g.tanh(q)?;
         // (1 - z) * h + z * q, as PyTorch evaluates it.
         let nz = g.mul_scalar(z, -1.0)?;
