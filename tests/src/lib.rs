@@ -25,5 +25,6 @@ pub fn shared_data() -> PathBuf {
 
 pub mod counting_alloc;
 pub mod faults;
+pub mod forward_kinds;
 pub mod front_end;
 pub mod fuzz;

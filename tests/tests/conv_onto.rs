@@ -117,21 +117,12 @@ fn conv_onto_refuses_an_accumulator_of_another_shape() {
 /// concatenated width.
 #[test]
 fn depthnet_decoder_builds_no_concatenation() {
-    use ovo_core::audit::{AuditSink, Phase, Record};
     use ovo_core::nn::depthnet::{self, DepthNet, DepthNetConfig};
-    #[derive(Default)]
-    struct Kinds(Vec<&'static str>);
-    impl AuditSink for Kinds {
-        fn record(&mut self, r: &Record<'_>) {
-            if r.phase == Phase::Forward {
-                self.0.push(r.kind);
-            }
-        }
-    }
+    use ovo_tests::forward_kinds::ForwardKinds;
     let cfg = DepthNetConfig::new(64, 96, 0.5);
     let plan = depthnet::plan(&cfg, false).unwrap();
     let mut mem = vec![0.0f32; Tape::<1024>::memory_len(&plan.tape)];
-    let mut kinds = Kinds::default();
+    let mut kinds = ForwardKinds::default();
     {
         let mut t = Tape::<1024>::new(&plan.tape, &mut mem).unwrap();
         let net = DepthNet::new(&mut t, &cfg, 1).unwrap();
@@ -143,5 +134,5 @@ fn depthnet_decoder_builds_no_concatenation() {
         let _ = t.take_audit();
     }
     assert!(!kinds.0.contains(&"concat"), "a concatenation was recorded");
-    assert_eq!(kinds.0.iter().filter(|k| **k == "conv2d_onto").count(), 4, "one per skip connection");
+    assert_eq!(kinds.count("conv2d_onto"), 4, "one per skip connection");
 }

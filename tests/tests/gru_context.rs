@@ -8,11 +8,11 @@
 //! and every gate parameter. And the context is convolved once, not once
 //! per step.
 
-use ovo_core::audit::{AuditSink, Phase, Record};
 use ovo_core::nn::layers::ConvGru;
 use ovo_core::nn::registry::Registry;
 use ovo_core::rng::Pcg32;
 use ovo_core::tape::{Shape, Tape, TapeConfig, TensorId};
+use ovo_tests::forward_kinds::ForwardKinds;
 
 const NODES: usize = 512;
 const HIDDEN: usize = 8;
@@ -21,17 +21,6 @@ const REST: usize = 5;
 const H: usize = 9;
 const W: usize = 13;
 const STEPS: usize = 3;
-
-#[derive(Default)]
-struct Kinds(Vec<&'static str>);
-
-impl AuditSink for Kinds {
-    fn record(&mut self, r: &Record<'_>) {
-        if r.phase == Phase::Forward {
-            self.0.push(r.kind);
-        }
-    }
-}
 
 fn random(rng: &mut Pcg32, n: usize) -> Vec<f32> {
     (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
@@ -72,7 +61,7 @@ fn run(with_context_terms: bool) -> Outcome {
     let lw = random(&mut rng, HIDDEN * plane);
     let cfg = TapeConfig { persistent_len: 20_000, scratch_len: 4_000_000 };
     let mut mem = vec![0.0f32; Tape::<NODES>::memory_len(&cfg)];
-    let mut kinds = Kinds::default();
+    let mut kinds = ForwardKinds::default();
     let mut t = Tape::<NODES>::new(&cfg, &mut mem).unwrap();
     let mut reg = Registry::default();
     let gru = ConvGru::build(&mut t, &mut reg, "gru", HIDDEN, CONTEXT + REST).unwrap();
@@ -103,8 +92,7 @@ fn run(with_context_terms: bool) -> Outcome {
     let grads = ids.iter().map(|&id| t.grad(id).unwrap().to_vec()).collect();
     let h = t.value(h).unwrap().to_vec();
     drop(t);
-    let count = |kind: &str| kinds.0.iter().filter(|k| **k == kind).count();
-    let convolutions = (count("conv2d"), count("conv2d_onto"));
+    let convolutions = (kinds.count("conv2d"), kinds.count("conv2d_onto"));
     Outcome { h, grads, convolutions }
 }
 
