@@ -1,4 +1,4 @@
-//! How far two threads take the core's GEMM on this machine, three ways,
+//! How far two threads take the core's GEMM on this machine, four ways,
 //! on FlowNet-S convolution shapes (docs/bench.md, issue 12):
 //!
 //! - `threads`: two plain std threads, each running `gemm` on half of A's
@@ -8,6 +8,13 @@
 //!   to back (the worker spinning between them, as inside a network step).
 //! - `pool, woken`: the same with a 2 ms pause before each product, so the
 //!   worker has gone to sleep and every product pays its wake-up.
+//! - `whole each`: two plain std threads, each running the whole product
+//!   on the same A and B (twice the work, counted so): what two threads
+//!   reach when neither splits the product, against two processes
+//!   (docs/bench.md: two processes reach 1.8-2.2x on these shapes, one
+//!   process's split 1.1-1.7x). With `threads`, it separates the cost of
+//!   packing all of B in each half from threads getting in each other's
+//!   way.
 //!
 //! Each is reported as GFLOP/s next to one thread's `gemm` in the same
 //! round. Run: `cargo run --release -p ovo --example gemm_scaling`.
@@ -54,6 +61,12 @@ fn main() -> anyhow::Result<()> {
             });
             let threads = t.elapsed().as_secs_f64();
             let t = Instant::now();
+            std::thread::scope(|s| {
+                s.spawn(|| serial(&a, &b, m, k, n));
+                serial(&a, &b, m, k, n);
+            });
+            let whole_each = t.elapsed().as_secs_f64() / 2.0;
+            let t = Instant::now();
             for _ in 0..REPS {
                 gemm_par(&pool, MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), &mut c, n, false, &mut pack).expect("gemm_par");
             }
@@ -66,11 +79,12 @@ fn main() -> anyhow::Result<()> {
                 woken += t.elapsed().as_secs_f64();
             }
             println!(
-                "{label} (M={m}, K={k}, N={n}) round {round}: 1 thread {:.1}; threads {:.1}; pool {:.1}; pool, woken {:.1}",
+                "{label} (M={m}, K={k}, N={n}) round {round}: 1 thread {:.1}; threads {:.1}; pool {:.1}; pool, woken {:.1}; whole each {:.1}",
                 gflops(one),
                 gflops(threads),
                 gflops(back_to_back),
-                gflops(woken)
+                gflops(woken),
+                gflops(whole_each)
             );
         }
     }
