@@ -28,8 +28,9 @@ fn bits(v: &[f32]) -> Vec<u32> {
 fn gemm_par_gives_the_sequential_bits_for_every_shape_layout_and_worker_count() {
     let mut pack = vec![0.0; PACK_LEN];
     let mut split = false;
-    // Row blocks, column blocks (few rows over many columns: (2, 300, 1000),
-    // (16, 50, 700), (48, 100, 130)) and too small to split at all; (40,
+    // Column blocks (C wider than tall: (2, 300, 1000), (16, 50, 700),
+    // (48, 100, 130), (97, 31, 257), the last block ragged), row blocks
+    // ((130, 300, 70), (25, 64, 9)) and too small to split at all; (40,
     // 600, 2100) has several cache panels of B both ways.
     let shapes = [(1, 5, 7), (12, 3, 40), (13, 17, 33), (25, 64, 9), (48, 100, 130), (97, 31, 257), (130, 300, 70), (2, 300, 1000), (16, 50, 700), (40, 600, 2100)];
     for (si, &(m, k, n)) in shapes.iter().enumerate() {

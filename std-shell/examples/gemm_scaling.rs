@@ -16,6 +16,10 @@
 //!   packing all of B in each half from threads getting in each other's
 //!   way.
 //!
+//! - `columns`: two plain std threads, each running `gemm` on half of B's
+//!   columns into its own C (A shared): the split that packs B once in
+//!   all, against `threads`, which packs it once per half.
+//!
 //! Each is reported as GFLOP/s next to one thread's `gemm` in the same
 //! round. Run: `cargo run --release -p ovo --example gemm_scaling`.
 
@@ -34,11 +38,18 @@ fn values(len: usize, salt: u32) -> Vec<f32> {
 
 /// `REPS` products of rows `a` (`rows x k`) by `b` (`k x n`); seconds.
 fn serial(a: &[f32], b: &[f32], rows: usize, k: usize, n: usize) -> f64 {
-    let mut c = vec![0.0f32; rows * n];
-    let mut pack = vec![0.0f32; pack_len(rows, n, k).max(PACK_LEN)];
+    columns(a, b, rows, k, n, 0, n)
+}
+
+/// `REPS` products of `a` (`rows x k`) by columns `j0..j0 + w` of `b`
+/// (`k x n`, read in place through a strided view); seconds.
+fn columns(a: &[f32], b: &[f32], rows: usize, k: usize, n: usize, j0: usize, w: usize) -> f64 {
+    let mut c = vec![0.0f32; rows * w];
+    let mut pack = vec![0.0f32; pack_len(rows, w, k).max(PACK_LEN)];
+    let bj = MatRef { data: &b[j0..], rows: k, cols: w, rs: n, cs: 1 };
     let t = Instant::now();
     for _ in 0..REPS {
-        gemm(MatRef::row_major(a, rows, k), MatRef::row_major(b, k, n), &mut c, n, false, &mut pack).expect("gemm");
+        gemm(MatRef::row_major(a, rows, k), bj, &mut c, w, false, &mut pack).expect("gemm");
     }
     t.elapsed().as_secs_f64()
 }
@@ -60,6 +71,13 @@ fn main() -> anyhow::Result<()> {
                 serial(&a[half * k..], &b, m - half, k, n);
             });
             let threads = t.elapsed().as_secs_f64();
+            let w = n.div_ceil(32) * 16;
+            let t = Instant::now();
+            std::thread::scope(|s| {
+                s.spawn(|| columns(&a, &b, m, k, n, 0, w));
+                columns(&a, &b, m, k, n, w, n - w);
+            });
+            let columns_each = t.elapsed().as_secs_f64();
             let t = Instant::now();
             std::thread::scope(|s| {
                 s.spawn(|| serial(&a, &b, m, k, n));
@@ -79,12 +97,13 @@ fn main() -> anyhow::Result<()> {
                 woken += t.elapsed().as_secs_f64();
             }
             println!(
-                "{label} (M={m}, K={k}, N={n}) round {round}: 1 thread {:.1}; threads {:.1}; pool {:.1}; pool, woken {:.1}; whole each {:.1}",
+                "{label} (M={m}, K={k}, N={n}) round {round}: 1 thread {:.1}; threads {:.1}; pool {:.1}; pool, woken {:.1}; whole each {:.1}; columns {:.1}",
                 gflops(one),
                 gflops(threads),
                 gflops(back_to_back),
                 gflops(woken),
-                gflops(whole_each)
+                gflops(whole_each),
+                gflops(columns_each)
             );
         }
     }

@@ -142,14 +142,17 @@ pub(super) trait Micro {
     }
 }
 
-/// `c = [c +] a * b` through the blocked loop nest of `K`; shapes and
-/// bounds were checked by the caller, `k > 0`, `m > 0`, `n > 0`,
+/// `c = [c +] a * b` through the blocked loop nest of `K`; `a` and `b` were
+/// checked by the caller, `k > 0`, `m > 0`, `n > 0`,
 /// `pack.len() >= pack_len_for(m, n, k)`.
 ///
 /// # Safety
-/// The CPU has the features `K::tile` needs.
+/// The CPU has the features `K::tile` needs; for every `i < m`, `j < n` the
+/// f32 at `c + i * ldc + j` is valid for reads and writes and touched by
+/// nothing else during the call (in particular it is outside `pack`, `a`
+/// and `b`).
 #[inline(always)]
-pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     #[allow(clippy::let_unit_value)]
     let () = K::CHECK;
     let (m, k, n) = (a.rows, a.cols, b.cols);
@@ -209,8 +212,8 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usi
 /// `ceil(mc / MR)` packed strips of `kc * MR`; `bpack` holds `ceil(nc / NR)`
 /// strips of `kc * NR`, or, when `in_place` (then `b.cs == 1`), only the
 /// ragged last strip as strip 0; `b` fits its slice and has terms
-/// `pc..pc + kc`; rows `ic..ic + mc` and columns `jc..jc + nc` lie in the
-/// checked extent of `c`.
+/// `pc..pc + kc`; rows `ic..ic + mc` and columns `jc..jc + nc` of C lie in
+/// the extent `run`'s contract makes valid.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn macro_tile<K: Micro>(
@@ -224,7 +227,7 @@ unsafe fn macro_tile<K: Micro>(
     bpack: &[f32],
     b: &MatRef,
     in_place: bool,
-    c: &mut [f32],
+    c: *mut f32,
     ldc: usize,
     load: bool,
 ) {
@@ -250,14 +253,13 @@ unsafe fn macro_tile<K: Micro>(
             if mr == K::MR && nr == K::NR {
                 // SAFETY: `ap` comes from a slice of exactly `kc*MR` elements,
                 // `bp + p*bs` for p < kc from a packed strip of `kc*NR` or from
-                // B itself (see above); the full tile's last element is
-                // `(ic+ir+MR-1)*ldc + jc+jr+NR-1 <= (m-1)*ldc + n-1`, inside
-                // `c` (checked by `super::check`); `c` is a `&mut` so it does
-                // not overlap the packed panels; features from the caller.
-                unsafe { K::tile(kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) };
+                // B itself (see above); the full tile covers rows < m and
+                // columns < n of C, valid and not shared with the panels by
+                // `run`'s contract; features from the caller.
+                unsafe { K::tile(kc, ap, bp, bs, c.wrapping_add(corner), ldc, load) };
             // SAFETY: as above, for rows `ic+ir .. ic+ir+mr` (<= m) and
             // columns `jc+jr .. jc+jr+nr` (<= n).
-            } else if unsafe { K::tile_edge(mr, nr, kc, ap, bp, bs, c.as_mut_ptr().add(corner), ldc, load) } {
+            } else if unsafe { K::tile_edge(mr, nr, kc, ap, bp, bs, c.wrapping_add(corner), ldc, load) } {
                 // Edge tile done in place.
             } else {
                 // Edge tile: run the full tile on a scratch buffer (the
@@ -265,14 +267,17 @@ unsafe fn macro_tile<K: Micro>(
                 let mut tmp = [0.0f32; TILE_MAX];
                 if load {
                     for r in 0..mr {
-                        tmp[r * K::NR..r * K::NR + nr].copy_from_slice(&c[corner + r * ldc..][..nr]);
+                        // SAFETY: rows `< mr` and columns `< nr` of this tile
+                        // are in C's valid extent (as above); `tmp` is a local.
+                        unsafe { core::ptr::copy_nonoverlapping(c.wrapping_add(corner + r * ldc), tmp[r * K::NR..].as_mut_ptr(), nr) };
                     }
                 }
                 // SAFETY: as above for `ap`/`bp`; `tmp` holds
                 // `TILE_MAX >= MR*NR` elements at row stride `NR`.
                 unsafe { K::tile(kc, ap, bp, bs, tmp.as_mut_ptr(), K::NR, load) };
                 for r in 0..mr {
-                    c[corner + r * ldc..][..nr].copy_from_slice(&tmp[r * K::NR..r * K::NR + nr]);
+                    // SAFETY: as for the load above.
+                    unsafe { core::ptr::copy_nonoverlapping(tmp[r * K::NR..].as_ptr(), c.wrapping_add(corner + r * ldc), nr) };
                 }
             }
             ir += K::MR;

@@ -191,31 +191,62 @@ pub fn gemm_on(
     if !path.available() {
         return Err(GemmError::PathUnavailable);
     }
+    // SAFETY: `check` established that every (i, j) with i < a.rows,
+    // j < b.cols lies in `c` at `i * ldc + j`; `c` is held mutably for the
+    // call, so nothing else touches those elements.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm_raw(path, a, b, c.as_mut_ptr(), ldc, accumulate, pack)
+    };
+    Ok(())
+}
+
+/// The dispatch behind [`gemm_on`] and the column blocks of [`gemm_par`]:
+/// C as a pointer, so that tasks can own interleaved column blocks of one
+/// row-major C (a slice per block would overlap its neighbours).
+///
+/// # Safety
+/// `path` is available; `a` and `b` passed [`check`]'s view checks with
+/// `b.rows == a.cols`; `pack.len() >= pack_len(a.rows, b.cols, a.cols)`; for
+/// every `i < a.rows`, `j < b.cols` the f32 at `c + i * ldc + j` is valid for
+/// reads and writes and no other thread or reference touches it during the
+/// call.
+#[allow(unsafe_code)]
+unsafe fn gemm_raw(path: GemmPath, a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     if m == 0 || n == 0 {
-        return Ok(());
+        return;
     }
     if k == 0 {
         // An empty sum: c stays (accumulate) or becomes 0.0.
         if !accumulate {
-            for row in c.chunks_mut(ldc).take(m) {
-                row.iter_mut().take(n).for_each(|x| *x = 0.0);
+            for i in 0..m {
+                for j in 0..n {
+                    // SAFETY: (i, j) is in C's extent (the caller's contract).
+                    unsafe { *c.add(i * ldc + j) = 0.0 };
+                }
             }
         }
-        return Ok(());
+        return;
     }
-    match path {
-        GemmPath::Scalar => reference(a, b, c, ldc, accumulate),
-        #[cfg(target_arch = "x86_64")]
-        GemmPath::Avx512 => x86::gemm_avx512(a, b, c, ldc, accumulate, pack),
-        #[cfg(target_arch = "x86_64")]
-        GemmPath::Avx2 => x86::gemm_avx2(a, b, c, ldc, accumulate, pack),
-        #[cfg(target_arch = "aarch64")]
-        GemmPath::Neon => neon::gemm_neon(a, b, c, ldc, accumulate, pack),
-        #[allow(unreachable_patterns)]
-        _ => return Err(GemmError::PathUnavailable),
+    // Only the SIMD paths pack (thumbv7em has none).
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    let _ = pack;
+    // SAFETY (each arm): the caller's contract, forwarded; m, n, k > 0.
+    unsafe {
+        match path {
+            GemmPath::Scalar => reference_raw(a, b, c, ldc, accumulate),
+            #[cfg(target_arch = "x86_64")]
+            GemmPath::Avx512 => x86::gemm_avx512(a, b, c, ldc, accumulate, pack),
+            #[cfg(target_arch = "x86_64")]
+            GemmPath::Avx2 => x86::gemm_avx2(a, b, c, ldc, accumulate, pack),
+            #[cfg(target_arch = "aarch64")]
+            GemmPath::Neon => neon::gemm_neon(a, b, c, ldc, accumulate, pack),
+            // `gemm_on` refused unavailable paths; nothing is written.
+            #[allow(unreachable_patterns)]
+            _ => {}
+        }
     }
-    Ok(())
 }
 
 /// Rows of C one register tile of `path` covers: parallel row blocks are
@@ -241,13 +272,10 @@ fn col_tile(path: GemmPath) -> usize {
     }
 }
 
-/// f32 of per-worker scratch beyond [`PACK_LEN`] that lets [`gemm_par`]
-/// compute a column block of C on its own (1 MB).
-pub const PAR_BLOCK_LEN: usize = 1 << 18;
-
-/// Per-worker scratch with which [`gemm_par`] can split by rows and by
-/// columns: what an executor for the core's kernels should give each task.
-pub const PAR_SCRATCH_LEN: usize = PACK_LEN + PAR_BLOCK_LEN;
+/// Per-worker scratch with which [`gemm_par`] can split a product: what an
+/// executor for the core's kernels should give each task (one packing
+/// buffer; column blocks are written straight into C).
+pub const PAR_SCRATCH_LEN: usize = PACK_LEN;
 
 /// C's base pointer, shared by column-block tasks that each touch only
 /// their own elements (see [`gemm_par`]).
@@ -268,13 +296,21 @@ impl SharedC {
 /// is: every `c[i][j]` is still one whole sum over `p` in order, computed
 /// by the same path.
 ///
-/// - A C with enough row tiles for the workers is split into row blocks;
-///   each task packs into its worker's scratch.
-/// - A short C (a few output channels over many pixels: row blocks would be
-///   one tile, or uneven) is split into column blocks: each task computes
-///   `A * B[:, block]` into its worker's scratch (beyond [`PACK_LEN`]; after
-///   copying the block of C there when accumulating) and copies it into C.
-///   This needs scratch of [`PAR_SCRATCH_LEN`].
+/// The split that packs less wins. A row block packs its rows of A and all
+/// of B; a column block packs all of A and its columns of B. For a
+/// convolution (few output channels, many pixels) B is the large operand,
+/// and row blocks would each pack it whole: measured on conv2's shape (M=64,
+/// K=576, N=13312), two row blocks reached 1.4x one thread, two column
+/// blocks 1.8x (`examples/gemm_scaling.rs`, docs/bench.md). So:
+///
+/// - columns when `n > m` and C has at least two register tiles of columns
+///   per task: each task runs the path on `A * B[:, block]` straight into
+///   its columns of C (through a pointer: the blocks interleave in memory);
+/// - rows otherwise, when C has a row tile per task.
+///
+/// Blocks are cut at multiples of the register tile, so no task runs an
+/// edge tile a sequential call would not (that is speed only: edge tiles
+/// give the same bits). Each task packs into its worker's scratch.
 ///
 /// With one worker, scratch shorter than [`PACK_LEN`], or a GEMM too small
 /// (under [`crate::exec::Executor::min_task_work`] multiply-adds a task),
@@ -305,48 +341,41 @@ pub fn gemm_par(
     if pack.len() < pack_len(m, n, k) {
         return Err(GemmError::PackTooSmall);
     }
+    if !path.available() {
+        return Err(GemmError::PathUnavailable);
+    }
     let nr = col_tile(path);
-    let block_max = (exec.scratch_len().saturating_sub(PACK_LEN) / m.max(1)) / nr * nr;
-    let by_columns = tiles < 2 * want && block_max >= nr && n >= 2 * nr;
+    let col_tiles = n.div_ceil(nr);
+    let by_columns = col_tiles >= 2 * want && (n > m || tiles < want);
+    if !by_columns && tiles < 2 {
+        return gemm_on(path, a, b, c, ldc, accumulate, pack);
+    }
     let failed = core::sync::atomic::AtomicBool::new(false);
     let fail = || failed.store(true, core::sync::atomic::Ordering::Relaxed);
     if by_columns {
-        let width = n.div_ceil(want).div_ceil(nr).saturating_mul(nr).min(block_max);
+        let width = col_tiles.div_ceil(want) * nr;
         let base = SharedC(c.as_mut_ptr());
         exec.run(n.div_ceil(width), &|t| {
             let j0 = t.index * width;
-            let w = width.min(n - j0);
-            // PACK_LEN is 0 on targets without a SIMD path (the `min` is
-            // then trivially true there).
-            #[allow(clippy::unnecessary_min_or_max)]
-            let (pk, rest) = t.scratch.split_at_mut(PACK_LEN.min(t.scratch.len()));
-            let Some(block) = rest.get_mut(..m * w) else { return fail() };
-            if accumulate {
-                for (i, row) in block.chunks_exact_mut(w).enumerate() {
-                    for (j, x) in row.iter_mut().enumerate() {
-                        // SAFETY: (i, j0 + j) lies in the checked extent of
-                        // `c` and belongs to this block only (one task per
-                        // index, the executor's contract).
-                        #[allow(unsafe_code)]
-                        unsafe {
-                            *x = *base.at(i * ldc + j0 + j);
-                        }
-                    }
-                }
+            if j0 >= n {
+                return;
             }
-            let bj = MatRef { data: &b.data[j0 * b.cs..], cols: w, ..b };
-            if gemm_on(path, a, bj, block, w, accumulate, pk).is_err() {
+            let w = width.min(n - j0);
+            let Some(bdata) = b.data.get(j0 * b.cs..) else { return fail() };
+            let bj = MatRef { data: bdata, cols: w, ..b };
+            if t.scratch.len() < pack_len(m, w, k) || !bj.fits() {
                 return fail();
             }
-            for (i, row) in block.chunks_exact(w).enumerate() {
-                for (j, &x) in row.iter().enumerate() {
-                    // SAFETY: as above.
-                    #[allow(unsafe_code)]
-                    unsafe {
-                        *base.at(i * ldc + j0 + j) = x;
-                    }
-                }
-            }
+            // SAFETY: `check` put every (i, j) with i < m, j < n inside `c`,
+            // which this call holds mutably; this task touches only columns
+            // j0..j0 + w of C (one task per index, the executor's contract),
+            // so no two tasks share an element; `bj` fits its slice, its rows
+            // equal A's columns; the path is available; the scratch is long
+            // enough (checked just above).
+            #[allow(unsafe_code)]
+            unsafe {
+                gemm_raw(path, a, bj, base.at(j0), ldc, accumulate, t.scratch)
+            };
         });
     } else {
         let tasks = want.min(tiles);
@@ -394,14 +423,30 @@ fn check(a: &MatRef, b: &MatRef, c: &[f32], ldc: usize) -> Result<(), GemmError>
 
 /// The scalar loop that defines the bits (shapes already checked).
 fn reference(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+    // SAFETY: `check` put every (i, j) of C inside `c`, held mutably here.
+    #[allow(unsafe_code)]
+    unsafe {
+        reference_raw(a, b, c.as_mut_ptr(), ldc, accumulate)
+    }
+}
+
+/// [`reference`] on C as a pointer (see [`gemm_raw`]).
+///
+/// # Safety
+/// As [`gemm_raw`]'s contract for C; `a` and `b` fit their slices.
+#[allow(unsafe_code)]
+unsafe fn reference_raw(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     for i in 0..m {
         for j in 0..n {
-            let mut acc = if accumulate { c[i * ldc + j] } else { 0.0 };
+            // SAFETY: (i, j) is in C's extent (the caller's contract).
+            let at = unsafe { c.add(i * ldc + j) };
+            let mut acc = if accumulate { unsafe { *at } } else { 0.0 };
             for p in 0..k {
                 acc = libm::fmaf(a.at(i, p), b.at(p, j), acc);
             }
-            c[i * ldc + j] = acc;
+            // SAFETY: as above.
+            unsafe { *at = acc };
         }
     }
 }

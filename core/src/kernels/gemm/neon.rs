@@ -48,8 +48,12 @@ impl Micro for NeonTile {
 }
 
 /// The NEON path.
-pub(super) fn gemm_neon(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
-    // SAFETY: `NeonTile` needs only NEON, which every aarch64 CPU has.
+///
+/// # Safety
+/// C as in `super::gemm_raw`'s contract; `a`, `b` checked, m, n, k > 0.
+pub(super) unsafe fn gemm_neon(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
+    // SAFETY: `NeonTile` needs only NEON, which every aarch64 CPU has; C
+    // as the caller guarantees.
     unsafe { blocked::run::<NeonTile>(a, b, c, ldc, accumulate, pack) }
 }
 

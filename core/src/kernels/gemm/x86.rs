@@ -77,20 +77,25 @@ unsafe fn xgetbv0() -> u64 {
 
 /// The AVX-512 path; falls back to the reference loop if the CPU lacks
 /// AVX-512F (the caller already checked, this keeps the fn sound on its own).
-pub(super) fn gemm_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+///
+/// # Safety
+/// C as in `super::gemm_raw`'s contract; `a`, `b` checked, m, n, k > 0.
+pub(super) unsafe fn gemm_avx512(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     if !features().avx512f {
-        return super::reference(a, b, c, ldc, accumulate);
+        // SAFETY: the caller's contract, forwarded.
+        return unsafe { super::reference_raw(a, b, c, ldc, accumulate) };
     }
     // A thin A over a B too large to stay cached: stream B (see `thin512`).
     // A cached B goes to the register-tiled kernels, which do not pay a C
     // load and store per multiply-add (measured M=3, K=64, N=1000: tiled ~100
     // vs streamed ~46 GFLOP/s; M=2, K=1746, N=3328: streamed ~27 vs ~19).
     if a.rows <= THIN_MAX_ROWS && b.cs == 1 && a.cols.saturating_mul(b.cols) > THIN_MIN_B {
-        // SAFETY: AVX-512F detected above; `a`, `b`, `c` were checked by
-        // `super::check`, and m, n, k > 0 (`super::gemm_on`).
+        // SAFETY: AVX-512F detected above; `a`, `b` were checked and C is
+        // valid (the caller's contract), and m, n, k > 0.
         return unsafe { thin512_dispatch(a, b, c, ldc, accumulate) };
     }
-    // SAFETY: AVX-512F (and its OS state) was detected just above.
+    // SAFETY: AVX-512F (and its OS state) was detected just above; C as
+    // the caller guarantees.
     unsafe { run_avx512(a, b, c, ldc, accumulate, pack) }
 }
 
@@ -106,9 +111,9 @@ const THIN_BLOCK: usize = 64 * 1024;
 ///
 /// # Safety
 /// AVX-512F present; shapes and bounds checked, `1 <= m <= THIN_MAX_ROWS`,
-/// `n, k > 0`, `b.cs == 1`.
+/// `n, k > 0`, `b.cs == 1`; C as in `super::gemm_raw`'s contract.
 #[target_feature(enable = "avx512f")]
-unsafe fn thin512_dispatch(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+unsafe fn thin512_dispatch(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool) {
     // SAFETY (each arm): the caller's contract, with `M == a.rows`.
     unsafe {
         match a.rows {
@@ -128,9 +133,9 @@ unsafe fn thin512_dispatch(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accu
 ///
 /// # Safety
 /// AVX-512F present; `a.rows == M`, shapes and bounds checked, `n, k > 0`,
-/// `b.cs == 1`.
+/// `b.cs == 1`; C as in `super::gemm_raw`'s contract.
 #[target_feature(enable = "avx512f")]
-unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool) {
+unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool) {
     let (k, n) = (a.cols, b.cols);
     let jb_max = (THIN_BLOCK / M) / 16 * 16;
     let mut j0 = 0;
@@ -138,7 +143,10 @@ unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usiz
         let jb = jb_max.min(n - j0);
         if !accumulate {
             for i in 0..M {
-                c[i * ldc + j0..][..jb].fill(0.0);
+                for j in j0..j0 + jb {
+                    // SAFETY: (i, j) with i < M = m, j < n is in C's extent.
+                    unsafe { *c.add(i * ldc + j) = 0.0 };
+                }
             }
         }
         let full = jb / 16 * 16;
@@ -149,13 +157,11 @@ unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usiz
             for (i, x) in av.iter_mut().enumerate() {
                 *x = _mm512_set1_ps(a.at(i, p));
             }
-            let crow = c.as_mut_ptr().wrapping_add(j0);
+            let crow = c.wrapping_add(j0);
             // SAFETY: `brow` holds `jb` elements and lanes `j..j+16` with
             // `j + 16 <= full <= jb` are read whole, the tail only under its
             // mask (masked-off lanes are not touched); C row `i < M` has
-            // elements `j0 .. j0 + jb` (checked extent of `c`), written
-            // through a pointer derived from `c` while no reference to it is
-            // live.
+            // elements `j0 .. j0 + jb` (the caller's contract).
             unsafe {
                 let mut j = 0;
                 while j < full {
@@ -180,20 +186,25 @@ unsafe fn thin512<const M: usize>(a: MatRef, b: MatRef, c: &mut [f32], ldc: usiz
 }
 
 /// The AVX2+FMA path; falls back like [`gemm_avx512`].
-pub(super) fn gemm_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+///
+/// # Safety
+/// As [`gemm_avx512`].
+pub(super) unsafe fn gemm_avx2(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     if !features().avx2_fma {
-        return super::reference(a, b, c, ldc, accumulate);
+        // SAFETY: the caller's contract, forwarded.
+        return unsafe { super::reference_raw(a, b, c, ldc, accumulate) };
     }
-    // SAFETY: AVX2 and FMA (and the OS's YMM state) were detected just above.
+    // SAFETY: AVX2 and FMA (and the OS's YMM state) were detected just
+    // above; C as the caller guarantees.
     unsafe { run_avx2(a, b, c, ldc, accumulate, pack) }
 }
 
 /// The driver compiled with AVX-512F enabled so the microkernel inlines.
 ///
 /// # Safety
-/// The CPU supports AVX-512F.
+/// The CPU supports AVX-512F; C as in `blocked::run`'s contract.
 #[target_feature(enable = "avx512f")]
-unsafe fn run_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+unsafe fn run_avx512(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     // SAFETY: forwarded (AVX-512F present).
     unsafe { blocked::run::<Avx512Tile>(a, b, c, ldc, accumulate, pack) }
 }
@@ -201,9 +212,9 @@ unsafe fn run_avx512(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate
 /// The driver compiled with AVX2+FMA enabled so the microkernel inlines.
 ///
 /// # Safety
-/// The CPU supports AVX2 and FMA.
+/// The CPU supports AVX2 and FMA; C as in `blocked::run`'s contract.
 #[target_feature(enable = "avx2,fma")]
-unsafe fn run_avx2(a: MatRef, b: MatRef, c: &mut [f32], ldc: usize, accumulate: bool, pack: &mut [f32]) {
+unsafe fn run_avx2(a: MatRef, b: MatRef, c: *mut f32, ldc: usize, accumulate: bool, pack: &mut [f32]) {
     // SAFETY: forwarded (AVX2+FMA present).
     unsafe { blocked::run::<Avx2Tile>(a, b, c, ldc, accumulate, pack) }
 }
