@@ -10,7 +10,7 @@ mod threads;
 
 use ovo_core::exec::{Executor, SEQUENTIAL};
 use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams, WeightPart};
-use ovo_core::kernels::gemm::{gemm, gemm_par, MatRef, PACK_LEN};
+use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_rows, MatRef, PACK_LEN};
 use ovo_core::kernels::im2col::{ConvGeom, Padding};
 use ovo_core::rng::Pcg32;
 use threads::Threads;
@@ -65,6 +65,77 @@ fn gemm_par_refuses_bad_shapes_before_splitting() {
     let mut c = vec![0.0; 40 * 30 - 1];
     assert!(gemm_par(&exec, MatRef::row_major(&a, 40, 8), MatRef::row_major(&b, 8, 30), &mut c, 30, false, &mut pack).is_err());
     assert!(c.iter().all(|&x| x == 0.0), "nothing is written on a refusal");
+}
+
+/// Row blocks only, where `gemm_par` would take columns: same bits.
+#[test]
+fn gemm_par_rows_gives_the_sequential_bits() {
+    let mut pack = vec![0.0; PACK_LEN];
+    for (si, &(m, k, n)) in [(16usize, 50usize, 700usize), (97, 31, 257), (130, 300, 70)].iter().enumerate() {
+        let (a, b) = (values(m * k, 3000 + si as u64), values(k * n, 3100 + si as u64));
+        let c0 = values(m * n, 3200 + si as u64);
+        let mut want = c0.clone();
+        gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), &mut want, n, true, &mut pack).unwrap();
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut got = c0.clone();
+            gemm_par_rows(&exec, MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), &mut got, n, true, &mut pack).unwrap();
+            assert_eq!(bits(&got), bits(&want), "m {m} k {k} n {n} workers {workers}");
+        }
+    }
+}
+
+/// B written by the tasks themselves, unit by unit: the bits of `gemm` by
+/// the whole B for every split (units that do and do not divide among the
+/// workers, a C wider than its columns), `Ok(false)` and nothing written
+/// where it does not split, and a failing fill refused.
+#[test]
+fn gemm_par_building_b_gives_the_sequential_bits() {
+    let mut pack = vec![0.0; PACK_LEN];
+    // (m, k, units, unit, ldc extra)
+    for (si, &(m, k, units, unit, extra)) in [(16usize, 27usize, 7usize, 52usize, 0usize), (30, 72, 5, 21, 3), (8, 9, 2, 200, 1), (64, 40, 3, 20, 0)].iter().enumerate() {
+        let n = units * unit;
+        let ldc = n + extra;
+        let a = values(m * k, 3300 + si as u64);
+        let whole = values(k * n, 3400 + si as u64);
+        // B's columns of units u0..u1, as `fill` must write them.
+        let fill = |u0: usize, u1: usize, part: &mut [f32]| {
+            let w = (u1 - u0) * unit;
+            if part.len() != k * w {
+                return false;
+            }
+            for (p, row) in part.chunks_exact_mut(w).enumerate() {
+                row.copy_from_slice(&whole[p * n + u0 * unit..][..w]);
+            }
+            true
+        };
+        let c0 = values(m * ldc, 3500 + si as u64);
+        let mut want = c0.clone();
+        gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&whole, k, n), &mut want, ldc, true, &mut pack).unwrap();
+        let mut split = false;
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut got = c0.clone();
+            let mut b_buf = vec![0.0; k * n];
+            let did = gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, &mut got, ldc, true).unwrap();
+            if did {
+                split = true;
+                assert_eq!(bits(&got), bits(&want), "case {si} workers {workers}");
+            } else {
+                assert_eq!(bits(&got), bits(&c0), "case {si} workers {workers}: nothing written when it does not split");
+            }
+            assert_eq!(did, workers > 1 && n > m, "case {si} workers {workers}: splits exactly when it should");
+        }
+        assert!(split || n <= m, "case {si} never split");
+        let exec = Threads::new(2);
+        let mut b_buf = vec![0.0; k * n];
+        let refuse = |_: usize, _: usize, _: &mut [f32]| false;
+        if n > m {
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &refuse, &mut c0.clone(), ldc, true).is_err(), "a failing fill is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf[1..], &fill, &mut c0.clone(), ldc, true).is_err(), "a short B buffer is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, &mut c0.clone()[..(m - 1) * ldc + n - 1], ldc, true).is_err(), "a short C is refused");
+        }
+    }
 }
 
 #[test]

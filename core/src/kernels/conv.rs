@@ -15,9 +15,9 @@
 //! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
 //! itself is the column matrix, and need no scratch.
 
-use super::gemm::{gemm_par, GemmError, MatRef};
+use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_rows, GemmError, MatRef};
 use crate::exec::Executor;
-use super::im2col::{col2im_par, im2col_rows_par, ConvGeom, Im2colError};
+use super::im2col::{col2im_par, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -313,8 +313,15 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
             let oy1 = (oy0 + band_rows).min(ho);
             let n = (oy1 - oy0) * wo;
             let c = &mut scratch[..k * n];
-            im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
-            gemm_par(exec, wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
+            let yb = &mut yn[oy0 * wo..];
+            // Each task builds the columns of its own output rows and
+            // multiplies them (see `gemm_par_building_b`); the geometry was
+            // checked, so the fill cannot fail.
+            let fill = |r0: usize, r1: usize, part: &mut [f32]| im2col_rows(g, xn, oy0 + r0, oy0 + r1, part).is_ok();
+            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, &fill, yb, hw, true)? {
+                im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
+                gemm_par(exec, wm, MatRef::row_major(c, k, n), yb, hw, true, pack)?;
+            }
             oy0 = oy1;
         }
     }
@@ -433,7 +440,8 @@ fn backward_with(
                     let rows = (c1 - c0) * kk;
                     let wg = MatRef { data: &wpart[c0 * kk..], rows, cols: p.cout, rs: 1, cs: wld };
                     let c = &mut scratch[..rows * hw];
-                    gemm_par(exec, wg, dym, c, hw, false, pack)?;
+                    // Rows, the split `col2im_par` reads them by.
+                    gemm_par_rows(exec, wg, dym, c, hw, false, pack)?;
                     let sub = ConvGeom { cin: c1 - c0, ..*g };
                     col2im_par(exec, &sub, c, &mut dxn[c0 * plane..c1 * plane])?;
                     c0 = c1;

@@ -326,6 +326,39 @@ pub fn gemm_par(
     accumulate: bool,
     pack: &mut [f32],
 ) -> Result<(), GemmError> {
+    gemm_par_split(exec, a, b, c, ldc, accumulate, pack, true)
+}
+
+/// [`gemm_par`] with row blocks only, for a C that the next kernel reads
+/// by rows on the same split: a convolution's input gradient `W^T dY`,
+/// whose rows are input channels that `col2im_par` then splits by channel.
+/// Column blocks would pack less, but the reader of each block would be
+/// the other core (see [`gemm_par_building_b`] for what that costs).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_par_rows(
+    exec: &dyn crate::exec::Executor,
+    a: MatRef,
+    b: MatRef,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+    pack: &mut [f32],
+) -> Result<(), GemmError> {
+    gemm_par_split(exec, a, b, c, ldc, accumulate, pack, false)
+}
+
+/// [`gemm_par`], with or without column blocks.
+#[allow(clippy::too_many_arguments)]
+fn gemm_par_split(
+    exec: &dyn crate::exec::Executor,
+    a: MatRef,
+    b: MatRef,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+    pack: &mut [f32],
+    columns: bool,
+) -> Result<(), GemmError> {
     let path = best_path();
     let (m, k, n) = (a.rows, a.cols, b.cols);
     let tile = row_tile(path);
@@ -346,7 +379,7 @@ pub fn gemm_par(
     }
     let nr = col_tile(path);
     let col_tiles = n.div_ceil(nr);
-    let by_columns = col_tiles >= 2 * want && (n > m || tiles < want);
+    let by_columns = columns && col_tiles >= 2 * want && (n > m || tiles < want);
     if !by_columns && tiles < 2 {
         return gemm_on(path, a, b, c, ldc, accumulate, pack);
     }
@@ -396,6 +429,93 @@ pub fn gemm_par(
         return Err(GemmError::OutOfBounds);
     }
     Ok(())
+}
+
+/// What [`gemm_par_building_b`] calls to write B's columns of units
+/// `u0..u1` into `part` (row-major, `k` rows of `(u1 - u0) * unit`
+/// columns); `false` if it could not (the product is then refused).
+pub type FillB<'f> = dyn Fn(usize, usize, &mut [f32]) -> bool + Sync + 'f;
+
+/// `c = [c +] a * B` where B (`k x units * unit`, row-major) is written
+/// by `fill` as part of the product: each task fills the columns of its
+/// own units into its own stretch of `b_buf` and multiplies them into its
+/// own columns of C, so the thread that reads a piece of B is the one that
+/// wrote it.
+///
+/// Why: a convolution's column matrix is many times its input, and on a
+/// machine whose cores share no cache (here: lines another core has just
+/// written read at 9-10 GB/s, the core's own at 35-60 GB/s; docs/bench.md),
+/// building B split one way and multiplying it split another sends half of
+/// it from core to core.
+///
+/// Returns `Ok(false)`, having done nothing, when this product is not
+/// worth splitting this way (one worker, too little work, fewer than two
+/// units, or C not wider than tall, where [`gemm_par`] splits rows): the
+/// caller then builds B and calls [`gemm_par`] as usual. A unit is a whole
+/// number of columns (a convolution's output row), so tasks split at
+/// units, not at register tiles. Bits: every output is the same sum as in
+/// [`gemm`] of `a` by the whole B, whatever the split.
+///
+/// Shape errors are returned before anything is written; a `fill` that
+/// returns `false` makes the call fail with C partly written (callers
+/// check what `fill` needs beforehand).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_par_building_b(
+    exec: &dyn crate::exec::Executor,
+    a: MatRef,
+    units: usize,
+    unit: usize,
+    b_buf: &mut [f32],
+    fill: &FillB<'_>,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+) -> Result<bool, GemmError> {
+    let path = best_path();
+    let (m, k) = (a.rows, a.cols);
+    let n = units.checked_mul(unit).ok_or(GemmError::ShapeMismatch)?;
+    let b_len = k.checked_mul(n).ok_or(GemmError::ShapeMismatch)?;
+    #[allow(clippy::absurd_extreme_comparisons)]
+    let scratch_ok = exec.scratch_len() >= PACK_LEN;
+    let fmas = m.saturating_mul(k).saturating_mul(n);
+    let want = if scratch_ok { crate::exec::split_count(exec, fmas).min(units) } else { 1 };
+    if want <= 1 || n <= m || k == 0 || !path.available() {
+        return Ok(false);
+    }
+    let b_buf = b_buf.get_mut(..b_len).ok_or(GemmError::OutOfBounds)?;
+    if ldc < n {
+        return Err(GemmError::ShapeMismatch);
+    }
+    let c_fits = matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= c.len());
+    if !a.fits() || !c_fits {
+        return Err(GemmError::OutOfBounds);
+    }
+    let per = units.div_ceil(want);
+    let failed = core::sync::atomic::AtomicBool::new(false);
+    let base = SharedC(c.as_mut_ptr());
+    crate::exec::for_each_part(exec, b_buf, k * per * unit, &|i, part, scratch| {
+        let u0 = i * per;
+        let u1 = (u0 + per).min(units);
+        let (j0, w) = (u0 * unit, (u1 - u0) * unit);
+        if part.len() != k * w || scratch.len() < pack_len(m, w, k) || !fill(u0, u1, part) {
+            failed.store(true, core::sync::atomic::Ordering::Relaxed);
+            return;
+        }
+        let bj = MatRef::row_major(part, k, w);
+        // SAFETY: C's extent for rows < m, columns < n was checked above and
+        // `c` is held mutably by this call; this task touches only columns
+        // j0..j0 + w (one task per part), so no two tasks share an element;
+        // `bj` is exactly its part, with `k` rows as A has columns; the path
+        // is available; the scratch is long enough (checked just above).
+        #[allow(unsafe_code)]
+        unsafe {
+            gemm_raw(path, a, bj, base.at(j0), ldc, accumulate, scratch)
+        };
+    });
+    if failed.load(core::sync::atomic::Ordering::Relaxed) {
+        return Err(GemmError::OutOfBounds);
+    }
+    Ok(true)
 }
 
 /// The reference implementation of the contract, needing no scratch; the
