@@ -10,7 +10,7 @@ mod threads;
 
 use ovo_core::exec::{Executor, SEQUENTIAL};
 use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams, WeightPart};
-use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_rows, MatRef, PACK_LEN};
+use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_rows, CStart, MatRef, PACK_LEN};
 use ovo_core::kernels::im2col::{ConvGeom, Padding};
 use ovo_core::rng::Pcg32;
 use threads::Threads;
@@ -110,30 +110,43 @@ fn gemm_par_building_b_gives_the_sequential_bits() {
             true
         };
         let c0 = values(m * ldc, 3500 + si as u64);
-        let mut want = c0.clone();
-        gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&whole, k, n), &mut want, ldc, true, &mut pack).unwrap();
+        let bias = values(m, 3600 + si as u64);
         let mut split = false;
-        for workers in [1, 2, 3, 5] {
-            let exec = Threads::new(workers);
-            let mut got = c0.clone();
-            let mut b_buf = vec![0.0; k * n];
-            let did = gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, &mut got, ldc, true).unwrap();
-            if did {
-                split = true;
-                assert_eq!(bits(&got), bits(&want), "case {si} workers {workers}");
-            } else {
-                assert_eq!(bits(&got), bits(&c0), "case {si} workers {workers}: nothing written when it does not split");
+        for (sk, start) in [CStart::Keep, CStart::Zero, CStart::PerRow(&bias)].into_iter().enumerate() {
+            // What each start means, the sequential way: C set first, then
+            // an accumulating `gemm` by the whole B.
+            let mut want = c0.clone();
+            for (i, row) in want.chunks_mut(ldc).enumerate() {
+                match start {
+                    CStart::Keep => {}
+                    CStart::Zero => row[..n].fill(0.0),
+                    CStart::PerRow(r) => row[..n].fill(r[i]),
+                }
             }
-            assert_eq!(did, workers > 1 && n > m, "case {si} workers {workers}: splits exactly when it should");
+            gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&whole, k, n), &mut want, ldc, true, &mut pack).unwrap();
+            for workers in [1, 2, 3, 5] {
+                let exec = Threads::new(workers);
+                let mut got = c0.clone();
+                let mut b_buf = vec![0.0; k * n];
+                let did = gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, start, &mut got, ldc).unwrap();
+                if did {
+                    split = true;
+                    assert_eq!(bits(&got), bits(&want), "case {si} start {sk} workers {workers}");
+                } else {
+                    assert_eq!(bits(&got), bits(&c0), "case {si} workers {workers}: nothing written when it does not split");
+                }
+                assert_eq!(did, workers > 1 && n > m, "case {si} workers {workers}: splits exactly when it should");
+            }
         }
         assert!(split || n <= m, "case {si} never split");
         let exec = Threads::new(2);
         let mut b_buf = vec![0.0; k * n];
         let refuse = |_: usize, _: usize, _: &mut [f32]| false;
         if n > m {
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &refuse, &mut c0.clone(), ldc, true).is_err(), "a failing fill is refused");
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf[1..], &fill, &mut c0.clone(), ldc, true).is_err(), "a short B buffer is refused");
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, &mut c0.clone()[..(m - 1) * ldc + n - 1], ldc, true).is_err(), "a short C is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &refuse, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a failing fill is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf[1..], &fill, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a short B buffer is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, CStart::Keep, &mut c0.clone()[..(m - 1) * ldc + n - 1], ldc).is_err(), "a short C is refused");
+            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, CStart::PerRow(&bias[1..]), &mut c0.clone(), ldc).is_err(), "a short start row is refused");
         }
     }
 }

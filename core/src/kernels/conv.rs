@@ -15,7 +15,7 @@
 //! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
 //! itself is the column matrix, and need no scratch.
 
-use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_rows, GemmError, MatRef};
+use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_rows, CStart, GemmError, MatRef};
 use crate::exec::Executor;
 use super::im2col::{col2im_par, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
 
@@ -282,6 +282,17 @@ enum Start<'b> {
     Keep,
 }
 
+/// Sets where the sums of pixels `p0..p0 + len` of every output channel
+/// start: the bias, zero, or (`Keep`) what `y` holds.
+fn start_rows(start: Start<'_>, yn: &mut [f32], hw: usize, p0: usize, len: usize) {
+    let rows = yn.chunks_exact_mut(hw).map(|r| &mut r[p0..p0 + len]);
+    match start {
+        Start::Bias(Some(b)) => rows.zip(b).for_each(|(r, &v)| r.fill(v)),
+        Start::Bias(None) => rows.for_each(|r| r.fill(0.0)),
+        Start::Keep => {}
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp: WeightPart, start: Start<'_>, y: &mut [f32], scratch: &mut [f32], pack: &mut [f32], target: Budget) -> Result<(), ConvError> {
     check_lengths(p, x, w, wp, scratch, band_for, target)?;
@@ -294,17 +305,14 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
     let kk = g.kh * g.kw;
     // Rows of the weight's part: `k` of the row's `total * kk` values.
     let wm = MatRef { data: w.get(wp.first * kk..).ok_or(ConvError::LengthMismatch)?, rows: p.cout, cols: k, rs: wp.total * kk, cs: 1 };
+    let cstart = match start {
+        Start::Bias(Some(b)) => CStart::PerRow(b),
+        Start::Bias(None) => CStart::Zero,
+        Start::Keep => CStart::Keep,
+    };
     for (xn, yn) in x.chunks_exact(g.input_len()).zip(y.chunks_exact_mut(p.cout * hw)) {
-        match start {
-            Start::Bias(Some(b)) => {
-                for (row, &bias) in yn.chunks_exact_mut(hw).zip(b) {
-                    row.fill(bias);
-                }
-            }
-            Start::Bias(None) => yn.fill(0.0),
-            Start::Keep => {}
-        }
         if g.is_pointwise() {
+            start_rows(start, yn, hw, 0, hw);
             gemm_par(exec, wm, MatRef::row_major(xn, k, hw), yn, hw, true, pack)?;
             continue;
         }
@@ -314,13 +322,14 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
             let n = (oy1 - oy0) * wo;
             let c = &mut scratch[..k * n];
             let yb = &mut yn[oy0 * wo..];
-            // Each task builds the columns of its own output rows and
-            // multiplies them (see `gemm_par_building_b`); the geometry was
-            // checked, so the fill cannot fail.
+            // Each task builds the columns of its own output rows, starts
+            // its own columns of y and multiplies (`gemm_par_building_b`);
+            // the geometry was checked, so the fill cannot fail.
             let fill = |r0: usize, r1: usize, part: &mut [f32]| im2col_rows(g, xn, oy0 + r0, oy0 + r1, part).is_ok();
-            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, &fill, yb, hw, true)? {
+            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, &fill, cstart, yb, hw)? {
+                start_rows(start, yn, hw, oy0 * wo, n);
                 im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
-                gemm_par(exec, wm, MatRef::row_major(c, k, n), yb, hw, true, pack)?;
+                gemm_par(exec, wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
             }
             oy0 = oy1;
         }

@@ -431,12 +431,24 @@ fn gemm_par_split(
     Ok(())
 }
 
+/// Where [`gemm_par_building_b`]'s sums start.
+#[derive(Clone, Copy, Debug)]
+pub enum CStart<'a> {
+    /// From C's values (accumulate).
+    Keep,
+    /// From `0.0`: C is only written.
+    Zero,
+    /// Row `i` from `row[i]` (a convolution's bias): each task writes its
+    /// own columns first, so no other core has touched them.
+    PerRow(&'a [f32]),
+}
+
 /// What [`gemm_par_building_b`] calls to write B's columns of units
 /// `u0..u1` into `part` (row-major, `k` rows of `(u1 - u0) * unit`
 /// columns); `false` if it could not (the product is then refused).
 pub type FillB<'f> = dyn Fn(usize, usize, &mut [f32]) -> bool + Sync + 'f;
 
-/// `c = [c +] a * B` where B (`k x units * unit`, row-major) is written
+/// `c = start + a * B` where B (`k x units * unit`, row-major) is written
 /// by `fill` as part of the product: each task fills the columns of its
 /// own units into its own stretch of `b_buf` and multiplies them into its
 /// own columns of C, so the thread that reads a piece of B is the one that
@@ -467,9 +479,9 @@ pub fn gemm_par_building_b(
     unit: usize,
     b_buf: &mut [f32],
     fill: &FillB<'_>,
+    start: CStart<'_>,
     c: &mut [f32],
     ldc: usize,
-    accumulate: bool,
 ) -> Result<bool, GemmError> {
     let path = best_path();
     let (m, k) = (a.rows, a.cols);
@@ -487,7 +499,7 @@ pub fn gemm_par_building_b(
         return Err(GemmError::ShapeMismatch);
     }
     let c_fits = matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= c.len());
-    if !a.fits() || !c_fits {
+    if !a.fits() || !c_fits || matches!(start, CStart::PerRow(r) if r.len() < m) {
         return Err(GemmError::OutOfBounds);
     }
     let per = units.div_ceil(want);
@@ -502,6 +514,19 @@ pub fn gemm_par_building_b(
             return;
         }
         let bj = MatRef::row_major(part, k, w);
+        if let CStart::PerRow(r) = start {
+            for (i, &v) in r.iter().take(m).enumerate() {
+                for j in j0..j0 + w {
+                    // SAFETY: (i, j) is in C's checked extent and in this
+                    // task's columns (see below).
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        *base.at(i * ldc + j) = v
+                    };
+                }
+            }
+        }
+        let accumulate = !matches!(start, CStart::Zero);
         // SAFETY: C's extent for rows < m, columns < n was checked above and
         // `c` is held mutably by this call; this task touches only columns
         // j0..j0 + w (one task per part), so no two tasks share an element;
