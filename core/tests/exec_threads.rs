@@ -10,7 +10,7 @@ mod threads;
 
 use ovo_core::exec::{Executor, SEQUENTIAL};
 use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams, WeightPart};
-use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_rows, CStart, MatRef, PACK_LEN};
+use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_by, Blocks, CStart, MatRef, PACK_LEN};
 use ovo_core::kernels::im2col::{ConvGeom, Padding};
 use ovo_core::rng::Pcg32;
 use threads::Threads;
@@ -69,7 +69,7 @@ fn gemm_par_refuses_bad_shapes_before_splitting() {
 
 /// Row blocks only, where `gemm_par` would take columns: same bits.
 #[test]
-fn gemm_par_rows_gives_the_sequential_bits() {
+fn gemm_par_by_rows_gives_the_sequential_bits() {
     let mut pack = vec![0.0; PACK_LEN];
     for (si, &(m, k, n)) in [(16usize, 50usize, 700usize), (97, 31, 257), (130, 300, 70)].iter().enumerate() {
         let (a, b) = (values(m * k, 3000 + si as u64), values(k * n, 3100 + si as u64));
@@ -79,7 +79,7 @@ fn gemm_par_rows_gives_the_sequential_bits() {
         for workers in [1, 2, 3, 5] {
             let exec = Threads::new(workers);
             let mut got = c0.clone();
-            gemm_par_rows(&exec, MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), &mut got, n, true, &mut pack).unwrap();
+            gemm_par_by(&exec, Blocks::Rows, MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n), &mut got, n, true, &mut pack).unwrap();
             assert_eq!(bits(&got), bits(&want), "m {m} k {k} n {n} workers {workers}");
         }
     }

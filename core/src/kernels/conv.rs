@@ -15,7 +15,7 @@
 //! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
 //! itself is the column matrix, and need no scratch.
 
-use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_rows, CStart, GemmError, MatRef};
+use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_by, Blocks, CStart, GemmError, MatRef};
 use crate::exec::Executor;
 use super::im2col::{col2im_par, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
 
@@ -450,7 +450,7 @@ fn backward_with(
                     let wg = MatRef { data: &wpart[c0 * kk..], rows, cols: p.cout, rs: 1, cs: wld };
                     let c = &mut scratch[..rows * hw];
                     // Rows, the split `col2im_par` reads them by.
-                    gemm_par_rows(exec, wg, dym, c, hw, false, pack)?;
+                    gemm_par_by(exec, Blocks::Rows, wg, dym, c, hw, false, pack)?;
                     let sub = ConvGeom { cin: c1 - c0, ..*g };
                     col2im_par(exec, &sub, c, &mut dxn[c0 * plane..c1 * plane])?;
                     c0 = c1;

@@ -326,38 +326,33 @@ pub fn gemm_par(
     accumulate: bool,
     pack: &mut [f32],
 ) -> Result<(), GemmError> {
-    gemm_par_split(exec, a, b, c, ldc, accumulate, pack, true)
+    gemm_par_by(exec, Blocks::Either, a, b, c, ldc, accumulate, pack)
 }
 
-/// [`gemm_par`] with row blocks only, for a C that the next kernel reads
-/// by rows on the same split: a convolution's input gradient `W^T dY`,
-/// whose rows are input channels that `col2im_par` then splits by channel.
-/// Column blocks would pack less, but the reader of each block would be
-/// the other core (see [`gemm_par_building_b`] for what that costs).
+/// Which blocks [`gemm_par_by`] may cut C into.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Blocks {
+    /// Columns or rows, as [`gemm_par`] chooses.
+    Either,
+    /// Rows only, for a C that the next kernel reads by rows on the same
+    /// split: a convolution's input gradient `W^T dY`, whose rows are
+    /// input channels that `col2im_par` then splits by channel. Column
+    /// blocks would pack less, but the reader of each block would be the
+    /// other core (see [`gemm_par_building_b`] for what that costs).
+    Rows,
+}
+
+/// [`gemm_par`] restricted to `blocks`.
 #[allow(clippy::too_many_arguments)]
-pub fn gemm_par_rows(
+pub fn gemm_par_by(
     exec: &dyn crate::exec::Executor,
+    blocks: Blocks,
     a: MatRef,
     b: MatRef,
     c: &mut [f32],
     ldc: usize,
     accumulate: bool,
     pack: &mut [f32],
-) -> Result<(), GemmError> {
-    gemm_par_split(exec, a, b, c, ldc, accumulate, pack, false)
-}
-
-/// [`gemm_par`], with or without column blocks.
-#[allow(clippy::too_many_arguments)]
-fn gemm_par_split(
-    exec: &dyn crate::exec::Executor,
-    a: MatRef,
-    b: MatRef,
-    c: &mut [f32],
-    ldc: usize,
-    accumulate: bool,
-    pack: &mut [f32],
-    columns: bool,
 ) -> Result<(), GemmError> {
     let path = best_path();
     let (m, k, n) = (a.rows, a.cols, b.cols);
@@ -379,7 +374,7 @@ fn gemm_par_split(
     }
     let nr = col_tile(path);
     let col_tiles = n.div_ceil(nr);
-    let by_columns = columns && col_tiles >= 2 * want && (n > m || tiles < want);
+    let by_columns = blocks == Blocks::Either && col_tiles >= 2 * want && (n > m || tiles < want);
     if !by_columns && tiles < 2 {
         return gemm_on(path, a, b, c, ldc, accumulate, pack);
     }
