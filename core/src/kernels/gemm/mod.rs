@@ -358,10 +358,7 @@ pub fn gemm_par_by(
     let (m, k, n) = (a.rows, a.cols, b.cols);
     let tile = row_tile(path);
     let tiles = m.div_ceil(tile);
-    let fmas = m.saturating_mul(k).saturating_mul(n);
-    #[allow(clippy::absurd_extreme_comparisons)]
-    let scratch_ok = exec.scratch_len() >= PACK_LEN;
-    let want = if scratch_ok { crate::exec::split_count(exec, fmas) } else { 1 };
+    let want = task_count(exec, m, k, n);
     if want <= 1 {
         return gemm_on(path, a, b, c, ldc, accumulate, pack);
     }
@@ -482,10 +479,7 @@ pub fn gemm_par_building_b(
     let (m, k) = (a.rows, a.cols);
     let n = units.checked_mul(unit).ok_or(GemmError::ShapeMismatch)?;
     let b_len = k.checked_mul(n).ok_or(GemmError::ShapeMismatch)?;
-    #[allow(clippy::absurd_extreme_comparisons)]
-    let scratch_ok = exec.scratch_len() >= PACK_LEN;
-    let fmas = m.saturating_mul(k).saturating_mul(n);
-    let want = if scratch_ok { crate::exec::split_count(exec, fmas).min(units) } else { 1 };
+    let want = task_count(exec, m, k, n).min(units);
     if want <= 1 || n <= m || k == 0 || !path.available() {
         return Ok(false);
     }
@@ -493,8 +487,7 @@ pub fn gemm_par_building_b(
     if ldc < n {
         return Err(GemmError::ShapeMismatch);
     }
-    let c_fits = matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= c.len());
-    if !a.fits() || !c_fits || matches!(start, CStart::PerRow(r) if r.len() < m) {
+    if !a.fits() || !c_fits(m, n, ldc, c.len()) || matches!(start, CStart::PerRow(r) if r.len() < m) {
         return Err(GemmError::OutOfBounds);
     }
     let per = units.div_ceil(want);
@@ -552,13 +545,30 @@ fn check(a: &MatRef, b: &MatRef, c: &[f32], ldc: usize) -> Result<(), GemmError>
     if b.rows != k || ldc < n {
         return Err(GemmError::ShapeMismatch);
     }
-    let c_fits = m == 0
-        || n == 0
-        || matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= c.len());
-    if !a.fits() || !b.fits() || !c_fits {
+    if !a.fits() || !b.fits() || !c_fits(m, n, ldc, c.len()) {
         return Err(GemmError::OutOfBounds);
     }
     Ok(())
+}
+
+/// Every `(i, j)` with `i < m`, `j < n` of a C with row stride `ldc` lies
+/// in a slice of `len` (checked arithmetic: a huge stride is a refusal).
+fn c_fits(m: usize, n: usize, ldc: usize, len: usize) -> bool {
+    m == 0 || n == 0 || matches!((m - 1).checked_mul(ldc).and_then(|x| x.checked_add(n)), Some(end) if end <= len)
+}
+
+/// Tasks worth splitting an `m x k` by `k x n` product into on `exec`: 1
+/// when the workers' scratch cannot hold a packing buffer, else
+/// [`crate::exec::split_count`] of its multiply-adds.
+fn task_count(exec: &dyn crate::exec::Executor, m: usize, k: usize, n: usize) -> usize {
+    // PACK_LEN is 0 on targets without a SIMD path.
+    #[allow(clippy::absurd_extreme_comparisons)]
+    let scratch_ok = exec.scratch_len() >= PACK_LEN;
+    if scratch_ok {
+        crate::exec::split_count(exec, m.saturating_mul(k).saturating_mul(n))
+    } else {
+        1
+    }
 }
 
 /// The scalar loop that defines the bits (shapes already checked).
