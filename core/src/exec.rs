@@ -196,8 +196,9 @@ pub fn for_each_part_on_worker<T: Send>(exec: &dyn Executor, data: &mut [T], par
     });
 }
 
-/// What [`for_each_part2`] runs: `(part index, part of a, part of b)`.
-pub type Part2Task<'f, T> = dyn Fn(usize, &mut [T], &mut [T]) + Sync + 'f;
+/// What [`for_each_part2`] runs: `(part index, part of a, part of b, the
+/// worker's scratch)`.
+pub type Part2Task<'f, T> = dyn Fn(usize, &mut [T], &mut [T], &mut [f32]) + Sync + 'f;
 
 /// Two slices cut into the same number of parts, `part_a` elements of `a`
 /// and `part_b` of `b` each (a plane's values and its two statistics, the x
@@ -212,7 +213,7 @@ pub fn for_each_part2<T: Send>(exec: &dyn Executor, a: &mut [T], part_a: usize, 
         // SAFETY: as in `for_each_part`: one borrower per index, in each slice.
         #[allow(unsafe_code)]
         let (x, y) = unsafe { (pa.get(t.index), pb.get(t.index)) };
-        f(t.index, x, y);
+        f(t.index, x, y, t.scratch);
     });
     true
 }
@@ -236,6 +237,23 @@ pub fn for_each_part3<T: Send>(exec: &dyn Executor, a: &mut [T], b: &mut [T], c:
         f(t.index, x, y, z);
     });
     true
+}
+
+/// Sets every element of `data` to `value`, split over `exec` when it is
+/// long enough (parts of whole cache lines). A store of one value: the
+/// bits cannot depend on the split.
+///
+/// Why: a backward pass zeroes every gradient buffer before the kernels
+/// that fill it, megabytes a step; on the calling thread alone that is
+/// time the other workers wait through.
+pub fn fill_par(exec: &dyn Executor, data: &mut [f32], value: f32) {
+    let tasks = split_count(exec, data.len());
+    if tasks <= 1 {
+        data.fill(value);
+        return;
+    }
+    let part = data.len().div_ceil(tasks).div_ceil(16) * 16;
+    for_each_part(exec, data, part, &|_, p, _| p.fill(value));
 }
 
 /// The number of tasks worth splitting `work` units (multiply-adds or

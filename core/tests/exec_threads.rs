@@ -8,9 +8,9 @@
 #[path = "common/threads.rs"]
 mod threads;
 
-use ovo_core::exec::{Executor, SEQUENTIAL};
+use ovo_core::exec::{fill_par, Executor, SEQUENTIAL};
 use ovo_core::kernels::conv::{conv2d_backward, conv2d_forward, conv2d_scratch_len, Conv2dParams, WeightPart};
-use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_by, Blocks, CStart, MatRef, PACK_LEN};
+use ovo_core::kernels::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_by, Blocks, CStart, Filled, MatRef, PACK_LEN};
 use ovo_core::kernels::im2col::{ConvGeom, Padding};
 use ovo_core::rng::Pcg32;
 use threads::Threads;
@@ -98,55 +98,83 @@ fn gemm_par_building_b_gives_the_sequential_bits() {
         let ldc = n + extra;
         let a = values(m * k, 3300 + si as u64);
         let whole = values(k * n, 3400 + si as u64);
-        // B's columns of units u0..u1, as `fill` must write them.
-        let fill = |u0: usize, u1: usize, part: &mut [f32]| {
-            let w = (u1 - u0) * unit;
-            if part.len() != k * w {
-                return false;
-            }
-            for (p, row) in part.chunks_exact_mut(w).enumerate() {
-                row.copy_from_slice(&whole[p * n + u0 * unit..][..w]);
-            }
-            true
-        };
-        let c0 = values(m * ldc, 3500 + si as u64);
-        let bias = values(m, 3600 + si as u64);
-        let mut split = false;
-        for (sk, start) in [CStart::Keep, CStart::Zero, CStart::PerRow(&bias)].into_iter().enumerate() {
-            // What each start means, the sequential way: C set first, then
-            // an accumulating `gemm` by the whole B.
-            let mut want = c0.clone();
-            for (i, row) in want.chunks_mut(ldc).enumerate() {
-                match start {
-                    CStart::Keep => {}
-                    CStart::Zero => row[..n].fill(0.0),
-                    CStart::PerRow(r) => row[..n].fill(r[i]),
+        for filled in [Filled::Rows, Filled::Columns] {
+            // B's columns of units u0..u1, as `fill` must write them.
+            let fill = |u0: usize, u1: usize, part: &mut [f32]| {
+                let w = (u1 - u0) * unit;
+                if part.len() != k * w {
+                    return false;
+                }
+                match filled {
+                    Filled::Rows => {
+                        for (p, row) in part.chunks_exact_mut(w).enumerate() {
+                            row.copy_from_slice(&whole[p * n + u0 * unit..][..w]);
+                        }
+                    }
+                    Filled::Columns => {
+                        for (j, col) in part.chunks_exact_mut(k).enumerate() {
+                            for (p, v) in col.iter_mut().enumerate() {
+                                *v = whole[p * n + u0 * unit + j];
+                            }
+                        }
+                    }
+                }
+                true
+            };
+            let c0 = values(m * ldc, 3500 + si as u64);
+            let bias = values(m, 3600 + si as u64);
+            let mut split = false;
+            for (sk, start) in [CStart::Keep, CStart::Zero, CStart::PerRow(&bias)].into_iter().enumerate() {
+                // What each start means, the sequential way: C set first, then
+                // an accumulating `gemm` by the whole B.
+                let mut want = c0.clone();
+                for (i, row) in want.chunks_mut(ldc).enumerate() {
+                    match start {
+                        CStart::Keep => {}
+                        CStart::Zero => row[..n].fill(0.0),
+                        CStart::PerRow(r) => row[..n].fill(r[i]),
+                    }
+                }
+                gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&whole, k, n), &mut want, ldc, true, &mut pack).unwrap();
+                for workers in [1, 2, 3, 5] {
+                    let exec = Threads::new(workers);
+                    let mut got = c0.clone();
+                    let mut b_buf = vec![0.0; k * n];
+                    let did = gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, filled, &fill, start, &mut got, ldc).unwrap();
+                    if did {
+                        split = true;
+                        assert_eq!(bits(&got), bits(&want), "case {si} {filled:?} start {sk} workers {workers}");
+                    } else {
+                        assert_eq!(bits(&got), bits(&c0), "case {si} workers {workers}: nothing written when it does not split");
+                    }
+                    assert_eq!(did, workers > 1 && n > m, "case {si} workers {workers}: splits exactly when it should");
                 }
             }
-            gemm(MatRef::row_major(&a, m, k), MatRef::row_major(&whole, k, n), &mut want, ldc, true, &mut pack).unwrap();
-            for workers in [1, 2, 3, 5] {
-                let exec = Threads::new(workers);
-                let mut got = c0.clone();
-                let mut b_buf = vec![0.0; k * n];
-                let did = gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, start, &mut got, ldc).unwrap();
-                if did {
-                    split = true;
-                    assert_eq!(bits(&got), bits(&want), "case {si} start {sk} workers {workers}");
-                } else {
-                    assert_eq!(bits(&got), bits(&c0), "case {si} workers {workers}: nothing written when it does not split");
-                }
-                assert_eq!(did, workers > 1 && n > m, "case {si} workers {workers}: splits exactly when it should");
+            assert!(split || n <= m, "case {si} never split");
+            let exec = Threads::new(2);
+            let mut b_buf = vec![0.0; k * n];
+            let refuse = |_: usize, _: usize, _: &mut [f32]| false;
+            if n > m {
+                assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, filled, &refuse, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a failing fill is refused");
+                assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf[1..], filled, &fill, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a short B buffer is refused");
+                assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, filled, &fill, CStart::Keep, &mut c0.clone()[..(m - 1) * ldc + n - 1], ldc).is_err(), "a short C is refused");
+                assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, filled, &fill, CStart::PerRow(&bias[1..]), &mut c0.clone(), ldc).is_err(), "a short start row is refused");
             }
         }
-        assert!(split || n <= m, "case {si} never split");
-        let exec = Threads::new(2);
-        let mut b_buf = vec![0.0; k * n];
-        let refuse = |_: usize, _: usize, _: &mut [f32]| false;
-        if n > m {
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &refuse, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a failing fill is refused");
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf[1..], &fill, CStart::Keep, &mut c0.clone(), ldc).is_err(), "a short B buffer is refused");
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, CStart::Keep, &mut c0.clone()[..(m - 1) * ldc + n - 1], ldc).is_err(), "a short C is refused");
-            assert!(gemm_par_building_b(&exec, MatRef::row_major(&a, m, k), units, unit, &mut b_buf, &fill, CStart::PerRow(&bias[1..]), &mut c0.clone(), ldc).is_err(), "a short start row is refused");
+    }
+}
+
+#[test]
+fn fill_par_sets_every_element_whatever_the_split() {
+    for len in [0usize, 1, 15, 16, 17, 100, 1000, 4097] {
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut v = values(len, 3700 + len as u64);
+            fill_par(&exec, &mut v, -0.0);
+            assert!(v.iter().all(|x| x.to_bits() == (-0.0f32).to_bits()), "len {len} workers {workers}");
+            if workers > 1 && len > 16 {
+                assert!(exec.splits() > 0, "len {len} workers {workers}: not split");
+            }
         }
     }
 }
@@ -181,6 +209,23 @@ fn conv_par_forward_and_backward_give_the_sequential_bits() {
             let exec = Threads::new(workers);
             assert_eq!(run(&exec), want, "case {ci} workers {workers}");
             assert!(exec.splits() > 0, "case {ci}: no GEMM of the convolution was split");
+        }
+        // The same input read through a part of a wider weight (channels
+        // 2.. of cin + 3): the weight gradient's columns have the whole
+        // weight's row stride.
+        let part = WeightPart { first: 2, total: cin + 3 };
+        let kk = k * k;
+        let wide = values(cout * part.total * kk, s + 7);
+        let run_part = |exec: &dyn Executor| {
+            let mut scratch = vec![0.0; conv2d_scratch_len(&p)];
+            let mut pack = vec![0.0; PACK_LEN];
+            let (mut dx, mut dw) = (values(p.x_len(), s + 8), values(wide.len(), s + 9));
+            conv2d_backward(exec, &p, &x, &wide, part, &dy, Some(&mut dx), Some(&mut dw), None, &mut scratch, &mut pack).unwrap();
+            [bits(&dx), bits(&dw)]
+        };
+        let want = run_part(&SEQUENTIAL);
+        for workers in [2, 3] {
+            assert_eq!(run_part(&Threads::new(workers)), want, "case {ci} weight part, workers {workers}");
         }
     }
 }

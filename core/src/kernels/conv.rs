@@ -15,9 +15,9 @@
 //! Pointwise convolutions (1x1, stride 1, no padding) skip im2col: the image
 //! itself is the column matrix, and need no scratch.
 
-use super::gemm::{gemm_par, gemm_par_building_b, gemm_par_by, Blocks, CStart, GemmError, MatRef};
-use crate::exec::Executor;
-use super::im2col::{col2im_par, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
+use super::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_by, task_count, Blocks, CStart, Filled, GemmError, MatRef};
+use crate::exec::{for_each_part2, Executor};
+use super::im2col::{col2im, col2im_par, im2col_channels, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -326,7 +326,7 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
             // its own columns of y and multiplies (`gemm_par_building_b`);
             // the geometry was checked, so the fill cannot fail.
             let fill = |r0: usize, r1: usize, part: &mut [f32]| im2col_rows(g, xn, oy0 + r0, oy0 + r1, part).is_ok();
-            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, &fill, cstart, yb, hw)? {
+            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, Filled::Rows, &fill, cstart, yb, hw)? {
                 start_rows(start, yn, hw, oy0 * wo, n);
                 im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
                 gemm_par(exec, wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;
@@ -428,9 +428,16 @@ fn backward_with(
                     let oy1 = (oy0 + band_rows).min(ho);
                     let n = (oy1 - oy0) * wo;
                     let c = &mut scratch[..k * n];
-                    im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
                     let dyb = MatRef { data: &dyn_[oy0 * wo..], rows: p.cout, cols: n, rs: hw, cs: 1 };
-                    gemm_par(exec, dyb, MatRef::row_major(c, k, n).t(), dw, wld, true, pack)?;
+                    // Each task builds the rows of cols of its own input
+                    // channels (its columns of dw) and multiplies them, as
+                    // in the forward pass; the geometry was checked, so the
+                    // fill cannot fail.
+                    let fill = |c0: usize, c1: usize, part: &mut [f32]| im2col_channels(g, xn, c0, c1, oy0, oy1, part).is_ok();
+                    if !gemm_par_building_b(exec, dyb, g.cin, kk, c, Filled::Columns, &fill, CStart::Keep, dw, wld)? {
+                        im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
+                        gemm_par(exec, dyb, MatRef::row_major(c, k, n).t(), dw, wld, true, pack)?;
+                    }
                     oy0 = oy1;
                 }
             }
@@ -449,10 +456,33 @@ fn backward_with(
                     let rows = (c1 - c0) * kk;
                     let wg = MatRef { data: &wpart[c0 * kk..], rows, cols: p.cout, rs: 1, cs: wld };
                     let c = &mut scratch[..rows * hw];
-                    // Rows, the split `col2im_par` reads them by.
-                    gemm_par_by(exec, Blocks::Rows, wg, dym, c, hw, false, pack)?;
-                    let sub = ConvGeom { cin: c1 - c0, ..*g };
-                    col2im_par(exec, &sub, c, &mut dxn[c0 * plane..c1 * plane])?;
+                    let dxg = &mut dxn[c0 * plane..c1 * plane];
+                    let tasks = task_count(exec, rows, p.cout, hw).min(c1 - c0);
+                    if tasks <= 1 {
+                        gemm_par_by(exec, Blocks::Rows, wg, dym, c, hw, false, pack)?;
+                        col2im_par(exec, &ConvGeom { cin: c1 - c0, ..*g }, c, dxg)?;
+                    } else {
+                        // Each task computes the rows of w^T dy of its own
+                        // channels and adds them into those channels'
+                        // planes: the core that reads a row is the one that
+                        // wrote it, and one hand-out instead of two. Row
+                        // blocks and channel-split col2im are each the
+                        // sequential bits.
+                        let per = (c1 - c0).div_ceil(tasks);
+                        let failed = core::sync::atomic::AtomicBool::new(false);
+                        let ran = for_each_part2(exec, c, per * kk * hw, dxg, per * plane, &|t, rows_t, dx_t, scratch| {
+                            let (ch0, nch) = (t * per, dx_t.len() / plane);
+                            let Some(data) = wg.data.get(ch0 * kk..) else { return failed.store(true, core::sync::atomic::Ordering::Relaxed) };
+                            let wt_t = MatRef { data, rows: nch * kk, ..wg };
+                            let sub_t = ConvGeom { cin: nch, ..*g };
+                            if gemm(wt_t, dym, rows_t, hw, false, scratch).is_err() || col2im(&sub_t, rows_t, dx_t).is_err() {
+                                failed.store(true, core::sync::atomic::Ordering::Relaxed);
+                            }
+                        });
+                        if !ran || failed.load(core::sync::atomic::Ordering::Relaxed) {
+                            return Err(ConvError::Gemm(GemmError::OutOfBounds));
+                        }
+                    }
                     c0 = c1;
                 }
             }

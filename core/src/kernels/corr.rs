@@ -542,7 +542,7 @@ pub fn corr_lookup_backward_par(
     }
     if let Some(dc) = dcoords {
         let (dx, dy) = dc.split_at_mut(n);
-        for_each_part2(exec, dx, per, dy, per, &|t, dx, dy| {
+        for_each_part2(exec, dx, per, dy, per, &|t, dx, dy, _| {
             for (q, (gxp, gyp)) in dx.iter_mut().zip(dy.iter_mut()).enumerate() {
                 let p = t * per + q;
                 for l in 0..py.levels {

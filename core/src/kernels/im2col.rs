@@ -178,6 +178,24 @@ pub fn im2col_rows(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [
     im2col_planes(g, x, 0, oy0, oy1, band, cols)
 }
 
+/// The rows of input channels `c0..c1` of [`im2col_rows`]'s band:
+/// `cols[((c - c0) * kh + ki) * kw + kj, (oy - oy0) * wo + ox]`, length
+/// `(c1 - c0) * kh * kw * (oy1 - oy0) * wo`. A task that multiplies its own
+/// channels' rows (a weight gradient split by input channel) builds them
+/// with this, where it reads them.
+pub fn im2col_channels(g: &ConvGeom, x: &[f32], c0: usize, c1: usize, oy0: usize, oy1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+    g.check()?;
+    let (ho, wo) = (g.out_h(), g.out_w());
+    if oy0 >= oy1 || oy1 > ho || c0 >= c1 || c1 > g.cin || x.len() != g.input_len() {
+        return Err(Im2colError::LengthMismatch);
+    }
+    let band = (oy1 - oy0) * wo;
+    if cols.len() != (c1 - c0) * g.kh * g.kw * band {
+        return Err(Im2colError::LengthMismatch);
+    }
+    im2col_planes(g, x, c0, oy0, oy1, band, cols)
+}
+
 /// [`im2col_rows`] with the input channels split over `exec`'s workers
 /// (each task writes the rows of its own channels: a copy, so the bits
 /// cannot differ).

@@ -125,7 +125,7 @@ pub fn instance_norm_forward_par(exec: &dyn Executor, shape: Planes, eps: f32, x
         return Err(NormError::BadEps);
     }
     let Some(per) = planes_per_task(exec, shape, len, 3) else { return instance_norm_forward(shape, eps, x, y, stats) };
-    for_each_part2(exec, y, per * len, stats, per * 2, &|t, yp, st| {
+    for_each_part2(exec, y, per * len, stats, per * 2, &|t, yp, st, _| {
         let count = st.len() / 2;
         let xp = &x[t * per * len..(t * per + count) * len];
         let _ = instance_norm_forward(Planes { count, ..shape }, eps, xp, yp, st);

@@ -58,7 +58,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         // Frozen parameters past the loss still get a zero gradient.
         for k in li + 1..self.params {
             if let Some(s) = self.nodes.get(k).and_then(|n| n.grad) {
-                self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                crate::exec::fill_par(self.exec, self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?, 0.0);
             }
         }
         self.scratch_top = next;
@@ -117,7 +117,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         }
         for k in 0..params {
             if let Some(s) = self.nodes.get(k).and_then(|n| n.grad) {
-                self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                crate::exec::fill_par(self.exec, self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?, 0.0);
             }
         }
         self.scratch_top = end;
@@ -137,7 +137,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
                     Ok(gp.grad(x - params).ok_or(TapeError::Internal)?.2 == i - params)
                 };
                 if born_here(self, i)? {
-                    self.mem.get_mut(grad.off..grad.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                    crate::exec::fill_par(self.exec, self.mem.get_mut(grad.off..grad.end()).ok_or(TapeError::Internal)?, 0.0);
                     if i == li {
                         *self.mem.get_mut(grad.off).ok_or(TapeError::Internal)? = 1.0;
                     }
@@ -149,7 +149,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
                         continue;
                     }
                     let s = xn.grad.ok_or(TapeError::Internal)?;
-                    self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?.fill(0.0);
+                    crate::exec::fill_par(self.exec, self.mem.get_mut(s.off..s.end()).ok_or(TapeError::Internal)?, 0.0);
                 }
             }
             self.backward_node(i, node, grad)?;

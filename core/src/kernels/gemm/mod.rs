@@ -436,12 +436,27 @@ pub enum CStart<'a> {
 }
 
 /// What [`gemm_par_building_b`] calls to write B's columns of units
-/// `u0..u1` into `part` (row-major, `k` rows of `(u1 - u0) * unit`
-/// columns); `false` if it could not (the product is then refused).
+/// `u0..u1` into `part`, laid out as [`Filled`] says; `false` if it could
+/// not (the product is then refused).
 pub type FillB<'f> = dyn Fn(usize, usize, &mut [f32]) -> bool + Sync + 'f;
 
-/// `c = start + a * B` where B (`k x units * unit`, row-major) is written
-/// by `fill` as part of the product: each task fills the columns of its
+/// How [`gemm_par_building_b`]'s `fill` lays out a part of B (`k` rows,
+/// `w` columns).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Filled {
+    /// Row-major: `k` rows of `w` values (a convolution's column matrix,
+    /// multiplied by the weights in the forward pass).
+    Rows,
+    /// Column by column: `w` runs of `k` values (the same column matrix
+    /// seen transposed, as the weight gradient `dY * cols^T` reads it:
+    /// each run is one row of cols).
+    Columns,
+}
+
+/// `c = start + a * B` where B (`k x units * unit`) is written by `fill`
+/// as part of the product, each part laid out as `filled` says (the
+/// stretch of `b_buf` a part takes is the same either way, `k` times its
+/// columns): each task fills the columns of its
 /// own units into its own stretch of `b_buf` and multiplies them into its
 /// own columns of C, so the thread that reads a piece of B is the one that
 /// wrote it.
@@ -470,6 +485,7 @@ pub fn gemm_par_building_b(
     units: usize,
     unit: usize,
     b_buf: &mut [f32],
+    filled: Filled,
     fill: &FillB<'_>,
     start: CStart<'_>,
     c: &mut [f32],
@@ -501,7 +517,10 @@ pub fn gemm_par_building_b(
             failed.store(true, core::sync::atomic::Ordering::Relaxed);
             return;
         }
-        let bj = MatRef::row_major(part, k, w);
+        let bj = match filled {
+            Filled::Rows => MatRef::row_major(part, k, w),
+            Filled::Columns => MatRef::row_major(part, w, k).t(),
+        };
         if let CStart::PerRow(r) = start {
             for (i, &v) in r.iter().take(m).enumerate() {
                 for j in j0..j0 + w {
@@ -559,8 +578,11 @@ fn c_fits(m: usize, n: usize, ldc: usize, len: usize) -> bool {
 
 /// Tasks worth splitting an `m x k` by `k x n` product into on `exec`: 1
 /// when the workers' scratch cannot hold a packing buffer, else
-/// [`crate::exec::split_count`] of its multiply-adds.
-fn task_count(exec: &dyn crate::exec::Executor, m: usize, k: usize, n: usize) -> usize {
+/// [`crate::exec::split_count`] of its multiply-adds. Public for kernels
+/// that split a product together with what they do to its result (a
+/// convolution's input gradient and its col2im): each task then calls
+/// [`gemm`] with its own scratch.
+pub fn task_count(exec: &dyn crate::exec::Executor, m: usize, k: usize, n: usize) -> usize {
     // PACK_LEN is 0 on targets without a SIMD path.
     #[allow(clippy::absurd_extreme_comparisons)]
     let scratch_ok = exec.scratch_len() >= PACK_LEN;
