@@ -477,6 +477,15 @@ unsafe fn tile256<const MR: usize, const NV: usize, const AS: usize>(kc: usize, 
                 }
             }
         }
+        // The tile below this one (the next the macro-tile visits) starts
+        // by loading its C rows: ask for them now, `kc` terms ahead. A
+        // prefetch never faults and changes no value, so one past the last
+        // row of C is harmless.
+        for r in 0..MR {
+            let next = c.wrapping_add((MR + r) * ldc) as *const i8;
+            _mm_prefetch::<_MM_HINT_T0>(next);
+            _mm_prefetch::<_MM_HINT_T0>(next.wrapping_add(4 * 8 * NV - 1));
+        }
         let (mut ap, mut bp) = (a, b);
         for _ in 0..kc {
             let mut bv = [_mm256_setzero_ps(); NV];
