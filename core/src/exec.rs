@@ -148,6 +148,11 @@ impl<'a, T> Parts<'a, T> {
     fn count(&self) -> usize {
         self.len.div_ceil(self.part)
     }
+    /// The borrowed slice's first element (a method, so that a closure
+    /// captures the `Sync` whole rather than its pointer field).
+    fn base(&self) -> *mut T {
+        self.ptr
+    }
     /// Part `i` (empty past the end).
     ///
     /// # Safety
@@ -239,6 +244,72 @@ pub fn for_each_part3<T: Send>(exec: &dyn Executor, a: &mut [T], b: &mut [T], c:
     true
 }
 
+/// Columns `first..first + width` of every row of a row-major matrix,
+/// lent to one task by [`for_each_column_block`].
+pub struct ColumnBlock<'b, T> {
+    ptr: *mut T,
+    rows: usize,
+    row_len: usize,
+    first: usize,
+    width: usize,
+    _borrow: PhantomData<&'b mut [T]>,
+}
+
+impl<T> ColumnBlock<'_, T> {
+    /// The block's first column.
+    pub fn first(&self) -> usize {
+        self.first
+    }
+    /// Its number of columns.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// The block's part of row `r` (empty past the last row).
+    pub fn row(&mut self, r: usize) -> &mut [T] {
+        if r >= self.rows {
+            return &mut [];
+        }
+        // SAFETY: `r < rows` and `first + width <= row_len`, so the range lies
+        // inside the matrix `for_each_column_block` borrowed; blocks of other
+        // tasks cover other columns, and `&mut self` makes this the only
+        // borrow of the block.
+        #[allow(unsafe_code)]
+        unsafe {
+            core::slice::from_raw_parts_mut(self.ptr.add(r * self.row_len + self.first), self.width)
+        }
+    }
+}
+
+/// What [`for_each_column_block`] runs: `(block index, the block)`.
+pub type ColumnTask<'f, T> = dyn Fn(usize, ColumnBlock<'_, T>) + Sync + 'f;
+
+/// Cuts the row-major matrix `data` (`row_len` columns, as many rows as
+/// fit) into blocks of `width` consecutive columns across every row (the
+/// last may be narrower) and runs `f(i, block_i)` for each on `exec`. For
+/// kernels whose work is per pixel over several planes (sampling an image
+/// at a pixel's coordinates writes that pixel in every channel): a task
+/// owns its pixels in every plane. Nothing runs when `row_len` or `width`
+/// is 0 or `data` holds no whole row.
+pub fn for_each_column_block<T: Send>(exec: &dyn Executor, data: &mut [T], row_len: usize, width: usize, f: &ColumnTask<'_, T>) {
+    if row_len == 0 || width == 0 {
+        return;
+    }
+    let rows = data.len() / row_len;
+    if rows == 0 {
+        return;
+    }
+    let whole = Parts::new(data, rows * row_len);
+    let blocks = row_len.div_ceil(width);
+    exec.run(blocks, &|t: Task<'_>| {
+        let first = t.index * width;
+        // The executor's contract runs each index exactly once, and block
+        // `t.index` covers columns no other index covers, so no two blocks
+        // alive at once overlap (what `ColumnBlock::row` relies on).
+        let block = ColumnBlock { ptr: whole.base(), rows, row_len, first, width: width.min(row_len - first), _borrow: PhantomData };
+        f(t.index, block);
+    });
+}
+
 /// Sets every element of `data` to `value`, split over `exec` when it is
 /// long enough (parts of whole cache lines). A store of one value: the
 /// bits cannot depend on the split.
@@ -247,13 +318,22 @@ pub fn for_each_part3<T: Send>(exec: &dyn Executor, a: &mut [T], b: &mut [T], c:
 /// that fill it, megabytes a step; on the calling thread alone that is
 /// time the other workers wait through.
 pub fn fill_par(exec: &dyn Executor, data: &mut [f32], value: f32) {
-    let tasks = split_count(exec, data.len());
+    for_each_range(exec, data, 1, &|_, p| p.fill(value));
+}
+
+/// Runs `f(start, part)` over consecutive ranges of `data` (`start` is the
+/// range's offset; ranges of whole cache lines), split over `exec` only
+/// when `data.len() * cost` units of work are worth it, else once over all
+/// of it. For element-by-element work, whose bits cannot depend on the
+/// split.
+pub fn for_each_range(exec: &dyn Executor, data: &mut [f32], cost: usize, f: &(dyn Fn(usize, &mut [f32]) + Sync)) {
+    let tasks = split_count(exec, data.len().saturating_mul(cost));
     if tasks <= 1 {
-        data.fill(value);
+        f(0, data);
         return;
     }
     let part = data.len().div_ceil(tasks).div_ceil(16) * 16;
-    for_each_part(exec, data, part, &|_, p, _| p.fill(value));
+    for_each_part(exec, data, part, &|i, p, _| f(i * part, p));
 }
 
 /// The number of tasks worth splitting `work` units (multiply-adds or

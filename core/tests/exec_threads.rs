@@ -270,6 +270,182 @@ fn corr_lookup_par_forward_and_backward_give_the_sequential_bits() {
     assert!(split, "no lookup was split: the test checks nothing");
 }
 
+/// The correlation pyramid (RAFT's 4 levels and smaller ones, square and
+/// not): the split forward, and the split backward that folds the levels
+/// once for both features, give the bits of the sequential block run once
+/// per feature on its own copy of the pyramid gradient, as the tape ran it
+/// before; one tensor as both features takes f1's share, then f2's.
+#[test]
+fn corr_block_par_forward_and_backward_give_the_sequential_bits() {
+    use ovo_core::kernels::corr::{copy_par, corr_block_backward, corr_block_backward_par, corr_block_forward, corr_block_forward_par, corr_volume_scratch_len, CorrGrads, CorrShape};
+    let mut pack = vec![0.0; PACK_LEN];
+    let mut split = false;
+    for (si, &(d, h1, w1, h2, w2, levels)) in [(32, 16, 20, 16, 20, 4), (7, 5, 9, 6, 8, 3), (16, 3, 3, 4, 4, 1), (24, 16, 52, 16, 52, 4)].iter().enumerate() {
+        let s = CorrShape { d, h1, w1, h2, w2 };
+        let len = s.pyramid(levels).len();
+        let (f1, f2) = (values(d * h1 * w1, 800 + si as u64), values(d * h2 * w2, 900 + si as u64));
+        let mut want = vec![0.0; len];
+        corr_block_forward(&s, levels, &f1, &f2, &mut want, &mut pack).unwrap();
+        let g = values(len, 1000 + si as u64);
+        let (d10, d20) = (values(f1.len(), 1100 + si as u64), values(f2.len(), 1200 + si as u64));
+        let mut scratch = vec![0.0; corr_volume_scratch_len(&s)];
+        let (mut want1, mut want2) = (d10.clone(), d20.clone());
+        let mut fold = g.clone();
+        corr_block_backward(&s, levels, &f1, &f2, &mut fold, Some(&mut want1), None, &mut scratch, &mut pack).unwrap();
+        let mut fold = g.clone();
+        corr_block_backward(&s, levels, &f1, &f2, &mut fold, None, Some(&mut want2), &mut scratch, &mut pack).unwrap();
+        // One tensor as both features (square shapes only).
+        let same = (h1, w1) == (h2, w2);
+        let mut want_same = d10.clone();
+        if same {
+            let mut fold = g.clone();
+            corr_block_backward(&s, levels, &f1, &f1, &mut fold, Some(&mut want_same), None, &mut scratch, &mut pack).unwrap();
+            let mut fold = g.clone();
+            corr_block_backward(&s, levels, &f1, &f1, &mut fold, None, Some(&mut want_same), &mut scratch, &mut pack).unwrap();
+        }
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut got = vec![0.0; len];
+            corr_block_forward_par(&exec, &s, levels, &f1, &f2, &mut got, &mut pack).unwrap();
+            assert_eq!(bits(&got), bits(&want), "forward, case {si}, workers {workers}");
+            let mut fold = vec![0.0; len];
+            copy_par(&exec, &g, &mut fold).unwrap();
+            assert_eq!(bits(&fold), bits(&g), "copy, case {si}, workers {workers}");
+            let (mut got1, mut got2) = (d10.clone(), d20.clone());
+            corr_block_backward_par(&exec, &s, levels, &f1, &f2, &mut fold, CorrGrads::Each(Some(&mut got1), Some(&mut got2)), &mut scratch, &mut pack).unwrap();
+            assert_eq!(bits(&got1), bits(&want1), "df1, case {si}, workers {workers}");
+            assert_eq!(bits(&got2), bits(&want2), "df2, case {si}, workers {workers}");
+            if same {
+                let mut fold = g.clone();
+                let mut got = d10.clone();
+                corr_block_backward_par(&exec, &s, levels, &f1, &f1, &mut fold, CorrGrads::Same(&mut got), &mut scratch, &mut pack).unwrap();
+                assert_eq!(bits(&got), bits(&want_same), "one tensor as both, case {si}, workers {workers}");
+            }
+            split |= exec.splits() > 0;
+        }
+        let exec = Threads::new(2);
+        assert!(copy_par(&exec, &g, &mut vec![0.0; len - 1]).is_err(), "a short copy is refused");
+    }
+    assert!(split, "no correlation kernel was split: the test checks nothing");
+}
+
+/// Column blocks of a matrix (ragged last block, one-column rows, blocks
+/// wider than the matrix): every element is written by exactly one task,
+/// with its own row and column.
+#[test]
+fn column_blocks_cover_every_element_once() {
+    use ovo_core::exec::for_each_column_block;
+    for (rows, row_len, width) in [(3, 10, 4), (1, 7, 7), (5, 1, 3), (4, 9, 20), (2, 16, 1)] {
+        for workers in [1, 2, 3, 5] {
+            let exec = Threads::new(workers);
+            let mut m = vec![0.0f32; rows * row_len];
+            for_each_column_block(&exec, &mut m, row_len, width, &|i, mut block| {
+                let first = block.first();
+                assert_eq!(first, i * width);
+                for r in 0..rows {
+                    for (j, v) in block.row(r).iter_mut().enumerate() {
+                        *v += (r * row_len + first + j) as f32 + 1.0;
+                    }
+                }
+                assert!(block.row(rows).is_empty(), "a row past the end is empty");
+            });
+            let want: Vec<f32> = (0..rows * row_len).map(|k| k as f32 + 1.0).collect();
+            assert_eq!(m, want, "rows {rows} row_len {row_len} width {width} workers {workers}");
+        }
+    }
+}
+
+/// Bilinear sampling at coordinates inside, on the border, outside, NaN
+/// and infinite, two images of three channels, both paddings: the split
+/// forward and coordinate gradient give the sequential bits (and the
+/// image gradient, which stays sequential, is unchanged beside them).
+#[test]
+fn grid_sample_par_gives_the_sequential_bits() {
+    use ovo_core::kernels::sample::{grid_sample_backward, grid_sample_backward_par, grid_sample_forward, grid_sample_forward_par, GridSampleParams, SamplePadding};
+    let mut split = false;
+    for padding in [SamplePadding::Border, SamplePadding::Zeros] {
+        for (si, &(n, c, h, w, ho, wo)) in [(2, 3, 9, 13, 7, 11), (1, 1, 5, 4, 8, 8), (1, 3, 16, 52, 16, 52)].iter().enumerate() {
+            let p = GridSampleParams { n, c, h, w, ho, wo, padding };
+            let (xl, cl, yl) = p.lengths().unwrap();
+            let x = values(xl, 1300 + si as u64);
+            let mut rng = Pcg32::new(1400 + si as u64, 5);
+            let q = ho * wo;
+            let mut coords: Vec<f32> = (0..cl).map(|i| if (i / q) % 2 == 0 { rng.uniform(-2.0, w as f32 + 1.0) } else { rng.uniform(-2.0, h as f32 + 1.0) }).collect();
+            coords[3] = f32::NAN;
+            coords[q + 5] = f32::INFINITY;
+            coords[6] = (w - 1) as f32;
+            let dy = values(yl, 1500 + si as u64);
+            let mut want = vec![0.0; yl];
+            grid_sample_forward(&p, &x, &coords, &mut want).unwrap();
+            let (dx0, dc0) = (values(xl, 1600 + si as u64), values(cl, 1700 + si as u64));
+            let (mut want_dx, mut want_dc) = (dx0.clone(), dc0.clone());
+            grid_sample_backward(&p, &x, &coords, &dy, Some(&mut want_dx), Some(&mut want_dc)).unwrap();
+            for workers in [1, 2, 3, 5] {
+                let exec = Threads::new(workers);
+                let mut got = vec![0.0; yl];
+                grid_sample_forward_par(&exec, &p, &x, &coords, &mut got).unwrap();
+                assert_eq!(bits(&got), bits(&want), "forward, case {si}, {padding:?}, workers {workers}");
+                let (mut dx, mut dc) = (dx0.clone(), dc0.clone());
+                grid_sample_backward_par(&exec, &p, &x, &coords, &dy, Some(&mut dx), Some(&mut dc)).unwrap();
+                assert_eq!(bits(&dx), bits(&want_dx), "image gradient, case {si}, {padding:?}, workers {workers}");
+                assert_eq!(bits(&dc), bits(&want_dc), "coordinate gradient, case {si}, {padding:?}, workers {workers}");
+                split |= exec.splits() > 0;
+            }
+            let exec = Threads::new(2);
+            assert!(grid_sample_forward_par(&exec, &p, &x, &coords[1..], &mut vec![0.0; yl]).is_err(), "short coordinates are refused");
+            assert!(grid_sample_backward_par(&exec, &p, &x, &coords, &dy[1..], None, Some(&mut vec![0.0; cl])).is_err(), "a short gradient is refused");
+        }
+    }
+    assert!(split, "no sampling was split: the test checks nothing");
+}
+
+/// Forward differences along both axes, over plane counts that do and do
+/// not divide among the workers: the split forward, and the backward
+/// written as a gather, give the bits of the definition's output-by-output
+/// scatter (written here as the reference) into a gradient that already
+/// holds values.
+#[test]
+fn diff_par_gives_the_bits_of_the_definition() {
+    use ovo_core::kernels::diff::{diff_backward_par, diff_forward, diff_forward_par, diff_shape, DiffAxis};
+    use ovo_core::kernels::pool::Planes;
+    let mut split = false;
+    for axis in [DiffAxis::X, DiffAxis::Y] {
+        for (si, &(count, h, w)) in [(3, 128, 416), (1, 2, 2), (5, 7, 3), (2, 1, 9), (2, 9, 1)].iter().enumerate() {
+            let p = Planes { count, h, w };
+            let Ok(o) = diff_shape(p, axis) else { continue };
+            let (ip, op) = (h * w, o.h * o.w);
+            let x = values(count * ip, 1800 + si as u64);
+            let g = values(count * op, 1900 + si as u64);
+            let dx0 = values(count * ip, 2000 + si as u64);
+            let mut want = vec![0.0; count * op];
+            diff_forward(p, axis, &x, &mut want).unwrap();
+            let mut want_dx = dx0.clone();
+            for plane in 0..count {
+                for k in 0..op {
+                    let (i, j) = (k / o.w, k % o.w);
+                    let (later, earlier) = match axis {
+                        DiffAxis::X => (i * w + j + 1, i * w + j),
+                        DiffAxis::Y => ((i + 1) * w + j, i * w + j),
+                    };
+                    want_dx[plane * ip + later] += g[plane * op + k];
+                    want_dx[plane * ip + earlier] -= g[plane * op + k];
+                }
+            }
+            for workers in [1, 2, 3, 5] {
+                let exec = Threads::new(workers);
+                let mut got = vec![0.0; count * op];
+                diff_forward_par(&exec, p, axis, &x, &mut got).unwrap();
+                assert_eq!(bits(&got), bits(&want), "forward, {axis:?}, case {si}, workers {workers}");
+                let mut dx = dx0.clone();
+                diff_backward_par(&exec, p, axis, &g, &mut dx).unwrap();
+                assert_eq!(bits(&dx), bits(&want_dx), "backward, {axis:?}, case {si}, workers {workers}");
+                split |= exec.splits() > 0;
+            }
+        }
+    }
+    assert!(split, "no difference was split: the test checks nothing");
+}
+
 /// Instance norm over plane counts that do and do not divide among the
 /// workers (and a single plane, which cannot split): same bits.
 #[test]

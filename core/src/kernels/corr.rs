@@ -34,9 +34,9 @@
 //! [`corr_block_backward`] on that `dpyr` into `df1`, `df2` (scratch of
 //! [`corr_volume_scratch_len`]).
 
-use super::gemm::{gemm, GemmError, MatRef};
-use super::pool::{avg_pool2_backward, avg_pool2_forward, Planes};
-use crate::exec::{for_each_part, for_each_part2, split_count, Executor};
+use super::gemm::{gemm_par, GemmError, MatRef};
+use super::pool::{avg_pool2_backward_par, avg_pool2_forward_par, Planes};
+use crate::exec::{for_each_part, for_each_part2, for_each_range, split_count, Executor, SEQUENTIAL};
 
 /// Why a correlation call was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -103,16 +103,24 @@ pub fn corr_volume_scratch_len(s: &CorrShape) -> usize {
 
 /// `vol = f1^T f2 / sqrt(D)`, overwriting `vol[h1*w1, h2*w2]`; `pack` is the GEMM's.
 pub fn corr_volume_forward(s: &CorrShape, f1: &[f32], f2: &[f32], vol: &mut [f32], pack: &mut [f32]) -> Result<(), CorrError> {
+    corr_volume_forward_par(&SEQUENTIAL, s, f1, f2, vol, pack)
+}
+
+/// [`corr_volume_forward`] split over `exec`: the product by blocks of the
+/// volume (`gemm_par`), the division by element ranges. Same bits.
+pub fn corr_volume_forward_par(exec: &dyn Executor, s: &CorrShape, f1: &[f32], f2: &[f32], vol: &mut [f32], pack: &mut [f32]) -> Result<(), CorrError> {
     let (a, b) = s.pixels()?;
     if f1.len() != s.d * a || f2.len() != s.d * b || vol.len() != a * b {
         return Err(CorrError::LengthMismatch);
     }
     let f1t = MatRef::row_major(f1, s.d, a).t();
-    gemm(f1t, MatRef::row_major(f2, s.d, b), vol, b, false, pack)?;
+    gemm_par(exec, f1t, MatRef::row_major(f2, s.d, b), vol, b, false, pack)?;
     let root = libm::sqrtf(s.d as f32);
-    for v in vol.iter_mut() {
-        *v /= root;
-    }
+    for_each_range(exec, vol, 1, &|_, part| {
+        for v in part.iter_mut() {
+            *v /= root;
+        }
+    });
     Ok(())
 }
 
@@ -121,6 +129,23 @@ pub fn corr_volume_forward(s: &CorrShape, f1: &[f32], f2: &[f32], vol: &mut [f32
 /// into `scratch`, then one division and one addition per element).
 #[allow(clippy::too_many_arguments)]
 pub fn corr_volume_backward(
+    s: &CorrShape,
+    f1: &[f32],
+    f2: &[f32],
+    dvol: &[f32],
+    df1: Option<&mut [f32]>,
+    df2: Option<&mut [f32]>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), CorrError> {
+    corr_volume_backward_par(&SEQUENTIAL, s, f1, f2, dvol, df1, df2, scratch, pack)
+}
+
+/// [`corr_volume_backward`] split over `exec`: each product by blocks
+/// (`gemm_par`), each division and addition by element ranges. Same bits.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_volume_backward_par(
+    exec: &dyn Executor,
     s: &CorrShape,
     f1: &[f32],
     f2: &[f32],
@@ -144,19 +169,22 @@ pub fn corr_volume_backward(
     }
     let root = libm::sqrtf(s.d as f32);
     let dv = MatRef::row_major(dvol, a, b);
+    let add_divided = |d: &mut [f32], t: &[f32]| {
+        for_each_range(exec, d, 1, &|first, part| {
+            for (x, &v) in part.iter_mut().zip(&t[first..]) {
+                *x += v / root;
+            }
+        });
+    };
     if let Some(df1) = df1 {
         let t = &mut scratch[..s.d * a];
-        gemm(MatRef::row_major(f2, s.d, b), dv.t(), t, a, false, pack)?;
-        for (d, &v) in df1.iter_mut().zip(t.iter()) {
-            *d += v / root;
-        }
+        gemm_par(exec, MatRef::row_major(f2, s.d, b), dv.t(), t, a, false, pack)?;
+        add_divided(df1, t);
     }
     if let Some(df2) = df2 {
         let t = &mut scratch[..s.d * b];
-        gemm(MatRef::row_major(f1, s.d, a), dv, t, b, false, pack)?;
-        for (d, &v) in df2.iter_mut().zip(t.iter()) {
-            *d += v / root;
-        }
+        gemm_par(exec, MatRef::row_major(f1, s.d, a), dv, t, b, false, pack)?;
+        add_divided(df2, t);
     }
     Ok(())
 }
@@ -229,6 +257,12 @@ impl CorrPyramid {
 /// Fills levels `1..levels` of `pyr` by pooling; level 0 (the volume, e.g.
 /// written by [`corr_volume_forward`] into `pyr[..level_len(0)]`) is read.
 pub fn corr_pyramid_forward(p: &CorrPyramid, pyr: &mut [f32]) -> Result<(), CorrError> {
+    corr_pyramid_forward_par(&SEQUENTIAL, p, pyr)
+}
+
+/// [`corr_pyramid_forward`] with each level's pooling split over `exec`
+/// by planes (same bits).
+pub fn corr_pyramid_forward_par(exec: &dyn Executor, p: &CorrPyramid, pyr: &mut [f32]) -> Result<(), CorrError> {
     p.check()?;
     if pyr.len() != p.len() {
         return Err(CorrError::LengthMismatch);
@@ -236,7 +270,7 @@ pub fn corr_pyramid_forward(p: &CorrPyramid, pyr: &mut [f32]) -> Result<(), Corr
     for l in 1..p.levels {
         let (below, above) = pyr.split_at_mut(p.level_offset(l));
         let src = &below[p.level_offset(l - 1)..];
-        avg_pool2_forward(p.level_planes(l - 1), src, &mut above[..p.level_len(l)]).map_err(|_| CorrError::LengthMismatch)?;
+        avg_pool2_forward_par(exec, p.level_planes(l - 1), src, &mut above[..p.level_len(l)]).map_err(|_| CorrError::LengthMismatch)?;
     }
     Ok(())
 }
@@ -245,6 +279,12 @@ pub fn corr_pyramid_forward(p: &CorrPyramid, pyr: &mut [f32]) -> Result<(), Corr
 /// below, so that afterwards `dpyr[..level_len(0)]` is the full gradient of the
 /// volume. `dpyr` is updated in place (upper levels are left as they were).
 pub fn corr_pyramid_backward(p: &CorrPyramid, dpyr: &mut [f32]) -> Result<(), CorrError> {
+    corr_pyramid_backward_par(&SEQUENTIAL, p, dpyr)
+}
+
+/// [`corr_pyramid_backward`] with each level's fold split over `exec` by
+/// planes (same bits: a plane's gradient stays in its plane).
+pub fn corr_pyramid_backward_par(exec: &dyn Executor, p: &CorrPyramid, dpyr: &mut [f32]) -> Result<(), CorrError> {
     p.check()?;
     if dpyr.len() != p.len() {
         return Err(CorrError::LengthMismatch);
@@ -252,21 +292,26 @@ pub fn corr_pyramid_backward(p: &CorrPyramid, dpyr: &mut [f32]) -> Result<(), Co
     for l in (1..p.levels).rev() {
         let (below, above) = dpyr.split_at_mut(p.level_offset(l));
         let dst = &mut below[p.level_offset(l - 1)..];
-        avg_pool2_backward(p.level_planes(l - 1), &above[..p.level_len(l)], dst).map_err(|_| CorrError::LengthMismatch)?;
+        avg_pool2_backward_par(exec, p.level_planes(l - 1), &above[..p.level_len(l)], dst).map_err(|_| CorrError::LengthMismatch)?;
     }
     Ok(())
 }
 
 /// The whole block's forward: the volume into level 0 of `pyr`, then the pyramid.
 pub fn corr_block_forward(s: &CorrShape, levels: usize, f1: &[f32], f2: &[f32], pyr: &mut [f32], pack: &mut [f32]) -> Result<(), CorrError> {
+    corr_block_forward_par(&SEQUENTIAL, s, levels, f1, f2, pyr, pack)
+}
+
+/// [`corr_block_forward`] split over `exec` (same bits).
+pub fn corr_block_forward_par(exec: &dyn Executor, s: &CorrShape, levels: usize, f1: &[f32], f2: &[f32], pyr: &mut [f32], pack: &mut [f32]) -> Result<(), CorrError> {
     let p = s.pyramid(levels);
     s.pixels()?;
     p.check()?;
     if pyr.len() != p.len() {
         return Err(CorrError::LengthMismatch);
     }
-    corr_volume_forward(s, f1, f2, &mut pyr[..p.level_len(0)], pack)?;
-    corr_pyramid_forward(&p, pyr)
+    corr_volume_forward_par(exec, s, f1, f2, &mut pyr[..p.level_len(0)], pack)?;
+    corr_pyramid_forward_par(exec, &p, pyr)
 }
 
 /// The whole block's backward: [`corr_pyramid_backward`] on `dpyr` (in place),
@@ -283,10 +328,55 @@ pub fn corr_block_backward(
     scratch: &mut [f32],
     pack: &mut [f32],
 ) -> Result<(), CorrError> {
+    corr_block_backward_par(&SEQUENTIAL, s, levels, f1, f2, dpyr, CorrGrads::Each(df1, df2), scratch, pack)
+}
+
+/// Where [`corr_block_backward_par`] adds the features' gradients.
+#[derive(Debug)]
+pub enum CorrGrads<'g> {
+    /// `df1` and `df2`, either of which may be left out.
+    Each(Option<&'g mut [f32]>, Option<&'g mut [f32]>),
+    /// `f1` and `f2` are one tensor: both gradients go into this slice,
+    /// `f1`'s first, as two separate accumulations would add them.
+    Same(&'g mut [f32]),
+}
+
+/// [`corr_block_backward`] split over `exec`: the pyramid is folded once
+/// (by planes) whichever gradients are asked for, then each product and
+/// addition is split ([`corr_volume_backward_par`]). Same bits.
+#[allow(clippy::too_many_arguments)]
+pub fn corr_block_backward_par(
+    exec: &dyn Executor,
+    s: &CorrShape,
+    levels: usize,
+    f1: &[f32],
+    f2: &[f32],
+    dpyr: &mut [f32],
+    grads: CorrGrads<'_>,
+    scratch: &mut [f32],
+    pack: &mut [f32],
+) -> Result<(), CorrError> {
     let p = s.pyramid(levels);
     s.pixels()?;
-    corr_pyramid_backward(&p, dpyr)?;
-    corr_volume_backward(s, f1, f2, &dpyr[..p.level_len(0)], df1, df2, scratch, pack)
+    corr_pyramid_backward_par(exec, &p, dpyr)?;
+    let dvol = &dpyr[..p.level_len(0)];
+    match grads {
+        CorrGrads::Each(df1, df2) => corr_volume_backward_par(exec, s, f1, f2, dvol, df1, df2, scratch, pack),
+        CorrGrads::Same(d) => {
+            corr_volume_backward_par(exec, s, f1, f2, dvol, Some(&mut *d), None, scratch, pack)?;
+            corr_volume_backward_par(exec, s, f1, f2, dvol, None, Some(d), scratch, pack)
+        }
+    }
+}
+
+/// Copies `src` into `dst` (one length), split over `exec` by ranges: the
+/// backward's private copy of a pyramid gradient before it is folded.
+pub fn copy_par(exec: &dyn Executor, src: &[f32], dst: &mut [f32]) -> Result<(), CorrError> {
+    if src.len() != dst.len() {
+        return Err(CorrError::LengthMismatch);
+    }
+    for_each_range(exec, dst, 1, &|first, part| part.copy_from_slice(&src[first..first + part.len()]));
+    Ok(())
 }
 
 /// A window lookup into a pyramid: `(2 radius + 1)^2` samples per level.

@@ -10,6 +10,7 @@
 //! (in that order, output by output in row-major order).
 
 use super::pool::{Planes, PoolError};
+use crate::exec::{for_each_part, split_count, Executor, SEQUENTIAL};
 
 /// Which neighbours are differenced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,32 +50,72 @@ fn check(p: Planes, axis: DiffAxis, x_len: usize, out_len: usize) -> Result<Plan
 
 /// `out = x[later] - x[earlier]` for every output element.
 pub fn diff_forward(p: Planes, axis: DiffAxis, x: &[f32], out: &mut [f32]) -> Result<(), PoolError> {
-    let o = check(p, axis, x.len(), out.len())?;
-    let (ip, op) = (p.h * p.w, o.h * o.w);
-    for (xs, os) in x.chunks_exact(ip.max(1)).zip(out.chunks_exact_mut(op.max(1))) {
-        for (k, v) in os.iter_mut().enumerate() {
-            let (a, b) = neighbours(axis, p.w, k / o.w, k % o.w);
-            *v = xs.get(a).copied().unwrap_or(f32::NAN) - xs.get(b).copied().unwrap_or(f32::NAN);
-        }
-    }
-    Ok(())
+    diff_forward_par(&SEQUENTIAL, p, axis, x, out)
 }
 
 /// `dx[later] += g`, `dx[earlier] -= g` for every output element.
 pub fn diff_backward(p: Planes, axis: DiffAxis, g: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
-    let o = check(p, axis, dx.len(), g.len())?;
-    let (ip, op) = (p.h * p.w, o.h * o.w);
-    for (ds, gs) in dx.chunks_exact_mut(ip.max(1)).zip(g.chunks_exact(op.max(1))) {
-        for (k, &gv) in gs.iter().enumerate() {
-            let (a, b) = neighbours(axis, p.w, k / o.w, k % o.w);
-            if let Some(d) = ds.get_mut(a) {
-                *d += gv;
-            }
-            if let Some(d) = ds.get_mut(b) {
-                *d -= gv;
+    diff_backward_par(&SEQUENTIAL, p, axis, g, dx)
+}
+
+/// Runs `f(first_row, rows)` over consecutive whole rows of `out` (rows of
+/// `row_len` values across every plane, `rows` of them), split over `exec`
+/// when `work` is worth it.
+fn by_rows(exec: &dyn Executor, rows: usize, row_len: usize, out: &mut [f32], f: &(dyn Fn(usize, &mut [f32]) + Sync)) {
+    let tasks = split_count(exec, out.len()).min(rows);
+    if tasks < 2 || row_len == 0 {
+        f(0, out);
+        return;
+    }
+    let per = rows.div_ceil(tasks);
+    for_each_part(exec, out, per * row_len, &|t, part, _| f(t * per, part));
+}
+
+/// [`diff_forward`] split over `exec` by output rows (each output reads
+/// only its two inputs: same bits).
+pub fn diff_forward_par(exec: &dyn Executor, p: Planes, axis: DiffAxis, x: &[f32], out: &mut [f32]) -> Result<(), PoolError> {
+    let o = check(p, axis, x.len(), out.len())?;
+    let ip = p.h * p.w;
+    by_rows(exec, p.count * o.h, o.w, out, &|first, rows| {
+        for (r, row) in rows.chunks_exact_mut(o.w.max(1)).enumerate() {
+            let (plane, i) = ((first + r) / o.h.max(1), (first + r) % o.h.max(1));
+            let xs = &x[plane * ip..plane * ip + ip];
+            for (j, v) in row.iter_mut().enumerate() {
+                let (a, b) = neighbours(axis, p.w, i, j);
+                *v = xs.get(a).copied().unwrap_or(f32::NAN) - xs.get(b).copied().unwrap_or(f32::NAN);
             }
         }
-    }
+    });
+    Ok(())
+}
+
+/// [`diff_backward`] split over `exec` by rows of `dx`. Written as a
+/// gather: each element of `dx` takes, in the order the output-by-output
+/// loop of the definition reaches them, `+g` of the output it is the later
+/// neighbour of and then `-g` of the output it is the earlier one of, so
+/// every element sees the same additions in the same order (same bits).
+pub fn diff_backward_par(exec: &dyn Executor, p: Planes, axis: DiffAxis, g: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
+    let o = check(p, axis, dx.len(), g.len())?;
+    let op = o.h * o.w;
+    by_rows(exec, p.count * p.h, p.w, dx, &|first, rows| {
+        for (r, row) in rows.chunks_exact_mut(p.w.max(1)).enumerate() {
+            let (plane, i) = ((first + r) / p.h.max(1), (first + r) % p.h.max(1));
+            let gs = &g[plane * op..plane * op + op];
+            for (j, d) in row.iter_mut().enumerate() {
+                // The output whose later neighbour is (i, j), then the one whose earlier neighbour it is.
+                let (later_of, earlier_of) = match axis {
+                    DiffAxis::X => ((j >= 1).then(|| i * o.w + j - 1), (j < o.w).then(|| i * o.w + j)),
+                    DiffAxis::Y => ((i >= 1).then(|| (i - 1) * o.w + j), (i < o.h).then(|| i * o.w + j)),
+                };
+                if let Some(gv) = later_of.and_then(|k| gs.get(k)) {
+                    *d += gv;
+                }
+                if let Some(gv) = earlier_of.and_then(|k| gs.get(k)) {
+                    *d -= gv;
+                }
+            }
+        }
+    });
     Ok(())
 }
 

@@ -352,19 +352,6 @@ fn unary_cost(kind: UnaryKind) -> usize {
     }
 }
 
-/// Runs `f(start, out_part)` over parts of `out` on `exec`, split only when
-/// `out.len() * cost` is worth it. Elementwise, so the bits cannot differ.
-fn split_elements(exec: &dyn crate::exec::Executor, out: &mut [f32], cost: usize, f: &(dyn Fn(usize, &mut [f32]) + Sync)) {
-    let tasks = crate::exec::split_count(exec, out.len().saturating_mul(cost));
-    if tasks <= 1 {
-        f(0, out);
-        return;
-    }
-    // Parts of whole cache lines.
-    let part = out.len().div_ceil(tasks).div_ceil(16) * 16;
-    crate::exec::for_each_part(exec, out, part, &|i, o, _| f(i * part, o));
-}
-
 /// Calls `f(i, b_value)` for the elements `start..start + len` of a
 /// checked binary call, `i` counted from `start`: the `b` each element is
 /// combined with, with or without channel broadcast.
@@ -390,7 +377,7 @@ pub fn binary_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: &[f32],
     if crate::exec::split_count(exec, out.len()) < 2 {
         return binary(kind, a, b, bc, out);
     }
-    split_elements(exec, out, 1, &|s, o| {
+    crate::exec::for_each_range(exec, out, 1, &|s, o| {
         let a = &a[s..s + o.len()];
         with_b(b, bc, s, o.len(), |i, y| o[i] = apply(kind, a[i], y));
     });
@@ -407,7 +394,7 @@ pub fn binary_grad_a_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: 
     if crate::exec::split_count(exec, ga.len()) < 2 {
         return binary_grad_a(kind, a, b, bc, g, ga);
     }
-    split_elements(exec, ga, 1, &|s, d| {
+    crate::exec::for_each_range(exec, ga, 1, &|s, d| {
         let g = &g[s..s + d.len()];
         with_b(b, bc, s, d.len(), |i, y| d[i] += d_da(kind, g[i], y));
     });
@@ -427,7 +414,7 @@ pub fn binary_grad_b_par(exec: &dyn crate::exec::Executor, kind: BinaryKind, a: 
         return binary_grad_b(kind, a, b, bc, g, gb);
     }
     match bc {
-        Broadcast::None => split_elements(exec, gb, 1, &|s, d| {
+        Broadcast::None => crate::exec::for_each_range(exec, gb, 1, &|s, d| {
             let e = s + d.len();
             for (((d, &gi), &x), &y) in d.iter_mut().zip(&g[s..e]).zip(&a[s..e]).zip(&b[s..e]) {
                 *d += d_db(kind, gi, x, y);
@@ -460,7 +447,7 @@ pub fn unary_par(exec: &dyn crate::exec::Executor, kind: UnaryKind, x: &[f32], o
     if x.len() != out.len() {
         return Err(KernelError::LengthMismatch);
     }
-    split_elements(exec, out, unary_cost(kind), &|s, o| {
+    crate::exec::for_each_range(exec, out, unary_cost(kind), &|s, o| {
         let _ = unary(kind, &x[s..s + o.len()], o);
     });
     Ok(())
@@ -471,7 +458,7 @@ pub fn unary_grad_par(exec: &dyn crate::exec::Executor, kind: UnaryKind, x: &[f3
     if x.len() != y.len() || x.len() != g.len() || x.len() != gx.len() {
         return Err(KernelError::LengthMismatch);
     }
-    split_elements(exec, gx, unary_cost(kind), &|s, d| {
+    crate::exec::for_each_range(exec, gx, unary_cost(kind), &|s, d| {
         let e = s + d.len();
         let _ = unary_grad(kind, &x[s..e], &y[s..e], &g[s..e], d);
     });

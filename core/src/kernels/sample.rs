@@ -24,6 +24,8 @@
 //! A NaN coordinate gives a NaN output and a NaN coordinate gradient, and adds
 //! nothing to the plane gradient (so a bad flow is visible, not hidden).
 
+use crate::exec::{for_each_column_block, split_count, Executor};
+
 /// What a tap outside the plane reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SamplePadding {
@@ -267,6 +269,91 @@ pub fn grid_sample_backward(
             }
         }
     }
+    Ok(())
+}
+
+/// Output pixels per task below which [`grid_sample_forward_par`] and
+/// [`grid_sample_backward_par`] do not split (at most one task per worker).
+fn pixel_blocks(exec: &dyn Executor, p: &GridSampleParams) -> usize {
+    let q = p.ho * p.wo;
+    // About 20 operations per pixel and channel (the taps, four reads).
+    split_count(exec, q.saturating_mul(p.n * p.c).saturating_mul(20)).min(q)
+}
+
+/// [`grid_sample_forward`] split over `exec` by output pixels: a task
+/// computes its pixels' taps once and samples every channel there. Same
+/// bits.
+pub fn grid_sample_forward_par(exec: &dyn Executor, p: &GridSampleParams, x: &[f32], coords: &[f32], y: &mut [f32]) -> Result<(), SampleError> {
+    let (xl, cl, yl) = p.lengths()?;
+    if x.len() != xl || coords.len() != cl || y.len() != yl {
+        return Err(SampleError::LengthMismatch);
+    }
+    let tasks = pixel_blocks(exec, p);
+    if tasks < 2 {
+        return grid_sample_forward(p, x, coords, y);
+    }
+    let (hw, q) = (p.h * p.w, p.ho * p.wo);
+    let width = q.div_ceil(tasks);
+    for_each_column_block(exec, y, q, width, &|_, mut block| {
+        let k0 = block.first();
+        for b in 0..p.n {
+            let (xn, cn) = (&x[b * p.c * hw..(b + 1) * p.c * hw], &coords[b * 2 * q..(b + 1) * 2 * q]);
+            for k in k0..k0 + block.width() {
+                let t = Taps::new(p.h, p.w, cn[k], cn[q + k], p.padding);
+                for (ch, plane) in xn.chunks_exact(hw).enumerate() {
+                    block.row(b * p.c + ch)[k - k0] = t.sample(plane);
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+/// [`grid_sample_backward`] with the coordinate gradient split over
+/// `exec` by output pixels (each pixel's sum over channels is its own, in
+/// channel order); the image gradient, a scatter, stays on the calling
+/// thread. Same bits.
+pub fn grid_sample_backward_par(
+    exec: &dyn Executor,
+    p: &GridSampleParams,
+    x: &[f32],
+    coords: &[f32],
+    dy: &[f32],
+    dx: Option<&mut [f32]>,
+    dcoords: Option<&mut [f32]>,
+) -> Result<(), SampleError> {
+    let (xl, cl, yl) = p.lengths()?;
+    if x.len() != xl || coords.len() != cl || dy.len() != yl || dx.as_ref().is_some_and(|d| d.len() != xl) || dcoords.as_ref().is_some_and(|d| d.len() != cl) {
+        return Err(SampleError::LengthMismatch);
+    }
+    let tasks = pixel_blocks(exec, p);
+    let dc = match dcoords {
+        Some(dc) if tasks >= 2 => dc,
+        other => return grid_sample_backward(p, x, coords, dy, dx, other),
+    };
+    if dx.is_some() {
+        grid_sample_backward(p, x, coords, dy, dx, None)?;
+    }
+    let (hw, q) = (p.h * p.w, p.ho * p.wo);
+    let width = q.div_ceil(tasks);
+    for_each_column_block(exec, dc, q, width, &|_, mut block| {
+        let k0 = block.first();
+        for b in 0..p.n {
+            let (xn, cn, gn) = (&x[b * p.c * hw..(b + 1) * p.c * hw], &coords[b * 2 * q..(b + 1) * 2 * q], &dy[b * p.c * q..(b + 1) * p.c * q]);
+            for k in k0..k0 + block.width() {
+                let t = Taps::new(p.h, p.w, cn[k], cn[q + k], p.padding);
+                let (mut gx, mut gy) = (0.0, 0.0);
+                for ch in 0..p.c {
+                    let (ux, uy) = t.coord_grad(&xn[ch * hw..(ch + 1) * hw], gn[ch * q + k]);
+                    gx += ux;
+                    gy += uy;
+                }
+                let (gx, gy) = t.finish_coord_grad(gx, gy);
+                block.row(2 * b)[k - k0] += gx;
+                block.row(2 * b + 1)[k - k0] += gy;
+            }
+        }
+    });
     Ok(())
 }
 

@@ -735,11 +735,58 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         kernel(&reader, gslice, work)
     }
 
+    /// [`Self::accumulate`] into two targets at once, for a backward that
+    /// shares work between its two inputs' gradients (the correlation
+    /// pyramid folds its levels once for both features): runs
+    /// `kernel(reader, grads, work)` with the gradients of the targets that
+    /// need one. Nothing runs when neither does.
+    pub(crate) fn accumulate2<F>(&mut self, a: TensorId, b: TensorId, work_len: usize, kernel: F) -> Result<(), TapeError>
+    where
+        F: FnOnce(&Reader<'_>, TwoGrads<'_>, &mut [f32]) -> Result<(), TapeError>,
+    {
+        let grad_of = |t: &Self, id: TensorId| -> Result<Option<Span>, TapeError> {
+            let node = t.meta(id)?;
+            if node.requires_grad {
+                Ok(Some(node.grad.ok_or(TapeError::Internal)?))
+            } else {
+                Ok(None)
+            }
+        };
+        let (ga, gb) = (grad_of(self, a)?, grad_of(self, b)?);
+        if ga.is_none() && gb.is_none() {
+            return Ok(());
+        }
+        let same = self.index(a)? == self.index(b)?;
+        let start = self.scratch_top;
+        let end = start.checked_add(work_len).ok_or(TapeError::ScratchFull)?;
+        if end > self.mem.len() {
+            return Err(TapeError::ScratchFull);
+        }
+        self.high_water = self.high_water.max(end - self.persistent_len);
+        let (lower, upper) = self.mem.split_at_mut(start);
+        let work = upper.get_mut(..work_len).ok_or(TapeError::Internal)?;
+        if same {
+            let (reader, g) = carve(lower, ga.ok_or(TapeError::Internal)?)?;
+            return kernel(&reader, TwoGrads::Same(g), work);
+        }
+        let (reader, x, y) = carve2(lower, ga.unwrap_or(Span::EMPTY), gb.unwrap_or(Span::EMPTY))?;
+        let (x, y) = (ga.map(|_| x), gb.map(|_| y));
+        kernel(&reader, TwoGrads::Each(x, y), work)
+    }
+
     /// Spans an op's backward reads: (value, gradient, saved) of a node.
     pub(crate) fn spans(&self, id: TensorId) -> Result<(Span, Span, Span), TapeError> {
         let n = self.node(id)?;
         Ok((n.value, n.grad.unwrap_or(Span::EMPTY), n.saved))
     }
+}
+
+/// The gradients [`Tape::accumulate2`] lends its kernel.
+pub(crate) enum TwoGrads<'g> {
+    /// Each target's own gradient, `None` for one that needs none.
+    Each(Option<&'g mut [f32]>, Option<&'g mut [f32]>),
+    /// Both targets are one tensor: one gradient takes both contributions.
+    Same(&'g mut [f32]),
 }
 
 #[cfg(test)]

@@ -4,17 +4,17 @@
 //! As in RAFT, the pyramid is built once per image pair
 //! ([`Tape::corr_pyramid`], a flat tensor holding every level) and looked up
 //! once per refinement iteration ([`Tape::corr_lookup`]). Backward of the
-//! pyramid folds the level gradients down in a temporary copy, so the
-//! pyramid's own gradient stays intact for the other input's pass.
+//! pyramid folds the level gradients down in a temporary copy (the
+//! pyramid's own gradient is read-only there), once for both features.
 
 use super::Out;
 use crate::kernels::corr::{
-    corr_block_backward, corr_block_forward, corr_lookup_backward_par, corr_lookup_forward_par, corr_volume_backward, corr_volume_forward,
-    corr_volume_scratch_len, CorrLookup, CorrShape,
+    copy_par, corr_block_backward_par, corr_block_forward_par, corr_lookup_backward_par, corr_lookup_forward_par, corr_volume_backward,
+    corr_volume_forward, corr_volume_scratch_len, CorrGrads, CorrLookup, CorrShape,
 };
 use crate::kernels::gemm::PACK_LEN;
 use crate::tape::node::{Op, Shape};
-use crate::tape::{Tape, TapeError, TensorId};
+use crate::tape::{Tape, TapeError, TensorId, TwoGrads};
 
 /// The correlation shape of two `[1, D, H, W]` feature maps.
 fn corr_shape<const N: usize>(tape: &Tape<'_, N>, f1: TensorId, f2: TensorId) -> Result<CorrShape, TapeError> {
@@ -45,8 +45,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let p = s.pyramid(levels);
         p.check()?;
         let (a, b) = (self.node(f1)?.value, self.node(f2)?.value);
+        let exec = self.executor();
         self.push_activation(Op::CorrPyramid { f1, f2, s, levels }, Shape::vector(p.len()), &[f1, f2], 0, PACK_LEN, |r, out, _, pack| {
-            Ok(corr_block_forward(&s, levels, r.get(a)?, r.get(b)?, out, pack)?)
+            Ok(corr_block_forward_par(exec, &s, levels, r.get(a)?, r.get(b)?, out, pack)?)
         })
     }
 
@@ -89,17 +90,17 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::CorrPyramid { f1, f2, s, levels } => {
             let (a, b) = (tape.spans(f1)?.0, tape.spans(f2)?.0);
             let (pl, sl) = (g.len, corr_volume_scratch_len(&s));
-            for first in [true, false] {
-                let target = if first { f1 } else { f2 };
-                tape.accumulate(target, pl + sl + PACK_LEN, |r, d, work| {
-                    let (dpyr, rest) = work.split_at_mut(pl);
-                    let (scratch, pack) = rest.split_at_mut(sl);
-                    dpyr.copy_from_slice(r.get(g)?);
-                    let (d1, d2) = if first { (Some(d), None) } else { (None, Some(d)) };
-                    Ok(corr_block_backward(&s, levels, r.get(a)?, r.get(b)?, dpyr, d1, d2, scratch, pack)?)
-                })?;
-            }
-            Ok(())
+            let exec = tape.executor();
+            tape.accumulate2(f1, f2, pl + sl + PACK_LEN, |r, grads, work| {
+                let (dpyr, rest) = work.split_at_mut(pl);
+                let (scratch, pack) = rest.split_at_mut(sl);
+                copy_par(exec, r.get(g)?, dpyr)?;
+                let grads = match grads {
+                    TwoGrads::Each(d1, d2) => CorrGrads::Each(d1, d2),
+                    TwoGrads::Same(d) => CorrGrads::Same(d),
+                };
+                Ok(corr_block_backward_par(exec, &s, levels, r.get(a)?, r.get(b)?, dpyr, grads, scratch, pack)?)
+            })
         }
         Op::CorrLookup { pyramid, coords, lk } => {
             let (vp, vc) = (tape.spans(pyramid)?.0, tape.spans(coords)?.0);

@@ -3,7 +3,7 @@
 //! (`crate::kernels::diff` has the arithmetic).
 
 use super::Out;
-use crate::kernels::diff::{diff_backward, diff_forward, diff_shape, DiffAxis};
+use crate::kernels::diff::{diff_backward_par, diff_forward_par, diff_shape, DiffAxis};
 use crate::kernels::pool::Planes;
 use crate::tape::node::{Op, Shape};
 use crate::tape::{Tape, TapeError, TensorId};
@@ -22,7 +22,8 @@ impl<'a, const N: usize> Tape<'a, N> {
         let (n, c, p) = planes_of(nx.shape)?;
         let o = diff_shape(p, axis)?;
         let sx = nx.value;
-        self.push_activation(Op::Diff { x, axis }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(diff_forward(p, axis, r.get(sx)?, out)?))
+        let exec = self.executor();
+        self.push_activation(Op::Diff { x, axis }, Shape::nchw(n, c, o.h, o.w), &[x], 0, 0, |r, out, _, _| Ok(diff_forward_par(exec, p, axis, r.get(sx)?, out)?))
     }
 
     /// [`Tape::diff`] along x (width shrinks by one).
@@ -40,5 +41,6 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     let Op::Diff { x, axis } = op else { return Err(TapeError::Internal) };
     let (_, _, p) = planes_of(tape.shape(x)?)?;
     let g = out.grad;
-    tape.accumulate(x, 0, |r, dx, _| Ok(diff_backward(p, axis, r.get(g)?, dx)?))
+    let exec = tape.executor();
+    tape.accumulate(x, 0, |r, dx, _| Ok(diff_backward_par(exec, p, axis, r.get(g)?, dx)?))
 }

@@ -3,7 +3,7 @@
 //! tensor and the coordinates.
 
 use super::Out;
-use crate::kernels::sample::{grid_sample_backward, grid_sample_forward, GridSampleParams, SamplePadding};
+use crate::kernels::sample::{grid_sample_backward_par, grid_sample_forward_par, GridSampleParams, SamplePadding};
 use crate::tape::node::{Op, Shape};
 use crate::tape::{Tape, TapeError, TensorId};
 
@@ -20,8 +20,9 @@ impl<'a, const N: usize> Tape<'a, N> {
         let p = GridSampleParams { n, c, h, w, ho, wo, padding };
         p.lengths()?;
         let (sx, sc) = (nx.value, nc.value);
+        let exec = self.executor();
         self.push_activation(Op::GridSample { x, coords, p }, Shape::nchw(n, c, ho, wo), &[x, coords], 0, 0, |r, out, _, _| {
-            Ok(grid_sample_forward(&p, r.get(sx)?, r.get(sc)?, out)?)
+            Ok(grid_sample_forward_par(exec, &p, r.get(sx)?, r.get(sc)?, out)?)
         })
     }
 }
@@ -30,6 +31,7 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     let Op::GridSample { x, coords, p } = op else { return Err(TapeError::Internal) };
     let g = out.grad;
     let (vx, vc) = (tape.spans(x)?.0, tape.spans(coords)?.0);
-    tape.accumulate(x, 0, |r, dx, _| Ok(grid_sample_backward(&p, r.get(vx)?, r.get(vc)?, r.get(g)?, Some(dx), None)?))?;
-    tape.accumulate(coords, 0, |r, dc, _| Ok(grid_sample_backward(&p, r.get(vx)?, r.get(vc)?, r.get(g)?, None, Some(dc))?))
+    let exec = tape.executor();
+    tape.accumulate(x, 0, |r, dx, _| Ok(grid_sample_backward_par(exec, &p, r.get(vx)?, r.get(vc)?, r.get(g)?, Some(dx), None)?))?;
+    tape.accumulate(coords, 0, |r, dc, _| Ok(grid_sample_backward_par(exec, &p, r.get(vx)?, r.get(vc)?, r.get(g)?, None, Some(dc))?))
 }

@@ -6,6 +6,7 @@
 //! `select` never reads a masked-out value into its output or its gradient.
 
 use super::Out;
+use crate::exec::for_each_range;
 use crate::tape::node::Op;
 use crate::tape::{Tape, TapeError, TensorId};
 
@@ -18,10 +19,14 @@ impl<'a, const N: usize> Tape<'a, N> {
             return Err(TapeError::ShapeMismatch);
         }
         let (sx, sm) = (nx.value, nm.value);
+        let exec = self.executor();
         self.push_activation(Op::Select { x, mask, fill }, nx.shape, &[x], 0, 0, |r, out, _, _| {
-            for ((o, &v), &m) in out.iter_mut().zip(r.get(sx)?).zip(r.get(sm)?) {
-                *o = if m != 0.0 { v } else { fill };
-            }
+            let (xs, ms) = (r.get(sx)?, r.get(sm)?);
+            for_each_range(exec, out, 1, &|start, part| {
+                for ((o, &v), &m) in part.iter_mut().zip(&xs[start..]).zip(&ms[start..]) {
+                    *o = if m != 0.0 { v } else { fill };
+                }
+            });
             Ok(())
         })
     }
@@ -31,12 +36,16 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
     let Op::Select { x, mask, .. } = op else { return Err(TapeError::Internal) };
     let sm = tape.spans(mask)?.0;
     let g = out.grad;
+    let exec = tape.executor();
     tape.accumulate(x, 0, |r, gx, _| {
-        for ((d, &gv), &m) in gx.iter_mut().zip(r.get(g)?).zip(r.get(sm)?) {
-            if m != 0.0 {
-                *d += gv;
+        let (gs, ms) = (r.get(g)?, r.get(sm)?);
+        for_each_range(exec, gx, 1, &|start, part| {
+            for ((d, &gv), &m) in part.iter_mut().zip(&gs[start..]).zip(&ms[start..]) {
+                if m != 0.0 {
+                    *d += gv;
+                }
             }
-        }
+        });
         Ok(())
     })
 }
