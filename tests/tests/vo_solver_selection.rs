@@ -309,3 +309,25 @@ fn a_depth_dependent_prior_error_does_not_make_the_chained_scale_swing() {
     assert!(spread(&c) < 1.01, "chained step ratios {c:?}");
     assert!(spread(&k) > 1.1, "keyframe step ratios {k:?}: the prior's error did not show; the test proves nothing");
 }
+
+/// The 2D-2D solver's essential runs and homography run as tasks on the
+/// odometry's executor (issue 12): on 2 and 3 threads, and with more runs
+/// than are solved side by side at once (7), every track is the sequential
+/// one to the bit, on a translating and a rotating camera.
+#[test]
+fn ransac_runs_on_threads_give_the_sequential_tracks() {
+    let mut cfg = config();
+    cfg.essential_runs = 7;
+    for poses in [translating(10), rotating(8)] {
+        let mut rig = Rig::new(cfg);
+        let want = run(&mut rig.odometry(), &poses);
+        for threads in [2, 3] {
+            let pool = ovo::pool::ThreadPool::for_kernels(threads).unwrap();
+            let mut rig = Rig::new(cfg);
+            let mut odo = Box::new(Odometry::new(&rig.cfg, &mut rig.memory).unwrap());
+            odo.set_executor(&pool);
+            let got = run(&mut odo, &poses);
+            assert_eq!(format!("{got:?}"), format!("{want:?}"), "{threads} threads");
+        }
+    }
+}

@@ -6,6 +6,7 @@ use super::config::OdometryConfig;
 use super::pose::{self, Chain, Scratch};
 use super::track::{finite_pose, Failure, Solver, Track, VoError};
 use super::config::MAX_POINTS;
+use crate::exec::{Executor, SEQUENTIAL};
 use crate::geometry::correspondences::{self, Correspondence, SelectionConfig};
 use crate::geometry::GeometryError;
 use crate::geometry::se3::Se3;
@@ -66,6 +67,9 @@ pub struct Odometry<'m> {
     last_pose: Se3,
     prev_pose: Option<Se3>,
     consecutive_failures: u32,
+    /// Runs the 2D-2D solver's RANSAC runs side by side (default:
+    /// [`SEQUENTIAL`]; no result depends on it).
+    exec: &'m dyn Executor,
 }
 
 impl<'m> Odometry<'m> {
@@ -102,7 +106,15 @@ impl<'m> Odometry<'m> {
             last_pose: Se3::IDENTITY,
             prev_pose: None,
             consecutive_failures: 0,
+            exec: &SEQUENTIAL,
         })
+    }
+
+    /// Runs the essential RANSAC runs and the homography of each frame's
+    /// 2D-2D solver as tasks on `exec` from now on. The best run is picked
+    /// in run order, so no result changes a bit ([`crate::exec`]).
+    pub fn set_executor(&mut self, exec: &'m dyn Executor) {
+        self.exec = exec;
     }
 
     pub fn config(&self) -> &OdometryConfig {
@@ -291,7 +303,7 @@ impl<'m> Odometry<'m> {
         match first {
             Ok(()) if cfg.force_pnp => track.two_view_failure = Some(Failure::Disabled),
             Ok(()) => {
-                let tv = pose::two_view(&cfg, s, n, inv_depth, &self.chain, seed);
+                let tv = pose::two_view(&cfg, self.exec, s, n, inv_depth, &self.chain, seed);
                 track.gric_essential = tv.gric_essential;
                 track.gric_homography = tv.gric_homography;
                 track.rotation_only = tv.rotation.is_some();

@@ -12,7 +12,8 @@ use super::track::{finite_pose, Failure};
 use crate::geometry::correspondences::Correspondence;
 use crate::geometry::essential::{self, EssentialConfig, EssentialEstimate};
 use crate::geometry::gric::{gric, Model};
-use crate::geometry::homography::{self, HomographyConfig};
+use crate::exec::{for_each_part, Executor};
+use crate::geometry::homography::{self, HomographyConfig, HomographyEstimate};
 use crate::geometry::linalg::{Mat3, Vec3};
 use crate::geometry::pnp::{self, PnpConfig};
 use crate::geometry::scale::{median_scale, robust_scale, ScaleConfig};
@@ -21,15 +22,37 @@ use crate::geometry::triangulation::triangulate_pair;
 use crate::geometry::GeometryError;
 use crate::refine::filter::PatchPoint;
 
+/// Essential RANSAC runs solved side by side at most; more runs go in
+/// groups of this many, in order.
+pub(crate) const RUN_SLOTS: usize = 5;
+
+/// What one task of the 2D-2D solver's RANSAC stage found: an essential
+/// run (into its own mask) or the homography.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum RunOut {
+    NotRun,
+    Essential(Result<EssentialEstimate, GeometryError>),
+    Homography(Option<HomographyEstimate>),
+}
+
+/// One task's buffers in the RANSAC stage: its result and its inliers.
+pub(crate) struct RunSlot {
+    pub out: RunOut,
+    pub mask: [bool; MAX_POINTS],
+}
+
 /// Per-frame buffers, sized once. `x0`/`x1` hold the normalised
 /// correspondences, `best` the 2D-2D inliers; `world`/`obs`/`src` the PnP
 /// problem (lifted keyframe points, their observations, and which
-/// correspondence each came from), `mask` its inliers.
+/// correspondence each came from), `mask` its inliers; `runs` the result
+/// and inliers of each essential run of a group (and the homography's
+/// result, whose mask is unused).
 pub(crate) struct Scratch {
     pub corr: Vec<Correspondence, MAX_POINTS>,
     pub x0: [[f64; 2]; MAX_POINTS],
     pub x1: [[f64; 2]; MAX_POINTS],
     pub mask: [bool; MAX_POINTS],
+    pub runs: [RunSlot; RUN_SLOTS + 1],
     pub best: [bool; MAX_POINTS],
     pub world: [Vec3; MAX_POINTS],
     pub obs: [[f64; 2]; MAX_POINTS],
@@ -47,6 +70,7 @@ impl Scratch {
             x0: [[0.0; 2]; MAX_POINTS],
             x1: [[0.0; 2]; MAX_POINTS],
             mask: [false; MAX_POINTS],
+            runs: core::array::from_fn(|_| RunSlot { out: RunOut::NotRun, mask: [false; MAX_POINTS] }),
             best: [false; MAX_POINTS],
             world: [[0.0; 3]; MAX_POINTS],
             obs: [[0.0; 2]; MAX_POINTS],
@@ -152,7 +176,7 @@ pub(crate) struct TwoView {
 /// Essential RANSAC (best of `essential_runs` seeded runs), GRIC against a
 /// homography, then the scale from triangulated inliers against the
 /// keyframe depth. The 2D-2D inliers are left in `s.best[..n]`.
-pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> TwoView {
+pub(crate) fn two_view(cfg: &OdometryConfig, exec: &dyn Executor, s: &mut Scratch, n: usize, inv_depth: &[f32], chain: &[(u32, f64)], seed: u64) -> TwoView {
     let focal = cfg.camera.mean_focal();
     let mut out = TwoView {
         pose: Err(Failure::Essential(GeometryError::NoModel)),
@@ -171,22 +195,6 @@ pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_dept
     ecfg.min_front_fraction = cfg.min_front_fraction;
     let mut best: Option<EssentialEstimate> = None;
     let mut last_err = GeometryError::NoModel;
-    for run in 0..cfg.essential_runs {
-        ecfg.seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15u64.wrapping_mul(run as u64 + 1));
-        let Some(mask) = s.mask.get_mut(..n) else { return out };
-        match essential::estimate(x0, x1, &ecfg, mask) {
-            Ok(e) if finite_pose(&e.pose) => {
-                if best.is_none_or(|b| e.inliers > b.inliers) {
-                    best = Some(e);
-                    if let Some(dst) = s.best.get_mut(..n) {
-                        dst.copy_from_slice(mask);
-                    }
-                }
-            }
-            Ok(_) => last_err = GeometryError::NonFinite,
-            Err(e) => last_err = e,
-        }
-    }
     // GRIC: a homography that explains the matches at least as well and is a
     // rotation means rotation-only / low parallax.
     let hcfg = HomographyConfig {
@@ -195,8 +203,52 @@ pub(crate) fn two_view(cfg: &OdometryConfig, s: &mut Scratch, n: usize, inv_dept
         max_iterations: ecfg.max_iterations.min(200),
         seed: seed ^ 0x4848,
     };
+    // The seeded runs and the homography are independent: each is a task
+    // of its own (a run into its own mask), and the best run is picked
+    // below in run order, so the result is the sequential one on any
+    // executor.
+    let mut h = None;
+    let runs = cfg.essential_runs as usize;
+    let mut first = 0;
+    while first < runs {
+        let count = (runs - first).min(RUN_SLOTS);
+        let with_h = first == 0;
+        let tasks = count + usize::from(with_h);
+        let Some(slots) = s.runs.get_mut(..tasks) else { return out };
+        for_each_part(exec, slots, 1, &|i, slot, _| {
+            let Some(RunSlot { out: found, mask }) = slot.first_mut() else { return };
+            let Some(mask) = mask.get_mut(..n) else {
+                *found = RunOut::NotRun;
+                return;
+            };
+            *found = if i < count {
+                let mut c = ecfg;
+                c.seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15u64.wrapping_mul((first + i) as u64 + 1));
+                RunOut::Essential(essential::estimate(x0, x1, &c, mask))
+            } else {
+                RunOut::Homography(homography::estimate(x0, x1, &hcfg).ok())
+            };
+        });
+        for i in 0..tasks {
+            let Some(o) = s.runs.get(i).map(|r| r.out) else { return out };
+            match o {
+                RunOut::Essential(Ok(e)) if finite_pose(&e.pose) => {
+                    if best.is_none_or(|b| e.inliers > b.inliers) {
+                        best = Some(e);
+                        if let (Some(dst), Some(src)) = (s.best.get_mut(..n), s.runs.get(i).and_then(|r| r.mask.get(..n))) {
+                            dst.copy_from_slice(src);
+                        }
+                    }
+                }
+                RunOut::Essential(Ok(_)) => last_err = GeometryError::NonFinite,
+                RunOut::Essential(Err(e)) => last_err = e,
+                RunOut::Homography(found) => h = found,
+                RunOut::NotRun => return out,
+            }
+        }
+        first += count;
+    }
     let sigma = cfg.gric_sigma_px / focal;
-    let h = homography::estimate(x0, x1, &hcfg).ok();
     if let Some(h) = &h {
         out.gric_homography = gric(x0.iter().zip(x1).map(|(a, b)| homography::sampson_sq(&h.h, *a, *b)), sigma, Model::Homography);
     }

@@ -1384,6 +1384,8 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     let len = Odometry::memory_len(&cfg).map_err(|e| anyhow::anyhow!("{}: {e}", seq.name()))?;
     let mut memory = vec![0.0f32; len];
     let mut odo = Box::new(Odometry::new(&cfg, &mut memory).map_err(|e| anyhow::anyhow!("{e}"))?);
+    // The 2D-2D solver's RANSAC runs side by side too (same bits).
+    odo.set_executor(&pool);
     let mut image = vec![0.0f32; 3 * w * h];
     let use_klt = matches!(opts.front_end, FrontEnd::Klt | FrontEnd::Auto) && !opts.oracle_flow;
     let (kcfg, mut klt_mem) = if use_klt { klt_memory(w, h)? } else { (ovo_core::sparse::KltConfig::new(w, h), Vec::new()) };
