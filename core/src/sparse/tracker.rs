@@ -25,6 +25,9 @@ enum PointResult {
 /// 4 levels, twice.
 const POINT_WORK: usize = 21 * 21 * 4 * 4 * 2;
 
+/// Parts of the corner list per worker in [`KltTracker::track_on`].
+const PARTS_PER_WORKER: usize = 8;
+
 /// What one [`KltTracker::track`] call did.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct KltStats {
@@ -250,7 +253,11 @@ impl<'m> KltTracker<'m> {
                 *r = one(k, &mut self.window);
             }
         } else {
-            let per = n.div_ceil(tasks);
+            // Corners cost very different amounts (a lost one stops early,
+            // a slow one runs every iteration on every level): several parts
+            // per worker, handed out as workers free up, keep one worker
+            // from finishing its half long before the other.
+            let per = n.div_ceil(tasks.saturating_mul(PARTS_PER_WORKER).min(n));
             for_each_part(exec, results, per, &|t, part, _| {
                 let mut window = Template::new();
                 for (q, r) in part.iter_mut().enumerate() {
