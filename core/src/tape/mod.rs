@@ -709,6 +709,19 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
         self.push_op(op, shape, rg, Role::Activation, saved_len, work_len, kernel)
     }
 
+    /// Checks that `work_len` f32 of temporary workspace fit above
+    /// everything else and counts them in the high-water mark; returns where
+    /// they start.
+    fn reserve_work(&mut self, work_len: usize) -> Result<usize, TapeError> {
+        let start = self.scratch_top;
+        let end = start.checked_add(work_len).ok_or(TapeError::ScratchFull)?;
+        if end > self.mem.len() {
+            return Err(TapeError::ScratchFull);
+        }
+        self.high_water = self.high_water.max(end - self.persistent_len);
+        Ok(start)
+    }
+
     /// Adds one gradient contribution to `target`'s gradient: runs
     /// `kernel(reader, grad_of_target, work)` with `work_len` of temporary
     /// workspace above everything else. Does nothing when `target` needs no
@@ -723,12 +736,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             return Ok(());
         }
         let g = node.grad.ok_or(TapeError::Internal)?;
-        let start = self.scratch_top;
-        let end = start.checked_add(work_len).ok_or(TapeError::ScratchFull)?;
-        if end > self.mem.len() {
-            return Err(TapeError::ScratchFull);
-        }
-        self.high_water = self.high_water.max(end - self.persistent_len);
+        let start = self.reserve_work(work_len)?;
         let (lower, upper) = self.mem.split_at_mut(start);
         let work = upper.get_mut(..work_len).ok_or(TapeError::Internal)?;
         let (reader, gslice) = carve(lower, g)?;
@@ -757,12 +765,7 @@ impl<'a, const MAX_NODES: usize> Tape<'a, MAX_NODES> {
             return Ok(());
         }
         let same = self.index(a)? == self.index(b)?;
-        let start = self.scratch_top;
-        let end = start.checked_add(work_len).ok_or(TapeError::ScratchFull)?;
-        if end > self.mem.len() {
-            return Err(TapeError::ScratchFull);
-        }
-        self.high_water = self.high_water.max(end - self.persistent_len);
+        let start = self.reserve_work(work_len)?;
         let (lower, upper) = self.mem.split_at_mut(start);
         let work = upper.get_mut(..work_len).ok_or(TapeError::Internal)?;
         if same {
