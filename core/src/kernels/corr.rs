@@ -96,7 +96,7 @@ impl CorrShape {
     }
 }
 
-/// f32 scratch [`corr_volume_backward`] needs: `d * max(h1*w1, h2*w2)`.
+/// f32 scratch [`corr_volume_backward_par`] needs: `d * max(h1*w1, h2*w2)`.
 pub fn corr_volume_scratch_len(s: &CorrShape) -> usize {
     s.d.saturating_mul(s.h1.saturating_mul(s.w1).max(s.h2.saturating_mul(s.w2)))
 }
@@ -126,22 +126,8 @@ pub fn corr_volume_forward_par(exec: &dyn Executor, s: &CorrShape, f1: &[f32], f
 
 /// Adds the gradients of [`corr_volume_forward`] to `df1` and/or `df2` given
 /// `dvol`: `df1 += (f2 dvol^T) / sqrt(D)`, `df2 += (f1 dvol) / sqrt(D)` (GEMM
-/// into `scratch`, then one division and one addition per element).
-#[allow(clippy::too_many_arguments)]
-pub fn corr_volume_backward(
-    s: &CorrShape,
-    f1: &[f32],
-    f2: &[f32],
-    dvol: &[f32],
-    df1: Option<&mut [f32]>,
-    df2: Option<&mut [f32]>,
-    scratch: &mut [f32],
-    pack: &mut [f32],
-) -> Result<(), CorrError> {
-    corr_volume_backward_par(&SEQUENTIAL, s, f1, f2, dvol, df1, df2, scratch, pack)
-}
-
-/// [`corr_volume_backward`] split over `exec`: each product by blocks
+/// into `scratch`, then one division and one addition per element), split
+/// over `exec` ([`SEQUENTIAL`] for none): each product by blocks
 /// (`gemm_par`), each division and addition by element ranges. Same bits.
 #[allow(clippy::too_many_arguments)]
 pub fn corr_volume_backward_par(
@@ -315,7 +301,7 @@ pub fn corr_block_forward_par(exec: &dyn Executor, s: &CorrShape, levels: usize,
 }
 
 /// The whole block's backward: [`corr_pyramid_backward`] on `dpyr` (in place),
-/// then [`corr_volume_backward`] into `df1`/`df2` (accumulated).
+/// then [`corr_volume_backward_par`] into `df1`/`df2` (accumulated).
 #[allow(clippy::too_many_arguments)]
 pub fn corr_block_backward(
     s: &CorrShape,
@@ -901,7 +887,7 @@ mod tests {
         let mut scratch = [0.0; 1];
         let mut dvol = vec![0.0; 24];
         assert_eq!(
-            corr_volume_backward(&s, &[0.0; 4], &[0.0; 6], &dvol, Some(&mut [0.0; 4]), None, &mut scratch, &mut vec![0.0; PACK_LEN]),
+            corr_volume_backward_par(&SEQUENTIAL, &s, &[0.0; 4], &[0.0; 6], &dvol, Some(&mut [0.0; 4]), None, &mut scratch, &mut vec![0.0; PACK_LEN]),
             Err(CorrError::ScratchTooSmall)
         );
         dvol.pop();

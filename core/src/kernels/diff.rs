@@ -58,17 +58,23 @@ pub fn diff_backward(p: Planes, axis: DiffAxis, g: &[f32], dx: &mut [f32]) -> Re
     diff_backward_par(&SEQUENTIAL, p, axis, g, dx)
 }
 
-/// Runs `f(first_row, rows)` over consecutive whole rows of `out` (rows of
-/// `row_len` values across every plane, `rows` of them), split over `exec`
-/// when `work` is worth it.
-fn by_rows(exec: &dyn Executor, rows: usize, row_len: usize, out: &mut [f32], f: &(dyn Fn(usize, &mut [f32]) + Sync)) {
+/// Runs `f(plane, i, row)` for every row `i` of every plane of `out`
+/// (`planes` planes of `h` rows of `w` values), split over `exec` by whole
+/// rows when the work is worth it.
+fn for_each_row(exec: &dyn Executor, out: &mut [f32], h: usize, w: usize, f: &(dyn Fn(usize, usize, &mut [f32]) + Sync)) {
+    let rows_of = |first: usize, part: &mut [f32]| {
+        for (r, row) in part.chunks_exact_mut(w.max(1)).enumerate() {
+            f((first + r) / h.max(1), (first + r) % h.max(1), row);
+        }
+    };
+    let rows = out.len() / w.max(1);
     let tasks = split_count(exec, out.len()).min(rows);
-    if tasks < 2 || row_len == 0 {
-        f(0, out);
+    if tasks < 2 || w == 0 {
+        rows_of(0, out);
         return;
     }
     let per = rows.div_ceil(tasks);
-    for_each_part(exec, out, per * row_len, &|t, part, _| f(t * per, part));
+    for_each_part(exec, out, per * w, &|t, part, _| rows_of(t * per, part));
 }
 
 /// [`diff_forward`] split over `exec` by output rows (each output reads
@@ -76,14 +82,11 @@ fn by_rows(exec: &dyn Executor, rows: usize, row_len: usize, out: &mut [f32], f:
 pub fn diff_forward_par(exec: &dyn Executor, p: Planes, axis: DiffAxis, x: &[f32], out: &mut [f32]) -> Result<(), PoolError> {
     let o = check(p, axis, x.len(), out.len())?;
     let ip = p.h * p.w;
-    by_rows(exec, p.count * o.h, o.w, out, &|first, rows| {
-        for (r, row) in rows.chunks_exact_mut(o.w.max(1)).enumerate() {
-            let (plane, i) = ((first + r) / o.h.max(1), (first + r) % o.h.max(1));
-            let xs = &x[plane * ip..plane * ip + ip];
-            for (j, v) in row.iter_mut().enumerate() {
-                let (a, b) = neighbours(axis, p.w, i, j);
-                *v = xs.get(a).copied().unwrap_or(f32::NAN) - xs.get(b).copied().unwrap_or(f32::NAN);
-            }
+    for_each_row(exec, out, o.h, o.w, &|plane, i, row| {
+        let xs = &x[plane * ip..plane * ip + ip];
+        for (j, v) in row.iter_mut().enumerate() {
+            let (a, b) = neighbours(axis, p.w, i, j);
+            *v = xs.get(a).copied().unwrap_or(f32::NAN) - xs.get(b).copied().unwrap_or(f32::NAN);
         }
     });
     Ok(())
@@ -97,22 +100,19 @@ pub fn diff_forward_par(exec: &dyn Executor, p: Planes, axis: DiffAxis, x: &[f32
 pub fn diff_backward_par(exec: &dyn Executor, p: Planes, axis: DiffAxis, g: &[f32], dx: &mut [f32]) -> Result<(), PoolError> {
     let o = check(p, axis, dx.len(), g.len())?;
     let op = o.h * o.w;
-    by_rows(exec, p.count * p.h, p.w, dx, &|first, rows| {
-        for (r, row) in rows.chunks_exact_mut(p.w.max(1)).enumerate() {
-            let (plane, i) = ((first + r) / p.h.max(1), (first + r) % p.h.max(1));
-            let gs = &g[plane * op..plane * op + op];
-            for (j, d) in row.iter_mut().enumerate() {
-                // The output whose later neighbour is (i, j), then the one whose earlier neighbour it is.
-                let (later_of, earlier_of) = match axis {
-                    DiffAxis::X => ((j >= 1).then(|| i * o.w + j - 1), (j < o.w).then(|| i * o.w + j)),
-                    DiffAxis::Y => ((i >= 1).then(|| (i - 1) * o.w + j), (i < o.h).then(|| i * o.w + j)),
-                };
-                if let Some(gv) = later_of.and_then(|k| gs.get(k)) {
-                    *d += gv;
-                }
-                if let Some(gv) = earlier_of.and_then(|k| gs.get(k)) {
-                    *d -= gv;
-                }
+    for_each_row(exec, dx, p.h, p.w, &|plane, i, row| {
+        let gs = &g[plane * op..plane * op + op];
+        for (j, d) in row.iter_mut().enumerate() {
+            // The output whose later neighbour is (i, j), then the one whose earlier neighbour it is.
+            let (later_of, earlier_of) = match axis {
+                DiffAxis::X => ((j >= 1).then(|| i * o.w + j - 1), (j < o.w).then(|| i * o.w + j)),
+                DiffAxis::Y => ((i >= 1).then(|| (i - 1) * o.w + j), (i < o.h).then(|| i * o.w + j)),
+            };
+            if let Some(gv) = later_of.and_then(|k| gs.get(k)) {
+                *d += gv;
+            }
+            if let Some(gv) = earlier_of.and_then(|k| gs.get(k)) {
+                *d -= gv;
             }
         }
     });

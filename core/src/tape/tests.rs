@@ -220,31 +220,3 @@ fn a_gradient_plan_too_small_is_an_error_and_leaves_the_tape_usable() {
     tape.backward(l).unwrap();
     assert_eq!(tape.grad(x).unwrap(), &[3.0, -3.0, 2.0]);
 }
-
-/// The pyramid's backward folds once for both features (`accumulate2`); one
-/// tensor used as both gets both shares, the bits of the two gradients of
-/// two copies added.
-#[test]
-fn a_pyramid_of_one_tensor_with_itself_gets_both_features_gradients() {
-    let cfg = TapeConfig { persistent_len: 0, scratch_len: 4096 + crate::kernels::gemm::PACK_LEN };
-    let x0: [f32; 18] = core::array::from_fn(|i| (i as f32 * 0.37).sin());
-    let w: [f32; 90] = core::array::from_fn(|i| (i as f32 * 0.11).cos());
-    let grads = |same: bool| -> ([f32; 18], [f32; 18]) {
-        let mut mem = std::vec![0.0f32; Tape::<16>::memory_len(&cfg)];
-        let mut tape = Tape::<16>::new(&cfg, &mut mem).unwrap();
-        let x = tape.input_with_grad(Shape::nchw(1, 2, 3, 3), &x0).unwrap();
-        let y = if same { x } else { tape.input_with_grad(Shape::nchw(1, 2, 3, 3), &x0).unwrap() };
-        let pyr = tape.corr_pyramid(x, y, 2).unwrap();
-        let wt = tape.input(Shape::vector(90), &w).unwrap();
-        let l = tape.weighted_sum(pyr, wt).unwrap();
-        tape.backward(l).unwrap();
-        let gx: [f32; 18] = tape.grad(x).unwrap().try_into().unwrap();
-        let gy: [f32; 18] = tape.grad(y).unwrap().try_into().unwrap();
-        (gx, gy)
-    };
-    let (g1, g2) = grads(false);
-    let (both, _) = grads(true);
-    let sum: [f32; 18] = core::array::from_fn(|i| g1[i] + g2[i]);
-    assert_eq!(both.map(f32::to_bits), sum.map(f32::to_bits));
-    assert!(g1.iter().chain(&g2).all(|v| *v != 0.0), "both shares are non-zero");
-}

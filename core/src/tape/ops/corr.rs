@@ -9,7 +9,7 @@
 
 use super::Out;
 use crate::kernels::corr::{
-    copy_par, corr_block_backward_par, corr_block_forward_par, corr_lookup_backward_par, corr_lookup_forward_par, corr_volume_backward,
+    copy_par, corr_block_backward_par, corr_block_forward_par, corr_lookup_backward_par, corr_lookup_forward_par, corr_volume_backward_par,
     corr_volume_forward, corr_volume_scratch_len, CorrGrads, CorrLookup, CorrShape,
 };
 use crate::kernels::gemm::PACK_LEN;
@@ -78,13 +78,14 @@ pub(crate) fn backward<const N: usize>(tape: &mut Tape<'_, N>, op: Op, out: Out)
         Op::CorrVolume { f1, f2, s } => {
             let (a, b) = (tape.spans(f1)?.0, tape.spans(f2)?.0);
             let sl = corr_volume_scratch_len(&s);
+            let exec = tape.executor();
             tape.accumulate(f1, sl + PACK_LEN, |r, d1, work| {
                 let (scratch, pack) = work.split_at_mut(sl);
-                Ok(corr_volume_backward(&s, r.get(a)?, r.get(b)?, r.get(g)?, Some(d1), None, scratch, pack)?)
+                Ok(corr_volume_backward_par(exec, &s, r.get(a)?, r.get(b)?, r.get(g)?, Some(d1), None, scratch, pack)?)
             })?;
             tape.accumulate(f2, sl + PACK_LEN, |r, d2, work| {
                 let (scratch, pack) = work.split_at_mut(sl);
-                Ok(corr_volume_backward(&s, r.get(a)?, r.get(b)?, r.get(g)?, None, Some(d2), scratch, pack)?)
+                Ok(corr_volume_backward_par(exec, &s, r.get(a)?, r.get(b)?, r.get(g)?, None, Some(d2), scratch, pack)?)
             })
         }
         Op::CorrPyramid { f1, f2, s, levels } => {
