@@ -126,6 +126,22 @@ pub(super) trait Micro {
         false
     }
 
+    /// Packs one `MR`-tall strip of a row-major A (`a.cs == 1`): element
+    /// `(r, p)` of the strip is `data[base + r * rs + p]` for `r < rows`,
+    /// zero for `rows <= r < MR`, stored at `strip[p * MR + r]` for `p < kc`.
+    /// Returns `false` (and does nothing) when the implementation has no
+    /// such packer; the driver then packs in scalar code.
+    ///
+    /// # Safety
+    /// `rows <= MR`, every `data[base + r * rs + p]` with `r < rows`,
+    /// `p < kc` is in bounds, `strip.len() >= kc * MR`, the CPU has the
+    /// features of `tile`.
+    #[inline(always)]
+    unsafe fn pack_a_rows(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) -> bool {
+        let _ = (data, base, rs, rows, kc, strip);
+        false
+    }
+
     /// [`Micro::tile`] for an edge tile: only the first `mr <= MR` rows and
     /// `nr <= NR` columns of C are read and written (B and A are still whole,
     /// zero-padded strips). Returns `false` (and does nothing) when the
@@ -192,7 +208,8 @@ pub(super) unsafe fn run<K: Micro>(a: MatRef, b: MatRef, c: *mut f32, ldc: usize
             let mut ic = 0;
             while ic < m {
                 let mc = K::MC.min(m - ic);
-                pack_a::<K>(&a, ic, mc, pc, kc, apack);
+                // SAFETY: features forwarded from the caller; `a` was checked.
+                unsafe { pack_a::<K>(&a, ic, mc, pc, kc, apack) };
                 // SAFETY: forwarded from the caller (CPU features); the panels
                 // were packed for exactly (mc, kc, nc) (or, in place, only the
                 // ragged last strip); `b` was checked.
@@ -288,13 +305,23 @@ unsafe fn macro_tile<K: Micro>(
 
 /// Packs rows `ic..ic+mc`, terms `pc..pc+kc` of A as `MR`-tall strips:
 /// strip `s` holds `a[ic + s*MR + r][pc + p]` at `p * MR + r`, zero past `mc`.
+///
+/// # Safety
+/// The CPU has the features `K` needs; `a` was checked by `super::check`.
 #[inline(always)]
-fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apack: &mut [f32]) {
+unsafe fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apack: &mut [f32]) {
     let strips = mc.div_ceil(K::MR);
     for (s, strip) in apack.chunks_exact_mut(kc * K::MR).take(strips).enumerate() {
         let rows = K::MR.min(mc - s * K::MR);
         let row0 = ic + s * K::MR;
-        if a.cs == 1 {
+        if a.cs == 1
+            // SAFETY: `a` fits its slice (checked by `super::check`), so every
+            // element (row0 + r, pc + p) with r < rows, p < kc is in bounds;
+            // the strip has `kc * MR` elements; features from the caller.
+            && unsafe { K::pack_a_rows(a.data, row0 * a.rs + pc, a.rs, rows, kc, strip) }
+        {
+            // Row-major A packed by the path's own packer.
+        } else if a.cs == 1 {
             // Row-major A (weights): walk each row contiguously.
             for r in 0..K::MR {
                 if r < rows {
@@ -307,6 +334,13 @@ fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usize, apac
                         strip[p * K::MR + r] = 0.0;
                     }
                 }
+            }
+        } else if a.rs == 1 {
+            // Column-major A (a transposed view, as in dX = W^T * dY): a
+            // term's rows are contiguous, one copy per term.
+            for (p, dst) in strip.chunks_exact_mut(K::MR).enumerate() {
+                dst[..rows].copy_from_slice(&a.data[row0 + (pc + p) * a.cs..][..rows]);
+                dst[rows..].iter_mut().for_each(|d| *d = 0.0);
             }
         } else {
             for (p, dst) in strip.chunks_exact_mut(K::MR).enumerate() {

@@ -134,7 +134,9 @@ fn fast_paths_match_reference_bits_for_every_bottom_edge_height() {
 #[test]
 fn fast_paths_match_reference_bits_on_transposed_and_strided_views() {
     let layouts = [Layout::Plain, Layout::Transposed, Layout::Strided];
-    for (s, &(m, k, n)) in [(13, 29, 35), (30, 260, 19), (5, 3, 70)].iter().enumerate() {
+    // (26, 33, 50): full, 16..32-wide and 1..16-wide strips of a transposed
+    // B, and 16-term blocks with a ragged last one in its transposing packers.
+    for (s, &(m, k, n)) in [(13, 29, 35), (30, 260, 19), (5, 3, 70), (26, 33, 50)].iter().enumerate() {
         for la in layouts {
             for lb in layouts {
                 for accumulate in [false, true] {

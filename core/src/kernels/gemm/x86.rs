@@ -238,15 +238,15 @@ impl Micro for Avx512Tile {
     }
     #[inline(always)]
     unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
-        // The gather's lane offsets are i32 element indices.
-        match i32::try_from(cs) {
-            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
-                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
-                unsafe { pack_b_gather512::<NV512>(data, base, cs32, kc, cols, strip) };
-                true
-            }
-            _ => false,
-        }
+        // SAFETY: the trait's contract (bounds, features) is forwarded.
+        unsafe { pack_b_cols512::<NV512>(data, base, cs, kc, cols, strip) };
+        true
+    }
+    #[inline(always)]
+    unsafe fn pack_a_rows(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) -> bool {
+        // SAFETY: the trait's contract (bounds, features) is forwarded.
+        unsafe { pack_a_rows512(data, base, rs, rows, kc, strip) };
+        true
     }
     #[inline(always)]
     unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
@@ -339,39 +339,107 @@ unsafe fn tile512<const MR: usize, const NV: usize, const AS: usize, const MASKE
     }
 }
 
-/// Packs a `16*NV`-wide strip of column-major B with masked gathers: lane
-/// `l` of vector `v` at term `p` reads `data[base + (16v + l) * cs + p]`.
+/// Transposes a 16 x 16 block held as 16 row vectors: afterwards `t[j]`
+/// holds column `j` (lane `i` = old row `i`). Pure data movement, so no
+/// value changes; four rounds of 16 shuffles (pairs of rows, then of
+/// pairs, then of 128-bit lanes twice).
 ///
-/// # Safety
-/// As [`Micro::pack_b_cols`] with `NR = 16 * NV`, and `16 * NV * cs` fits
-/// an i32; AVX-512F present.
+/// Why: packing a row-major A (the weights) or a column-major B (`X^T`
+/// in `dW = dY X^T`) is a transpose; element by element it ran as
+/// scatters or gathers, a quarter of the GEMM's time in a FlowNet step.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn pack_b_gather512<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
-    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    let mut idx = [_mm512_setzero_si512(); NV];
-    let mut mask = [0u16; NV];
-    for v in 0..NV {
-        idx[v] = _mm512_mullo_epi32(_mm512_add_epi32(lanes, _mm512_set1_epi32(16 * v as i32)), _mm512_set1_epi32(cs));
-        let valid = cols.saturating_sub(16 * v).min(16);
-        mask[v] = ((1u32 << valid) - 1) as u16;
+fn transpose16(t: &mut [__m512; 16]) {
+    let mut a = [_mm512_setzero_ps(); 16];
+    for k in 0..8 {
+        // Lane L: [r(2k)[4L], r(2k+1)[4L], r(2k)[4L+1], r(2k+1)[4L+1]] and
+        // the same for elements 4L+2, 4L+3.
+        a[2 * k] = _mm512_unpacklo_ps(t[2 * k], t[2 * k + 1]);
+        a[2 * k + 1] = _mm512_unpackhi_ps(t[2 * k], t[2 * k + 1]);
     }
-    let zero = _mm512_setzero_ps();
-    // SAFETY: lanes outside `mask` are not read (masked gathers do not
-    // access them); a lane `l` inside it reads element (p, 16v + l) with
-    // `16v + l < cols`, in bounds by the caller's contract; the offsets
-    // `(16v + l) * cs < 16 * NV * cs` fit an i32 (checked by the caller);
-    // stores write `strip[p*16NV .. (p+1)*16NV]` with `p < kc` and
-    // `strip.len() >= kc * 16NV`.
-    unsafe {
-        let src = data.as_ptr().add(base);
-        let dst = strip.as_mut_ptr();
-        for p in 0..kc {
-            for v in 0..NV {
-                let x = _mm512_mask_i32gather_ps::<4>(zero, mask[v], idx[v], src.add(p));
-                _mm512_storeu_ps(dst.add(p * 16 * NV + 16 * v), x);
+    let mut b = [_mm512_setzero_ps(); 16];
+    for k in 0..4 {
+        // b[4k + c], lane L: rows 4k..4k+4 of column 4L + c.
+        b[4 * k] = _mm512_shuffle_ps::<0x44>(a[4 * k], a[4 * k + 2]);
+        b[4 * k + 1] = _mm512_shuffle_ps::<0xEE>(a[4 * k], a[4 * k + 2]);
+        b[4 * k + 2] = _mm512_shuffle_ps::<0x44>(a[4 * k + 1], a[4 * k + 3]);
+        b[4 * k + 3] = _mm512_shuffle_ps::<0xEE>(a[4 * k + 1], a[4 * k + 3]);
+    }
+    for c in 0..4 {
+        // Column 4L + c is [b[c].L, b[4+c].L, b[8+c].L, b[12+c].L].
+        let d0 = _mm512_shuffle_f32x4::<0x88>(b[c], b[4 + c]);
+        let d1 = _mm512_shuffle_f32x4::<0xDD>(b[c], b[4 + c]);
+        let e0 = _mm512_shuffle_f32x4::<0x88>(b[8 + c], b[12 + c]);
+        let e1 = _mm512_shuffle_f32x4::<0xDD>(b[8 + c], b[12 + c]);
+        t[c] = _mm512_shuffle_f32x4::<0x88>(d0, e0);
+        t[4 + c] = _mm512_shuffle_f32x4::<0x88>(d1, e1);
+        t[8 + c] = _mm512_shuffle_f32x4::<0xDD>(d0, e0);
+        t[12 + c] = _mm512_shuffle_f32x4::<0xDD>(d1, e1);
+    }
+}
+
+/// Packs a `16*NV`-wide strip of column-major B: term `p`, column `16v +
+/// l` of the strip is `data[base + (16v + l) * cs + p]` (zero for columns
+/// at or past `cols`). Each column's terms are contiguous, so 16 columns
+/// by 16 terms are read as 16 row loads and transposed in registers.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 16 * NV`; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pack_b_cols512<const NV: usize>(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) {
+    let strip = &mut strip[..kc * 16 * NV];
+    let mut p0 = 0;
+    while p0 < kc {
+        let np = (kc - p0).min(16);
+        let terms = ((1u32 << np) - 1) as u16;
+        for v in 0..NV {
+            let mut t = [_mm512_setzero_ps(); 16];
+            for (l, x) in t.iter_mut().enumerate().take(cols.saturating_sub(16 * v).min(16)) {
+                let src = &data[base + (16 * v + l) * cs + p0..][..np];
+                // SAFETY: lanes past `np` are masked off (not read, cannot
+                // fault); the first `np` are `src`.
+                *x = unsafe { _mm512_maskz_loadu_ps(terms, src.as_ptr()) };
+            }
+            transpose16(&mut t);
+            for (p, x) in t.iter().enumerate().take(np) {
+                let dst = &mut strip[(p0 + p) * 16 * NV + 16 * v..][..16];
+                // SAFETY: `dst` holds the 16 f32 written.
+                unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), *x) };
             }
         }
+        p0 += 16;
+    }
+}
+
+/// Packs one `MR512`-tall strip of row-major A: term `p`, row `r` of the
+/// strip is `data[base + r * rs + p]` for `r < rows`, zero below; the
+/// same 16 x 16 transposes as [`pack_b_cols512`], 12 lanes kept.
+///
+/// # Safety
+/// As [`Micro::pack_a_rows`] with `MR = MR512`; AVX-512F present.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pack_a_rows512(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) {
+    const KEEP: u16 = ((1u32 << MR512) - 1) as u16;
+    let strip = &mut strip[..kc * MR512];
+    let mut p0 = 0;
+    while p0 < kc {
+        let np = (kc - p0).min(16);
+        let terms = ((1u32 << np) - 1) as u16;
+        let mut t = [_mm512_setzero_ps(); 16];
+        for (r, x) in t.iter_mut().enumerate().take(rows.min(MR512)) {
+            let src = &data[base + r * rs + p0..][..np];
+            // SAFETY: lanes past `np` are masked off; the first `np` are `src`.
+            *x = unsafe { _mm512_maskz_loadu_ps(terms, src.as_ptr()) };
+        }
+        transpose16(&mut t);
+        for (p, x) in t.iter().enumerate().take(np) {
+            let dst = &mut strip[(p0 + p) * MR512..][..MR512];
+            // SAFETY: the mask writes exactly the `MR512` f32 of `dst`.
+            unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), KEEP, *x) };
+        }
+        p0 += 16;
     }
 }
 
@@ -424,8 +492,8 @@ impl Micro for Avx2Tile {
     }
 }
 
-/// Packs an `8*NV`-wide strip of column-major B with masked gathers, as
-/// [`pack_b_gather512`] with 8-lane vectors.
+/// Packs an `8*NV`-wide strip of column-major B with masked gathers: lane
+/// `l` of vector `v` at term `p` reads `data[base + (8v + l) * cs + p]`.
 ///
 /// # Safety
 /// As [`Micro::pack_b_cols`] with `NR = 8 * NV`, and `8 * NV * cs` fits an
@@ -443,9 +511,10 @@ unsafe fn pack_b_gather256<const NV: usize>(data: &[f32], base: usize, cs: i32, 
         mask[v] = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(valid), lanes));
     }
     let zero = _mm256_setzero_ps();
-    // SAFETY: as in `pack_b_gather512`: masked-off lanes are not read (nor
-    // can they fault), masked-in lanes read in-bounds elements, offsets fit
-    // an i32, stores stay within `strip[..kc * 8NV]`.
+    // SAFETY: masked-off lanes are not read (nor can they fault); a lane
+    // `l` inside the mask reads element (p, 8v + l) with `8v + l < cols`, in
+    // bounds by the caller's contract; the offsets fit an i32 (checked by
+    // the caller); stores stay within `strip[..kc * 8NV]`.
     unsafe {
         let src = data.as_ptr().add(base);
         let dst = strip.as_mut_ptr();
