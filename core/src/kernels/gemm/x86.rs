@@ -462,15 +462,15 @@ impl Micro for Avx2Tile {
     }
     #[inline(always)]
     unsafe fn pack_b_cols(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) -> bool {
-        // The gather's lane offsets are i32 element indices.
-        match i32::try_from(cs) {
-            Ok(cs32) if cs32.checked_mul(Self::NR as i32).is_some() => {
-                // SAFETY: the trait's contract, and `(NR-1) * cs` fits an i32.
-                unsafe { pack_b_gather256::<NV256>(data, base, cs32, kc, cols, strip) };
-                true
-            }
-            _ => false,
-        }
+        // SAFETY: the trait's contract (bounds, features) is forwarded.
+        unsafe { pack_b_cols256::<NV256>(data, base, cs, kc, cols, strip) };
+        true
+    }
+    #[inline(always)]
+    unsafe fn pack_a_rows(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) -> bool {
+        // SAFETY: the trait's contract (bounds, features) is forwarded.
+        unsafe { pack_a_rows256(data, base, rs, rows, kc, strip) };
+        true
     }
     #[inline(always)]
     unsafe fn tile_edge(mr: usize, nr: usize, kc: usize, a: *const f32, b: *const f32, bs: usize, c: *mut f32, ldc: usize, load: bool) -> bool {
@@ -492,38 +492,113 @@ impl Micro for Avx2Tile {
     }
 }
 
-/// Packs an `8*NV`-wide strip of column-major B with masked gathers: lane
-/// `l` of vector `v` at term `p` reads `data[base + (8v + l) * cs + p]`.
-///
-/// # Safety
-/// As [`Micro::pack_b_cols`] with `NR = 8 * NV`, and `8 * NV * cs` fits an
-/// i32; AVX2 present.
+/// Transposes an 8 x 8 block held as 8 row vectors: afterwards `t[j]`
+/// holds column `j` (lane `i` = old row `i`). Pure data movement, as
+/// [`transpose16`]: three rounds of 8 shuffles.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-unsafe fn pack_b_gather256<const NV: usize>(data: &[f32], base: usize, cs: i32, kc: usize, cols: usize, strip: &mut [f32]) {
-    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let mut idx = [_mm256_setzero_si256(); NV];
-    let mut mask = [_mm256_setzero_ps(); NV];
-    for v in 0..NV {
-        idx[v] = _mm256_mullo_epi32(_mm256_add_epi32(lanes, _mm256_set1_epi32(8 * v as i32)), _mm256_set1_epi32(cs));
-        let valid = cols.saturating_sub(8 * v).min(8) as i32;
-        // All-ones (sign bit set) in lanes `l < valid`.
-        mask[v] = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(valid), lanes));
+fn transpose8(t: &mut [__m256; 8]) {
+    let mut a = [_mm256_setzero_ps(); 8];
+    for k in 0..4 {
+        // 128-bit lane L: [r(2k)[4L], r(2k+1)[4L], r(2k)[4L+1], r(2k+1)[4L+1]]
+        // and the same for elements 4L+2, 4L+3.
+        a[2 * k] = _mm256_unpacklo_ps(t[2 * k], t[2 * k + 1]);
+        a[2 * k + 1] = _mm256_unpackhi_ps(t[2 * k], t[2 * k + 1]);
     }
-    let zero = _mm256_setzero_ps();
-    // SAFETY: masked-off lanes are not read (nor can they fault); a lane
-    // `l` inside the mask reads element (p, 8v + l) with `8v + l < cols`, in
-    // bounds by the caller's contract; the offsets fit an i32 (checked by
-    // the caller); stores stay within `strip[..kc * 8NV]`.
-    unsafe {
-        let src = data.as_ptr().add(base);
-        let dst = strip.as_mut_ptr();
-        for p in 0..kc {
-            for v in 0..NV {
-                let x = _mm256_mask_i32gather_ps::<4>(zero, src.add(p), idx[v], mask[v]);
-                _mm256_storeu_ps(dst.add(p * 8 * NV + 8 * v), x);
+    let mut b = [_mm256_setzero_ps(); 8];
+    for k in 0..2 {
+        // b[4k + c], 128-bit lane L: rows 4k..4k+4 of column 4L + c.
+        b[4 * k] = _mm256_shuffle_ps::<0x44>(a[4 * k], a[4 * k + 2]);
+        b[4 * k + 1] = _mm256_shuffle_ps::<0xEE>(a[4 * k], a[4 * k + 2]);
+        b[4 * k + 2] = _mm256_shuffle_ps::<0x44>(a[4 * k + 1], a[4 * k + 3]);
+        b[4 * k + 3] = _mm256_shuffle_ps::<0xEE>(a[4 * k + 1], a[4 * k + 3]);
+    }
+    for c in 0..4 {
+        // Column c is the low lanes of b[c] and b[4 + c], column 4 + c
+        // their high lanes.
+        t[c] = _mm256_permute2f128_ps::<0x20>(b[c], b[4 + c]);
+        t[4 + c] = _mm256_permute2f128_ps::<0x31>(b[c], b[4 + c]);
+    }
+}
+
+/// The first `n <= 8` f32 at `src`, zero in the other lanes.
+///
+/// # Safety
+/// `src` is valid for reads of `n` f32; AVX2 present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn load_first256(src: *const f32, n: usize) -> __m256 {
+    if n == 8 {
+        // SAFETY: 8 f32 readable (the contract).
+        unsafe { _mm256_loadu_ps(src) }
+    } else {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lanes);
+        // SAFETY: lanes past `n` are masked off (not read, cannot fault).
+        unsafe { _mm256_maskload_ps(src, mask) }
+    }
+}
+
+/// Packs an `8*NV`-wide strip of column-major B as [`pack_b_cols512`]
+/// does, with 8 x 8 blocks.
+///
+/// # Safety
+/// As [`Micro::pack_b_cols`] with `NR = 8 * NV`; AVX2 present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn pack_b_cols256<const NV: usize>(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) {
+    let strip = &mut strip[..kc * 8 * NV];
+    let mut p0 = 0;
+    while p0 < kc {
+        let np = (kc - p0).min(8);
+        for v in 0..NV {
+            let mut t = [_mm256_setzero_ps(); 8];
+            for (l, x) in t.iter_mut().enumerate().take(cols.saturating_sub(8 * v).min(8)) {
+                let src = &data[base + (8 * v + l) * cs + p0..][..np];
+                // SAFETY: `src` holds the `np` f32 read.
+                *x = unsafe { load_first256(src.as_ptr(), np) };
+            }
+            transpose8(&mut t);
+            for (p, x) in t.iter().enumerate().take(np) {
+                let dst = &mut strip[(p0 + p) * 8 * NV + 8 * v..][..8];
+                // SAFETY: `dst` holds the 8 f32 written.
+                unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), *x) };
             }
         }
+        p0 += 8;
+    }
+}
+
+/// Packs one `MR256`-tall strip of row-major A as [`pack_a_rows512`]
+/// does, with 8 x 8 blocks of which 6 lanes are kept.
+///
+/// # Safety
+/// As [`Micro::pack_a_rows`] with `MR = MR256`; AVX2 present.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn pack_a_rows256(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) {
+    const _: () = assert!(MR256 == 6, "the stores below write 4 + 2 lanes");
+    let strip = &mut strip[..kc * MR256];
+    let mut p0 = 0;
+    while p0 < kc {
+        let np = (kc - p0).min(8);
+        let mut t = [_mm256_setzero_ps(); 8];
+        for (r, x) in t.iter_mut().enumerate().take(rows.min(MR256)) {
+            let src = &data[base + r * rs + p0..][..np];
+            // SAFETY: `src` holds the `np` f32 read.
+            *x = unsafe { load_first256(src.as_ptr(), np) };
+        }
+        transpose8(&mut t);
+        for (p, x) in t.iter().enumerate().take(np) {
+            let dst = &mut strip[(p0 + p) * MR256..][..MR256];
+            // SAFETY: `dst` holds the 6 f32 written: 4 from the low half,
+            // then 2 (one 64-bit store) from the high half.
+            unsafe {
+                _mm_storeu_ps(dst.as_mut_ptr(), _mm256_castps256_ps128(*x));
+                _mm_storel_epi64(dst.as_mut_ptr().add(4).cast::<__m128i>(), _mm_castps_si128(_mm256_extractf128_ps::<1>(*x)));
+            }
+        }
+        p0 += 8;
     }
 }
 
