@@ -339,8 +339,15 @@ unsafe fn pack_a<K: Micro>(a: &MatRef, ic: usize, mc: usize, pc: usize, kc: usiz
             // Column-major A (a transposed view, as in dX = W^T * dY): a
             // term's rows are contiguous, one copy per term.
             for (p, dst) in strip.chunks_exact_mut(K::MR).enumerate() {
-                dst[..rows].copy_from_slice(&a.data[row0 + (pc + p) * a.cs..][..rows]);
-                dst[rows..].iter_mut().for_each(|d| *d = 0.0);
+                let src = &a.data[row0 + (pc + p) * a.cs..];
+                if rows == K::MR {
+                    // A copy of constant length: moves in registers, not a
+                    // call to `memcpy` for 12 floats.
+                    dst.copy_from_slice(&src[..K::MR]);
+                } else {
+                    dst[..rows].copy_from_slice(&src[..rows]);
+                    dst[rows..].iter_mut().for_each(|d| *d = 0.0);
+                }
             }
         } else {
             for (p, dst) in strip.chunks_exact_mut(K::MR).enumerate() {
