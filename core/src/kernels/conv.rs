@@ -17,7 +17,7 @@
 
 use super::gemm::{gemm, gemm_par, gemm_par_building_b, gemm_par_by, task_count, Blocks, CStart, Filled, GemmError, MatRef};
 use crate::exec::{for_each_part2, Executor};
-use super::im2col::{col2im, col2im_par, im2col_channels, im2col_rows, im2col_rows_par, ConvGeom, Im2colError};
+use super::im2col::{col2im, col2im_par, im2col_channels, im2col_pixels, im2col_rows_par, ConvGeom, Im2colError};
 
 /// A batched convolution: `n` images of geometry `geom` into `cout` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -322,11 +322,15 @@ fn forward_with(exec: &dyn Executor, p: &Conv2dParams, x: &[f32], w: &[f32], wp:
             let n = (oy1 - oy0) * wo;
             let c = &mut scratch[..k * n];
             let yb = &mut yn[oy0 * wo..];
-            // Each task builds the columns of its own output rows, starts
+            // Each task builds the columns of its own output pixels, starts
             // its own columns of y and multiplies (`gemm_par_building_b`);
-            // the geometry was checked, so the fill cannot fail.
-            let fill = |r0: usize, r1: usize, part: &mut [f32]| im2col_rows(g, xn, oy0 + r0, oy0 + r1, part).is_ok();
-            if !gemm_par_building_b(exec, wm, oy1 - oy0, wo, c, Filled::Rows, &fill, cstart, yb, hw)? {
+            // the geometry was checked, so the fill cannot fail. Pixels, not
+            // rows: a band is often five rows, which two workers would
+            // share 3 to 2 (measured: a fifth of these products' time was
+            // the second worker waiting, docs/bench.md).
+            let q0 = oy0 * wo;
+            let fill = |p0: usize, p1: usize, part: &mut [f32]| im2col_pixels(g, xn, q0 + p0, q0 + p1, part).is_ok();
+            if !gemm_par_building_b(exec, wm, n, 1, c, Filled::Rows, &fill, cstart, yb, hw)? {
                 start_rows(start, yn, hw, oy0 * wo, n);
                 im2col_rows_par(exec, g, xn, oy0, oy1, c)?;
                 gemm_par(exec, wm, MatRef::row_major(c, k, n), &mut yn[oy0 * wo..], hw, true, pack)?;

@@ -174,8 +174,23 @@ pub fn im2col(g: &ConvGeom, x: &[f32], cols: &mut [f32]) -> Result<(), Im2colErr
 /// (oy - oy0) * wo + ox]`, length `col_rows * (oy1 - oy0) * wo` (a band of
 /// [`im2col`]'s matrix, for convolutions that go band by band).
 pub fn im2col_rows(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
-    let band = check_band(g, x, oy0, oy1, cols.len())?;
-    im2col_planes(g, x, 0, oy0, oy1, band, cols)
+    check_band(g, x, oy0, oy1, cols.len())?;
+    let wo = g.out_w();
+    im2col_planes(g, x, 0, oy0 * wo, oy1 * wo, cols)
+}
+
+/// The columns of output pixels `q0..q1` only (pixels counted row-major over
+/// the whole output, `q = oy * wo + ox`; a range may start or end inside a
+/// row): `cols[(c * kh + ki) * kw + kj, q - q0]`, length `col_rows * (q1 -
+/// q0)`. A task that multiplies its own pixels (a forward pass split by
+/// pixels, so that two workers get equal halves of a band of five rows)
+/// builds them with this, where it reads them.
+pub fn im2col_pixels(g: &ConvGeom, x: &[f32], q0: usize, q1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+    g.check()?;
+    if q0 >= q1 || q1 > g.col_cols() || x.len() != g.input_len() || cols.len() != g.col_rows() * (q1 - q0) {
+        return Err(Im2colError::LengthMismatch);
+    }
+    im2col_planes(g, x, 0, q0, q1, cols)
 }
 
 /// The rows of input channels `c0..c1` of [`im2col_rows`]'s band:
@@ -193,7 +208,7 @@ pub fn im2col_channels(g: &ConvGeom, x: &[f32], c0: usize, c1: usize, oy0: usize
     if cols.len() != (c1 - c0) * g.kh * g.kw * band {
         return Err(Im2colError::LengthMismatch);
     }
-    im2col_planes(g, x, c0, oy0, oy1, band, cols)
+    im2col_planes(g, x, c0, oy0 * wo, oy1 * wo, cols)
 }
 
 /// [`im2col_rows`] with the input channels split over `exec`'s workers
@@ -203,13 +218,14 @@ pub fn im2col_rows_par(exec: &dyn crate::exec::Executor, g: &ConvGeom, x: &[f32]
     let band = check_band(g, x, oy0, oy1, cols.len())?;
     let per_channel = g.kh * g.kw * band;
     let tasks = crate::exec::split_count(exec, cols.len()).min(g.cin);
+    let (q0, q1) = (oy0 * g.out_w(), oy1 * g.out_w());
     if tasks <= 1 {
-        return im2col_planes(g, x, 0, oy0, oy1, band, cols);
+        return im2col_planes(g, x, 0, q0, q1, cols);
     }
     let channels = g.cin.div_ceil(tasks);
     crate::exec::for_each_part(exec, cols, channels * per_channel, &|i, part, _| {
         // Cannot fail: the geometry and lengths were checked above.
-        let _ = im2col_planes(g, x, i * channels, oy0, oy1, band, part);
+        let _ = im2col_planes(g, x, i * channels, q0, q1, part);
     });
     Ok(())
 }
@@ -228,11 +244,13 @@ fn check_band(g: &ConvGeom, x: &[f32], oy0: usize, oy1: usize, cols_len: usize) 
     Ok(band)
 }
 
-/// The rows of input channels `c0..` (as many as `cols` holds) of a
-/// checked band.
-fn im2col_planes(g: &ConvGeom, x: &[f32], c0: usize, oy0: usize, oy1: usize, band: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
+/// The rows of input channels `c0..` (as many as `cols` holds) for the
+/// checked output pixels `q0..q1` (row-major over the whole output, so a
+/// range may start and end inside a row).
+fn im2col_planes(g: &ConvGeom, x: &[f32], c0: usize, q0: usize, q1: usize, cols: &mut [f32]) -> Result<(), Im2colError> {
     let (ay, ax) = axes(g);
     let wo = ax.out;
+    let band = q1 - q0;
     let planes = cols.len() / (g.kh * g.kw * band).max(1);
     let mut rows = cols.chunks_exact_mut(band);
     for plane in x.chunks_exact(g.h * g.w).skip(c0).take(planes) {
@@ -240,26 +258,34 @@ fn im2col_planes(g: &ConvGeom, x: &[f32], c0: usize, oy0: usize, oy1: usize, ban
             for kj in 0..g.kw {
                 let Some(row) = rows.next() else { return Err(Im2colError::LengthMismatch) };
                 let (lo, hi) = ax.interior(kj);
-                for (oy, out) in (oy0..oy1).zip(row.chunks_exact_mut(wo)) {
+                let mut q = q0;
+                while q < q1 {
+                    // One output row's share of the range: columns a..b of row oy.
+                    let (oy, a) = (q / wo, q % wo);
+                    let b = wo.min(a + (q1 - q));
+                    let out = &mut row[q - q0..q - q0 + (b - a)];
+                    q += b - a;
                     let Some(sy) = ay.source(oy, ki) else {
                         out.fill(0.0);
                         continue;
                     };
                     let line = &plane[sy * g.w..(sy + 1) * g.w];
-                    for (ox, o) in out.iter_mut().enumerate().take(lo) {
+                    let (ilo, ihi) = (lo.clamp(a, b), hi.clamp(a, b));
+                    for (ox, o) in (a..ilo).zip(out.iter_mut()) {
                         *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
                     }
-                    if hi > lo {
-                        let first = lo * g.stride + kj - g.pad;
+                    if ihi > ilo {
+                        let first = ilo * g.stride + kj - g.pad;
+                        let inner = &mut out[ilo - a..ihi - a];
                         if g.stride == 1 {
-                            out[lo..hi].copy_from_slice(&line[first..first + (hi - lo)]);
+                            inner.copy_from_slice(&line[first..first + (ihi - ilo)]);
                         } else {
-                            for (o, v) in out[lo..hi].iter_mut().zip(line[first..].iter().step_by(g.stride)) {
+                            for (o, v) in inner.iter_mut().zip(line[first..].iter().step_by(g.stride)) {
                                 *o = *v;
                             }
                         }
                     }
-                    for (ox, o) in out.iter_mut().enumerate().skip(hi) {
+                    for (ox, o) in (ihi..b).zip(out[ihi - a..].iter_mut()) {
                         *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
                     }
                 }
@@ -463,6 +489,30 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn every_pixel_range_is_its_columns_of_the_whole_matrix() {
+        // Ranges that start and end inside rows, span several rows, cover
+        // one pixel or all of them, over padded and strided borders.
+        for (k, stride, pad, padding) in [(3, 1, 1, Padding::Reflect), (3, 2, 1, Padding::Zeros), (5, 1, 2, Padding::Zeros), (1, 1, 0, Padding::Zeros)] {
+            let g = geom(2, 6, 7, k, stride, pad, padding);
+            let x = random(g.input_len(), 21, -1.0, 1.0);
+            let mut whole = vec![f32::NAN; g.cols_len()];
+            im2col(&g, &x, &mut whole).unwrap();
+            let q = g.col_cols();
+            for (q0, q1) in [(0, q), (0, 1), (q - 1, q), (2, 5), (3, 3 + g.out_w()), (1, q - 2), (g.out_w() - 1, 2 * g.out_w() + 1)] {
+                let mut part = vec![f32::NAN; g.col_rows() * (q1 - q0)];
+                im2col_pixels(&g, &x, q0, q1, &mut part).unwrap();
+                for r in 0..g.col_rows() {
+                    assert_eq!(part[r * (q1 - q0)..(r + 1) * (q1 - q0)], whole[r * q + q0..r * q + q1], "k{k} s{stride} {padding:?} pixels {q0}..{q1} row {r}");
+                }
+            }
+            let mut one = vec![0.0; g.col_rows()];
+            assert_eq!(im2col_pixels(&g, &x, 1, 1, &mut one[..0]), Err(Im2colError::LengthMismatch));
+            assert_eq!(im2col_pixels(&g, &x, q, q + 1, &mut one), Err(Im2colError::LengthMismatch));
+            assert_eq!(im2col_pixels(&g, &x, 0, 2, &mut one), Err(Im2colError::LengthMismatch));
         }
     }
 
