@@ -258,36 +258,40 @@ fn im2col_planes(g: &ConvGeom, x: &[f32], c0: usize, q0: usize, q1: usize, cols:
             for kj in 0..g.kw {
                 let Some(row) = rows.next() else { return Err(Im2colError::LengthMismatch) };
                 let (lo, hi) = ax.interior(kj);
-                let mut q = q0;
-                while q < q1 {
-                    // One output row's share of the range: columns a..b of row oy.
-                    let (oy, a) = (q / wo, q % wo);
-                    let b = wo.min(a + (q1 - q));
-                    let out = &mut row[q - q0..q - q0 + (b - a)];
-                    q += b - a;
-                    let Some(sy) = ay.source(oy, ki) else {
-                        out.fill(0.0);
-                        continue;
-                    };
-                    let line = &plane[sy * g.w..(sy + 1) * g.w];
-                    let (ilo, ihi) = (lo.clamp(a, b), hi.clamp(a, b));
-                    for (ox, o) in (a..ilo).zip(out.iter_mut()) {
-                        *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
-                    }
-                    if ihi > ilo {
-                        let first = ilo * g.stride + kj - g.pad;
-                        let inner = &mut out[ilo - a..ihi - a];
-                        if g.stride == 1 {
-                            inner.copy_from_slice(&line[first..first + (ihi - ilo)]);
-                        } else {
-                            for (o, v) in inner.iter_mut().zip(line[first..].iter().step_by(g.stride)) {
-                                *o = *v;
+                // One output row's share of the range at a time: columns
+                // a..a + out.len() of row oy.
+                let (mut oy, mut a) = (q0 / wo, q0 % wo);
+                let mut rest = row;
+                while !rest.is_empty() {
+                    let (out, tail) = rest.split_at_mut((wo - a).min(rest.len()));
+                    rest = tail;
+                    let b = a + out.len();
+                    match ay.source(oy, ki) {
+                        None => out.fill(0.0),
+                        Some(sy) => {
+                            let line = &plane[sy * g.w..(sy + 1) * g.w];
+                            let (ilo, ihi) = (lo.clamp(a, b), hi.clamp(a, b));
+                            let (head, body) = out.split_at_mut(ilo - a);
+                            let (inner, end) = body.split_at_mut(ihi - ilo);
+                            for (ox, o) in (a..ilo).zip(head) {
+                                *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
+                            }
+                            if ihi > ilo {
+                                let first = ilo * g.stride + kj - g.pad;
+                                if g.stride == 1 {
+                                    inner.copy_from_slice(&line[first..first + (ihi - ilo)]);
+                                } else {
+                                    for (o, v) in inner.iter_mut().zip(line[first..].iter().step_by(g.stride)) {
+                                        *o = *v;
+                                    }
+                                }
+                            }
+                            for (ox, o) in (ihi..b).zip(end) {
+                                *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
                             }
                         }
                     }
-                    for (ox, o) in (ihi..b).zip(out[ihi - a..].iter_mut()) {
-                        *o = ax.source(ox, kj).map_or(0.0, |sx| line[sx]);
-                    }
+                    (oy, a) = (oy + 1, 0);
                 }
             }
         }
