@@ -473,8 +473,8 @@ pub enum Filled {
 /// caller then builds B and calls [`gemm_par`] as usual. A unit is a whole
 /// number of columns that `fill` can build on its own (a convolution's
 /// pixel, or the `kh * kw` columns of one input channel), so tasks split at
-/// units; units that divide a register tile are grouped into whole tiles.
-/// Bits: every output is the same sum as in [`gemm`] of `a` by the whole
+/// units, not at register tiles (a task may end in an edge tile: the
+/// largest part decides the time, and equal parts keep it smallest). Bits: every output is the same sum as in [`gemm`] of `a` by the whole
 /// B, whatever the split.
 ///
 /// Shape errors are returned before anything is written; a `fill` that
@@ -509,12 +509,6 @@ pub fn gemm_par_building_b(
         return Err(GemmError::OutOfBounds);
     }
     let per = units.div_ceil(want);
-    // Units narrower than a register tile (single pixels): parts of whole
-    // tiles, so that no task ends in an edge tile the sequential product
-    // would not have; rounding up keeps the part count at most `want` and
-    // the largest part at the fewest tiles any split can give it.
-    let nr = col_tile(path);
-    let per = if unit < nr && nr % unit == 0 { per.div_ceil(nr / unit) * (nr / unit) } else { per };
     let failed = core::sync::atomic::AtomicBool::new(false);
     let base = SharedC(c.as_mut_ptr());
     crate::exec::for_each_part(exec, b_buf, k * per * unit, &|i, part, scratch| {
