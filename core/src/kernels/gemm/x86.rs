@@ -388,28 +388,8 @@ fn transpose16(t: &mut [__m512; 16]) {
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn pack_b_cols512<const NV: usize>(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) {
-    let strip = &mut strip[..kc * 16 * NV];
-    let mut p0 = 0;
-    while p0 < kc {
-        let np = (kc - p0).min(16);
-        let terms = ((1u32 << np) - 1) as u16;
-        for v in 0..NV {
-            let mut t = [_mm512_setzero_ps(); 16];
-            for (l, x) in t.iter_mut().enumerate().take(cols.saturating_sub(16 * v).min(16)) {
-                let src = &data[base + (16 * v + l) * cs + p0..][..np];
-                // SAFETY: lanes past `np` are masked off (not read, cannot
-                // fault); the first `np` are `src`.
-                *x = unsafe { _mm512_maskz_loadu_ps(terms, src.as_ptr()) };
-            }
-            transpose16(&mut t);
-            for (p, x) in t.iter().enumerate().take(np) {
-                let dst = &mut strip[(p0 + p) * 16 * NV + 16 * v..][..16];
-                // SAFETY: `dst` holds the 16 f32 written.
-                unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), *x) };
-            }
-        }
-        p0 += 16;
-    }
+    // SAFETY: AVX-512F present (the contract); bounds are checked slices.
+    unsafe { pack_transposed::<Zmm, 16>(data, base, cs, cols, 16 * NV, kc, strip) }
 }
 
 /// Packs one `MR512`-tall strip of row-major A: term `p`, row `r` of the
@@ -421,25 +401,96 @@ unsafe fn pack_b_cols512<const NV: usize>(data: &[f32], base: usize, cs: usize, 
 #[target_feature(enable = "avx512f")]
 #[inline]
 unsafe fn pack_a_rows512(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) {
-    const KEEP: u16 = ((1u32 << MR512) - 1) as u16;
-    let strip = &mut strip[..kc * MR512];
+    // SAFETY: as in `pack_b_cols512`.
+    unsafe { pack_transposed::<Zmm, 16>(data, base, rs, rows.min(MR512), MR512, kc, strip) }
+}
+
+/// One SIMD width's pieces of [`pack_transposed`]: `L` f32 lanes.
+///
+/// # Safety
+/// Every method needs the CPU features of its width (the callers are
+/// `#[target_feature]` functions that inline these).
+trait Lanes<const L: usize> {
+    type V: Copy;
+    /// All lanes zero.
+    unsafe fn zero() -> Self::V;
+    /// The first `src.len() <= L` lanes from `src`, zero in the others;
+    /// reads nothing past `src`.
+    unsafe fn load_first(src: &[f32]) -> Self::V;
+    /// Transposes `L` row vectors (afterwards `t[j]` lane `i` = old `t[i]`
+    /// lane `j`).
+    unsafe fn transpose(t: &mut [Self::V; L]);
+    /// Writes the first `dst.len() <= L` lanes of `v` into `dst`, nothing past it.
+    unsafe fn store_first(dst: &mut [f32], v: Self::V);
+}
+
+/// A 512-bit vector (AVX-512F).
+struct Zmm;
+impl Lanes<16> for Zmm {
+    type V = __m512;
+    #[inline(always)]
+    unsafe fn zero() -> __m512 {
+        // SAFETY: AVX-512F present (the trait's contract).
+        unsafe { _mm512_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn load_first(src: &[f32]) -> __m512 {
+        let lanes = ((1u32 << src.len().min(16)) - 1) as u16;
+        // SAFETY: lanes past `src.len()` are masked off (not read, cannot
+        // fault); AVX-512F present.
+        unsafe { _mm512_maskz_loadu_ps(lanes, src.as_ptr()) }
+    }
+    #[inline(always)]
+    unsafe fn transpose(t: &mut [__m512; 16]) {
+        // SAFETY: AVX-512F present.
+        unsafe { transpose16(t) }
+    }
+    #[inline(always)]
+    unsafe fn store_first(dst: &mut [f32], v: __m512) {
+        if dst.len() >= 16 {
+            // SAFETY: `dst` holds the 16 f32 written; AVX-512F present.
+            unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), v) }
+        } else {
+            let lanes = ((1u32 << dst.len()) - 1) as u16;
+            // SAFETY: the mask writes exactly the `dst.len()` f32 of `dst`.
+            unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), lanes, v) }
+        }
+    }
+}
+
+/// Packs `kc` terms of `lines` strided lines into a transposed strip: line
+/// `l`'s term `p` is `data[base + l * stride + p]` and goes to
+/// `strip[p * width + l]`; lines `lines..width` are zero. Blocks of `L`
+/// lines by `L` terms are read as `L` vector loads, transposed in
+/// registers and stored as `L` vectors of terms: a column-major B strip
+/// (lines are its columns, `width = NR`) and a row-major A strip (lines
+/// are its rows, `width = MR`) alike. A copy: no value changes.
+///
+/// # Safety
+/// The features of `S`'s width present; `lines <= width`; every
+/// `data[base + l * stride + p]` with `l < lines`, `p < kc` and
+/// `strip[..kc * width]` in bounds (checked slices: out of bounds panics
+/// instead of reading past).
+#[inline(always)]
+unsafe fn pack_transposed<S: Lanes<L>, const L: usize>(data: &[f32], base: usize, stride: usize, lines: usize, width: usize, kc: usize, strip: &mut [f32]) {
+    let strip = &mut strip[..kc * width];
     let mut p0 = 0;
     while p0 < kc {
-        let np = (kc - p0).min(16);
-        let terms = ((1u32 << np) - 1) as u16;
-        let mut t = [_mm512_setzero_ps(); 16];
-        for (r, x) in t.iter_mut().enumerate().take(rows.min(MR512)) {
-            let src = &data[base + r * rs + p0..][..np];
-            // SAFETY: lanes past `np` are masked off; the first `np` are `src`.
-            *x = unsafe { _mm512_maskz_loadu_ps(terms, src.as_ptr()) };
+        let np = (kc - p0).min(L);
+        for g in (0..width).step_by(L) {
+            // SAFETY (all calls below): the features of `S` (the contract);
+            // each slice handed over is exactly what is read or written.
+            let mut t = [unsafe { S::zero() }; L];
+            for (l, x) in t.iter_mut().enumerate().take(lines.saturating_sub(g).min(L)) {
+                *x = unsafe { S::load_first(&data[base + (g + l) * stride + p0..][..np]) };
+            }
+            unsafe { S::transpose(&mut t) };
+            let w = (width - g).min(L);
+            for (p, x) in t.iter().enumerate().take(np) {
+                unsafe { S::store_first(&mut strip[(p0 + p) * width + g..][..w], *x) };
+            }
         }
-        transpose16(&mut t);
-        for (p, x) in t.iter().enumerate().take(np) {
-            let dst = &mut strip[(p0 + p) * MR512..][..MR512];
-            // SAFETY: the mask writes exactly the `MR512` f32 of `dst`.
-            unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), KEEP, *x) };
-        }
-        p0 += 16;
+        p0 += L;
     }
 }
 
@@ -547,26 +598,8 @@ unsafe fn load_first256(src: *const f32, n: usize) -> __m256 {
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 unsafe fn pack_b_cols256<const NV: usize>(data: &[f32], base: usize, cs: usize, kc: usize, cols: usize, strip: &mut [f32]) {
-    let strip = &mut strip[..kc * 8 * NV];
-    let mut p0 = 0;
-    while p0 < kc {
-        let np = (kc - p0).min(8);
-        for v in 0..NV {
-            let mut t = [_mm256_setzero_ps(); 8];
-            for (l, x) in t.iter_mut().enumerate().take(cols.saturating_sub(8 * v).min(8)) {
-                let src = &data[base + (8 * v + l) * cs + p0..][..np];
-                // SAFETY: `src` holds the `np` f32 read.
-                *x = unsafe { load_first256(src.as_ptr(), np) };
-            }
-            transpose8(&mut t);
-            for (p, x) in t.iter().enumerate().take(np) {
-                let dst = &mut strip[(p0 + p) * 8 * NV + 8 * v..][..8];
-                // SAFETY: `dst` holds the 8 f32 written.
-                unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), *x) };
-            }
-        }
-        p0 += 8;
-    }
+    // SAFETY: AVX2 present (the contract); bounds are checked slices.
+    unsafe { pack_transposed::<Ymm, 8>(data, base, cs, cols, 8 * NV, kc, strip) }
 }
 
 /// Packs one `MR256`-tall strip of row-major A as [`pack_a_rows512`]
@@ -577,28 +610,48 @@ unsafe fn pack_b_cols256<const NV: usize>(data: &[f32], base: usize, cs: usize, 
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 unsafe fn pack_a_rows256(data: &[f32], base: usize, rs: usize, rows: usize, kc: usize, strip: &mut [f32]) {
-    const _: () = assert!(MR256 == 6, "the stores below write 4 + 2 lanes");
-    let strip = &mut strip[..kc * MR256];
-    let mut p0 = 0;
-    while p0 < kc {
-        let np = (kc - p0).min(8);
-        let mut t = [_mm256_setzero_ps(); 8];
-        for (r, x) in t.iter_mut().enumerate().take(rows.min(MR256)) {
-            let src = &data[base + r * rs + p0..][..np];
-            // SAFETY: `src` holds the `np` f32 read.
-            *x = unsafe { load_first256(src.as_ptr(), np) };
-        }
-        transpose8(&mut t);
-        for (p, x) in t.iter().enumerate().take(np) {
-            let dst = &mut strip[(p0 + p) * MR256..][..MR256];
-            // SAFETY: `dst` holds the 6 f32 written: 4 from the low half,
-            // then 2 (one 64-bit store) from the high half.
-            unsafe {
-                _mm_storeu_ps(dst.as_mut_ptr(), _mm256_castps256_ps128(*x));
-                _mm_storel_epi64(dst.as_mut_ptr().add(4).cast::<__m128i>(), _mm_castps_si128(_mm256_extractf128_ps::<1>(*x)));
+    // SAFETY: as in `pack_b_cols256`.
+    unsafe { pack_transposed::<Ymm, 8>(data, base, rs, rows.min(MR256), MR256, kc, strip) }
+}
+
+/// A 256-bit vector (AVX2).
+struct Ymm;
+impl Lanes<8> for Ymm {
+    type V = __m256;
+    #[inline(always)]
+    unsafe fn zero() -> __m256 {
+        // SAFETY: AVX2 present (the trait's contract).
+        unsafe { _mm256_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn load_first(src: &[f32]) -> __m256 {
+        // SAFETY: `src` holds the `src.len()` f32 read; AVX2 present.
+        unsafe { load_first256(src.as_ptr(), src.len().min(8)) }
+    }
+    #[inline(always)]
+    unsafe fn transpose(t: &mut [__m256; 8]) {
+        // SAFETY: AVX2 present.
+        unsafe { transpose8(t) }
+    }
+    #[inline(always)]
+    unsafe fn store_first(dst: &mut [f32], v: __m256) {
+        match dst.len() {
+            // SAFETY: `dst` holds the 8 f32 written.
+            8.. => unsafe { _mm256_storeu_ps(dst.as_mut_ptr(), v) },
+            // SAFETY: `dst` holds the 6 f32 written (A's strip, `MR256`): 4
+            // from the low half, then 2 (one 64-bit store) from the high
+            // half. A masked store would do, but is slow on AMD cores.
+            6 => unsafe {
+                _mm_storeu_ps(dst.as_mut_ptr(), _mm256_castps256_ps128(v));
+                _mm_storel_epi64(dst.as_mut_ptr().add(4).cast::<__m128i>(), _mm_castps_si128(_mm256_extractf128_ps::<1>(v)));
+            },
+            n => {
+                let mut all = [0.0f32; 8];
+                // SAFETY: `all` holds the 8 f32 written.
+                unsafe { _mm256_storeu_ps(all.as_mut_ptr(), v) };
+                dst.copy_from_slice(&all[..n]);
             }
         }
-        p0 += 8;
     }
 }
 
