@@ -101,6 +101,8 @@ pub struct ThreadPool {
     handles: Vec<JoinHandle<()>>,
     /// `run`s of more than one task so far (tests check that work was split).
     split_runs: AtomicUsize,
+    /// [`ThreadPool::set_alone`].
+    alone: AtomicBool,
 }
 
 /// Spins before a worker sleeps on the condition variable: about the gap
@@ -150,7 +152,27 @@ impl ThreadPool {
                 .context("cannot start a worker thread")?;
             handles.push(h);
         }
-        Ok(ThreadPool { shared, own: Mutex::new(vec![0.0; scratch_len]), running: Mutex::new(()), beside: Mutex::new(()), threads, scratch_len, handles, split_runs: AtomicUsize::new(0) })
+        Ok(ThreadPool { shared, own: Mutex::new(vec![0.0; scratch_len]), running: Mutex::new(()), beside: Mutex::new(()), threads, scratch_len, handles, split_runs: AtomicUsize::new(0), alone: AtomicBool::new(false) })
+    }
+
+    /// While `alone` holds, the pool is a 1-thread pool to its callers:
+    /// `workers()` is 1, so kernels do not split, and `run` and `beside`
+    /// run everything on the calling thread (the other threads sleep after
+    /// their spin). Why: `ovo bench frames` alternates 1 and N threads
+    /// frame by frame within one run, so that both thread counts see the
+    /// same minutes of a shared machine; the bits are the same either way.
+    pub fn set_alone(&self, alone: bool) {
+        self.alone.store(alone, Ordering::Relaxed);
+    }
+
+    /// The workers the next kernels may split over: 1 while
+    /// [`ThreadPool::set_alone`] holds, else the pool's threads.
+    fn working(&self) -> usize {
+        if self.alone.load(Ordering::Relaxed) {
+            1
+        } else {
+            self.threads
+        }
     }
 
     /// How many `run`s so far had more than one task.
@@ -306,7 +328,7 @@ fn worker(s: &Shared, w: usize) {
 #[allow(unsafe_code)]
 unsafe impl Executor for ThreadPool {
     fn workers(&self) -> usize {
-        self.threads
+        self.working()
     }
     fn scratch_len(&self) -> usize {
         self.scratch_len
@@ -323,7 +345,7 @@ unsafe impl Executor for ThreadPool {
         if tasks > 1 {
             self.split_runs.fetch_add(1, Ordering::Relaxed);
         }
-        if self.threads == 1 || tasks == 1 {
+        if self.working() == 1 || tasks == 1 {
             for index in 0..tasks {
                 task(Task { index, worker: 0, scratch: &mut own });
             }
@@ -373,7 +395,7 @@ unsafe impl Executor for ThreadPool {
 
     fn beside(&self, side: &mut SideTask<'_>, main: &mut (dyn FnMut() + '_)) {
         // One thread, or a `beside` inside another's main task: in turn.
-        let one = if self.threads > 1 { self.beside.try_lock().ok() } else { None };
+        let one = if self.working() > 1 { self.beside.try_lock().ok() } else { None };
         if one.is_none() {
             side(SidePlace::Alone);
             main();
@@ -515,6 +537,42 @@ mod tests {
                 assert_eq!(place, Some(want), "threads {threads} round {round}");
             }
             assert_eq!(pool.sides_on_workers(), if threads == 1 { 0 } else { 20 });
+        }
+    }
+
+    #[test]
+    fn an_alone_pool_runs_everything_on_the_caller_and_splits_again_after() {
+        let pool = ThreadPool::new(3, 0).unwrap();
+        let caller = std::thread::current().id();
+        for alone in [true, false, true, false] {
+            pool.set_alone(alone);
+            assert_eq!(pool.workers(), if alone { 1 } else { 3 });
+            let others = AtomicUsize::new(0);
+            for _ in 0..50 {
+                pool.run(6, &|t| {
+                    if std::thread::current().id() != caller || t.worker != 0 {
+                        others.fetch_add(1, Ordering::Relaxed);
+                    }
+                    // Long enough that a spinning worker joins when it may.
+                    std::thread::sleep(std::time::Duration::from_micros(200));
+                });
+            }
+            let mut place = None;
+            let before = pool.sides_on_workers();
+            pool.beside(&mut |p| place = Some((p, std::thread::current().id() == caller)), &mut || {
+                // Give a worker time to take the side when it may.
+                let t = std::time::Instant::now();
+                while !alone && pool.sides_on_workers() == before && t.elapsed().as_secs() < 5 {
+                    std::hint::spin_loop();
+                }
+            });
+            if alone {
+                assert_eq!(others.load(Ordering::Relaxed), 0, "a task left the calling thread of an alone pool");
+                assert_eq!(place, Some((SidePlace::Alone, true)));
+            } else {
+                assert!(others.load(Ordering::Relaxed) > 0, "the pool no longer splits after set_alone(false)");
+                assert_eq!(place, Some((SidePlace::Beside, false)));
+            }
         }
     }
 

@@ -4,6 +4,7 @@
 //! Adding a bench: a submodule with a `run(&Options) -> Result<Report>` and
 //! one line in [`BENCHES`].
 
+pub mod frames;
 pub mod gemm;
 pub mod memory;
 pub mod nets;
@@ -49,6 +50,10 @@ pub const BENCHES: &[Bench] = &[Bench {
     name: "pretrain",
     about: "pretraining samples/s of FlowNet-S 8 and DepthNet-0.5 at 128x416, batch 2, on 1 thread and on --threads threads, same bits",
     run: pretrain::run,
+}, Bench {
+    name: "frames",
+    about: "`ovo run` ms/frame (street-heldout-901, 10 frames) on 1 thread and on --threads threads, alternating frame by frame, same bits",
+    run: frames::run,
 }];
 
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.

@@ -1102,6 +1102,33 @@ pub struct NetOptions {
     /// Threads the networks' kernels split their work over (`ovo::pool`);
     /// never changes a bit of the trajectory.
     pub threads: usize,
+    /// Which frames run on all `threads` and which on the calling thread
+    /// alone (`ovo bench frames`; `ovo run` always uses them all).
+    pub thread_schedule: ThreadSchedule,
+}
+
+/// Which frames of a network run use every thread of its pool.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ThreadSchedule {
+    /// Every frame on all threads.
+    All,
+    /// Frames alternate between all threads and the calling thread alone
+    /// ([`crate::pool::ThreadPool::set_alone`]), starting with all threads
+    /// on even frames when `all_on_even`. The configuration is the
+    /// N-thread one throughout (F(t,k) on FlowNet's copy, computed after
+    /// F(k,t) on the frames alone), and the bits are those of any thread
+    /// count.
+    Alternating { all_on_even: bool },
+}
+
+impl ThreadSchedule {
+    /// Whether frame `t` runs on the calling thread alone.
+    pub fn alone_at(self, t: usize) -> bool {
+        match self {
+            ThreadSchedule::All => false,
+            ThreadSchedule::Alternating { all_on_even } => t.is_multiple_of(2) != all_on_even,
+        }
+    }
 }
 
 /// A measured frame's self-supervision: what online adaptation would
@@ -1148,6 +1175,7 @@ impl NetOptions {
             scale: ScaleArg::Keyframe,
             handover_px: HANDOVER_PX,
             threads: 1,
+            thread_schedule: ThreadSchedule::All,
         }
     }
 }
@@ -1502,6 +1530,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
             (i, KeyframeStart { frame: i as u64, pose: ovo_core::geometry::se3::Se3::IDENTITY, previous_pose: None }, o)
         }
     };
+    pool.set_alone(opts.thread_schedule.alone_at(start));
     let t0 = Instant::now();
     let kd = fe.set_keyframe(&image).map_err(ferr)?;
     if let Some(kl) = klt.as_mut() {
@@ -1524,6 +1553,7 @@ fn run_net_here(seq: &dyn Sequence, opts: &NetOptions, mut log: Option<&mut RunL
     }
     let mut oracle_flows: (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     for t in start + 1..n {
+        pool.set_alone(opts.thread_schedule.alone_at(t));
         let stamp = seq.timestamp(t)?;
         let mut times = StageTimes::default();
         let fail = |e: anyhow::Error| e.context(format!("{}: frame {t}", seq.name()));
@@ -1721,8 +1751,20 @@ pub fn shipped_weights(file: &str) -> Result<PathBuf> {
     }
 }
 
-fn run_net_cli(a: &RunArgs) -> Result<()> {
+/// The [`NetOptions`] that `ovo run` would use given `args` (what follows
+/// `ovo run` on its command line, `--depth net` implied), for benches that
+/// time the command's own work.
+pub fn net_options_of(args: &[&str]) -> Result<NetOptions> {
+    let argv: Vec<String> = std::iter::once("run").chain(args.iter().copied()).map(String::from).collect();
+    let a = RunArgs::try_parse_from(&argv).map_err(|e| anyhow::anyhow!("{}", e.render().to_string().trim_start_matches("error: ").trim_end()))?;
+    if a.depth != DepthArg::Net {
+        bail!("network options need --depth net");
+    }
     let seq = datasets::open(&a.sequence)?;
+    net_options(&a, seq.as_ref())
+}
+
+fn net_options(a: &RunArgs, seq: &dyn Sequence) -> Result<NetOptions> {
     let size = if a.size == "auto" { auto_size(seq.native_size()) } else { parse_size(&a.size)? };
     if a.gn_iters > ovo_core::refine::gauss_newton::MAX_ITERATIONS {
         bail!("--gn-iters {}: at most {}", a.gn_iters, ovo_core::refine::gauss_newton::MAX_ITERATIONS);
@@ -1772,7 +1814,14 @@ fn run_net_cli(a: &RunArgs) -> Result<()> {
         scale: a.scale.unwrap_or(ScaleArg::Chain),
         handover_px: a.handover_px,
         threads: a.threads.unwrap_or_else(crate::pool::default_threads),
+        thread_schedule: ThreadSchedule::All,
     };
+    Ok(opts)
+}
+
+fn run_net_cli(a: &RunArgs) -> Result<()> {
+    let seq = datasets::open(&a.sequence)?;
+    let opts = net_options(a, seq.as_ref())?;
     let meta = run_meta(seq.as_ref(), a);
     let (mut log, resume) = open_log(a, &meta)?;
     let mut progress = if a.json { None } else { Progress::on_terminal(opts.frames.unwrap_or(seq.len()).min(seq.len())) };
