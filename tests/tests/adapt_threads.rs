@@ -41,8 +41,10 @@ fn bits(v: f32) -> String {
 /// Three frames of the bundled indoor sequence through the front end: a
 /// keyframe, then per frame FlowNet both ways, the targets, the online
 /// loss and two adaptation steps. Everything that could move is recorded
-/// as bits.
-fn run(pool: Option<&ThreadPool>, parallel_flows: bool) -> Value {
+/// as bits. With `alternate`, the pool runs the first frame alone
+/// (`ThreadPool::set_alone`, as `ovo bench frames` does) and the next on
+/// all its threads.
+fn run(pool: Option<&ThreadPool>, parallel_flows: bool, alternate: bool) -> Value {
     let ovo_tests::front_end::IndoorFrames { mut cfg, images, pose_2_0: pose } = ovo_tests::front_end::indoor(H, W, 3);
     cfg.parallel_flows = parallel_flows;
     let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
@@ -56,7 +58,10 @@ fn run(pool: Option<&ThreadPool>, parallel_flows: bool) -> Value {
     let depth = hash_bits(fe.depth());
     let inv: Vec<f32> = fe.depth().iter().map(|d| 1.0 / d).collect();
     let mut frames = Vec::new();
-    for img in &images[1..] {
+    for (i, img) in images[1..].iter().enumerate() {
+        if let (Some(p), true) = (pool, alternate) {
+            p.set_alone(i % 2 == 0);
+        }
         fe.flow(img).unwrap();
         let (flow_fwd, flow_bwd, gamma) = (hash_bits(fe.flow_fwd()), hash_bits(fe.flow_bwd()), hash_bits(fe.gamma()));
         fe.set_targets(&inv, &pose).unwrap();
@@ -99,7 +104,7 @@ fn adaptation_bits_match_the_blessed_run_on_1_2_and_3_threads() {
 }
 
 fn check() {
-    let sequential = run(None, false);
+    let sequential = run(None, false, false);
     let path = golden_path();
     if std::env::var_os("OVO_BLESS").is_some_and(|v| v == "1") {
         std::fs::write(&path, serde_json::to_string_pretty(&sequential).unwrap() + "\n").unwrap();
@@ -109,17 +114,23 @@ fn check() {
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; bless with OVO_BLESS=1 cargo test --release -p ovo-tests --test adapt_threads", path.display()));
     let want: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(sequential, want, "sequential run against {}", path.display());
-    assert_eq!(run(None, true), want, "sequential run with FlowNet's copy against {}", path.display());
+    // One worker leaves FlowNet's copy out (both flows on FlowNet's tape).
+    assert_eq!(run(None, true, false), want, "sequential run configured with FlowNet's copy against {}", path.display());
     for threads in [2, 3] {
         for parallel_flows in [false, true] {
             let pool = ThreadPool::for_kernels(threads).unwrap();
-            let got = run(Some(&pool), parallel_flows);
+            let got = run(Some(&pool), parallel_flows, false);
             assert_eq!(got, want, "{threads} threads (parallel flows {parallel_flows}) against {}", path.display());
             assert!(pool.split_runs() > 0, "{threads} threads: no kernel split its work");
             // 4 adaptation steps, and with the copy 3 pairs of flows.
             assert!(pool.sides_on_workers() > 0, "{threads} threads: no side task ran on a worker");
         }
     }
+    // A frame alone, then one on both threads: FlowNet's copy is left out,
+    // goes stale with the first frame's adaptation and is refreshed.
+    let pool = ThreadPool::for_kernels(2).unwrap();
+    assert_eq!(run(Some(&pool), true, true), want, "1 thread, then 2 (parallel flows), against {}", path.display());
+    assert!(pool.sides_on_workers() > 0, "the frame on 2 threads ran nothing beside");
 }
 
 /// New FlowNet weights (loaded through `flow_tape_and_registry`, here one
@@ -133,9 +144,12 @@ fn weights_loaded_after_setup_reach_flownets_copy() {
             let mut flows = Vec::new();
             for parallel_flows in [false, true] {
                 cfg.parallel_flows = parallel_flows;
+                // Two workers: on one, the copy is left out.
+                let pool = ThreadPool::for_kernels(2).unwrap();
                 let mut plans = vec![PlanBuf::default(); NetFrontEnd::<N>::plan_len(&cfg).unwrap()];
                 let mut mem = vec![0.0f32; NetFrontEnd::<N>::memory_len(&cfg, &mut plans).unwrap()];
                 let mut fe = Box::new(NetFrontEnd::<N>::new(&cfg, &mut mem, &mut plans, SEED).unwrap());
+                fe.set_executor(&pool);
                 fe.set_keyframe(&images[0]).unwrap();
                 fe.flow(&images[1]).unwrap();
                 let before = fe.flow_bwd().to_vec();
@@ -146,6 +160,7 @@ fn weights_loaded_after_setup_reach_flownets_copy() {
                 }
                 fe.flow(&images[1]).unwrap();
                 assert_ne!(fe.flow_bwd(), &before[..], "parallel flows {parallel_flows}: the new bias did not move F(t,k)");
+                assert_eq!(pool.sides_on_workers() > 0, parallel_flows, "F(t,k) beside F(k,t) exactly when there is a copy");
                 flows.push(fe.flow_bwd().to_vec());
             }
             assert_eq!(flows[0], flows[1], "F(t,k) on FlowNet's copy differs from FlowNet's own");

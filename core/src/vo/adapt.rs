@@ -1077,6 +1077,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
             self.depth_step()?;
             self.flow_step()?;
             self.flow_step()?;
+            // The copy too: on a 1-worker executor (as in `new`) the flow
+            // steps leave it out.
+            self.rehearse_mirror()?;
             self.flow_learner.rehearsed = self.flow_learner.tape.scratch_high_water();
             self.depth_learner.rehearsed = self.depth_learner.tape.scratch_high_water();
             if let Some(m) = self.mirror.as_mut() {
@@ -1128,8 +1131,9 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         (self.scratch_budget, self.nodes_needed, self.flow_learner.high_water().saturating_add(self.depth_learner.high_water()).saturating_add(mirror))
     }
 
-    /// F(t,k) once on FlowNet's copy (training mode rehearses the step,
-    /// not the inference, so the copy's peak is reached here).
+    /// F(t,k) once on FlowNet's copy: neither the rehearsed training step
+    /// nor the flow steps on `new`'s 1-worker executor run it, so the
+    /// copy's peak is reached here.
     fn rehearse_mirror(&mut self) -> Result<(), AdaptError> {
         self.sync_mirror()?;
         let Some(m) = self.mirror.as_mut() else { return Ok(()) };
@@ -1267,7 +1271,10 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
 
     /// FlowNet both ways between `image_k` and `image_t`, each under its
     /// liveness plan (`flow`'s work); F(t,k) on FlowNet's copy beside F(k,t)
-    /// when there is one.
+    /// when there is one and the executor has a second worker. On one
+    /// worker both run on FlowNet's own tape, one after the other, as
+    /// without a copy: the copy would only add its weights' refresh and a
+    /// second tape's memory to the same sequential work (same bits).
     fn flow_step(&mut self) -> Result<FlowReport, AdaptError> {
         if self.warm_pending && self.cfg.warm_start {
             self.warm.copy_from_slice(self.warm_next);
@@ -1276,11 +1283,14 @@ impl<'m, const N: usize> NetFrontEnd<'m, N> {
         let warm_started = self.warm_valid;
         let (h, w) = (self.cfg.flow.height, self.cfg.flow.width);
         let forward_plan = if warm_started { self.plan_flow_warm } else { self.plan_flow_cold };
-        self.sync_mirror()?;
+        let beside = self.flow_learner.tape.executor().workers() > 1;
+        if beside {
+            self.sync_mirror()?;
+        }
         let (image_k, image_t, cfg) = (&*self.image_k, &*self.image_t, &self.cfg);
         let init = if warm_started { Some(&*self.warm) } else { None };
         let mut extras = Some((&mut *self.gamma, &mut *self.warm_next));
-        let non_finite = match self.mirror.as_mut() {
+        let non_finite = match self.mirror.as_mut().filter(|_| beside) {
             Some(m) => {
                 let (tape, net, flow_fwd) = (&mut self.flow_learner.tape, &self.flownet, &mut *self.flow_fwd);
                 let (cold, flow_bwd) = (self.plan_flow_cold, &mut *self.flow_bwd);

@@ -8,10 +8,10 @@
 //! Here one pool of `--threads` threads runs frame t on all of them and
 //! frame t + 1 on the calling thread alone (`ThreadPool::set_alone`), and
 //! the next run swaps the two, so each round (two runs) times every frame
-//! at both counts within the same minute. The configuration is the
-//! N-thread one throughout: on the frames alone, F(t,k) is still computed
-//! on FlowNet's copy, after F(k,t) instead of beside it (the copy's weights
-//! are refreshed once a frame either way).
+//! at both counts within the same minute. A frame alone does what
+//! `--threads 1` does: kernels unsplit, and both flows on FlowNet's own
+//! tape (`NetFrontEnd` leaves FlowNet's copy out on one worker and
+//! refreshes it when next used).
 //!
 //! What runs is `ovo run --sequence S --frames 10` with every default and
 //! the shipped weights (`S` is `fixtures/sequences/street-heldout-901`, or

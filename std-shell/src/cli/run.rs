@@ -1114,10 +1114,9 @@ pub enum ThreadSchedule {
     All,
     /// Frames alternate between all threads and the calling thread alone
     /// ([`crate::pool::ThreadPool::set_alone`]), starting with all threads
-    /// on even frames when `all_on_even`. The configuration is the
-    /// N-thread one throughout (F(t,k) on FlowNet's copy, computed after
-    /// F(k,t) on the frames alone), and the bits are those of any thread
-    /// count.
+    /// on even frames when `all_on_even`. A frame alone does the work of a
+    /// 1-thread run (FlowNet's copy is left out on one worker), and the
+    /// bits are those of any thread count.
     Alternating { all_on_even: bool },
 }
 
