@@ -33,11 +33,7 @@ use crate::datasets;
 const FRAMES: usize = 10;
 
 fn sequence() -> Result<PathBuf> {
-    let p = std::env::var_os("OVO_BENCH_SEQUENCE").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("fixtures/sequences/street-heldout-901"));
-    if !p.is_dir() {
-        bail!("{}: no sequence here (run from the repository root or set OVO_BENCH_SEQUENCE to a sequence folder)", p.display());
-    }
-    Ok(p)
+    super::sequence_dir("OVO_BENCH_SEQUENCE", "fixtures/sequences/street-heldout-901")
 }
 
 /// One stage's seconds in a frame's [`StageTimes`] (or their total).

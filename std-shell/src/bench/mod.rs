@@ -56,6 +56,17 @@ pub const BENCHES: &[Bench] = &[Bench {
     run: frames::run,
 }];
 
+/// The sequence folder a bench reads: the one named by the environment
+/// variable `var`, else `default` (relative to the repository root); an
+/// error that says both when it is not a folder.
+pub fn sequence_dir(var: &str, default: &str) -> anyhow::Result<std::path::PathBuf> {
+    let p = std::env::var_os(var).map(std::path::PathBuf::from).unwrap_or_else(|| std::path::PathBuf::from(default));
+    if !p.is_dir() {
+        anyhow::bail!("{}: no sequence here (run from the repository root or set {var} to a sequence folder)", p.display());
+    }
+    Ok(p)
+}
+
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.
 pub fn run_named(name: &str, options: &Options) -> anyhow::Result<Report> {
     match BENCHES.iter().find(|b| b.name == name) {

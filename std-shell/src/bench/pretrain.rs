@@ -11,7 +11,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde_json::json;
 
 use super::{Options, Report};
@@ -25,11 +25,7 @@ const WARM_UP: usize = 3;
 const BATCH: usize = 2;
 
 fn data() -> Result<PathBuf> {
-    let p = std::env::var_os("OVO_BENCH_DATA").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("fixtures/sequences/street-kitti"));
-    if !p.is_dir() {
-        bail!("{}: no training sequence here (run from the repository root or set OVO_BENCH_DATA to a sequence folder)", p.display());
-    }
-    Ok(p)
+    super::sequence_dir("OVO_BENCH_DATA", "fixtures/sequences/street-kitti")
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
