@@ -195,6 +195,31 @@ impl ThreadPool {
     }
 }
 
+/// Which units of work (frames of `ovo run`, steps of `ovo pretrain`) use
+/// every thread of a pool and which the calling thread alone
+/// ([`ThreadPool::set_alone`]). Why: the benches that compare 1 and N
+/// threads (`ovo bench frames`, `ovo bench pretrain`) alternate the two
+/// within one run, so both see the same minutes of a shared machine; the
+/// bits are those of any thread count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ThreadSchedule {
+    /// Every unit on all threads.
+    All,
+    /// Units alternate between all threads and the calling thread alone,
+    /// starting with all threads on even units when `all_on_even`.
+    Alternating { all_on_even: bool },
+}
+
+impl ThreadSchedule {
+    /// Whether unit `t` runs on the calling thread alone.
+    pub fn alone_at(self, t: usize) -> bool {
+        match self {
+            ThreadSchedule::All => false,
+            ThreadSchedule::Alternating { all_on_even } => t.is_multiple_of(2) != all_on_even,
+        }
+    }
+}
+
 /// The default `--threads`: `OVO_THREADS` when it holds a positive number
 /// (how `ovo study` shares the cores between the runs it starts side by
 /// side), else the machine's cores (1 if it cannot tell).
@@ -461,6 +486,22 @@ impl Drop for ThreadPool {
     }
 }
 
+/// Runs `f` on a thread named `name` with a `stack` byte stack and returns
+/// its result. A tape keeps its nodes inline (8192 of them are about
+/// 1.8 MB) and the front end is built on the stack before it is boxed, more
+/// than a test harness thread's 2 MiB holds beside the caller's frames.
+pub fn on_large_stack<T: Send>(name: &str, stack: usize, f: impl FnOnce() -> anyhow::Result<T> + Send) -> anyhow::Result<T> {
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .name(name.into())
+            .stack_size(stack)
+            .spawn_scoped(s, f)
+            .map_err(|e| anyhow::anyhow!("cannot start the {name} thread: {e}"))?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the {name} thread panicked (a bug)"))?
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -622,20 +663,4 @@ mod tests {
     fn zero_threads_is_a_clear_error() {
         assert!(ThreadPool::new(0, 0).err().unwrap().to_string().contains("at least 1"));
     }
-}
-
-/// Runs `f` on a thread named `name` with a `stack` byte stack and returns
-/// its result. A tape keeps its nodes inline (8192 of them are about
-/// 1.8 MB) and the front end is built on the stack before it is boxed, more
-/// than a test harness thread's 2 MiB holds beside the caller's frames.
-pub fn on_large_stack<T: Send>(name: &str, stack: usize, f: impl FnOnce() -> anyhow::Result<T> + Send) -> anyhow::Result<T> {
-    std::thread::scope(|s| {
-        std::thread::Builder::new()
-            .name(name.into())
-            .stack_size(stack)
-            .spawn_scoped(s, f)
-            .map_err(|e| anyhow::anyhow!("cannot start the {name} thread: {e}"))?
-            .join()
-            .map_err(|_| anyhow::anyhow!("the {name} thread panicked (a bug)"))?
-    })
 }

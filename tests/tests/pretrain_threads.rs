@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use ovo::pool::ThreadSchedule;
 use ovo::pretrain::{self, checkpoint, NetKind, Options};
 use ovo::weights;
 
@@ -88,6 +89,26 @@ fn a_batch_run_resumed_on_another_thread_count_equals_the_uninterrupted_run() {
     let r = pretrain::run(&rest).unwrap();
     assert_eq!(r.start_step, 2);
     assert!(same_run(&whole, &rest), "resumed batch run differs from the uninterrupted one");
+}
+
+/// What `ovo bench pretrain` runs: a 2-thread pool that computes every
+/// other step on the calling thread alone (both samples on replica 0).
+#[test]
+fn steps_alternating_between_one_and_two_threads_give_the_one_thread_bits() {
+    let dir = tmp("alternating");
+    let mut one = options(NetKind::Depth, &dir, "t1.safetensors", 2, 1);
+    one.steps = 4;
+    let r1 = pretrain::run(&one).unwrap();
+    for all_on_even in [true, false] {
+        let mut alt = options(NetKind::Depth, &dir, &format!("alt-{all_on_even}.safetensors"), 2, 2);
+        alt.steps = 4;
+        alt.thread_schedule = ThreadSchedule::Alternating { all_on_even };
+        let r = pretrain::run(&alt).unwrap();
+        assert_eq!(r.replicas, 2);
+        assert!(same_run(&one, &alt), "all threads on even steps {all_on_even}: the weights or moments changed");
+        let l = |r: &pretrain::Report| r.losses.iter().map(|l| l.total.to_bits()).collect::<Vec<_>>();
+        assert_eq!(l(&r1), l(&r), "all threads on even steps {all_on_even}: losses differ");
+    }
 }
 
 #[test]

@@ -26,8 +26,9 @@ use anyhow::{bail, Result};
 use serde_json::json;
 
 use super::{Options, Report};
-use crate::cli::run::{net_options_of, run_net_logged, StageTimes, ThreadSchedule};
+use crate::cli::run::{net_options_of, run_net_logged, StageTimes};
 use crate::datasets;
+use crate::pool::ThreadSchedule;
 
 /// Frames of each run, as in the issue's `ovo run --frames 10`.
 const FRAMES: usize = 10;

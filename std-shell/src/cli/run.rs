@@ -23,6 +23,7 @@ use crate::eval::report::{evaluate, EvalOptions, EvalReport};
 use crate::eval::se3::Pose;
 use crate::eval::trajectory::Trajectory;
 use crate::plot::plot_top_view;
+use crate::pool::ThreadSchedule;
 use crate::vo_inputs::{depth_prior, from_core, rigid_flow, DepthRange, DepthSource};
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
@@ -1103,31 +1104,10 @@ pub struct NetOptions {
     /// never changes a bit of the trajectory.
     pub threads: usize,
     /// Which frames run on all `threads` and which on the calling thread
-    /// alone (`ovo bench frames`; `ovo run` always uses them all).
+    /// alone (`ovo bench frames`; `ovo run` always uses them all). A frame
+    /// alone does the work of a 1-thread run: FlowNet's copy is left out on
+    /// one worker.
     pub thread_schedule: ThreadSchedule,
-}
-
-/// Which frames of a network run use every thread of its pool.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ThreadSchedule {
-    /// Every frame on all threads.
-    All,
-    /// Frames alternate between all threads and the calling thread alone
-    /// ([`crate::pool::ThreadPool::set_alone`]), starting with all threads
-    /// on even frames when `all_on_even`. A frame alone does the work of a
-    /// 1-thread run (FlowNet's copy is left out on one worker), and the
-    /// bits are those of any thread count.
-    Alternating { all_on_even: bool },
-}
-
-impl ThreadSchedule {
-    /// Whether frame `t` runs on the calling thread alone.
-    pub fn alone_at(self, t: usize) -> bool {
-        match self {
-            ThreadSchedule::All => false,
-            ThreadSchedule::Alternating { all_on_even } => t.is_multiple_of(2) != all_on_even,
-        }
-    }
 }
 
 /// A measured frame's self-supervision: what online adaptation would

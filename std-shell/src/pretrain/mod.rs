@@ -54,7 +54,7 @@ use nets::{Batch, Built, StepLoss, NODES};
 use parallel::{Replica, Trainer};
 pub use schedule::LrSchedule;
 
-use crate::pool::ThreadPool;
+use crate::pool::{ThreadPool, ThreadSchedule};
 
 /// The largest `--batch` (each sample keeps a gradient buffer).
 pub const MAX_BATCH: usize = 64;
@@ -154,6 +154,11 @@ pub struct Options {
     /// Threads: network replicas for a batch, or kernel workers for one
     /// sample ([`parallel`]); never changes a bit.
     pub threads: usize,
+    /// Which steps run on all `threads` and which on the calling thread
+    /// alone (`ovo bench pretrain`; the CLI always uses them all). A step
+    /// alone computes its samples one after the other on replica 0, as a
+    /// 1-thread run does; never changes a bit.
+    pub thread_schedule: ThreadSchedule,
 }
 
 impl Options {
@@ -193,6 +198,7 @@ impl Options {
             depth_range: None,
             batch: 1,
             threads: 1,
+            thread_schedule: ThreadSchedule::All,
         }
     }
 
@@ -736,6 +742,7 @@ fn run_inner(o: &Options) -> Result<Report> {
     for step in start..o.steps {
         let t0 = Instant::now();
         adam.set_lr(o.lr_schedule.lr(o.lr, step, o.steps));
+        pool.set_alone(o.thread_schedule.alone_at(step as usize));
         let l = match trainer.step(&cx, &mut adam, step, &mut samples) {
             Ok(l) => l,
             Err(StepFailure::Other(e)) => return Err(e.context(format!("step {step}"))),
@@ -770,6 +777,7 @@ fn run_inner(o: &Options) -> Result<Report> {
             validate(trainer.main(), s, &mut report, &mut log)?;
         }
     }
+    pool.set_alone(false);
     let ran = o.steps - start;
     if ran > 0 {
         report.seconds_per_step = t_train.elapsed().as_secs_f64() / ran as f64;
