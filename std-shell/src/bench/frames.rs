@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Result};
 use serde_json::json;
 
-use super::{Options, Report};
+use super::{median, Options, Report};
 use crate::cli::run::{net_options_of, run_net_logged, StageTimes};
 use crate::datasets;
 use crate::pool::ThreadSchedule;
@@ -42,15 +42,6 @@ type Stage = fn(&StageTimes) -> f64;
 
 fn total(s: &StageTimes) -> f64 {
     s.flow + s.depth + s.track + s.klt + s.refine + s.adapt
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 /// Seconds per frame, summed by stage, at one thread count.

@@ -20,7 +20,7 @@ use ovo_core::kernels::gemm::{self, GemmPath, MatRef, PACK_LEN};
 use ovo_core::rng::Pcg32;
 use serde_json::json;
 
-use super::{Options, Report};
+use super::{best_median, Options, Report};
 use crate::pool::ThreadPool;
 use ovo_core::exec::Executor;
 
@@ -76,11 +76,6 @@ fn gflops(s: &Shape, seconds: f64) -> f64 {
 fn random(len: usize, seed: u64) -> Vec<f32> {
     let mut rng = Pcg32::new(seed, 7);
     (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect()
-}
-
-fn best_median(mut t: Vec<f64>) -> (f64, f64) {
-    t.sort_by(f64::total_cmp);
-    (t[0], t[t.len() / 2])
 }
 
 /// Times one shape, `reps` calls of each library, interleaved.

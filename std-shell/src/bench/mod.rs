@@ -67,6 +67,27 @@ pub fn sequence_dir(var: &str, default: &str) -> anyhow::Result<std::path::PathB
     Ok(p)
 }
 
+/// The median of `v` (the mean of the middle two for an even count); NaN
+/// for no values. The alternating benches report it over their rounds.
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// The fastest and the upper-middle of repeated timings (best of N, median
+/// as the table shows it); NaN for both with no timings.
+pub fn best_median(mut t: Vec<f64>) -> (f64, f64) {
+    t.sort_by(f64::total_cmp);
+    match t.first() {
+        Some(&best) => (best, t[t.len() / 2]),
+        None => (f64::NAN, f64::NAN),
+    }
+}
+
 /// Runs the bench called `name`; an unknown name is an error that lists the known ones.
 pub fn run_named(name: &str, options: &Options) -> anyhow::Result<Report> {
     match BENCHES.iter().find(|b| b.name == name) {
@@ -90,6 +111,16 @@ mod tests {
         for b in BENCHES {
             assert!(msg.contains(b.name), "{msg} does not list {}", b.name);
         }
+    }
+
+    #[test]
+    fn medians_of_odd_even_and_no_rounds() {
+        assert_eq!(median(vec![0.7, 0.5, 0.6]), 0.6);
+        assert_eq!(median(vec![0.7, 0.5, 0.6, 0.4]), 0.55);
+        assert!(median(Vec::new()).is_nan());
+        assert_eq!(best_median(vec![3.0, 1.0, 2.0, 4.0]), (1.0, 3.0));
+        let (b, m) = best_median(Vec::new());
+        assert!(b.is_nan() && m.is_nan(), "no timings must not panic");
     }
 
     #[test]

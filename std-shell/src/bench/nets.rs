@@ -48,7 +48,7 @@ use ovo_core::rng::Pcg32;
 use ovo_core::tape::{Shape, Tape, TapeConfig};
 use serde_json::json;
 
-use super::{Options, Report};
+use super::{best_median, Options, Report};
 use crate::pool::ThreadPool;
 
 /// Nodes of the largest case (FlowNet, 12 iterations) with room to spare.
@@ -205,11 +205,6 @@ fn bench_images(net: Net, h: usize, w: usize) -> (Vec<f32>, Vec<f32>) {
     let a: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
     let b: Vec<f32> = (0..3 * h * w).map(|_| rng.uniform(0.0, scale)).collect();
     (a, b)
-}
-
-fn best_median(mut t: Vec<f64>) -> (f64, f64) {
-    t.sort_by(f64::total_cmp);
-    (t[0], t[t.len() / 2])
 }
 
 /// One case: (forward best, median), (fwd+bwd best, median) in seconds,

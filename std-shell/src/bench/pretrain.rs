@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Result};
 use serde_json::json;
 
-use super::{Options, Report};
+use super::{median, Options, Report};
 use crate::pool::ThreadSchedule;
 use crate::pretrain::{self, NetKind};
 use crate::weights;
@@ -38,15 +38,6 @@ const BATCH: usize = 2;
 
 fn data() -> Result<PathBuf> {
     super::sequence_dir("OVO_BENCH_DATA", "fixtures/sequences/street-kitti")
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 struct Row {
